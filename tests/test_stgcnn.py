@@ -84,6 +84,27 @@ def test_noise_is_an_explicit_input_of_a_deterministic_forward():
         assert network(*inputs, noise).shape == (1, 3, PRED_LEN, 2)
 
 
+def test_paper_network_follows_the_papers_noise_kernel_and_first_frame():
+    """The paper's 3x3 noise kernel is the 1x3 map with the paper's initial scale; its first frame has no classes."""
+    paper, ours = built("paper").network, built("default").network
+    assert paper.noise_cnn.weight.shape[2:] == (3, 3)
+    assert float(paper.noise_cnn.weight.detach().abs().max()) <= (20 * 9) ** -0.5  # PyTorch's default bound, fan-in 180
+    middle_row = torch.nn.Conv2d(20, 10, (1, 3), padding=(0, 1))
+    with torch.no_grad():
+        middle_row.weight.copy_(paper.noise_cnn.weight[:, :, 1:2])
+        middle_row.bias.copy_(paper.noise_cnn.bias)
+        condition = torch.randn(4, 20, 1, 2)
+        assert torch.allclose(paper.noise_cnn(condition), middle_row(condition))
+
+    batch = Batch.from_scenes([scene(2)])
+    classes, mask = torch.from_numpy(batch.classes.astype(np.int64)), torch.from_numpy(batch.mask.astype(np.float32))
+    feats = torch.zeros(1, 10, 4, 2)  # both with the paper's two input channels
+    paper_in, ours_in = paper.class_inputs(feats, classes, mask), ours.class_inputs(feats, classes, mask)  # [1, 5, T_obs, N]
+    assert float(paper_in[0, 2:, 0].abs().sum()) == 0
+    assert torch.equal(paper_in[:, :, 1:], ours_in[:, :, 1:])
+    assert torch.equal(ours_in[0, 2:, 0].sum(0), torch.ones(4))
+
+
 def test_imle_loss_on_a_hand_made_case():
     truth = torch.zeros(1, 1, 2)
     samples = torch.tensor([[[[2.0, 0.0]], [[1.0, 0.0]], [[4.0, 0.0]]]])  # [B=1, K=3, T=1, 2]

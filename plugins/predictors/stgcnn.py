@@ -40,6 +40,11 @@ class NetworkSettings:
         cv_residual: predict displacements as residuals over the ego's last observed one.
         noise_on_all_vehicles: add the lead-conditioned noise to every vehicle's input (the
             paper's), else to the ego's only, so the others are embedded once instead of K times.
+        noise_kernel_rows: rows of the noise CNN's kernel over its one-row input. The paper's is
+            3x3: its outer rows never meet data, but they set the initial weights' scale (a
+            third of the fan-in gives weights sqrt(3) times larger); 1 is the same map.
+        classes_on_first_frame: give the class CNN the one-hot classes at the first observed
+            frame too; the paper's data loader zeroes that whole frame, classes included.
     """
 
     pred_len: int
@@ -53,10 +58,14 @@ class NetworkSettings:
     head_hidden: int = 0
     cv_residual: bool = False
     noise_on_all_vehicles: bool = True
+    noise_kernel_rows: int = 1
+    classes_on_first_frame: bool = True
 
     def __post_init__(self) -> None:
         if self.vehicle_kernel not in (1, 3):
             raise OptionError(f"vehicle_kernel: must be 1 or 3, got {self.vehicle_kernel}")
+        if self.noise_kernel_rows not in (1, 3):
+            raise OptionError(f"noise_kernel_rows: must be 1 or 3, got {self.noise_kernel_rows}")
         if self.head_hidden == 0 and self.hidden != 2:
             raise OptionError(f"hidden: without an output head the embedding is the displacement, so hidden must be 2, got {self.hidden}")
         if not self.noise_on_all_vehicles and self.vehicle_kernel != 1:

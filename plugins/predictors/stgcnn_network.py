@@ -104,8 +104,8 @@ class StgcnnNetwork(nn.Module):
         c, h, t_obs, t_pred = settings.input_channels, settings.hidden, settings.obs_len, settings.pred_len
         pad = settings.vehicle_kernel // 2
         self.noise_weight = nn.Parameter(torch.randn(1))
-        # The paper's 3x3 kernel on a one-row grid: only its middle row ever meets data.
-        self.noise_cnn = nn.Conv2d(2 * t_obs, t_obs, (1, 3), padding=(0, 1))
+        rows = settings.noise_kernel_rows
+        self.noise_cnn = nn.Conv2d(2 * t_obs, t_obs, (rows, 3), padding=(rows // 2, 1))
         self.spatial = ResidualConv1d(c, h, activate=True)
         self.temporal = ResidualConv1d(t_obs, t_pred, activate=False)
         self.class_cnn = nn.Conv2d(c + NUM_CLASSES, h, (3, settings.vehicle_kernel), padding=(1, pad))
@@ -175,9 +175,7 @@ class StgcnnNetwork(nn.Module):
         feats = self.features(obs, frame, mask)  # [B, T_obs, N, C]
         vehicle_mask = mask[:, None, None, :]
 
-        onehot = nn.functional.one_hot(classes, NUM_CLASSES).to(obs.dtype) * mask[..., None]
-        class_in = torch.cat([feats, onehot[:, None].expand(batch, t_obs, n, NUM_CLASSES)], -1).permute(0, 3, 1, 2)
-        class_emb = torch.relu(self.class_cnn(class_in)) * vehicle_mask  # [B, H, T_obs, N]
+        class_emb = torch.relu(self.class_cnn(self.class_inputs(feats, classes, mask))) * vehicle_mask  # [B, H, T_obs, N]
 
         lead = feats[:, None, :, 1].expand(batch, k, t_obs, c)
         condition_in = torch.cat([lead, noise[:, :, None].expand(batch, k, t_obs, c)], 2).reshape(batch * k, 2 * t_obs, 1, c)
@@ -192,6 +190,15 @@ class StgcnnNetwork(nn.Module):
             weights = self.fusion_weights(embedding, class_emb, mask)
             ego = self.embed(feats[:, None, :, :1] + condition, mask[:, :1])[:, :, 0]
         return FusionParts(ego, weights * embedding, weights.expand(batch, k, n, s.pred_len, s.hidden), feats, frame)
+
+    def class_inputs(self, feats: Tensor, classes: Tensor, mask: Tensor) -> Tensor:
+        """The spatial-class CNN's input ``[B, C + 3, T_obs, N]``: ``feats [B, T_obs, N, C]`` and the one-hot classes."""
+        batch, t_obs, n = feats.shape[:3]
+        onehot = nn.functional.one_hot(classes, NUM_CLASSES).to(feats.dtype) * mask[..., None]
+        onehot = onehot[:, None].expand(batch, t_obs, n, NUM_CLASSES)
+        if not self.settings.classes_on_first_frame:
+            onehot = torch.cat([torch.zeros_like(onehot[:, :1]), onehot[:, 1:]], 1)
+        return torch.cat([feats, onehot], -1).permute(0, 3, 1, 2)
 
     def embed(self, feats: Tensor, mask: Tensor) -> Tensor:
         """Per-node spatial then temporal CNN: ``[B, K, T_obs, N, C]`` inputs to ``[B, K, N, T_pred, H]`` embeddings."""

@@ -45,9 +45,10 @@ class Recipe:
 RECIPES: dict[str, Recipe] = {
     # The paper's train.py: SGD, lr 0.001 x 0.1 every 40 epochs, 120 epochs of 128 windows, K = 20;
     # it keeps the model whose one-sample validation loss is 3% below the kept one's, checked
-    # every 2000 training windows from the fourth epoch on.
+    # every 2000 training windows from the fourth epoch on. Its network as in its model.py and
+    # dataset.py: a 3x3 noise kernel, no classes at the (zeroed) first frame.
     "paper": Recipe(
-        network={},
+        network={"noise_kernel_rows": 3, "classes_on_first_frame": False},
         loop={"epochs": 120, "batch_size": 128, "optimizer": "sgd", "lr": 1e-3, "schedule": "step", "step_epochs": 40, "gamma": 0.1,
               "select_on": "loss", "select_every_windows": 2000, "select_from_epoch": 3, "select_min_gain": 0.03},
     ),
