@@ -283,7 +283,7 @@ def fit(
             value, parts = step_loss(train[share], epoch)
             if not torch.isfinite(value):
                 kept = f"{state_file} holds epoch {len(history)}" if history else "no epoch was saved"
-                raise TrainingDivergedError(f"training diverged: loss {float(value)} at epoch {epoch + 1}, step {step + 1}; {kept}")
+                raise TrainingDivergedError(f"training diverged: loss {value.item()} at epoch {epoch + 1}, step {step + 1}; {kept}")
             optimizer.zero_grad(set_to_none=True)
             (value * (len(share) * world_size / len(minibatch))).backward()
             if settings.grad_clip is not None:
