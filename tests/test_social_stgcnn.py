@@ -75,7 +75,7 @@ def test_window_nll_weights_windows_equally_and_ignores_unknown_agents_even_when
     known = torch.tensor([[True, True, False], [True, False, False]])
     loss = window_nll(target, mean, std, corr, known)
     base = math.log(2 * math.pi)
-    assert float(loss) == pytest.approx(((base + base + 12.5) / 2 + base) / 2)
+    assert loss.item() == pytest.approx(((base + base + 12.5) / 2 + base) / 2)
     loss.backward()
     assert torch.isfinite(std.grad).all() and (std.grad[:, :, 2] == 0).all()
 
