@@ -40,9 +40,9 @@ class NetworkSettings:
         cv_residual: predict displacements as residuals over the ego's last observed one.
         noise_on_all_vehicles: add the lead-conditioned noise to every vehicle's input (the
             paper's), else to the ego's only, so the others are embedded once instead of K times.
-        noise_kernel_rows: rows of the noise CNN's kernel over its one-row input. The paper's is
-            3x3: its outer rows never meet data, but they set the initial weights' scale (a
-            third of the fan-in gives weights sqrt(3) times larger); 1 is the same map.
+        noise_kernel_rows: rows of the noise CNN's kernel over its one-row input: 3 is the paper's
+            3x3 kernel, whose outer rows never meet data but triple the fan-in that scales
+            PyTorch's initial weights; 1 is the same map, initialised sqrt(3) times larger.
         classes_on_first_frame: give the class CNN the one-hot classes at the first observed
             frame too; the paper's data loader zeroes that whole frame, classes included.
     """
