@@ -117,7 +117,7 @@ def main() -> None:
     torch_1 = next(r for r in rows if r[0] == "torch eager, 1 thread")
     print(f"ratio torch eager / onnxruntime (1 thread, p50): {torch_1[1] / rows[0][1]:.1f}x "
           f"(dynamic session only: {torch_1[1] / rows[2][1]:.1f}x)")
-    print(f"specialised sessions: {len(runtimes['1 thread']._specialised)} (one per vehicle count); "
+    print(f"specialised sessions: {runtimes['1 thread'].specialised_session_count} (one per vehicle count); "
           f"the first call of a vehicle count, which makes one, takes {first_call * 1e3:.0f} ms")
     print(f"peak resident memory: {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MiB")
 

@@ -159,6 +159,11 @@ class OnnxPredictor(Predictor):
         return session
 
     @property
+    def specialised_session_count(self) -> int:
+        """How many shape-specialised sessions this predictor has made so far."""
+        return len(self._specialised)
+
+    @property
     def horizon(self) -> str:
         return self.card["horizon"]
 

@@ -117,4 +117,4 @@ def test_single_windows_run_on_shape_specialised_sessions_with_the_same_results(
         np.testing.assert_array_equal(specialised.predict(batch[i : i + 1], 5), dynamic.predict(batch[i : i + 1], 5))
     np.testing.assert_array_equal(specialised.predict(batch, 5), dynamic.predict(batch, 5))
     vehicle_counts = {int(batch[i : i + 1].mask.shape[1]) for i in range(len(batch))}
-    assert len(specialised._specialised) == len(vehicle_counts) and not dynamic._specialised
+    assert specialised.specialised_session_count == len(vehicle_counts) and dynamic.specialised_session_count == 0

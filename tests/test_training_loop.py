@@ -25,13 +25,13 @@ def scripted(values):
     return lambda: {"loss": remaining.pop(0)}
 
 
-def run(tmp_path, settings, validate, select=None, resume=False):
+def run(tmp_path, settings, validate, select=None, resume=False, epoch_factor=lambda epoch: 1.0):
+    """``fit`` of a small linear model; its loss is multiplied by ``epoch_factor(epoch)``."""
     torch.manual_seed(0)
     model = torch.nn.Linear(2, 2)
 
     def loss(batch, epoch):
-        value = model(last_step(batch)).pow(2).mean()
-        return value, {}
+        return model(last_step(batch)).pow(2).mean() * epoch_factor(epoch), {}
 
     return fit(model, loss, TRAIN, validate, settings, 0, tmp_path, resume, select=select)
 
@@ -84,13 +84,6 @@ def test_bad_selection_settings_are_refused():
 
 
 def test_a_nan_loss_stops_training_with_the_last_good_epoch_kept(tmp_path):
-    torch.manual_seed(0)
-    model = torch.nn.Linear(2, 2)
-
-    def loss(batch, epoch):
-        value = model(last_step(batch)).pow(2).mean()
-        return (value * float("nan") if epoch == 1 else value), {}
-
     with pytest.raises(TrainingDivergedError, match=r"loss nan at epoch 2, step 1; .*train_state.pt holds epoch 1"):
-        fit(model, loss, TRAIN, lambda: {"ade": 1.0}, LoopSettings(epochs=3, batch_size=8), 0, tmp_path)
+        run(tmp_path, LoopSettings(epochs=3, batch_size=8), lambda: {"ade": 1.0}, epoch_factor=lambda epoch: float("nan") if epoch == 1 else 1.0)
     assert len(json.loads(read_torch_file(tmp_path / STATE_FILE)["history"])) == 1

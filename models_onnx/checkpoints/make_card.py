@@ -38,7 +38,7 @@ def data_fingerprint(dataset_name: str) -> dict[str, object]:
     return fingerprint
 
 
-def test_metrics(run: Path, eval_json: Path, dest: Path, horizon: str) -> dict[str, object]:
+def evaluation_entry(run: Path, eval_json: Path, dest: Path, horizon: str) -> dict[str, object]:
     evaluation = json.loads(eval_json.read_text())
     if evaluation["split"] != "test" or Path(evaluation["checkpoint"]).resolve() != run.resolve():
         raise SystemExit(f"{eval_json}: not the test evaluation of {run}")
@@ -63,8 +63,8 @@ def main(run: Path, eval_json: Path, dest: Path, *more_evals: Path) -> None:
         "model": run_info["predictor"], "recipe": summary.get("recipe"), "horizon": config["horizon"], "seed": config["seed"],
         "epochs_trained": summary.get("epochs"), "best_epoch": summary.get("best_epoch"), "training_command": run_info["command"],
         "commit": commit, "data_fingerprint": data_fingerprint(run_info["dataset"]), "val_best": summary.get("val_best"),
-        "test_metrics": test_metrics(run, eval_json, dest, config["horizon"]),
-        **({"also_measured": [test_metrics(run, e, dest, config["horizon"]) for e in more_evals]} if more_evals else {}),
+        "test_metrics": evaluation_entry(run, eval_json, dest, config["horizon"]),
+        **({"also_measured": [evaluation_entry(run, e, dest, config["horizon"]) for e in more_evals]} if more_evals else {}),
     }
     (dest / "model_card.json").write_text(json.dumps(card, indent=2) + "\n")
     print(json.dumps(card["test_metrics"]["metrics"]))
