@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import click
 import numpy as np
@@ -13,6 +15,9 @@ from followme_core.runtime import OnnxPredictor, scene_from_positions
 from followme_core.scene import Batch, Scene
 
 from .options import echo_json, expected_errors
+
+if TYPE_CHECKING:
+    from followme_core.lead_plan import LeadPlan
 
 
 def read_scene(path: Path) -> Scene:
@@ -29,6 +34,16 @@ def read_scene(path: Path) -> Scene:
     return Scene.from_array(np.asarray(data["scene"], float)) if "scene" in data else scene_from_positions(data["positions"], data["classes"])
 
 
+def read_space_time_plan(path: Path, predictor: OnnxPredictor) -> LeadPlan:
+    """The space-time plan in ``path`` for ``predictor``'s horizon and frame rate; one-line errors otherwise."""
+    from followme_core.lead_plan import LeadPlan, load_plan_file
+
+    plan = load_plan_file(path, predictor.pred_len, predictor.frame_rate)
+    if not isinstance(plan, LeadPlan):
+        raise DataError(f"{path}: the model reads the space-time plan (\"positions\" per frame), this file holds the route form")
+    return plan
+
+
 @click.command()
 @click.option("--model", "model_path", type=click.Path(dir_okay=False), required=True, help="An exported .onnx model (its card beside it).")
 @click.option("--input", "input_path", type=click.Path(dir_okay=False, path_type=Path), required=True, help="scene.npy or scene.json.")
@@ -36,15 +51,23 @@ def read_scene(path: Path) -> Scene:
 @click.option("--samples", "num_samples", type=click.IntRange(min=1), default=20, show_default=True)
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--threads", type=click.IntRange(min=1), default=1, show_default=True, help="onnxruntime intra-op threads.")
+@click.option("--lead-plan", "plan_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="The lead's plan (plan.json, space-time form), for models that read it.")
 @click.option("--json", "as_json", is_flag=True, help="Print the samples as JSON.")
 @click.option("--plot", "plot_path", type=click.Path(dir_okay=False), default=None, help="Also draw the scene and samples here (.png).")
 @expected_errors
-def predict(model_path, input_path, horizon, num_samples, seed, threads, as_json, plot_path) -> None:
+def predict(model_path, input_path, horizon, num_samples, seed, threads, plan_path, as_json, plot_path) -> None:
     """Predict K futures of the ego (row 0) of one observed scene; positions in feet."""
     predictor = OnnxPredictor(model_path, threads)
     if horizon is not None and horizon != predictor.horizon:
         raise click.ClickException(f"{model_path} predicts {predictor.horizon}, not {horizon}")
     scene = read_scene(input_path)
+    if plan_path is not None and predictor.plan_form is None:
+        raise click.ClickException(f"{model_path} does not read the lead's plan; leave out --lead-plan")
+    if plan_path is not None:
+        scene = replace(scene, lead_plan=read_space_time_plan(plan_path, predictor))
+    elif predictor.plan_form is not None:
+        raise click.ClickException(f"{model_path} reads the lead's plan: pass --lead-plan plan.json")
     samples = predictor.predict_scene(scene, num_samples, seed)  # [K, T_pred, 2]
     if plot_path is not None:
         from followme_core.plotting import plot_windows

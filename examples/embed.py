@@ -1,7 +1,9 @@
 """Predict one scene with a shipped model, using nothing but numpy and onnxruntime.
 
     python examples/embed.py models_onnx/kalman-3s.onnx scene.npy
+    python examples/embed.py models_onnx/stgcnn-plan-3s.onnx scene.npy plan.json   # a model that reads the lead's plan
 scene.npy: the data set's [T_obs, N, 5] layout (x, y in feet; one-hot ego/lead/other; row 0 the ego).
+plan.json: {"first_frame": -120, "positions": [[x, y], ...], "valid": [...]}, one row per frame through the horizon.
 """
 
 import json
@@ -22,6 +24,11 @@ feeds = {
     "mask": np.ones((1, scene.shape[1])),
     "noise": np.random.default_rng(0).standard_normal((1, 20, *card["noise"]["dims"])),
 }
+if "plan" in card["inputs"]:  # the lead's planned positions, frames card["plan"]["first_frame"] .. pred_len
+    plan = json.load(open(sys.argv[3]))
+    assert plan["first_frame"] == card["plan"]["first_frame"], "the plan must start at the card's first_frame"
+    feeds["plan"] = np.asarray(plan["positions"])[None] - origin
+    feeds["plan_valid"] = np.asarray(plan.get("valid", [True] * len(plan["positions"])))[None]
 (future,) = session.run(["future"], {name: feeds[name].astype(card["inputs"][name]["dtype"]) for name in card["inputs"]})
 if card["outputs"]["future"].get("kind") == "displacements":  # per-frame steps: sum them in float64
     future = np.cumsum(future.astype(np.float64), axis=2)

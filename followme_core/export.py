@@ -1,8 +1,8 @@
 """``followme export``: a predictor to an ONNX graph plus the model card the runtime checks.
 
 Needs the ``train`` extra (torch, onnx). A predictor is exportable when it has
-``export_module(obs_len, pred_len)`` returning a torch module ``(obs[, classes, mask], noise) -> future``
-that follows followme_core.runtime's contract (its ``output_kind`` attribute, "positions" by
+``export_module(obs_len, pred_len)`` returning a torch module ``(obs[, classes, mask][, plan, plan_valid], noise) -> future``
+that follows followme_core.runtime's contract (a module reading the plan has a ``plan_frames`` attribute) (its ``output_kind`` attribute, "positions" by
 default, says whether ``future`` holds positions or per-frame displacements), and ``noise_dims(pred_len)``.
 """
 
@@ -30,11 +30,19 @@ PREPROCESSING = (
 )
 
 
-def _symbolic_shapes(obs_len: int, pred_len: int, noise_dims: tuple[int, ...], dtype: str) -> dict[str, dict[str, Any]]:
+PLAN_PREPROCESSING = (
+    "plan: the lead's planned positions (LeadPlan.positions, one row per frame from first_frame through pred_len) minus "
+    "each window's last observed ego position, subtracted in float64; plan_valid: LeadPlan.valid as 1/0."
+)
+
+
+def _symbolic_shapes(obs_len: int, pred_len: int, noise_dims: tuple[int, ...], dtype: str, plan_frames: int) -> dict[str, dict[str, Any]]:
     return {
         "obs": {"shape": ["batch", obs_len, "vehicles", 2], "dtype": dtype},
         "classes": {"shape": ["batch", "vehicles"], "dtype": "int64"},
         "mask": {"shape": ["batch", "vehicles"], "dtype": dtype},
+        "plan": {"shape": ["batch", plan_frames, 2], "dtype": dtype},
+        "plan_valid": {"shape": ["batch", plan_frames], "dtype": dtype},
         "noise": {"shape": ["batch", "samples", *noise_dims], "dtype": dtype},
         OUTPUT: {"shape": ["batch", "samples", pred_len, 2], "dtype": dtype},
     }
@@ -70,11 +78,17 @@ def export_onnx(predictor: Predictor, out: Path, horizon: str, obs_len: int, pre
     used = [name for name in inspect.signature(module.forward).parameters if name in INPUTS]
     if used[0] != "obs" or used[-1] != "noise":
         raise OptionError(f"predictor {predictor.name!r}: export module inputs {used} must start with obs and end with noise")
-    shapes = _symbolic_shapes(obs_len, pred_len, noise_dims, dtype)
+    # A model reading the lead's plan (inputs plan, plan_valid) names its plan's frame count.
+    plan_frames = int(getattr(module, "plan_frames", 0))
+    if ("plan" in used) != bool(plan_frames):
+        raise OptionError(f"predictor {predictor.name!r}: export module reads a plan but declares no plan_frames, or the reverse")
+    shapes = _symbolic_shapes(obs_len, pred_len, noise_dims, dtype, plan_frames)
     example = {
         "obs": torch.randn(2, obs_len, 3, 2, dtype=float_type),
         "classes": torch.tensor([[0, 1, 2], [0, 1, 2]]),
         "mask": torch.ones(2, 3, dtype=float_type),
+        "plan": torch.randn(2, plan_frames, 2, dtype=float_type) * 100,
+        "plan_valid": torch.ones(2, plan_frames, dtype=float_type),
         "noise": torch.randn(2, 4, *noise_dims, dtype=float_type),
     }
     dynamic = {name: {i: d for i, d in enumerate(shapes[name]["shape"]) if isinstance(d, str)} for name in [*used, OUTPUT]}
@@ -95,7 +109,10 @@ def export_onnx(predictor: Predictor, out: Path, horizon: str, obs_len: int, pre
         "units": "feet, map frame; outputs relative to the last observed ego position",
         "inputs": {name: shapes[name] for name in used},
         "outputs": {OUTPUT: {**shapes[OUTPUT], "kind": output_kind}},
-        "preprocessing": PREPROCESSING,
+        "preprocessing": PREPROCESSING + (" " + PLAN_PREPROCESSING if plan_frames else ""),
+        **({"plan": {"form": "space-time", "first_frame": pred_len + 1 - plan_frames, "frames": plan_frames,
+                     "inputs": ["plan", "plan_valid"], "units": "feet, map axes, relative to the last observed ego position"}}
+           if plan_frames else {}),
         "noise": {"input": "noise", "distribution": "standard normal", "dims": list(noise_dims),
                   "seeding": "followme_core.seeding.standard_normal(seed, batch, (samples, *dims)), keyed per window"},
         "opset": OPSET,

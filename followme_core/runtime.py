@@ -8,6 +8,9 @@ The contract between ``followme export`` and this runtime (written in every card
   of thousands of feet lose no precision in float32); ``classes`` ``[batch, vehicles]`` int64
   (0 ego, 1 lead, 2 other); ``mask`` ``[batch, vehicles]`` (1 real, 0 padding); ``noise``
   ``[batch, samples, *noise_dims]`` standard normal draws;
+- for models that read the lead's plan (the card's ``plan`` says so): ``plan`` ``[batch, P, 2]``,
+  the lead's planned positions (one row per frame, ``plan.first_frame`` through ``pred_len``)
+  relative to the same origin, and ``plan_valid`` ``[batch, P]`` (1 valid, 0 padding);
 - output ``future`` ``[batch, samples, T_pred, 2]`` feet relative to the same origin, or, where
   the card's ``outputs.future.kind`` is "displacements", per-frame displacements that the runtime
   sums in float64 (accumulated positions of hundreds of feet would lose digits in float32).
@@ -29,8 +32,9 @@ from __future__ import annotations
 
 import json
 from collections.abc import Sequence
+from dataclasses import replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -40,11 +44,14 @@ from .scene import Batch, Scene
 from .seeding import standard_normal
 from .validation import as_float_array
 
+if TYPE_CHECKING:
+    from .lead_plan import LeadPlan
+
 #: Most shape-specialised sessions an OnnxPredictor keeps (vehicle count x sample count).
 MAX_SPECIALISED_SESSIONS = 32
 
 CARD_FORMAT = "followme-onnx/1"
-INPUTS = ("obs", "classes", "mask", "noise")
+INPUTS = ("obs", "classes", "mask", "plan", "plan_valid", "noise")
 REQUIRED_INPUTS = ("obs", "noise")
 OUTPUT_KINDS = ("positions", "displacements")
 OUTPUT = "future"
@@ -93,6 +100,8 @@ def _check_card_against_graph(card: dict[str, Any], session: Any, path: Path) ->
                     raise CheckpointError(f"{path}: {name} has shape {arg.shape} in the graph, {spec['shape']} in the card")
     if card["inputs"]["obs"]["shape"][1] != card["obs_len"] or card["outputs"][OUTPUT]["shape"][2] != card["pred_len"]:
         raise CheckpointError(f"{path}: the card's obs_len/pred_len disagree with its input/output shapes")
+    if ("plan" in card["inputs"]) != ("plan_valid" in card["inputs"]) or ("plan" in card["inputs"] and "first_frame" not in card.get("plan", {})):
+        raise CheckpointError(f"{path}: a model reading the lead's plan needs the inputs plan and plan_valid and the card's plan.first_frame")
     if card["outputs"][OUTPUT].get("kind", "positions") not in OUTPUT_KINDS:
         raise CheckpointError(f"{path}: output kind {card['outputs'][OUTPUT]['kind']!r} is not one of {', '.join(OUTPUT_KINDS)}")
 
@@ -125,6 +134,8 @@ class OnnxPredictor(Predictor):
         #: The graph's symbolic dimensions: (input, axis, name) for each.
         self._free_dims = [(arg.name, axis, d) for arg in self.session.get_inputs() for axis, d in enumerate(arg.shape) if isinstance(d, str)]
         self.specialise = specialise
+        #: "space-time" when the model reads the lead's plan (``Batch.lead_plan``), else None.
+        self.plan_form = "space-time" if "plan" in self.card["inputs"] else None
         #: Sessions by the sizes of ``_free_dims``.
         self._specialised: dict[tuple[int, ...], Any] = {}
 
@@ -195,15 +206,30 @@ class OnnxPredictor(Predictor):
             "mask": batch.mask,
             "noise": standard_normal(seed, batch, (num_samples, *self.noise_dims)),
         }
+        if self.plan_form is not None:
+            feeds["plan"], feeds["plan_valid"] = self._plan_feeds(batch)
         feeds = {name: feeds[name].astype(dtype) for name, dtype in self._input_dtypes}
         (future,) = self._session_for(feeds).run([OUTPUT], feeds)
         return relative_positions(self.card, future) + origin
 
-    def predict_scene(self, scene: Scene | np.ndarray, num_samples: int = 20, seed: int = 0) -> np.ndarray:
+    def _plan_feeds(self, batch: Batch) -> tuple[np.ndarray, np.ndarray]:
+        """``plan [B, P, 2]`` relative to each window's last observed ego position (float64) and ``plan_valid [B, P]``."""
+        plan = getattr(batch, "lead_plan", None)
+        if plan is None:
+            raise OptionError(f"{self.path.name}: needs the lead's plan (space-time), which these windows do not carry (--lead-plan plan.json)")
+        first = self.card["plan"]["first_frame"]
+        if plan.first_frame != first:
+            raise ShapeError(f"lead plan: {self.path.name} reads plans from frame {first} through {self.pred_len}, got one from frame {plan.first_frame}")
+        return plan.positions - batch.last_ego_position[:, None], plan.valid
+
+    def predict_scene(self, scene: Scene | np.ndarray, num_samples: int = 20, seed: int = 0, lead_plan: LeadPlan | None = None) -> np.ndarray:
         """``[K, T_pred, 2]`` absolute positions in feet for one scene, given as a Scene or the
-        data set's ``[T_obs, N, 5]`` array (x, y, one-hot ego/lead/other; row 0 the ego)."""
+        data set's ``[T_obs, N, 5]`` array (x, y, one-hot ego/lead/other; row 0 the ego).
+        ``lead_plan`` (one window, map frame) replaces the scene's own, for models that read the plan."""
         if not isinstance(scene, Scene):
             scene = Scene.from_array(as_float_array("scene", scene, (self.obs_len, None, 5)))
+        if lead_plan is not None:
+            scene = replace(scene, lead_plan=lead_plan)
         return self.predict(Batch.from_scenes([scene], pred_len=self.pred_len), num_samples, seed)[0]
 
 

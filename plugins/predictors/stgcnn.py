@@ -132,6 +132,10 @@ class StgcnnPredictor(NetworkPredictor):
 
         return StgcnnNetwork
 
+    def network_settings(self, batch: Batch, fields: dict[str, Any]) -> NetworkSettings:
+        """The settings of a network for ``batch``'s windows (its horizon and observation length) and a recipe's ``fields``."""
+        return self.settings_type(pred_len=batch.pred_len, obs_len=batch.obs_len, **fields)
+
     def _run(
         self, batch: Batch, num_samples: int, seed: int, contributors: np.ndarray | None = None
     ) -> tuple[torch.Tensor, torch.Tensor, Any]:
@@ -143,7 +147,7 @@ class StgcnnPredictor(NetworkPredictor):
         with torch.no_grad():
             noise = window_noise(batch, num_samples, self.settings.input_channels, seed)
             keep = None if contributors is None else torch.from_numpy(contributors.astype(np.float32))
-            return network.predict_local(*network_inputs(batch), noise, keep)
+            return network.predict_local(*network.batch_inputs(batch), noise, keep)
 
     def predict(self, batch: Batch, num_samples: int = 20, seed: int = 0) -> np.ndarray:
         return self.predict_with_contributors(batch, None, num_samples, seed)

@@ -11,7 +11,8 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor, nn
 
-from followme_plugins.predictors.stgcnn import NetworkSettings
+from followme_core import Batch
+from followme_plugins.predictors.stgcnn import NetworkSettings, network_inputs
 
 NUM_CLASSES = 3
 #: Below this ego displacement (ft per frame) the last step's direction is noise; the heading
@@ -115,6 +116,10 @@ class StgcnnNetwork(nn.Module):
             if settings.head_hidden else None
         )
 
+    def batch_inputs(self, batch: Batch) -> tuple[Tensor, ...]:
+        """The network's inputs before the noise, from ``batch``: ``obs, classes, mask`` (``stgcnn.network_inputs``)."""
+        return network_inputs(batch)
+
     def frame(self, obs: Tensor) -> ModelFrame:
         return ModelFrame.of(obs[:, :, 0], self.settings.ego_frame)
 
@@ -146,13 +151,20 @@ class StgcnnNetwork(nn.Module):
     ) -> tuple[Tensor, Tensor, ModelFrame]:
         """As ``predict_local``, but the ego's per-frame displacements ``[B, K, T_pred, 2]`` (feet, model frame)."""
         parts = self.fuse(obs, classes, mask, noise)
-        s = self.settings
+        ego = self.fused_ego(parts, contributors)  # [B, K, T_pred, H]
+        return self.output_steps(ego if self.head is None else self.head(ego), parts), parts.weights, parts.frame
+
+    @staticmethod
+    def fused_ego(parts: FusionParts, contributors: Tensor | None = None) -> Tensor:
+        """The ego's embedding ``[B, K, T_pred, H]`` with the fusion contributions of ``contributors [B, N]`` (all when None)."""
         contributions = parts.contributions if contributors is None else parts.contributions * contributors[:, None, :, None, None]
-        ego = parts.own + contributions.sum(2)  # [B, K, T_pred, H]
-        step = ego if self.head is None else self.head(ego)
-        if s.cv_residual:
+        return parts.own + contributions.sum(2)
+
+    def output_steps(self, step: Tensor, parts: FusionParts) -> Tensor:
+        """The head's output ``[B, K, T_pred, 2]`` as displacements in feet: over the ego's last observed one with ``cv_residual``."""
+        if self.settings.cv_residual:
             step = step + parts.features[:, None, None, -1, 0, :2]
-        return step * s.displacement_scale_ft, parts.weights, parts.frame
+        return step * self.settings.displacement_scale_ft
 
     def fuse(self, obs: Tensor, classes: Tensor, mask: Tensor, noise: Tensor) -> FusionParts:
         """The ego's own embedding and every vehicle's weighted contribution to it, before the output.

@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING, Any
 
 from followme_core import Batch, OptionError, TrainReport, hookimpl
 from followme_core.networks import RecipeTrainer
-from followme_plugins.predictors.stgcnn import NetworkSettings, StgcnnPredictor, centred, network_inputs, window_noise
+from followme_plugins.predictors.stgcnn import StgcnnPredictor, centred, window_noise
 
 if TYPE_CHECKING:
     import torch
@@ -32,6 +32,7 @@ class Recipe:
         triplet_weight: weight of the triplet term.
         all_samples_weight: weight of the MSE averaged over all K samples, which pulls every
             sample towards the truth and so bounds the spread (0 in the paper).
+        predictor: the predictor whose network the recipe builds.
     """
 
     network: dict[str, Any]
@@ -40,7 +41,14 @@ class Recipe:
     loss_on: str = "displacements"
     triplet_weight: float = 1e-4
     all_samples_weight: float = 0.0
+    predictor: str = "stgcnn"
 
+
+#: The ``default`` recipe's network, which the ``plan`` recipe extends.
+DEFAULT_NETWORK = {"hidden": 16, "vehicle_kernel": 1, "ego_frame": True, "relative_positions": True, "displacement_scale_ft": 5.0,
+                   "position_scale_ft": 100.0, "head_hidden": 32, "cv_residual": True, "noise_on_all_vehicles": False}
+DEFAULT_LOOP = {"epochs": 120, "batch_size": 128, "optimizer": "adamw", "lr": 3e-3, "schedule": "cosine", "weight_decay": 1e-4,
+                "grad_clip": 5.0}
 
 RECIPES: dict[str, Recipe] = {
     # The paper's train.py: SGD, lr 0.001 x 0.1 every 40 epochs, 120 epochs of 128 windows, K = 20;
@@ -59,15 +67,12 @@ RECIPES: dict[str, Recipe] = {
     # the furthest sample runs away and training diverges; instead a small all-samples MSE keeps
     # the samples near the data (validation, 3 s, 30 epochs: weight 0 -> ADE 0.930 ft, AMV 110 ft^2;
     # 0.1 -> 0.912, 12.5; 0.3 -> 1.122).
-    "default": Recipe(
-        network={"hidden": 16, "vehicle_kernel": 1, "ego_frame": True, "relative_positions": True, "displacement_scale_ft": 5.0,
-                 "position_scale_ft": 100.0, "head_hidden": 32, "cv_residual": True, "noise_on_all_vehicles": False},
-        loop={"epochs": 120, "batch_size": 128, "optimizer": "adamw", "lr": 3e-3, "schedule": "cosine", "weight_decay": 1e-4,
-              "grad_clip": 5.0},
-        loss_on="positions",
-        triplet_weight=0.0,
-        all_samples_weight=0.1,
-    ),
+    "default": Recipe(network=DEFAULT_NETWORK, loop=DEFAULT_LOOP, loss_on="positions", triplet_weight=0.0, all_samples_weight=0.1),
+    # `default`'s network and training for `stgcnn-plan`, plus its plan encoder: every 5th plan
+    # frame (2 Hz) in the ego's frame, a CNN and an MLP to 8 features per predicted frame.
+    "plan": Recipe(network={**DEFAULT_NETWORK, "plan_stride": 5, "plan_channels": 8, "plan_hidden": 64, "plan_features": 8,
+                            "plan_scale_ft": 100.0},
+                   loop=DEFAULT_LOOP, loss_on="positions", triplet_weight=0.0, all_samples_weight=0.1, predictor="stgcnn-plan"),
 }
 
 #: Stream 0 is prediction's; training epoch e draws from stream TRAIN_STREAM + e.
@@ -104,7 +109,7 @@ def displacements(positions: torch.Tensor) -> torch.Tensor:
 
 
 class ImleTrainer(RecipeTrainer):
-    """Trains an ``stgcnn`` predictor with lead-conditioned IMLE, selecting on validation best-of-20 ADE.
+    """Trains an ``stgcnn`` or ``stgcnn-plan`` predictor with lead-conditioned IMLE, selecting on validation best-of-20 ADE.
 
     Args:
         config: the run (out folder, horizon, seed, epochs overriding the recipe's, resume, recipe).
@@ -114,9 +119,19 @@ class ImleTrainer(RecipeTrainer):
     name = "imle"
     recipes = RECIPES
 
+    def use_recipe_for(self, predictor_name: str) -> None:
+        """Without an explicit recipe, take the first one made for ``predictor_name``; refuse one made for another predictor."""
+        if self.recipe.predictor == predictor_name:
+            return
+        own = [name for name, recipe in self.recipes.items() if recipe.predictor == predictor_name]
+        if self.config.recipe is not None or not own:
+            raise OptionError(f"recipe {self.recipe_name!r} builds predictor {self.recipe.predictor!r}, not {predictor_name!r}"
+                              f" (its recipes: {', '.join(own) or 'none'})")
+        self.recipe_name, self.recipe = own[0], self.recipes[own[0]]
+
     def batch_loss(self, network: StgcnnNetwork, batch: Batch, noise: torch.Tensor) -> tuple[torch.Tensor, dict[str, float]]:
         """The recipe's IMLE loss of ``batch`` with ``noise [B, K, C]``: the K samples in one forward pass."""
-        local, _, frame = network.predict_local(*network_inputs(batch), noise)
+        local, _, frame = network.predict_local(*network.batch_inputs(batch), noise)
         return self.samples_loss(local, frame, batch)
 
     def samples_loss(self, local: torch.Tensor, frame: ModelFrame, batch: Batch) -> tuple[torch.Tensor, dict[str, float]]:
@@ -137,12 +152,13 @@ class ImleTrainer(RecipeTrainer):
 
         if not isinstance(predictor, StgcnnPredictor):
             raise OptionError(f"trainer imle trains stgcnn predictors, not {predictor.name!r}")
+        self.use_recipe_for(predictor.name)
         seed, recipe = self.config.seed, self.recipe
         # Denormal floats (tiny activations of masked or parked vehicles) make CPU convolutions up
         # to ten times slower and carry no signal; flushing them is process-wide and deterministic.
         torch.set_flush_denormal(True)
         torch.manual_seed(seed)
-        network = predictor.build(NetworkSettings(pred_len=train.pred_len, obs_len=train.obs_len, **recipe.network), self.recipe_name)
+        network = predictor.build(predictor.network_settings(train, recipe.network), self.recipe_name)
         channels = network.settings.input_channels
 
         def loss(batch: Batch, epoch: int) -> tuple[torch.Tensor, dict[str, float]]:
@@ -175,4 +191,4 @@ class ImleTrainer(RecipeTrainer):
 
 @hookimpl
 def register_trainers(register):
-    register("imle", ImleTrainer, description="lead-conditioned IMLE for stgcnn (recipes: paper, default)")
+    register("imle", ImleTrainer, description="lead-conditioned IMLE for stgcnn (recipes: paper, default) and stgcnn-plan (plan)")
