@@ -9,7 +9,7 @@ from pathlib import Path
 import click
 import numpy as np
 
-from followme_core.api import create_metrics, create_predictor
+from followme_core.api import check_plan_support, create_metrics, create_predictor
 from followme_core.evaluation import evaluate
 from followme_core.interfaces import metric_unit
 from followme_core.paths import atomic_write_bytes
@@ -36,6 +36,7 @@ def eval_command(predictor_name, horizon, split, num_samples, seed, checkpoint, 
     metrics = create_metrics(split_names(metric_names))
     dataset = open_dataset_from_options(**data_options)
     predictor = create_predictor(predictor_name, checkpoint, dataset.frame_rate, **({"model": model_path} if model_path else {}))
+    check_plan_support(predictor, dataset)
     windows = dataset.windows(split, horizon)
     with click.progressbar(length=len(windows.batch), label=f"{predictor_name} on {dataset.name} {split} {horizon}", file=sys.stderr) as bar:
         result = evaluate(predictor, windows.batch, metrics, num_samples, seed, batch_size, keep_samples=save_samples is not None, progress=bar.update)

@@ -8,10 +8,11 @@ __version__ = "0.1.0"
 from .errors import CheckpointError, DataError, DataNotFoundError, FollowMeError, OptionError, PluginError, ShapeError, ValueCheckError  # noqa: E402
 from .hookspecs import hookimpl  # noqa: E402
 from .interfaces import Dataset, Metric, Predictor, Sampler, Trainer, TrainablePredictor, TrainConfig, TrainReport, Windows  # noqa: E402
+from .lead_plan import LeadPlan, LeadRoute, load_plan_file  # noqa: E402
 from .scene import Batch, Scene, VehicleClass  # noqa: E402
 
 __all__ = [
-    "Batch", "CheckpointError", "DataError", "DataNotFoundError", "Dataset", "FollowMeError", "Metric",
+    "Batch", "CheckpointError", "DataError", "DataNotFoundError", "Dataset", "FollowMeError", "LeadPlan", "LeadRoute", "Metric",
     "OptionError", "PluginError", "Predictor", "Sampler", "Scene", "ShapeError", "Trainer",
-    "TrainablePredictor", "TrainConfig", "TrainReport", "ValueCheckError", "VehicleClass", "Windows", "__version__", "hookimpl",
+    "TrainablePredictor", "TrainConfig", "TrainReport", "ValueCheckError", "VehicleClass", "Windows", "__version__", "hookimpl", "load_plan_file",
 ]

@@ -13,6 +13,7 @@ from . import __version__
 from .distributed import is_main_process, run_workers
 from .errors import CheckpointError, OptionError
 from .interfaces import Dataset, Metric, Predictor, TrainablePredictor, TrainConfig, TrainReport
+from .lead_plan import require_plan_form
 from .paths import atomic_write_bytes
 from .plugins import get_plugin_manager
 
@@ -47,6 +48,11 @@ def create_predictor(name: str, checkpoint: str | Path | None = None, frame_rate
     return predictor
 
 
+def check_plan_support(predictor: Predictor, dataset: Dataset) -> None:
+    """One-line OptionError when ``predictor`` needs a lead-plan form that ``dataset`` does not provide."""
+    require_plan_form(predictor.name, predictor.plan_form, dataset.name, dataset.plan_forms)
+
+
 def create_metrics(names: list[str] | None = None) -> dict[str, Metric]:
     """Metrics by name; every registered metric when ``names`` is None."""
     manager = get_plugin_manager()
@@ -63,6 +69,7 @@ def train_predictor(
     predictor = create_predictor(predictor_name, frame_rate=dataset.frame_rate)
     if not isinstance(predictor, TrainablePredictor):
         raise OptionError(f"predictor {predictor_name!r} has nothing to train")
+    check_plan_support(predictor, dataset)
     trainer_name = trainer_name or predictor.default_trainer
     trainer = get_plugin_manager().create("trainer", trainer_name, config=config)
     main = is_main_process()

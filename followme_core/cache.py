@@ -18,9 +18,11 @@ import numpy as np
 
 from .interfaces import FilterReport, Windows
 from .paths import atomic_write_bytes, file_sha256
+from .lead_plan import LeadPlan
 from .scene import Batch
 
-CACHE_FORMAT = 1
+#: Bumped whenever the stored fields change (2: the lead's plan and true future).
+CACHE_FORMAT = 2
 
 
 def cache_key(settings: dict[str, Any], files: Sequence[Path]) -> str:
@@ -37,6 +39,12 @@ def save_windows(path: Path, windows: Windows) -> None:
     names = sorted(set(batch.sources))
     index = {name: i for i, name in enumerate(names)}
     meta = {"protocol": windows.protocol, "report": windows.report.to_dict(), "pred_len": batch.pred_len}
+    plan: dict[str, np.ndarray] = {}
+    if batch.lead_plan is not None:
+        meta["lead_plan"] = {"first_frame": batch.lead_plan.first_frame, "frame_rate": batch.lead_plan.frame_rate}
+        plan = {"lead_plan_positions": batch.lead_plan.positions, "lead_plan_valid": batch.lead_plan.valid}
+    if batch.lead_future is not None:
+        plan["lead_future"] = batch.lead_future
     buffer = io.BytesIO()
     np.savez(
         buffer,
@@ -48,6 +56,7 @@ def save_windows(path: Path, windows: Windows) -> None:
         source_index=np.array([index[s] for s in batch.sources], np.int32),
         source_names=np.array(names, dtype=str),
         meta=np.array(json.dumps(meta)),
+        **plan,
     )
     atomic_write_bytes(path, buffer.getvalue())
 
@@ -56,9 +65,12 @@ def load_windows(path: Path) -> Windows:
     with np.load(path, allow_pickle=False) as data:
         meta = json.loads(str(data["meta"]))
         names = data["source_names"].tolist()
+        plan = meta.get("lead_plan")
+        lead_plan = None if plan is None else LeadPlan(data["lead_plan_positions"], data["lead_plan_valid"], plan["first_frame"], plan["frame_rate"])
         batch = Batch(
             data["obs"], data["classes"], data["mask"], meta["pred_len"], data["future"],
             tuple(names[i] for i in data["source_index"]), data["start_frames"],
+            lead_plan, data["lead_future"] if "lead_future" in data.files else None,
         )
     report = meta["report"]
     return Windows(batch, meta["protocol"], FilterReport(report["candidates"], report["removed"], report["skipped_files"]))

@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from .errors import FollowMeError, ShapeError, ValueCheckError
+from .errors import FollowMeError, OptionError, ShapeError, ValueCheckError
 from .interfaces import Metric, Predictor
 from .scene import Batch
 from .validation import check_shape
@@ -57,6 +57,8 @@ def evaluate(
         raise FollowMeError("windows: the ego's future is needed for evaluation")
     if num_samples < 1:
         raise FollowMeError(f"samples: must be at least 1, got {num_samples}")
+    if predictor.plan_form is not None and windows.lead_plan is None:
+        raise OptionError(f"predictor {predictor.name!r} needs the lead's plan ({predictor.plan_form}), which these windows do not carry")
     for metric in metrics.values():
         metric.reset()
     kept = []

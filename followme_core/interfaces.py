@@ -35,6 +35,9 @@ class Predictor(ABC):
     name: ClassVar[str]
     #: Name of the registered Sampler this predictor draws with, or None if deterministic.
     sampler_name: ClassVar[str | None] = None
+    #: The lead-plan form it needs: "space-time" (``batch.lead_plan``), "route" (``batch.lead_route()``,
+    #: derived from the plan) or None (plan-free). See docs/lead-plan.md.
+    plan_form: ClassVar[str | None] = None
 
     @abstractmethod
     def predict(self, batch: Batch, num_samples: int = 20, seed: int = 0) -> np.ndarray:
@@ -191,6 +194,8 @@ class Dataset(ABC):
     frame_rate: ClassVar[float]
     #: The unit of its positions.
     length_unit: ClassVar[str] = "ft"
+    #: The lead-plan forms its windows provide ("space-time", "route"); () for none.
+    plan_forms: ClassVar[tuple[str, ...]] = ()
 
     @abstractmethod
     def windows(self, split: str, horizon: str) -> Windows:

@@ -14,7 +14,17 @@ from enum import IntEnum
 import numpy as np
 
 from .errors import ShapeError, ValueCheckError
+from .lead_plan import DEFAULT_ROUTE_POINTS, DEFAULT_SPACING_FT, LeadPlan, LeadRoute
 from .validation import as_float_array, check_shape
+
+
+def _check_plan(plan: object, windows: int, pred_len: int | None) -> None:
+    if not isinstance(plan, LeadPlan):
+        raise ShapeError(f"lead_plan: expected a LeadPlan, got {type(plan).__name__}")
+    if len(plan) != windows:
+        raise ShapeError(f"lead_plan: holds {len(plan)} windows, expected {windows}")
+    if pred_len is not None and plan.pred_len != pred_len:
+        raise ShapeError(f"lead_plan: reaches frame {plan.pred_len}, the horizon is {pred_len} frames (first_frame {plan.first_frame})")
 
 
 class VehicleClass(IntEnum):
@@ -41,6 +51,8 @@ class Scene:
         future: the ego's future positions ``[T_pred, 2]`` in feet, or None when unknown.
         source: the recording the window came from (a file name).
         start_frame: the recording frame of ``obs[0]``.
+        lead_plan: the lead's plan for this window, a ``LeadPlan`` with B = 1, or None.
+        lead_future: the lead's true positions ``[T_pred, 2]`` over the predicted frames, or None.
     """
 
     obs: np.ndarray
@@ -48,6 +60,8 @@ class Scene:
     future: np.ndarray | None = None
     source: str = ""
     start_frame: int = 0
+    lead_plan: LeadPlan | None = None
+    lead_future: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         sizes: dict[str, int] = {}
@@ -63,6 +77,11 @@ class Scene:
         object.__setattr__(self, "classes", classes.astype(np.int8))
         if self.future is not None:
             object.__setattr__(self, "future", as_float_array("future", self.future, (None, 2)))
+        if self.lead_plan is not None:
+            _check_plan(self.lead_plan, 1, None if self.future is None else self.future.shape[0])
+        if self.lead_future is not None:
+            pred_len = None if self.future is None else self.future.shape[0]
+            object.__setattr__(self, "lead_future", as_float_array("lead_future", self.lead_future, (pred_len, 2)))
 
     @classmethod
     def from_array(cls, array: np.ndarray, future: np.ndarray | None = None, source: str = "", start_frame: int = 0) -> Scene:
@@ -97,6 +116,9 @@ class Batch:
         future: the ego's future ``[B, T_pred, 2]`` feet, or None when unknown.
         sources: B recording names.
         start_frames: ``[B]`` recording frame of each window's first observed frame.
+        lead_plan: the lead's planned trajectory (``LeadPlan``, B windows, reaching frame
+            ``pred_len``), or None where the data set has none (see docs/lead-plan.md).
+        lead_future: the lead's true positions ``[B, T_pred, 2]`` feet over the predicted frames, or None.
     """
 
     obs: np.ndarray
@@ -106,6 +128,8 @@ class Batch:
     future: np.ndarray | None = None
     sources: tuple[str, ...] = ()
     start_frames: np.ndarray | None = None
+    lead_plan: LeadPlan | None = None
+    lead_future: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         sizes: dict[str, int] = {}
@@ -130,6 +154,10 @@ class Batch:
             raise ShapeError(f"sources: expected {batch_size} names, got {len(sources)}")
         start_frames = np.zeros(batch_size, np.int64) if self.start_frames is None else np.asarray(self.start_frames, np.int64)
         check_shape("start_frames", start_frames, ("B",), sizes)
+        if self.lead_plan is not None:
+            _check_plan(self.lead_plan, batch_size, self.pred_len)
+        if self.lead_future is not None:
+            object.__setattr__(self, "lead_future", as_float_array("lead_future", self.lead_future, ("B", self.pred_len, 2), sizes))
         object.__setattr__(self, "obs", obs)
         object.__setattr__(self, "classes", classes.astype(np.int8))
         object.__setattr__(self, "mask", mask)
@@ -158,7 +186,12 @@ class Batch:
             classes[i, : s.num_vehicles] = s.classes
             mask[i, : s.num_vehicles] = True
         future = None if any(f is None for f in futures) else np.stack(futures)
-        return cls(obs, classes, mask, pred_len, future, tuple(s.source for s in scenes), np.array([s.start_frame for s in scenes]))
+        plans = [s.lead_plan for s in scenes]
+        lead_plan = None if any(p is None for p in plans) else LeadPlan.concatenate(plans)
+        lead_futures = [s.lead_future for s in scenes]
+        lead_future = None if any(f is None for f in lead_futures) else np.stack(lead_futures)
+        return cls(obs, classes, mask, pred_len, future, tuple(s.source for s in scenes), np.array([s.start_frame for s in scenes]),
+                   lead_plan, lead_future)
 
     def __len__(self) -> int:
         return self.obs.shape[0]
@@ -181,6 +214,8 @@ class Batch:
             None if self.future is None else self.future[rows],
             tuple(self.sources[i] for i in rows),
             self.start_frames[rows],
+            None if self.lead_plan is None else self.lead_plan.select(rows),
+            None if self.lead_future is None else self.lead_future[rows],
         )
 
     def batches(self, size: int) -> Iterator[Batch]:
@@ -193,7 +228,9 @@ class Batch:
     def scene(self, i: int) -> Scene:
         num = int(self.mask[i].sum())
         future = None if self.future is None else self.future[i]
-        return Scene(self.obs[i, :, :num], self.classes[i, :num], future, self.sources[i], int(self.start_frames[i]))
+        lead_plan = None if self.lead_plan is None else self.lead_plan.select(np.array([i]))
+        lead_future = None if self.lead_future is None else self.lead_future[i]
+        return Scene(self.obs[i, :, :num], self.classes[i, :num], future, self.sources[i], int(self.start_frames[i]), lead_plan, lead_future)
 
     @property
     def obs_len(self) -> int:
@@ -203,6 +240,10 @@ class Batch:
     def last_ego_position(self) -> np.ndarray:
         """``[B, 2]`` the ego's last observed position, feet."""
         return self.obs[:, -1, 0]
+
+    def lead_route(self, spacing_ft: float = DEFAULT_SPACING_FT, points: int = DEFAULT_ROUTE_POINTS) -> LeadRoute | None:
+        """The route-only form of ``lead_plan``, starting nearest each ego's last observed position; None without a plan."""
+        return None if self.lead_plan is None else self.lead_plan.route(spacing_ft, points, start=self.last_ego_position)
 
     def window_keys(self) -> np.ndarray:
         """``[B, 2]`` uint32 keys that identify each window by its source and start frame."""

@@ -46,7 +46,7 @@ def with_extra_padding(batch: Batch, columns: int = 2) -> Batch:
         np.pad(batch.obs, ((0, 0), (0, 0), (0, columns), (0, 0))),
         np.pad(batch.classes, pad, constant_values=VehicleClass.OTHER),
         np.pad(batch.mask, pad, constant_values=False),
-        batch.pred_len, batch.future, batch.sources, batch.start_frames,
+        batch.pred_len, batch.future, batch.sources, batch.start_frames, batch.lead_plan, batch.lead_future,
     )
 
 

@@ -4,6 +4,11 @@ A window starting at frame t observes frames t .. t+obs_len-1 of every kept vehi
 predicts the ego at t+obs_len .. t+obs_len+pred_len-1. Start frames are 0, stride, 2 stride, ...
 while t < T - pred_len - obs_len. The ego and lead are always kept; another row only if its mean
 distance to the ego over the observed frames is below ``neighbour_radius`` feet.
+
+With ``lead_plan_from`` set (data sets whose row 1 is a lead that drives a plan), each window also
+gets the lead's plan (its recorded positions from ``lead_plan_from`` frames before the ego's last
+observed frame through the last predicted one, valid from where it passed nearest the ego) and the
+lead's true future; see docs/lead-plan.md.
 """
 
 from __future__ import annotations
@@ -19,6 +24,7 @@ import numpy as np
 
 from .errors import DataError
 from .interfaces import FilterReport, Windows
+from .lead_plan import LeadPlan
 from .recordings import check_recording, load_recording
 from .scene import Batch, VehicleClass
 
@@ -38,6 +44,10 @@ class WindowProtocol:
     filter: str = "all"
     #: Number of leading rows always kept (ego, and lead where the data set has one).
     fixed_rows: int = 2
+    #: First frame of the lead's plan relative to the ego's last observed frame (e.g. -120), None for no plan.
+    lead_plan_from: int | None = None
+    #: Frames per second, for the plan's speeds.
+    frame_rate: float = 10.0
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -69,6 +79,29 @@ def cut_windows(recording: np.ndarray, protocol: WindowProtocol, starts: np.ndar
     future_frames = starts[:, None] + protocol.obs_len + np.arange(protocol.pred_len)
     future = recording[future_frames, 0, :2]
     return obs, mask, future
+
+
+def cut_lead_plans(recording: np.ndarray, protocol: WindowProtocol, starts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The lead's (row 1) plan and true future for the windows of one recording at ``starts``.
+
+    The plan is the lead's recorded track from frame ``lead_plan_from`` to ``pred_len`` (relative to the
+    ego's last observed frame); it is valid from the frame, at most 0, where the lead passed nearest
+    the ego's last observed position. Frames before the recording starts are invalid; a lead more
+    than ``-lead_plan_from`` frames ahead gives a fully valid plan that starts ahead of the ego.
+
+    Returns:
+        positions ``[W, P, 2]`` feet, valid ``[W, P]`` bool, lead_future ``[W, pred_len, 2]`` feet.
+    """
+    first = protocol.lead_plan_from
+    assert first is not None
+    last = starts + protocol.obs_len - 1
+    frames = last[:, None] + np.arange(first, protocol.pred_len + 1)  # [W, P]
+    positions = recording[np.maximum(frames, 0), 1, :2]
+    distance = np.linalg.norm(positions - recording[last, 0, None, :2], axis=-1)
+    searched = (frames >= 0) & (np.arange(frames.shape[1]) <= -first)
+    nearest = np.where(searched, distance, np.inf).argmin(axis=1)
+    valid = np.arange(frames.shape[1]) >= nearest[:, None]
+    return positions, valid, positions[:, -protocol.pred_len :]
 
 
 def build_windows(
@@ -112,7 +145,7 @@ def _build(
 ) -> Windows:
     """Windows of each ``(name, label for errors, load)`` source; ``load`` raises DataError on a bad recording."""
     report = FilterReport()
-    parts: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, str]] = []
+    parts: list[tuple[Any, ...]] = []
     for name, label, load in sources:
         try:
             recording = load()
@@ -134,13 +167,14 @@ def _build(
             report.removed[protocol.filter] = report.removed.get(protocol.filter, 0) + int((~kept).sum())
             starts = starts[kept]
         if starts.size:
-            parts.append((*cut_windows(recording, protocol, starts), starts, name))
+            plan = cut_lead_plans(recording, protocol, starts) if protocol.lead_plan_from is not None else (None, None, None)
+            parts.append((*cut_windows(recording, protocol, starts), starts, name, *plan))
     if window_filter is not None:
         report.removed.setdefault(protocol.filter, 0)
     return Windows(_concatenate(parts, protocol), protocol.to_dict(), report)
 
 
-def _concatenate(parts: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, str]], protocol: WindowProtocol) -> Batch:
+def _concatenate(parts: list[tuple[Any, ...]], protocol: WindowProtocol) -> Batch:
     if not parts:
         raise DataError("no windows: every recording was skipped or too short")
     num = max(p[0].shape[2] for p in parts)
@@ -149,7 +183,7 @@ def _concatenate(parts: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarra
     mask = np.zeros((total, num), bool)
     futures, starts, sources = [], [], []
     row = 0
-    for part_obs, part_mask, future, part_starts, name in parts:
+    for part_obs, part_mask, future, part_starts, name, *_ in parts:
         width = part_obs.shape[2]
         obs[row : row + len(part_starts), :, :width] = part_obs
         mask[row : row + len(part_starts), :width] = part_mask
@@ -161,4 +195,8 @@ def _concatenate(parts: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarra
     classes[:, 0] = VehicleClass.EGO
     if protocol.fixed_rows > 1:
         classes[:, 1] = VehicleClass.LEAD
-    return Batch(obs, classes, mask, protocol.pred_len, np.concatenate(futures), tuple(sources), np.concatenate(starts))
+    lead_plan = lead_future = None
+    if protocol.lead_plan_from is not None:
+        lead_plan = LeadPlan(np.concatenate([p[5] for p in parts]), np.concatenate([p[6] for p in parts]), protocol.lead_plan_from, protocol.frame_rate)
+        lead_future = np.concatenate([p[7] for p in parts])
+    return Batch(obs, classes, mask, protocol.pred_len, np.concatenate(futures), tuple(sources), np.concatenate(starts), lead_plan, lead_future)

@@ -18,6 +18,7 @@ from followme_core.errors import DataError, DataNotFoundError, OptionError
 from followme_core.interfaces import Dataset, Windows
 from followme_core.paths import cache_dir, data_candidates
 from followme_core.recordings import load_recording
+from followme_core.lead_plan import ROUTE, SPACE_TIME, plan_first_frame
 from followme_core.windows import WindowProtocol, build_windows
 
 UPSTREAM = "https://github.com/abduallahmohamed/FollowMe"
@@ -76,6 +77,7 @@ class FollowMeDataset(Dataset):
 
     name = "followme"
     horizons = {"3s": 30, "5s": 50, "8s": 80}
+    plan_forms = (SPACE_TIME, ROUTE)
     frame_rate = 10.0
 
     def __init__(self, data_dir: str | Path | None = None, cache_dir: str | Path | None = None, windows: str = "intersections",
@@ -105,7 +107,7 @@ class FollowMeDataset(Dataset):
             yield path.name, load_recording(path)
 
     def protocol(self, horizon: str) -> WindowProtocol:
-        return WindowProtocol(pred_len=self.pred_len(horizon), filter=self.window_mode)
+        return WindowProtocol(pred_len=self.pred_len(horizon), filter=self.window_mode, lead_plan_from=plan_first_frame(self.frame_rate), frame_rate=self.frame_rate)
 
     def windows(self, split: str, horizon: str) -> Windows:
         protocol = self.protocol(horizon)

@@ -20,6 +20,7 @@ import numpy as np
 from followme_core import hookimpl
 from followme_core.errors import OptionError
 from followme_core.interfaces import Dataset, Windows
+from followme_core.lead_plan import ROUTE, SPACE_TIME, plan_first_frame
 from followme_core.windows import WindowProtocol, windows_from_recordings
 
 FRAME_RATE = 10.0
@@ -343,6 +344,7 @@ class SyntheticDataset(Dataset):
 
     name = "synthetic"
     horizons = {"3s": 30, "5s": 50, "8s": 80}
+    plan_forms = (SPACE_TIME, ROUTE)
     frame_rate = FRAME_RATE
 
     def __init__(self, data_dir: str | Path | None = None, cache_dir: str | Path | None = None, windows: str = "intersections",
@@ -377,7 +379,7 @@ class SyntheticDataset(Dataset):
         return name, simulate_recording(seed, self.duration_s, speed, traffic, self.block_ft)
 
     def protocol(self, horizon: str) -> WindowProtocol:
-        return WindowProtocol(pred_len=self.pred_len(horizon), filter=self.window_mode)
+        return WindowProtocol(pred_len=self.pred_len(horizon), filter=self.window_mode, lead_plan_from=plan_first_frame(self.frame_rate), frame_rate=self.frame_rate)
 
     def windows(self, split: str, horizon: str) -> Windows:
         protocol = self.protocol(horizon)
