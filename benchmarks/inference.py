@@ -2,6 +2,7 @@
 torch eager on the same model, in one run. Prints a table and the ratios.
 
     python benchmarks/inference.py models_onnx/stgcnn-default-3s.onnx [--scenes 500]
+    python benchmarks/inference.py models_onnx/stgcnn-plan-3s.onnx      # with the lead's plan as an input
 
 Latency: one scene per call, 20 samples, p50/p99 over many real test windows (the whole
 predict path: centring, seeded noise, the session, adding the origin back), after one warm-up
@@ -89,6 +90,9 @@ def main() -> None:
             "mask": torch.tensor(batch.mask, dtype=torch.float32),
             "noise": torch.tensor(standard_normal(0, batch, (args.samples, *card["noise"]["dims"])), dtype=torch.float32),
         }
+        if "plan" in inputs:  # a model that reads the lead's plan
+            feeds["plan"] = torch.tensor(batch.lead_plan.positions - origin[:, None], dtype=torch.float32)
+            feeds["plan_valid"] = torch.tensor(batch.lead_plan.valid, dtype=torch.float32)
         with torch.inference_mode():
             return module(*(feeds[name] for name in inputs)).numpy() + origin[:, None, None]
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-from followme_core import Batch
+from followme_core import Batch, OptionError
 from followme_plugins.predictors.stgcnn_network import ModelFrame, StgcnnNetwork
 from followme_plugins.predictors.stgcnn_plan import PlanNetworkSettings, plan_inputs
 
@@ -58,6 +58,27 @@ class StgcnnPlanNetwork(StgcnnNetwork):
         self.head = nn.Sequential(
             nn.Linear(settings.hidden + settings.plan_features, settings.head_hidden), nn.ReLU(), nn.Linear(settings.head_hidden, 2)
         )
+
+    def warm_start(self, default: StgcnnNetwork) -> None:
+        """Start from a trained plan-free network of the same settings: its weights copied, the head's
+        columns for the plan features zero, so this network predicts what ``default`` predicts until
+        training moves them (the plan encoder keeps its random start and gets gradients from there)."""
+        from dataclasses import fields
+
+        plan_free = {f.name for f in fields(default.settings)}
+        mine = {name: getattr(self.settings, name) for name in plan_free if name != "plan_first_frame"}
+        theirs = {name: getattr(default.settings, name) for name in plan_free}
+        if mine != theirs:
+            raise OptionError(f"warm start: the plan-free network's settings {theirs} differ from this network's {mine}")
+        state = {k: v for k, v in default.state_dict().items() if not k.startswith("head.0.")}
+        missing, unexpected = self.load_state_dict(state, strict=False)
+        if unexpected or any(not k.startswith(("plan_encoder.", "head.0.")) for k in missing):
+            raise OptionError(f"warm start: parameters do not match (missing {missing}, unexpected {unexpected})")
+        with torch.no_grad():
+            hidden = default.settings.hidden
+            self.head[0].weight.zero_()
+            self.head[0].weight[:, :hidden] = default.head[0].weight
+            self.head[0].bias.copy_(default.head[0].bias)
 
     def batch_inputs(self, batch: Batch) -> tuple[Tensor, ...]:
         """``obs, classes, mask`` as the default network's, then ``plan [B, P, 2]`` and ``plan_valid [B, P]`` (float32)."""

@@ -12,6 +12,7 @@ from typing import TYPE_CHECKING, Any
 
 from followme_core import Batch, OptionError, TrainReport, hookimpl
 from followme_core.networks import RecipeTrainer
+from followme_core.paths import CHECKOUT_ROOT
 from followme_plugins.predictors.stgcnn import StgcnnPredictor, centred, window_noise
 
 if TYPE_CHECKING:
@@ -33,6 +34,8 @@ class Recipe:
         all_samples_weight: weight of the MSE averaged over all K samples, which pulls every
             sample towards the truth and so bounds the spread (0 in the paper).
         predictor: the predictor whose network the recipe builds.
+        init_from: a shipped ``stgcnn`` run folder (relative to the checkout, ``{horizon}`` filled
+            in) whose weights start the network (``warm_start``), instead of a random start.
     """
 
     network: dict[str, Any]
@@ -42,6 +45,7 @@ class Recipe:
     triplet_weight: float = 1e-4
     all_samples_weight: float = 0.0
     predictor: str = "stgcnn"
+    init_from: str | None = None
 
 
 #: The ``default`` recipe's network, which the ``plan`` recipe extends.
@@ -73,6 +77,13 @@ RECIPES: dict[str, Recipe] = {
     "plan": Recipe(network={**DEFAULT_NETWORK, "plan_stride": 5, "plan_channels": 8, "plan_hidden": 64, "plan_features": 8,
                             "plan_scale_ft": 100.0},
                    loop=DEFAULT_LOOP, loss_on="positions", triplet_weight=0.0, all_samples_weight=0.1, predictor="stgcnn-plan"),
+    # `plan` started from the shipped `default` model of the same horizon (the plan's share of the
+    # head zero, so training starts from `default`'s predictions) and trained 20 epochs at a third
+    # of its learning rate: what fits a shared 2-core machine, where 120 epochs from scratch do not.
+    "plan-finetune": Recipe(network={**DEFAULT_NETWORK, "plan_stride": 5, "plan_channels": 8, "plan_hidden": 64, "plan_features": 8,
+                                     "plan_scale_ft": 100.0},
+                            loop={**DEFAULT_LOOP, "epochs": 20, "lr": 1e-3}, loss_on="positions", triplet_weight=0.0,
+                            all_samples_weight=0.1, predictor="stgcnn-plan", init_from="models_onnx/checkpoints/stgcnn-default-{horizon}"),
 }
 
 #: Stream 0 is prediction's; training epoch e draws from stream TRAIN_STREAM + e.
@@ -159,6 +170,8 @@ class ImleTrainer(RecipeTrainer):
         torch.set_flush_denormal(True)
         torch.manual_seed(seed)
         network = predictor.build(predictor.network_settings(train, recipe.network), self.recipe_name)
+        if recipe.init_from is not None:
+            network.warm_start(StgcnnPredictor.load(CHECKOUT_ROOT / recipe.init_from.format(horizon=self.config.horizon)).network)
         channels = network.settings.input_channels
 
         def loss(batch: Batch, epoch: int) -> tuple[torch.Tensor, dict[str, float]]:
