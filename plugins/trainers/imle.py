@@ -78,11 +78,11 @@ RECIPES: dict[str, Recipe] = {
                             "plan_scale_ft": 100.0},
                    loop=DEFAULT_LOOP, loss_on="positions", triplet_weight=0.0, all_samples_weight=0.1, predictor="stgcnn-plan"),
     # `plan` started from the shipped `default` model of the same horizon (the plan's share of the
-    # head zero, so training starts from `default`'s predictions) and trained 20 epochs at a third
+    # head zero, so training starts from `default`'s predictions) and trained 20 epochs at a tenth
     # of its learning rate: what fits a shared 2-core machine, where 120 epochs from scratch do not.
     "plan-finetune": Recipe(network={**DEFAULT_NETWORK, "plan_stride": 5, "plan_channels": 8, "plan_hidden": 64, "plan_features": 8,
                                      "plan_scale_ft": 100.0},
-                            loop={**DEFAULT_LOOP, "epochs": 20, "lr": 1e-3}, loss_on="positions", triplet_weight=0.0,
+                            loop={**DEFAULT_LOOP, "epochs": 20, "lr": 3e-4}, loss_on="positions", triplet_weight=0.0,
                             all_samples_weight=0.1, predictor="stgcnn-plan", init_from="models_onnx/checkpoints/stgcnn-default-{horizon}"),
 }
 

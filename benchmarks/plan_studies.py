@@ -1,0 +1,125 @@
+"""Studies of the plan-using FollowMe-STGCNN (issue 17), test split, K = 20, seed 0. Prints a table.
+
+    python benchmarks/plan_studies.py substitute --checkpoint models_onnx/checkpoints/stgcnn-plan-8s --horizon 8s
+    python benchmarks/plan_studies.py twins --plan RUN --plan-free RUN --dataset synthetic --horizon 8s
+
+``substitute``: FollowMe's natural experiment. Every 40 mph test window is predicted twice: with
+its own plan (the 40 mph lead's), and with the 30 mph lead's plan of the same route substituted at
+the same route position (the 30 mph lead's track, taken from the first train recording of that
+route at 30 mph, shifted in time so that at the ego's last observed frame it stands where the
+40 mph lead stands; valid from where it passed nearest the ego, as the data set makes plans).
+Reports best-of-20 ADE/FDE and along/cross-track error against the truth under each plan, and how
+far the predicted mean end point moves, along the true path's direction (negative: the
+prediction falls behind).
+
+``twins``: the plan model against its plan-free twin (same data set and horizon): ADE/FDE and
+along/cross-track error of each, and the plan model's gain in percent.
+"""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import replace
+
+import numpy as np
+
+from followme_core import Batch, LeadPlan
+from followme_core.analysis import along_across, best_sample
+from followme_core.api import create_predictor, open_dataset
+
+SEED, SAMPLES = 0, 20
+
+
+def scores(samples: np.ndarray, batch: Batch) -> dict[str, float]:
+    """Best-of-K ADE, FDE and the best sample's mean |along| and |cross| track error, feet."""
+    error = np.linalg.norm(samples - batch.future[:, None], axis=-1)  # [B, K, T]
+    along, across = along_across(best_sample(samples, batch.future) - batch.future, batch.future, batch.last_ego_position)
+    return {"ade": float(error.mean(-1).min(-1).mean()), "fde": float(error[..., -1].min(-1).mean()),
+            "along": float(np.abs(along).mean()), "cross": float(np.abs(across).mean())}
+
+
+def substituted_plans(batch: Batch, lead_track: dict[str, np.ndarray], route_of: list[str]) -> tuple[LeadPlan, np.ndarray]:
+    """The 30 mph plan at each window's route position, and which windows have one (the 30 mph
+    track must reach ``first_frame`` before and ``pred_len`` after the matched frame)."""
+    plan = batch.lead_plan
+    first, pred_len = plan.first_frame, plan.pred_len
+    now = plan.positions[:, -first]  # [B, 2] the 40 mph lead at the ego's last observed frame
+    positions = np.empty_like(plan.positions)
+    valid = np.zeros_like(plan.valid)
+    usable = np.zeros(len(batch), bool)
+    for i, route in enumerate(route_of):
+        track = lead_track[route]
+        frame = int(np.linalg.norm(track - now[i], axis=-1).argmin())
+        frames = frame + np.arange(first, pred_len + 1)
+        if frames[0] < 0 or frames[-1] >= len(track):
+            continue
+        positions[i] = track[frames]
+        past = np.linalg.norm(positions[i, : 1 - first] - batch.last_ego_position[i], axis=-1)
+        valid[i] = np.arange(len(frames)) >= past.argmin()
+        usable[i] = True
+    positions[~usable], valid[~usable] = plan.positions[~usable], plan.valid[~usable]
+    return LeadPlan(positions, valid, first, plan.frame_rate), usable
+
+
+def substitute(args: argparse.Namespace) -> None:
+    from followme_plugins.datasets.followme import recording_conditions
+
+    dataset = open_dataset("followme")
+    windows = dataset.windows("test", args.horizon).batch
+    conditions = [recording_conditions(name) for name in windows.sources]
+    fast = windows[np.array([c["speed_mph"] == 40 for c in conditions])]
+    lead_track = {}
+    for name, recording in dataset.recordings("train"):
+        condition = recording_conditions(name)
+        if condition["speed_mph"] == 30 and condition["route"] not in lead_track:
+            lead_track[condition["route"]] = recording[:, 1, :2]
+    plan30, usable = substituted_plans(fast, lead_track, [recording_conditions(n)["route"] for n in fast.sources])
+    fast, plan30 = fast[usable], plan30.select(np.flatnonzero(usable))
+    predictor = create_predictor("stgcnn-plan", args.checkpoint)
+    own = predictor.predict(fast, SAMPLES, SEED)
+    swapped = predictor.predict(replace(fast, lead_plan=plan30), SAMPLES, SEED)
+    end_shift = swapped[:, :, -1].mean(1) - own[:, :, -1].mean(1)  # [B, 2]
+    heading = fast.future[:, -1] - fast.future[:, -2]
+    heading /= np.maximum(np.linalg.norm(heading, axis=-1, keepdims=True), 1e-6)
+    lead_gap = np.linalg.norm(plan30.future[:, -1] - fast.lead_plan.future[:, -1], axis=-1)
+    print(f"FollowMe test, 40 mph windows at {args.horizon}: {len(fast)} of {usable.size} have a 30 mph plan at their route position")
+    print(f"the substituted plan's lead ends {lead_gap.mean():.1f} ft (mean) behind the 40 mph lead's planned end point")
+    print(f"{'plan':<28}{'ADE':>8}{'FDE':>8}{'along':>8}{'cross':>8}")
+    for label, samples in (("own (40 mph)", own), ("30 mph substituted", swapped)):
+        s = scores(samples, fast)
+        print(f"{label:<28}{s['ade']:>8.2f}{s['fde']:>8.2f}{s['along']:>8.2f}{s['cross']:>8.2f}")
+    along = (end_shift * heading).sum(-1)
+    print(f"predicted mean end point moves {np.linalg.norm(end_shift, axis=-1).mean():.2f} ft (mean), "
+          f"{along.mean():+.2f} ft along the true path (median {np.median(along):+.2f})")
+
+
+def twins(args: argparse.Namespace) -> None:
+    windows = open_dataset(args.dataset).windows("test", args.horizon).batch
+    rows = {}
+    for label, name, checkpoint in (("plan-free twin", "stgcnn", args.plan_free), ("plan model", "stgcnn-plan", args.plan)):
+        rows[label] = scores(create_predictor(name, checkpoint).predict(windows, SAMPLES, SEED), windows)
+    print(f"{args.dataset} test at {args.horizon}, {len(windows)} windows, K = {SAMPLES}, seed {SEED}")
+    print(f"{'predictor':<20}{'ADE':>8}{'FDE':>8}{'along':>8}{'cross':>8}")
+    for label, s in rows.items():
+        print(f"{label:<20}{s['ade']:>8.2f}{s['fde']:>8.2f}{s['along']:>8.2f}{s['cross']:>8.2f}")
+    gain = {k: 100 * (1 - rows["plan model"][k] / rows["plan-free twin"][k]) for k in rows["plan model"]}
+    print(f"{'gain %':<20}" + "".join(f"{gain[k]:>8.1f}" for k in ("ade", "fde", "along", "cross")))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    commands = parser.add_subparsers(dest="command", required=True)
+    sub = commands.add_parser("substitute")
+    sub.add_argument("--checkpoint", required=True)
+    sub.add_argument("--horizon", default="8s")
+    tw = commands.add_parser("twins")
+    tw.add_argument("--plan", required=True)
+    tw.add_argument("--plan-free", required=True)
+    tw.add_argument("--dataset", default="synthetic")
+    tw.add_argument("--horizon", default="8s")
+    args = parser.parse_args()
+    {"substitute": substitute, "twins": twins}[args.command](args)
+
+
+if __name__ == "__main__":
+    main()
