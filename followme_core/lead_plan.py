@@ -203,7 +203,8 @@ class LeadRoute:
         path: ``[B, S, 2]`` feet, map frame, a point every ``spacing`` ft of arc length from the path
             point nearest the ego's last observed position.
         speed: ``[B, S]`` ft/s, the lead's planned speed at each point.
-        valid: ``[B, S]`` bool, True then False: False past the plan's end (copies of its last point).
+        valid: ``[B, S]`` bool, True then False: False past the plan's end (copies of its last point);
+            the first point is always valid (a lead that stood still has a route of one valid point).
         spacing: feet between points.
     """
 
@@ -224,8 +225,10 @@ class LeadRoute:
             raise ShapeError(f"lead_route.valid: expected dtype bool, got {valid.dtype}")
         if (speed < 0).any():
             raise ValueCheckError("lead_route.speed: planned speeds must be at least 0 ft/s")
-        if path.shape[1] < 2 or not valid[:, :2].all():
-            raise ValueCheckError("lead_route.valid: every window needs at least its first two points valid")
+        if (np.diff(valid.astype(np.int8), axis=-1) > 0).any():
+            raise ValueCheckError("lead_route.valid: must be True then False along each row (padding last)")
+        if path.shape[1] < 2 or not valid[:, 0].all():
+            raise ValueCheckError("lead_route.valid: every window needs at least two points, the first valid")
         object.__setattr__(self, "path", path)
         object.__setattr__(self, "speed", speed)
         object.__setattr__(self, "valid", valid)

@@ -35,6 +35,7 @@ BUILTIN_PLUGINS: tuple[str, ...] = (
     "followme_plugins.predictors.onnx",
     "followme_plugins.predictors.social_stgcnn",
     "followme_plugins.predictors.stgcnn",
+    "followme_plugins.predictors.route_follow",
     "followme_plugins.samplers.linear_gaussian",
     "followme_plugins.samplers.bivariate_gaussian",
     "followme_plugins.trainers.kalman_noise",

@@ -6,7 +6,7 @@ import pytest
 
 from followme_core import CheckpointError, TrainablePredictor, TrainConfig
 from followme_core.plugins import FollowMePlugins
-from followme_core.testing import check_metric, check_predictor, check_sampler, example_batch
+from followme_core.testing import check_metric, check_predictor, check_sampler, example_batch, example_plan_batch
 from followme_plugins.predictors.kalman import KalmanPredictor
 
 BUILTINS = FollowMePlugins(load_entrypoints=False)
@@ -15,16 +15,18 @@ SHIPPED_KALMAN_3S = Path(__file__).resolve().parents[1] / "models_onnx" / "kalma
 
 def usable_predictor(name, tmp_path):
     """The built-in predictor ready to predict: a shipped model for onnx, one short epoch of its
-    own trainer for a predictor that must be trained first."""
+    own trainer for a predictor that must be trained first; windows with the lead's plan for one that needs it."""
     if name == "onnx":
         return BUILTINS.create("predictor", name, model=SHIPPED_KALMAN_3S), example_batch(pred_len=30)
-    predictor, batch = BUILTINS.create("predictor", name), example_batch()
+    predictor = BUILTINS.create("predictor", name)
+    windows = example_plan_batch if predictor.plan_form else example_batch
+    batch = windows()
     try:
         predictor.predict(batch, 1)
     except CheckpointError:
         assert isinstance(predictor, TrainablePredictor), f"{name} refuses to predict but cannot be trained"
         pytest.importorskip("torch", reason=f"{name} needs torch to train")
-        predictor.fit(example_batch(12, seed=1), example_batch(4, seed=2), config=TrainConfig(tmp_path, "1s", epochs=1))
+        predictor.fit(windows(12, seed=1), windows(4, seed=2), config=TrainConfig(tmp_path, "1s", epochs=1))
     return predictor, batch
 
 

@@ -1,0 +1,69 @@
+"""Route-follow: the ego drives on along the lead's path at its own current speed; no training."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from followme_core import Batch, OptionError, Predictor, hookimpl
+from followme_core.lead_plan import DEFAULT_ROUTE_POINTS, DEFAULT_SPACING_FT, ROUTE
+from followme_core.seeding import standard_normal
+from followme_plugins.predictors.route_geometry import along_route, ego_step, route_coordinates
+
+
+class RouteFollowPredictor(Predictor):
+    """The ego advances along the lead's route (its path ahead, from the point nearest the ego) at
+    its current speed, keeping its current lateral offset from the path. Where the lead has not
+    driven the ego's position (the start of a recording), the route is extended straight back to it.
+
+    Sample k drives at ``speed * exp(speed_spread * z1)`` and ``lateral_spread_ft * z2`` feet
+    further left, with z1, z2 standard normal draws keyed to (seed, window); with both spreads 0
+    every sample is the nominal trajectory. Past the route's end it goes straight on.
+
+    Args:
+        velocity_frames: the ego's speed is its mean displacement over its last this many frames.
+        speed_spread: log-normal spread of the samples' speed (relative).
+        lateral_spread_ft: spread of the samples' lateral offset, feet.
+        keep_offset: hold the ego's current offset from the path (False: drive on the path itself).
+        spacing_ft, points: resolution and length of the route read from the plan.
+    """
+
+    name = "route-follow"
+    plan_form = ROUTE
+
+    def __init__(self, velocity_frames: int = 1, speed_spread: float = 0.08, lateral_spread_ft: float = 1.0, keep_offset: bool = True,
+                 spacing_ft: float = DEFAULT_SPACING_FT, points: int = DEFAULT_ROUTE_POINTS) -> None:
+        if velocity_frames < 1 or speed_spread < 0 or lateral_spread_ft < 0:
+            raise OptionError("route-follow: velocity_frames must be at least 1 and the spreads at least 0")
+        self.velocity_frames = int(velocity_frames)
+        self.speed_spread = float(speed_spread)
+        self.lateral_spread_ft = float(lateral_spread_ft)
+        self.keep_offset = bool(keep_offset)
+        self.spacing_ft = float(spacing_ft)
+        self.points = int(points)
+
+    def predict(self, batch: Batch, num_samples: int = 20, seed: int = 0) -> np.ndarray:
+        route = batch.lead_route(self.spacing_ft, self.points)
+        if route is None:
+            raise OptionError(f"predictor {self.name!r} needs the lead's plan (route), which these windows do not carry")
+        step = ego_step(batch, self.velocity_frames)  # [B, 2] ft per frame
+        speed = np.linalg.norm(step, axis=-1)
+        along, offset = route_coordinates(route, batch.last_ego_position, step)
+        if not self.keep_offset:
+            offset = np.zeros(len(batch))
+        noise = standard_normal(seed, batch, (num_samples, 2))  # [B, K, 2]
+        sample_speed = speed[:, None] * np.exp(self.speed_spread * noise[..., 0])  # [B, K]
+        lateral = offset[:, None] + self.lateral_spread_ft * noise[..., 1]
+        frames = np.arange(1, batch.pred_len + 1)
+        arc = np.minimum(along, 0.0)[:, None, None] + sample_speed[..., None] * frames  # [B, K, T] feet along the route
+        return along_route(route, arc, np.repeat(lateral[..., None], batch.pred_len, axis=-1), step)
+
+    def describe(self) -> dict[str, Any]:
+        return {"name": self.name, "plan_form": self.plan_form, "velocity_frames": self.velocity_frames, "speed_spread": self.speed_spread,
+                "lateral_spread_ft": self.lateral_spread_ft, "keep_offset": self.keep_offset, "spacing_ft": self.spacing_ft, "points": self.points}
+
+
+@hookimpl
+def register_predictors(register):
+    register("route-follow", RouteFollowPredictor, description="drives on along the lead's route at the ego's own speed (needs the lead's route; no training)")
