@@ -140,6 +140,15 @@ class LeadPlan:
             raise ShapeError(f"lead_plan: cannot batch plans of different (first_frame, frames, frame_rate) {sorted(layouts)}")
         return cls(np.concatenate([p.positions for p in plans]), np.concatenate([p.valid for p in plans]), plans[0].first_frame, plans[0].frame_rate)
 
+    def along(self, start: np.ndarray) -> np.ndarray:
+        """``[B, P]`` feet the lead has driven along its planned path at each frame, counted from the path
+        point nearest ``start [B, 2]`` (usually the ego's last observed position); negative before it.
+        Differences between frames give the planned speed; padding frames repeat the first valid value."""
+        start = as_float_array("start", start, (len(self), 2))
+        arc = np.concatenate([np.zeros((len(self), 1)), np.cumsum(np.linalg.norm(np.diff(self.positions, axis=1), axis=-1), axis=1)], axis=1)
+        origin = np.array([project_onto(self.positions[b], arc[b], start[b]) for b in range(len(self))])
+        return arc - origin[:, None]
+
     def route(self, spacing_ft: float = DEFAULT_SPACING_FT, points: int = DEFAULT_ROUTE_POINTS, start: np.ndarray | None = None) -> LeadRoute:
         """The route-only form: the valid path resampled every ``spacing_ft`` feet with the planned speed.
 
