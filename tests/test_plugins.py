@@ -50,7 +50,7 @@ def test_in_process_plugin_registers_a_predictor(builtin_plugins_only):
 
 
 def test_unknown_name_lists_the_available_ones(builtin_plugins_only):
-    with pytest.raises(PluginError, match=r"unknown predictor 'nope'; available: constant-velocity, kalman"):
+    with pytest.raises(PluginError, match=r"unknown predictor 'nope'; available: constant-velocity, idm, kalman"):
         builtin_plugins_only.get("predictor", "nope")
 
 
