@@ -140,6 +140,15 @@ class LeadPlan:
             raise ShapeError(f"lead_plan: cannot batch plans of different (first_frame, frames, frame_rate) {sorted(layouts)}")
         return cls(np.concatenate([p.positions for p in plans]), np.concatenate([p.valid for p in plans]), plans[0].first_frame, plans[0].frame_rate)
 
+    def along(self, start: np.ndarray) -> np.ndarray:
+        """``[B, P]`` feet the lead has driven along its planned path at each frame, counted from the path
+        point nearest ``start [B, 2]`` (usually the ego's last observed position); negative before it.
+        Differences between frames give the planned speed; padding frames repeat the first valid value."""
+        start = as_float_array("start", start, (len(self), 2))
+        arc = np.concatenate([np.zeros((len(self), 1)), np.cumsum(np.linalg.norm(np.diff(self.positions, axis=1), axis=-1), axis=1)], axis=1)
+        origin = np.array([project_onto(self.positions[b], arc[b], start[b]) for b in range(len(self))])
+        return arc - origin[:, None]
+
     def route(self, spacing_ft: float = DEFAULT_SPACING_FT, points: int = DEFAULT_ROUTE_POINTS, start: np.ndarray | None = None) -> LeadRoute:
         """The route-only form: the valid path resampled every ``spacing_ft`` feet with the planned speed.
 
@@ -203,7 +212,8 @@ class LeadRoute:
         path: ``[B, S, 2]`` feet, map frame, a point every ``spacing`` ft of arc length from the path
             point nearest the ego's last observed position.
         speed: ``[B, S]`` ft/s, the lead's planned speed at each point.
-        valid: ``[B, S]`` bool, True then False: False past the plan's end (copies of its last point).
+        valid: ``[B, S]`` bool, True then False: False past the plan's end (copies of its last point);
+            the first point is always valid (a lead that stood still has a route of one valid point).
         spacing: feet between points.
     """
 
@@ -224,8 +234,10 @@ class LeadRoute:
             raise ShapeError(f"lead_route.valid: expected dtype bool, got {valid.dtype}")
         if (speed < 0).any():
             raise ValueCheckError("lead_route.speed: planned speeds must be at least 0 ft/s")
-        if path.shape[1] < 2 or not valid[:, :2].all():
-            raise ValueCheckError("lead_route.valid: every window needs at least its first two points valid")
+        if (np.diff(valid.astype(np.int8), axis=-1) > 0).any():
+            raise ValueCheckError("lead_route.valid: must be True then False along each row (padding last)")
+        if path.shape[1] < 2 or not valid[:, 0].all():
+            raise ValueCheckError("lead_route.valid: every window needs at least two points, the first valid")
         object.__setattr__(self, "path", path)
         object.__setattr__(self, "speed", speed)
         object.__setattr__(self, "valid", valid)
