@@ -14,6 +14,20 @@ prediction falls behind).
 
 ``twins``: the plan model against its plan-free twin (same data set and horizon): ADE/FDE and
 along/cross-track error of each, and the plan model's gain in percent.
+
+``counterfactual``: on ``synthetic-plans`` test windows, the lead's plan is edited (its pace along
+its path after the ego's last observed frame scaled by each ``--factors``) and the window
+re-simulated (same driver, seed and past); the plan model predicts under the edited plan and under
+the original one, both scored best-of-20 against the re-simulated truth; "closer": the fraction
+of windows where the edited-plan prediction is.
+
+    python benchmarks/plan_studies.py counterfactual --checkpoint RUN --horizon 8s
+
+``table``: test-split rows for the README's results table of issue 17: the given metrics and the
+best-of-20 sample's along- and cross-track error (its error along and across the true path's
+direction at each step, as ``followme_core.analysis.along_across`` splits it).
+
+    python benchmarks/plan_studies.py table kalman stgcnn@models_onnx/checkpoints/stgcnn-default-{horizon}
 """
 
 from __future__ import annotations
@@ -106,6 +120,70 @@ def twins(args: argparse.Namespace) -> None:
     print(f"{'gain %':<20}" + "".join(f"{gain[k]:>8.1f}" for k in ("ade", "fde", "along", "cross")))
 
 
+def retimed(plan: LeadPlan, factor: float) -> LeadPlan:
+    """``plan`` (one window) with the lead's progress along its path after frame 0 scaled by ``factor``
+    (0.5: it drives on at half its planned pace from the ego's last observed frame)."""
+    positions = plan.positions[0]
+    start = plan.valid[0].argmax()
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(positions, axis=0), axis=-1))])
+    now = -plan.first_frame
+    wanted = arc.copy()
+    wanted[now + 1 :] = arc[now] + factor * (arc[now + 1 :] - arc[now])
+    # Interpolate along the valid path by arc length (the padding before it repeats its first point).
+    path_arc, path = arc[start:], positions[start:]
+    keep = np.concatenate([[True], np.diff(path_arc) > 1e-9])
+    edited = np.stack([np.interp(wanted, path_arc[keep], path[keep, d]) for d in (0, 1)], axis=-1)
+    return LeadPlan(edited[None], plan.valid, plan.first_frame, plan.frame_rate)
+
+
+def counterfactual(args: argparse.Namespace) -> None:
+    dataset = open_dataset(args.dataset)
+    windows = dataset.windows("test", args.horizon).batch
+    windows = windows[np.linspace(0, len(windows) - 1, min(args.windows, len(windows))).astype(int)]
+    predictor = create_predictor("stgcnn-plan", args.checkpoint)
+    original = predictor.predict(windows, SAMPLES, SEED)
+    print(f"{args.dataset} test at {args.horizon}: {len(windows)} windows, each re-simulated under an edited plan "
+          f"(same driver, seed and past); K = {SAMPLES}, seed {SEED}")
+    print(f"{'edit':<34}{'truth moves':>12}{'ADE edited':>12}{'ADE original':>14}{'closer':>8}")
+    for factor in args.factors:
+        plans = [retimed(windows.lead_plan.select(np.array([i])), factor) for i in range(len(windows))]
+        truth = np.stack([dataset.simulate_window(windows.sources[i], int(windows.start_frames[i]), windows.pred_len, plan)
+                          for i, plan in enumerate(plans)])
+        edited = replace(windows, lead_plan=LeadPlan.concatenate(plans), future=truth)
+        under_edit = predictor.predict(edited, SAMPLES, SEED)
+        ade = {label: np.linalg.norm(samples - truth[:, None], axis=-1).mean(-1).min(-1)
+               for label, samples in (("edited", under_edit), ("original", original))}
+        moved = np.linalg.norm(truth - windows.future, axis=-1).mean()
+        print(f"{f'lead at {factor:g} x its pace after frame 0':<34}{moved:>12.2f}{ade['edited'].mean():>12.2f}"
+              f"{ade['original'].mean():>14.2f}{(ade['edited'] < ade['original']).mean():>8.0%}")
+
+
+def table(args: argparse.Namespace) -> None:
+    import json
+
+    from followme_core.api import check_plan_support, create_metrics
+    from followme_core.evaluation import evaluate
+
+    dataset = open_dataset(args.dataset)
+    print(f"| predictor | plan form | horizon | {' | '.join(args.metrics.split(','))} | along | cross |")
+    print("| --- | --- | --- |" + " --- |" * (len(args.metrics.split(",")) + 2))
+    for spec in args.predictors:
+        name, _, checkpoint = spec.partition("@")
+        for horizon in args.horizons:
+            predictor = create_predictor(name, (checkpoint.format(horizon=horizon) or None), dataset.frame_rate)
+            check_plan_support(predictor, dataset)
+            windows = dataset.windows("test", horizon).batch
+            result = evaluate(predictor, windows, create_metrics(args.metrics.split(",")), SAMPLES, SEED, keep_samples=True)
+            values = {k: (v["value"] if isinstance(v, dict) else v) for k, v in result.metrics.items()}
+            values.update({k: v for k, v in scores(result.samples, windows).items() if k in ("along", "cross")})
+            row = {"predictor": spec, "plan_form": predictor.plan_form, "horizon": horizon, **values}
+            if args.out:
+                with open(args.out, "a") as out:
+                    out.write(json.dumps(row) + "\n")
+            cells = " | ".join("n/a" if values.get(k) is None else f"{values[k]:.2f}" for k in [*args.metrics.split(","), "along", "cross"])
+            print(f"| {spec} | {predictor.plan_form or 'none'} | {horizon} | {cells} |", flush=True)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     commands = parser.add_subparsers(dest="command", required=True)
@@ -117,8 +195,20 @@ def main() -> None:
     tw.add_argument("--plan-free", required=True)
     tw.add_argument("--dataset", default="synthetic")
     tw.add_argument("--horizon", default="8s")
+    cf = commands.add_parser("counterfactual")
+    cf.add_argument("--checkpoint", required=True)
+    cf.add_argument("--dataset", default="synthetic-plans")
+    cf.add_argument("--horizon", default="8s")
+    cf.add_argument("--windows", type=int, default=300)
+    cf.add_argument("--factors", type=float, nargs="+", default=[0.5, 0.75])
+    tb = commands.add_parser("table")
+    tb.add_argument("predictors", nargs="+", help="NAME or NAME@CHECKPOINT ({horizon} is filled in)")
+    tb.add_argument("--dataset", default="followme")
+    tb.add_argument("--horizons", nargs="+", default=["3s", "5s", "8s"])
+    tb.add_argument("--metrics", default="ade,fde,amd,amv,kde-nll")
+    tb.add_argument("--out", default=None, help="append one JSON line per row here")
     args = parser.parse_args()
-    {"substitute": substitute, "twins": twins}[args.command](args)
+    {"table": table, "substitute": substitute, "twins": twins, "counterfactual": counterfactual}[args.command](args)
 
 
 if __name__ == "__main__":
