@@ -26,8 +26,8 @@ from scipy.stats import gaussian_kde
 from sklearn.mixture import GaussianMixture
 from threadpoolctl import threadpool_limits
 
-from followme_core.evaluation import evaluate
-from followme_core.plugins import get_plugin_manager
+from followme_core.scoring.evaluation import evaluate
+from followme_core.plugin_system.manager import get_plugin_manager
 from followme_plugins.metrics import gaussian_mixture
 from followme_plugins.metrics.amd_amv import amd, amv
 from followme_plugins.metrics.kde_nll import kde_nll

@@ -26,7 +26,7 @@ import torch
 from followme_core import TrainConfig
 from followme_core.api import open_dataset
 from followme_core.scene import Batch
-from followme_core.training import LoopSettings, make_optimizer
+from followme_core.train.loop import LoopSettings, make_optimizer
 from followme_plugins.predictors.stgcnn import NetworkSettings, StgcnnPredictor, network_inputs, window_noise
 from followme_plugins.trainers.imle import TRAIN_STREAM, ImleTrainer
 
@@ -103,7 +103,7 @@ def scaling(args: argparse.Namespace, worker_counts: list[int]) -> None:
     import tempfile
 
     from followme_core.api import train_in_workers, train_predictor
-    from followme_core.training import LOG_FILE
+    from followme_core.train.loop import LOG_FILE
 
     dataset = open_dataset(args.dataset)
     rows = []

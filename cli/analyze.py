@@ -10,12 +10,12 @@ from pathlib import Path
 import click
 import numpy as np
 
-from followme_core.analysis import conditions_from_name, error_breakdown, fusion_ablation, fusion_summary, manoeuvres
-from followme_core.evaluation import predict_checked
+from followme_core.scoring.analysis import conditions_from_name, error_breakdown, fusion_ablation, fusion_summary, manoeuvres
+from followme_core.scoring.evaluation import predict_checked
 from followme_core.paths import atomic_write_bytes
 from followme_core.api import create_predictor, read_run
 from followme_core.errors import OptionError
-from followme_core.plotting import plot_error_breakdown, plot_fusion
+from followme_core.scoring.plotting import plot_error_breakdown, plot_fusion
 
 from .options import build_predictors, dataset_options, echo_json, expected_errors, format_table, open_dataset_from_options, predictor_options
 

@@ -10,7 +10,7 @@ import click
 import numpy as np
 
 from followme_core.api import create_metrics, create_predictor
-from followme_core.evaluation import evaluate
+from followme_core.scoring.evaluation import evaluate
 from followme_core.interfaces import metric_unit
 from followme_core.paths import atomic_write_bytes
 

@@ -9,7 +9,7 @@ from pathlib import Path
 import click
 
 from followme_core.api import create_metrics, create_predictor, read_run
-from followme_core.evaluation import evaluate
+from followme_core.scoring.evaluation import evaluate
 from followme_core.interfaces import metric_unit
 
 from .options import dataset_options, echo_json, expected_errors, open_dataset_from_options
@@ -32,7 +32,7 @@ from .options import dataset_options, echo_json, expected_errors, open_dataset_f
 def export(checkpoint, predictor_name, horizon, out, run_evaluation, dtype, num_samples, seed, as_json, **data_options) -> None:
     """Export to ONNX (noise as an explicit input, dynamic batch, vehicle and sample axes), check the
     graph with onnx's checker, and write the model card the runtime verifies."""
-    from followme_core.export import export_onnx, write_card
+    from followme_core.runtime.export import export_onnx, write_card
     from followme_core.runtime import OnnxPredictor
 
     if (checkpoint is None) == (predictor_name is None):

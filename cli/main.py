@@ -19,7 +19,7 @@ class FollowMeGroup(click.Group):
     """
 
     def _plugin_commands(self) -> dict[str, click.Command]:
-        from followme_core.plugins import get_plugin_manager
+        from followme_core.plugin_system.manager import get_plugin_manager
 
         group = click.Group()
         get_plugin_manager().call_each("register_commands", cli=group)

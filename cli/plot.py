@@ -6,8 +6,8 @@ import click
 import numpy as np
 
 from followme_core.errors import OptionError
-from followme_core.evaluation import predict_checked
-from followme_core.plotting import plot_windows
+from followme_core.scoring.evaluation import predict_checked
+from followme_core.scoring.plotting import plot_windows
 from followme_plugins.metrics.ade_fde import best_of_k_ade
 
 from .options import build_predictors, dataset_options, expected_errors, open_dataset_from_options, predictor_options

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from followme_core.plugins import KINDS, get_plugin_manager
+from followme_core.plugin_system.manager import KINDS, get_plugin_manager
 
 from .options import echo_json, format_table
 

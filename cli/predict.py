@@ -47,7 +47,7 @@ def predict(model_path, input_path, horizon, num_samples, seed, threads, as_json
     scene = read_scene(input_path)
     samples = predictor.predict_scene(scene, num_samples, seed)  # [K, T_pred, 2]
     if plot_path is not None:
-        from followme_core.plotting import plot_windows
+        from followme_core.scoring.plotting import plot_windows
 
         plot_windows(Batch.from_scenes([scene], pred_len=predictor.pred_len), {predictor.card["predictor"]: samples[None]}, Path(plot_path))
         click.echo(f"followme: wrote {plot_path}", err=True)

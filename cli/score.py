@@ -76,7 +76,7 @@ def load_predictions(file: Path) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _create_metrics(names: list[str] | None) -> dict[str, Metric]:
-    from followme_core.plugins import get_plugin_manager
+    from followme_core.plugin_system.manager import get_plugin_manager
 
     manager = get_plugin_manager()
     available = manager.names("metric")

@@ -35,7 +35,7 @@ def train(predictor_name, horizon, trainer_name, recipe, epochs, seed, out_dir, 
     With --nproc N, or under `torchrun ... -m followme_cli train ...`, the windows are shared among
     data-parallel workers; only rank 0 writes the run folder.
     """
-    from followme_core import distributed
+    from followme_core.train import distributed
 
     out = Path(out_dir) if out_dir else Path("runs") / f"{predictor_name}-{horizon}"
     config = TrainConfig(out_dir=out, horizon=horizon, seed=seed, epochs=epochs, resume=resume, recipe=recipe)

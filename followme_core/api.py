@@ -9,12 +9,12 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
-from . import __version__
-from .distributed import is_main_process, run_workers
-from .errors import CheckpointError, OptionError
-from .interfaces import Dataset, Metric, Predictor, TrainablePredictor, TrainConfig, TrainReport
-from .paths import atomic_write_bytes
-from .plugins import get_plugin_manager
+from followme_core import __version__
+from followme_core.train.distributed import is_main_process, run_workers
+from followme_core.errors import CheckpointError, OptionError
+from followme_core.interfaces import Dataset, Metric, Predictor, TrainablePredictor, TrainConfig, TrainReport
+from followme_core.paths import atomic_write_bytes
+from followme_core.plugin_system.manager import get_plugin_manager
 
 RUN_FILE = "run.json"
 

@@ -14,9 +14,9 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from .errors import OptionError
-from .scene import Batch
-from .validation import check_finite, check_shape
+from followme_core.errors import OptionError
+from followme_core.scene import Batch
+from followme_core.validation import check_finite, check_shape
 
 
 class Sampler(ABC):
@@ -62,7 +62,7 @@ class TrainablePredictor(Predictor):
 
     def fit(self, train: Batch, val: Batch, **options: Any) -> TrainReport:
         """Fit on ``train``, selecting on ``val``, with this predictor's default trainer."""
-        from .plugins import get_plugin_manager
+        from followme_core.plugin_system.manager import get_plugin_manager
 
         trainer = get_plugin_manager().create("trainer", self.default_trainer, **options)
         return trainer.fit(self, train, val)

@@ -13,8 +13,8 @@ from enum import IntEnum
 
 import numpy as np
 
-from .errors import ShapeError, ValueCheckError
-from .validation import as_float_array, check_shape
+from followme_core.errors import ShapeError, ValueCheckError
+from followme_core.validation import as_float_array, check_shape
 
 
 class VehicleClass(IntEnum):

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .scene import Batch
+from followme_core.scene import Batch
 
 
 def window_generators(seed: int, batch: Batch, stream: int = 0) -> list[np.random.Generator]:

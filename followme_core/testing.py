@@ -16,9 +16,9 @@ from collections.abc import Callable, Mapping
 
 import numpy as np
 
-from .errors import FollowMeError
-from .interfaces import Metric, Predictor, Sampler
-from .scene import Batch, Scene, VehicleClass
+from followme_core.errors import FollowMeError
+from followme_core.interfaces import Metric, Predictor, Sampler
+from followme_core.scene import Batch, Scene, VehicleClass
 
 
 def example_batch(num_windows: int = 6, pred_len: int = 12, obs_len: int = 10, seed: int = 0) -> Batch:

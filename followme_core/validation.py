@@ -6,7 +6,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from .errors import ShapeError, ValueCheckError
+from followme_core.errors import ShapeError, ValueCheckError
 
 #: A dimension spec: an int for a fixed size, a str to name a size that must agree
 #: across arrays (``"B"``), or None for any size.

@@ -1,1 +1,1 @@
-"""The built-in plugins, registered from followme_core.plugins.BUILTIN_PLUGINS."""
+"""The built-in plugins, registered from followme_core.plugin_system.manager.BUILTIN_PLUGINS."""

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from followme_core.plugins import FollowMePlugins, set_plugin_manager
+from followme_core.plugin_system.manager import FollowMePlugins, set_plugin_manager
 
 from tests.helpers import SHARED_DATA
 

@@ -5,7 +5,7 @@ import pytest
 from click.testing import CliRunner
 
 from followme_cli.main import cli
-from followme_core.analysis import along_across, conditions_from_name, error_breakdown, heading_change_degrees
+from followme_core.scoring.analysis import along_across, conditions_from_name, error_breakdown, heading_change_degrees
 from followme_core.errors import MissingDependencyError
 from followme_core.testing import example_batch
 
@@ -42,7 +42,7 @@ def test_conditions_from_recording_names():
 
 
 def test_plot_draws_exactly_the_inputs(tmp_path):
-    from followme_core.plotting import plot_windows
+    from followme_core.scoring.plotting import plot_windows
 
     batch = example_batch(num_windows=2)
     samples = {"a": np.random.default_rng(0).normal(size=(2, 4, 12, 2)) + batch.future[:, None], "b": np.repeat(batch.future[:, None], 4, 1)}
@@ -79,7 +79,7 @@ def test_window_selection_errors_are_clear(tmp_path):
 def test_missing_matplotlib_is_a_clear_error(monkeypatch):
     import builtins
 
-    from followme_core import plotting
+    from followme_core.scoring import plotting
 
     real_import = builtins.__import__
 

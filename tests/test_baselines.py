@@ -5,7 +5,7 @@ from followme_core import Batch, CheckpointError, Scene
 from followme_plugins.predictors.constant_velocity import ConstantVelocityPredictor
 from followme_plugins.predictors.kalman import KalmanPredictor
 from followme_plugins.trainers.kalman_noise import KalmanNoiseTrainer
-from followme_core.windows import WindowProtocol, windows_from_recordings
+from followme_core.data.windows import WindowProtocol, windows_from_recordings
 from tests.helpers import straight_recording
 
 

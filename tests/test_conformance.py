@@ -5,7 +5,7 @@ from pathlib import Path
 import pytest
 
 from followme_core import CheckpointError, TrainablePredictor, TrainConfig
-from followme_core.plugins import FollowMePlugins
+from followme_core.plugin_system.manager import FollowMePlugins
 from followme_core.testing import check_metric, check_predictor, check_sampler, example_batch
 from followme_plugins.predictors.kalman import KalmanPredictor
 

@@ -5,7 +5,7 @@ from pathlib import Path
 
 import pytest
 
-from followme_core import hookspecs
+from followme_core.plugin_system import hookspecs
 
 import tests.test_hooks as hook_tests
 

@@ -7,7 +7,7 @@ import pytest
 from click.testing import CliRunner
 
 from followme_cli.main import cli
-from followme_core.plugins import FollowMePlugins, set_plugin_manager
+from followme_core.plugin_system.manager import FollowMePlugins, set_plugin_manager
 
 pytestmark = pytest.mark.skipif(
     importlib.util.find_spec("followme_example") is None,

@@ -9,7 +9,7 @@ from click.testing import CliRunner
 
 from followme_core import Batch, Dataset, Metric, Predictor, Sampler, Trainer, TrainReport, Windows, hookimpl
 from followme_core.api import create_metrics, create_predictor, open_dataset
-from followme_core.evaluation import evaluate
+from followme_core.scoring.evaluation import evaluate
 from followme_core.testing import example_batch
 
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from followme_core import ShapeError, ValueCheckError
-from followme_core.plugins import get_plugin_manager
+from followme_core.plugin_system.manager import get_plugin_manager
 from followme_plugins.metrics.amd_amv import amd, amv, erf, erfcx, log_segment_integral, mixture_mahalanobis
 from followme_plugins.metrics.gaussian_mixture import fit_best_mixture
 from followme_plugins.metrics.kde_nll import kde_log_density, kde_nll

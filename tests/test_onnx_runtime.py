@@ -20,7 +20,7 @@ pytest.importorskip("onnx", reason="export needs the train extra: pip install -e
 
 @pytest.fixture(scope="module")
 def kalman_model(tmp_path_factory):
-    from followme_core.export import export_onnx
+    from followme_core.runtime.export import export_onnx
 
     out = tmp_path_factory.mktemp("onnx") / "kalman-1s.onnx"
     export_onnx(KalmanPredictor(), out, "1s", 10, 12, 10.0)

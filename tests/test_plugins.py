@@ -6,7 +6,7 @@ import pytest
 
 from followme_core import Predictor, hookimpl
 from followme_core.errors import PluginError
-from followme_core.plugins import BUILTIN_PLUGINS, KINDS, FollowMePlugins
+from followme_core.plugin_system.manager import BUILTIN_PLUGINS, KINDS, FollowMePlugins
 from tests.helpers import assert_runs_without
 
 
@@ -153,7 +153,7 @@ def test_register_commands_hook_adds_a_command(builtin_plugins_only):
 
 
 def test_hook_implementations_exist_for_every_hookspec():
-    from followme_core import hookspecs
+    from followme_core.plugin_system import hookspecs
 
     specs = {name for name in dir(hookspecs) if name.startswith("register_")}
     assert specs == set(KINDS.values()) | {"register_commands"}

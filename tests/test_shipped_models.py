@@ -46,7 +46,7 @@ def test_shipped_model_loads_with_its_card(model):
 @pytest.mark.parametrize("model", MODELS, ids=model_id)
 def test_shipped_model_reproduces_its_card_metrics(model, test_windows):
     from followme_core.api import create_metrics
-    from followme_core.evaluation import evaluate
+    from followme_core.scoring.evaluation import evaluate
 
     card = read_card(model)
     recorded = card["test_metrics"]

@@ -219,7 +219,7 @@ def test_cli_passes_scene_only_when_given():
 
 def test_onnx_export_matches_the_torch_predictor(tmp_path):
     pytest.importorskip("onnx")
-    export_onnx = pytest.importorskip("followme_core.export").export_onnx
+    export_onnx = pytest.importorskip("followme_core.runtime.export").export_onnx
     OnnxPredictor = pytest.importorskip("followme_core.runtime").OnnxPredictor
 
     predictor, batch = _built(), example_batch()

@@ -12,7 +12,7 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from followme_core import Batch, CheckpointError, OptionError, Scene, TrainConfig  # noqa: E402
-from followme_core import training  # noqa: E402
+from followme_core.train import loop as training  # noqa: E402
 from followme_core.api import open_dataset  # noqa: E402
 from followme_plugins.predictors.stgcnn import NetworkSettings, StgcnnPredictor  # noqa: E402
 from followme_plugins.trainers.imle import RECIPES, ImleTrainer, imle_loss  # noqa: E402

@@ -9,7 +9,7 @@ import pytest
 
 from followme_core.api import open_dataset
 from followme_core.errors import OptionError
-from followme_core.recordings import check_recording
+from followme_core.data.recordings import check_recording
 from followme_plugins.datasets.synthetic import BLOCK_FT, LANE_FT, SyntheticDataset, near_intersection, simulate_recording
 
 SEEDS = range(8)

@@ -8,7 +8,7 @@ torch = pytest.importorskip("torch", reason="the training loop needs the train e
 
 from followme_core.errors import OptionError, TrainingDivergedError  # noqa: E402
 from followme_core.testing import example_batch  # noqa: E402
-from followme_core.training import LOG_FILE, STATE_FILE, LoopSettings, fit, read_torch_file  # noqa: E402
+from followme_core.train.loop import LOG_FILE, STATE_FILE, LoopSettings, fit, read_torch_file  # noqa: E402
 
 #: 36 windows in minibatches of 8: checks every 16 windows fall after the 2nd and 4th step.
 TRAIN = example_batch(36, seed=1)

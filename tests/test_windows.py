@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from followme_core.errors import DataError
-from followme_core.windows import WindowProtocol, build_windows, windows_from_recordings
+from followme_core.data.windows import WindowProtocol, build_windows, windows_from_recordings
 from followme_plugins.datasets.followme import FollowMeDataset
 from tests.helpers import straight_recording
 

@@ -13,12 +13,12 @@ from typing import Any
 import numpy as np
 
 from followme_core import hookimpl
-from followme_core.cache import cached_windows
+from followme_core.data.cache import cached_windows
 from followme_core.errors import DataError, DataNotFoundError, OptionError
 from followme_core.interfaces import Dataset, Windows
 from followme_core.paths import cache_dir, data_candidates
-from followme_core.recordings import load_recording
-from followme_core.windows import WindowProtocol, build_windows
+from followme_core.data.recordings import load_recording
+from followme_core.data.windows import WindowProtocol, build_windows
 
 UPSTREAM = "https://github.com/abduallahmohamed/FollowMe"
 FILE_PATTERN = "*.daq.csv.npy"

@@ -20,7 +20,7 @@ import numpy as np
 from followme_core import hookimpl
 from followme_core.errors import OptionError
 from followme_core.interfaces import Dataset, Windows
-from followme_core.windows import WindowProtocol, windows_from_recordings
+from followme_core.data.windows import WindowProtocol, windows_from_recordings
 
 FRAME_RATE = 10.0
 FT_PER_S_PER_MPH = 5280.0 / 3600.0

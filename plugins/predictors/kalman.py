@@ -16,7 +16,7 @@ import numpy as np
 
 from followme_core import Batch, CheckpointError, TrainablePredictor, hookimpl
 from followme_core.paths import atomic_write_bytes
-from followme_core.plugins import get_plugin_manager
+from followme_core.plugin_system.manager import get_plugin_manager
 from followme_plugins.samplers.linear_gaussian import LinearGaussianForecast, cholesky
 
 PARAMS_FILE = "kalman.json"

@@ -14,8 +14,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from followme_core import Batch, OptionError, ValueCheckError, hookimpl
-from followme_core.networks import NetworkPredictor
-from followme_core.plugins import get_plugin_manager
+from followme_core.train.network_predictor import NetworkPredictor
+from followme_core.plugin_system.manager import get_plugin_manager
 from followme_plugins.samplers.bivariate_gaussian import BivariateGaussianForecast
 
 if TYPE_CHECKING:

@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from followme_core import Batch, OptionError, ValueCheckError, VehicleClass, hookimpl
-from followme_core.networks import NetworkPredictor
+from followme_core.train.network_predictor import NetworkPredictor
 from followme_core.seeding import standard_normal
 
 if TYPE_CHECKING:

@@ -11,7 +11,7 @@ from dataclasses import asdict, dataclass
 from typing import TYPE_CHECKING, Any
 
 from followme_core import Batch, OptionError, TrainReport, hookimpl
-from followme_core.networks import RecipeTrainer
+from followme_core.train.network_predictor import RecipeTrainer
 from followme_plugins.predictors.stgcnn import NetworkSettings, StgcnnPredictor, centred, network_inputs, window_noise
 
 if TYPE_CHECKING:
@@ -132,8 +132,8 @@ class ImleTrainer(RecipeTrainer):
         import torch
 
         from followme_core.api import create_metrics
-        from followme_core.evaluation import evaluate
-        from followme_core.training import fit
+        from followme_core.scoring.evaluation import evaluate
+        from followme_core.train.loop import fit
 
         if not isinstance(predictor, StgcnnPredictor):
             raise OptionError(f"trainer imle trains stgcnn predictors, not {predictor.name!r}")

@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from followme_core import Batch, OptionError, TrainReport, ValueCheckError, hookimpl
-from followme_core.networks import RecipeTrainer
+from followme_core.train.network_predictor import RecipeTrainer
 from followme_plugins.predictors.social_stgcnn import SocialStgcnnPredictor, SocialStgcnnSettings, network_inputs
 
 if TYPE_CHECKING:
@@ -117,7 +117,7 @@ class NllTrainer(RecipeTrainer):
     def fit(self, predictor: SocialStgcnnPredictor, train: Batch, val: Batch) -> TrainReport:
         import torch
 
-        from followme_core.training import fit
+        from followme_core.train.loop import fit
         from followme_plugins.predictors.social_stgcnn_network import window_nll
 
         if not isinstance(predictor, SocialStgcnnPredictor):

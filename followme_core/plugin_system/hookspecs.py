@@ -15,7 +15,7 @@ import pluggy
 if TYPE_CHECKING:
     import click
 
-    from .plugins import Register
+    from followme_core.plugin_system.manager import Register
 
 hookspec = pluggy.HookspecMarker("followme")
 hookimpl = pluggy.HookimplMarker("followme")

@@ -24,8 +24,9 @@ from typing import Any, Protocol
 
 import pluggy
 
-from . import __version__, hookspecs
-from .errors import PluginError
+from followme_core import __version__
+from followme_core.plugin_system import hookspecs
+from followme_core.errors import PluginError
 
 ENTRY_POINT_GROUP = "followme"
 

@@ -13,8 +13,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .errors import MissingDependencyError
-from .scene import Batch, VehicleClass
+from followme_core.errors import MissingDependencyError
+from followme_core.scene import Batch, VehicleClass
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure

@@ -16,9 +16,9 @@ from typing import Any
 
 import numpy as np
 
-from .interfaces import FilterReport, Windows
-from .paths import atomic_write_bytes, file_sha256
-from .scene import Batch
+from followme_core.interfaces import FilterReport, Windows
+from followme_core.paths import atomic_write_bytes, file_sha256
+from followme_core.scene import Batch
 
 CACHE_FORMAT = 1
 

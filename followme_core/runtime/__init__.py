@@ -34,11 +34,11 @@ from typing import Any
 
 import numpy as np
 
-from .errors import CheckpointError, OptionError, ShapeError
-from .interfaces import Predictor
-from .scene import Batch, Scene
-from .seeding import standard_normal
-from .validation import as_float_array
+from followme_core.errors import CheckpointError, OptionError, ShapeError
+from followme_core.interfaces import Predictor
+from followme_core.scene import Batch, Scene
+from followme_core.seeding import standard_normal
+from followme_core.validation import as_float_array
 
 #: Most shape-specialised sessions an OnnxPredictor keeps (vehicle count x sample count).
 MAX_SPECIALISED_SESSIONS = 32

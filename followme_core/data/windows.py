@@ -17,10 +17,10 @@ from typing import Any
 
 import numpy as np
 
-from .errors import DataError
-from .interfaces import FilterReport, Windows
-from .recordings import check_recording, load_recording
-from .scene import Batch, VehicleClass
+from followme_core.errors import DataError
+from followme_core.interfaces import FilterReport, Windows
+from followme_core.data.recordings import check_recording, load_recording
+from followme_core.scene import Batch, VehicleClass
 
 #: keep(recording name, recording [T, N, 5], start frames [W]) -> bool [W].
 WindowFilter = Callable[[str, np.ndarray, np.ndarray], np.ndarray]

@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from .scene import Batch
+from followme_core.scene import Batch
 
 #: A lead heading change beyond this many degrees over the window is a turn.
 TURN_DEGREES = 30.0
@@ -131,7 +131,7 @@ def fusion_ablation(predictor: Any, batch: Batch, num_samples: int = 20, seed: i
     ``predictor`` has ``predict_with_contributors(batch, contributors [B, N] bool, num_samples, seed)``
     (stgcnn); the same seed gives every variant the same noise.
     """
-    from .api import create_metrics
+    from followme_core.api import create_metrics
 
     result = {}
     for name, classes in FUSION_ABLATIONS.items():

@@ -18,10 +18,10 @@ from typing import Any
 
 import numpy as np
 
-from .errors import OptionError
-from .interfaces import Predictor
-from .paths import CHECKOUT_ROOT, atomic_write_bytes
-from .runtime import CARD_FORMAT, INPUTS, OUTPUT, OUTPUT_KINDS, card_path
+from followme_core.errors import OptionError
+from followme_core.interfaces import Predictor
+from followme_core.paths import CHECKOUT_ROOT, atomic_write_bytes
+from followme_core.runtime import CARD_FORMAT, INPUTS, OUTPUT, OUTPUT_KINDS, card_path
 
 OPSET = 17
 PREPROCESSING = (

@@ -21,8 +21,8 @@ from importlib import resources
 from pathlib import Path
 from typing import Literal
 
-from .errors import DataError
-from .paths import file_sha256, user_data_dir
+from followme_core.errors import DataError
+from followme_core.paths import file_sha256, user_data_dir
 
 DEFAULT_BASE_URL = "https://raw.githubusercontent.com/abduallahmohamed/FollowMe/main/processed/"
 BASE_URL_ENV = "FOLLOWME_DOWNLOAD_URL"
@@ -107,7 +107,7 @@ def read_manifest(path: Path | None = None) -> list[ManifestEntry]:
     """Parse a ``sha256sum``-style list (``<sha256>  processed/<split>/<name>``); default: the shipped one."""
     if path is None:
         source = f"followme_core/{MANIFEST_RESOURCE}"
-        text = resources.files("followme_core").joinpath(MANIFEST_RESOURCE).read_text(encoding="utf-8")
+        text = resources.files("followme_core.data").joinpath(MANIFEST_RESOURCE).read_text(encoding="utf-8")
     else:
         source = str(path)
         try:

@@ -3,7 +3,7 @@
 Two ways in, one code path: ``followme train --nproc N`` spawns N local workers here, and
 ``torchrun ... -m followme_cli train ...`` starts them itself (its ``RANK``, ``WORLD_SIZE``,
 ``MASTER_ADDR`` and ``MASTER_PORT`` are read from the environment). Either way each worker runs
-the ordinary training code; ``followme_core.training.fit`` shards every minibatch across the
+the ordinary training code; ``followme_core.train.loop.fit`` shards every minibatch across the
 workers and wraps the model in ``DistributedDataParallel``. Backend: gloo (CPUs) unless
 ``FOLLOWME_DIST_BACKEND`` says otherwise (nccl for models on GPUs). Collectives time out after
 ``FOLLOWME_DIST_TIMEOUT`` seconds (default 300), so a dead peer stops the run instead of hanging it.
@@ -17,7 +17,7 @@ from collections.abc import Callable
 from datetime import timedelta
 from typing import Any
 
-from .errors import FollowMeError
+from followme_core.errors import FollowMeError
 
 DEFAULT_TIMEOUT_S = 300.0
 

@@ -13,13 +13,13 @@ from dataclasses import asdict, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, ClassVar
 
-from .errors import CheckpointError, OptionError
-from .interfaces import TrainablePredictor, TrainConfig, Trainer
+from followme_core.errors import CheckpointError, OptionError
+from followme_core.interfaces import TrainablePredictor, TrainConfig, Trainer
 
 if TYPE_CHECKING:
     import torch
 
-    from .training import LoopSettings
+    from followme_core.train.loop import LoopSettings
 
 
 class NetworkPredictor(TrainablePredictor):
@@ -71,7 +71,7 @@ class NetworkPredictor(TrainablePredictor):
 
     def save(self, path: Path) -> None:
         """Write ``STEM.pt`` (state dict and settings, torch.save) and a readable ``STEM.json``."""
-        from .training import save_network
+        from followme_core.train.loop import save_network
 
         record = {"format": self.checkpoint_format, "recipe": self.recipe, "network": asdict(self.settings)}
         save_network(path, self.checkpoint_stem, record, self.network.state_dict())
@@ -79,7 +79,7 @@ class NetworkPredictor(TrainablePredictor):
     @classmethod
     def load(cls, path: Path) -> NetworkPredictor:
         """Read what ``save`` wrote (weights-only unpickling); CheckpointError when it is not this model."""
-        from .training import load_network
+        from followme_core.train.loop import load_network
 
         record, state_dict = load_network(path, cls.checkpoint_stem, cls.checkpoint_format)
         try:
@@ -93,7 +93,7 @@ class NetworkPredictor(TrainablePredictor):
 class RecipeTrainer(Trainer):
     """A trainer whose settings come from a named recipe (``config.recipe``, else ``recipe``).
 
-    Each recipe has a ``loop`` mapping of ``followme_core.training.LoopSettings`` fields;
+    Each recipe has a ``loop`` mapping of ``followme_core.train.loop.LoopSettings`` fields;
     ``config.epochs`` overrides the recipe's epochs.
     """
 
@@ -110,7 +110,7 @@ class RecipeTrainer(Trainer):
         self.recipe = self.recipes[name]
 
     def loop_settings(self) -> LoopSettings:
-        from .training import LoopSettings
+        from followme_core.train.loop import LoopSettings
 
         settings = LoopSettings(**self.recipe.loop)
         return settings if self.config.epochs is None else replace(settings, epochs=self.config.epochs)

@@ -8,10 +8,10 @@ from typing import Any
 
 import numpy as np
 
-from .errors import FollowMeError, ShapeError, ValueCheckError
-from .interfaces import Metric, Predictor
-from .scene import Batch
-from .validation import check_shape
+from followme_core.errors import FollowMeError, ShapeError, ValueCheckError
+from followme_core.interfaces import Metric, Predictor
+from followme_core.scene import Batch
+from followme_core.validation import check_shape
 
 
 @dataclass

@@ -10,8 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import DataError
-from .scene import VehicleClass
+from followme_core.errors import DataError
+from followme_core.scene import VehicleClass
 
 
 def load_recording(path: Path, require_lead: bool = True) -> np.ndarray:

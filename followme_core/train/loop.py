@@ -13,7 +13,7 @@ Randomness is keyed to (seed, epoch, window), never to the process: the shuffle 
 drawn from (seed, e), and the trainer's ``loss`` gets the epoch to key its noise. So the same
 seed gives the same model, and a resumed run the same model as an uninterrupted one.
 
-Data-parallel runs (followme_core.distributed) use the same loop: every worker draws the same
+Data-parallel runs (followme_core.train.distributed) use the same loop: every worker draws the same
 global minibatch, trains on its share (every world_size-th window of it) through
 ``DistributedDataParallel``, which averages the gradients, and only rank 0 writes files and
 progress. Each share's loss is weighted by its size, so the step equals the one-worker step on
@@ -36,10 +36,10 @@ from typing import Any
 import numpy as np
 import torch
 
-from .distributed import rank_and_world_size
-from .errors import CheckpointError, MissingDependencyError, OptionError, TrainingDivergedError
-from .paths import atomic_write_bytes
-from .scene import Batch
+from followme_core.train.distributed import rank_and_world_size
+from followme_core.errors import CheckpointError, MissingDependencyError, OptionError, TrainingDivergedError
+from followme_core.paths import atomic_write_bytes
+from followme_core.scene import Batch
 
 STATE_FILE = "train_state.pt"
 LOG_FILE = "train_log.jsonl"
@@ -356,7 +356,7 @@ def _snapshot(model: torch.nn.Module, epoch: int, scores: Mapping[str, float]) -
 
 
 def _plot_curves(history: list[dict[str, Any]], out: Path) -> None:
-    from .plotting import plot_training_curves
+    from followme_core.scoring.plotting import plot_training_curves
 
     try:
         plot_training_curves(history, out)
