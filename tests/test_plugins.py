@@ -170,3 +170,59 @@ def test_builtin_modules_are_importable():
 
     for name in BUILTIN_PLUGINS:
         importlib.import_module(name)
+
+
+def test_wrapper_hookimpl_runs_around_every_plugin(builtin_plugins_only):
+    seen = []
+
+    class Wrapper:
+        @hookimpl(wrapper=True)
+        def register_predictors(self, register):
+            seen.append("before")
+            result = yield
+            seen.append("after")
+            register("wrapped", StandStill)
+            return result
+
+    builtin_plugins_only.register(Wrapper(), "wrapper")
+    assert builtin_plugins_only.get("predictor", "wrapped").plugin == "wrapper"
+    assert "kalman" in builtin_plugins_only.names("predictor")
+    assert seen == ["before", "after"]
+
+
+def test_tryfirst_plugin_cannot_take_a_builtin_name(builtin_plugins_only):
+    class First:
+        @hookimpl(tryfirst=True)
+        def register_predictors(self, register):
+            register("kalman", StandStill)
+            register("first", StandStill)
+
+    builtin_plugins_only.register(First(), "first")
+    assert builtin_plugins_only.get("predictor", "kalman").plugin == "followme_plugins.predictors.kalman"
+    assert builtin_plugins_only.get("predictor", "first").plugin == "first"
+
+
+def test_raising_wrapper_is_reported_and_dropped(builtin_plugins_only):
+    class BadWrapper:
+        @hookimpl(wrapper=True)
+        def register_metrics(self, register):
+            yield
+            raise RuntimeError("bad wrapper")
+
+    builtin_plugins_only.register(BadWrapper(), "bad-wrapper")
+    builtin_plugins_only.register(FakePlugin(), "fake")
+    assert "ade" in builtin_plugins_only.names("metric") and "stand-still" in builtin_plugins_only.names("predictor")
+    assert [f.plugin for f in builtin_plugins_only.failures] == ["bad-wrapper"]
+    assert not builtin_plugins_only.pm.has_plugin("bad-wrapper")
+
+
+def test_one_raising_hook_spares_the_plugins_after_it(builtin_plugins_only):
+    class Raising:
+        @hookimpl(trylast=True)
+        def register_predictors(self, register):
+            raise RuntimeError("bad predictor plugin")
+
+    builtin_plugins_only.register(FakePlugin(), "fake")
+    builtin_plugins_only.register(Raising(), "raising")
+    assert {"stand-still", "kalman"} <= set(builtin_plugins_only.names("predictor"))
+    assert builtin_plugins_only.failures[-1].plugin == "raising"

@@ -17,7 +17,7 @@ import importlib
 import importlib.metadata
 import os
 import sys
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from types import ModuleType
 from typing import Any, Protocol
@@ -131,6 +131,7 @@ class FollowMePlugins:
         self.pm = pluggy.PluginManager("followme")
         self.pm.add_hookspecs(hookspecs)
         self._origins: dict[str, _Origin] = {}
+        self._builtin_error: BaseException | None = None
         self._entries: dict[str, dict[str, Entry]] | None = None
         disabled = _env_list("FOLLOWME_DISABLE_PLUGINS") or []
         for module_name in self.builtins:
@@ -143,6 +144,10 @@ class FollowMePlugins:
     def _register(self, plugin: object, name: str, origin: _Origin) -> None:
         self.pm.register(plugin, name=name)
         self._origins[name] = origin
+        for caller in self.pm.get_hookcallers(plugin) or []:
+            for impl in caller.get_hookimpls():
+                if impl.plugin is plugin:
+                    self._guard(impl, origin)
         self._entries = None
 
     def register(self, plugin: object, name: str, distribution: str = "(in-process)", version: str = "") -> None:
@@ -179,55 +184,57 @@ class FollowMePlugins:
         self.failures.append(failure)
         print(failure.message(), file=sys.stderr)
 
-    def _hook_calls(self, hook_name: str) -> Iterable[tuple[str, Callable[..., Any]]]:
-        """(plugin name, hook function) in registration order: built-ins first."""
-        order = list(self._origins)
-        impls = getattr(self.pm.hook, hook_name).get_hookimpls()
-        for impl in sorted(impls, key=lambda i: order.index(i.plugin_name)):
-            yield impl.plugin_name, impl.function
+    def _guard(self, impl: pluggy.HookImpl, origin: _Origin) -> None:
+        """Make ``impl`` isolate its plugin: pluggy stops a hook call at the first raising
+        implementation, so each one is wrapped to report its own failure and let the rest run. It
+        also hands the implementation a ``register`` callback bound to its plugin's name."""
+        function, plugin_name = impl.function, impl.plugin_name
+        register_at = impl.argnames.index("register") if "register" in impl.argnames else None
 
-    def call_each(self, hook_name: str, **kwargs: Any) -> None:
-        """Call ``hook_name`` on every plugin separately, so that one raising spares the rest."""
-        for plugin_name, function in list(self._hook_calls(hook_name)):
-            origin = self._origins[plugin_name]
+        def guarded(*args: Any) -> Any:
+            if register_at is not None:
+                args = (*args[:register_at], args[register_at].bound_to(plugin_name), *args[register_at + 1:])
+            if impl.wrapper or impl.hookwrapper:
+                return function(*args)
             try:
-                function(**kwargs)
+                return function(*args)
             except Exception as exc:
                 if origin.builtin:
+                    self._builtin_error = exc
                     raise
                 self._fail(plugin_name, origin.distribution, origin.version, exc)
+                return None
+
+        impl.function = guarded
+
+    def call_each(self, hook_name: str, **kwargs: Any) -> list[Any]:
+        """Call ``hook_name`` through pluggy (wrappers, ``tryfirst`` and ``trylast`` apply); a
+        plugin whose implementation raises is reported and the others still run. A third-party
+        wrapper that raises is reported, unregistered, and the call made again without it."""
+        hook = getattr(self.pm.hook, hook_name)
+        while True:
+            self._builtin_error = None
+            try:
+                return hook(**kwargs)
+            except Exception as exc:
+                wrappers = [i for i in hook.get_hookimpls() if (i.wrapper or i.hookwrapper) and not self._origins[i.plugin_name].builtin]
+                if exc is self._builtin_error or not wrappers:
+                    raise
+                for impl in wrappers:
+                    origin = self._origins[impl.plugin_name]
+                    self.pm.unregister(name=impl.plugin_name)
+                    self._fail(impl.plugin_name, origin.distribution, origin.version, exc)
+                if "register" in kwargs:
+                    kwargs["register"].clear()
 
     def _collect(self) -> dict[str, dict[str, Entry]]:
-        if self._entries is not None:
-            return self._entries
-        entries: dict[str, dict[str, Entry]] = {kind: {} for kind in KINDS}
-        for kind, hook_name in KINDS.items():
-            table = entries[kind]
-            for plugin_name, function in list(self._hook_calls(hook_name)):
-                origin = self._origins[plugin_name]
-
-                def register(name: str, factory: Callable[..., Any], *, aliases: Sequence[str] = (), description: str = "", _p: str = plugin_name,
-                             _o: _Origin = origin, _k: str = kind, _table: dict[str, Entry] = table) -> None:
-                    entry = Entry(_k, name, factory, _p, _o.distribution, _o.version, tuple(aliases), description)
-                    for key in (name, *aliases):
-                        held = _table.get(key)
-                        if held is not None and held.plugin != _p:
-                            self.warnings.append(
-                                f"followme: {_k} {key!r} is claimed by {held.plugin!r} ({held.distribution}) and "
-                                f"{_p!r} ({_o.distribution}); keeping {held.plugin!r}"
-                            )
-                            print(self.warnings[-1], file=sys.stderr)
-                            continue
-                        _table[key] = entry
-
-                try:
-                    function(register=register)
-                except Exception as exc:
-                    if origin.builtin:
-                        raise
-                    self._fail(plugin_name, origin.distribution, origin.version, exc)
-        self._entries = entries
-        return entries
+        if self._entries is None:
+            self._entries = {}
+            for kind, hook_name in KINDS.items():
+                claims = _Claims(kind, self)
+                self.call_each(hook_name, register=claims)
+                self._entries[kind] = claims.table
+        return self._entries
 
     def entries(self, kind: str) -> list[Entry]:
         """Every distinct entry of ``kind``, aliases folded, sorted by name."""
@@ -258,6 +265,40 @@ class FollowMePlugins:
         """Names of the hooks ``plugin_name`` implements."""
         callers = self.pm.get_hookcallers(self.pm.get_plugin(plugin_name)) or []
         return sorted(c.name for c in callers)
+
+
+class _Claims:
+    """What one ``register_*`` call collects: name (or alias) -> entry. Pluggy calls the latest
+    registered plugin first, so a clash is settled by registration order: the earlier plugin (a
+    built-in before any third party) keeps the name."""
+
+    def __init__(self, kind: str, manager: FollowMePlugins) -> None:
+        self.kind, self.manager = kind, manager
+        self.table: dict[str, Entry] = {}
+
+    def clear(self) -> None:
+        self.table.clear()
+
+    def bound_to(self, plugin: str) -> Register:
+        origin = self.manager._origins[plugin]
+
+        def register(name: str, factory: Callable[..., Any], *, aliases: Sequence[str] = (), description: str = "") -> None:
+            entry = Entry(self.kind, name, factory, plugin, origin.distribution, origin.version, tuple(aliases), description)
+            for key in (name, *aliases):
+                held = self.table.get(key)
+                if held is not None and held.plugin != plugin:
+                    order = list(self.manager._origins)
+                    first, second = sorted((held, entry), key=lambda e: order.index(e.plugin))
+                    self.manager.warnings.append(
+                        f"followme: {self.kind} {key!r} is claimed by {first.plugin!r} ({first.distribution}) and "
+                        f"{second.plugin!r} ({second.distribution}); keeping {first.plugin!r}"
+                    )
+                    print(self.manager.warnings[-1], file=sys.stderr)
+                    if first is held:
+                        continue
+                self.table[key] = entry
+
+        return register
 
 
 def _check_kind(kind: str) -> str:
