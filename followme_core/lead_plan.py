@@ -18,8 +18,8 @@ from typing import Any
 
 import numpy as np
 
-from .errors import DataError, OptionError, ShapeError, ValueCheckError
-from .validation import as_float_array, check_shape
+from followme_core.errors import DataError, OptionError, ShapeError, ValueCheckError
+from followme_core.validation import as_float_array, check_shape
 
 #: The plan forms a predictor can need and a data set can provide.
 SPACE_TIME = "space-time"

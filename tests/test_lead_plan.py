@@ -10,7 +10,7 @@ import pytest
 from followme_core import Batch, LeadPlan, LeadRoute, Predictor, Scene, load_plan_file
 from followme_core.api import check_plan_support, open_dataset
 from followme_core.errors import DataError, OptionError, ShapeError, ValueCheckError
-from followme_core.evaluation import evaluate
+from followme_core.scoring.evaluation import evaluate
 from followme_core.lead_plan import plan_to_dict
 
 PRED_LEN = 5

@@ -16,10 +16,10 @@ from typing import Any
 
 import numpy as np
 
-from .interfaces import FilterReport, Windows
-from .paths import atomic_write_bytes, file_sha256
-from .lead_plan import LeadPlan
-from .scene import Batch
+from followme_core.interfaces import FilterReport, Windows
+from followme_core.paths import atomic_write_bytes, file_sha256
+from followme_core.scene import Batch
+from followme_core.lead_plan import LeadPlan
 
 #: Bumped whenever the stored fields change (2: the lead's plan and true future).
 CACHE_FORMAT = 2
