@@ -10,7 +10,9 @@ import pytest
 from followme_core.api import open_dataset
 from followme_core.errors import OptionError
 from followme_core.data.recordings import check_recording
-from followme_plugins.datasets.synthetic import BLOCK_FT, LANE_FT, SyntheticDataset, near_intersection, simulate_recording
+from followme_plugins.datasets.simulator.drive import simulate_recording
+from followme_plugins.datasets.simulator.roads import BLOCK_FT, LANE_FT, near_intersection
+from followme_plugins.datasets.synthetic import SyntheticDataset
 
 SEEDS = range(8)
 

@@ -1,0 +1,1 @@
+"""The simulator behind the synthetic data sets: roads, the lead's plan, an IDM ego that reacts to it, traffic, re-simulation."""

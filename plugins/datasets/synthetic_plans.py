@@ -1,0 +1,26 @@
+"""Synthetic scenes whose lead plans vary, so the plan carries information the FollowMe data lacks.
+
+The same simulator, drivers and routes as ``synthetic`` (the same seed gives the same driver and
+route), but the lead's plan changes along the route: cruise speed changes, stops, lateral offsets
+in its lane and turns taken wider or tighter (``simulator.plans.varied_program``). The ego reacts:
+it follows the lead's path and, by IDM with a reaction lag, its speed. ``simulate_window``
+re-simulates a window under an edited plan.
+"""
+
+from __future__ import annotations
+
+from followme_core import hookimpl
+from followme_plugins.datasets.synthetic import SyntheticDataset
+
+
+class SyntheticPlansDataset(SyntheticDataset):
+    """``synthetic`` with varied lead plans; same options (see ``SyntheticDataset``)."""
+
+    name = "synthetic-plans"
+    plans = "varied"
+
+
+@hookimpl
+def register_datasets(register):
+    register("synthetic-plans", SyntheticPlansDataset,
+             description="synthetic scenes whose lead plans vary (speed changes, stops, lane offsets, wider/tighter turns); the ego reacts (feet, 10 Hz)")
