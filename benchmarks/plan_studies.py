@@ -25,7 +25,7 @@ of windows where the edited-plan prediction is.
 
 ``table``: test-split rows for the README's results table of issue 17: the given metrics and the
 best-of-20 sample's along- and cross-track error (its error along and across the true path's
-direction at each step, as ``followme_core.analysis.along_across`` splits it).
+direction at each step, as ``followme_core.scoring.analysis.along_across`` splits it).
 
     python benchmarks/plan_studies.py table kalman stgcnn@models_onnx/checkpoints/stgcnn-default-{horizon}
 """
@@ -38,7 +38,7 @@ from dataclasses import replace
 import numpy as np
 
 from followme_core import Batch, LeadPlan
-from followme_core.analysis import along_across, best_sample
+from followme_core.scoring.analysis import along_across, best_sample
 from followme_core.api import create_predictor, open_dataset
 
 SEED, SAMPLES = 0, 20
@@ -162,7 +162,7 @@ def table(args: argparse.Namespace) -> None:
     import json
 
     from followme_core.api import check_plan_support, create_metrics
-    from followme_core.evaluation import evaluate
+    from followme_core.scoring.evaluation import evaluate
 
     dataset = open_dataset(args.dataset)
     print(f"| predictor | plan form | horizon | {' | '.join(args.metrics.split(','))} | along | cross |")

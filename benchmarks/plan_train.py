@@ -16,7 +16,7 @@ import torch
 
 from followme_core import TrainConfig
 from followme_core.api import create_predictor, open_dataset
-from followme_core.training import make_optimizer
+from followme_core.train.loop import make_optimizer
 from followme_plugins.predictors.stgcnn import window_noise
 from followme_plugins.trainers.imle import TRAIN_STREAM, ImleTrainer
 

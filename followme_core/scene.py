@@ -13,9 +13,9 @@ from enum import IntEnum
 
 import numpy as np
 
-from .errors import ShapeError, ValueCheckError
-from .lead_plan import DEFAULT_ROUTE_POINTS, DEFAULT_SPACING_FT, LeadPlan, LeadRoute
-from .validation import as_float_array, check_shape
+from followme_core.errors import ShapeError, ValueCheckError
+from followme_core.validation import as_float_array, check_shape
+from followme_core.lead_plan import DEFAULT_ROUTE_POINTS, DEFAULT_SPACING_FT, LeadPlan, LeadRoute
 
 
 def _check_plan(plan: object, windows: int, pred_len: int | None) -> None:

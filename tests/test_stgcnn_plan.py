@@ -121,7 +121,7 @@ def test_save_load_round_trip(windows, tmp_path):
 
 @pytest.fixture(scope="module")
 def exported(windows, tmp_path_factory):
-    from followme_core.export import export_onnx
+    from followme_core.runtime.export import export_onnx
 
     predictor = built(windows)
     out = tmp_path_factory.mktemp("onnx") / "stgcnn-plan-3s.onnx"
