@@ -15,6 +15,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from .errors import OptionError
+from .metric_context import MetricContext
 from .scene import Batch
 from .validation import check_finite, check_shape
 
@@ -104,13 +105,18 @@ class Trainer(ABC):
 class Metric(ABC):
     """Accumulates a score over batches (torchmetrics style): override ``update`` and ``compute`` only.
 
-    State lives in attributes declared with ``add_state``; ``reset`` restores them.
+    State lives in attributes declared with ``add_state``; ``reset`` restores them. A metric that
+    needs more than samples and truth lists the ``MetricContext`` fields it reads in
+    ``context_fields`` and receives the context as ``update``'s third argument; one that lists
+    none may define ``update(samples, truth)`` and is called without it.
     """
 
     name: ClassVar[str]
     #: The unit of the score; ``{length}`` stands for the data set's length unit (feet for FollowMe).
     unit: ClassVar[str] = "{length}"
     lower_is_better: ClassVar[bool] = True
+    #: ``MetricContext`` fields ``update`` reads (e.g. ``("obs", "lead_future")``); () for none.
+    context_fields: ClassVar[tuple[str, ...]] = ()
 
     def __init__(self) -> None:
         self._defaults: dict[str, Any] = {}
@@ -125,16 +131,25 @@ class Metric(ABC):
             setattr(self, name, _copy(default))
 
     @abstractmethod
-    def update(self, samples: np.ndarray, truth: np.ndarray) -> None:
-        """Accumulate ``samples [B, K, T, 2]`` against ``truth [B, T, 2]`` (feet)."""
+    def update(self, samples: np.ndarray, truth: np.ndarray, context: MetricContext | None = None) -> None:
+        """Accumulate ``samples [B, K, T, 2]`` against ``truth [B, T, 2]`` (feet); ``context`` holds at
+        least ``context_fields`` for the same B windows."""
 
     @abstractmethod
     def compute(self) -> float | Mapping[str, float]:
         """The score so far: a float, or named floats (e.g. a value and its fit success rate)."""
 
-    def __call__(self, samples: np.ndarray, truth: np.ndarray) -> None:
+    def __call__(self, samples: np.ndarray, truth: np.ndarray, context: MetricContext | None = None) -> None:
+        """Check the inputs, then ``update``: with ``context`` when the metric declares ``context_fields``."""
         check_samples(samples, truth)
-        self.update(samples, truth)
+        if not self.context_fields:
+            self.update(samples, truth)
+            return
+        if context is None:
+            raise OptionError(f"metric {self.name!r} needs the batch context ({', '.join(self.context_fields)}); none was given")
+        context.require(self.context_fields, self.name)
+        context.check_windows(samples)
+        self.update(samples, truth, context)
 
 
 def metric_unit(metric: Metric, length_unit: str = "ft") -> str:

@@ -7,18 +7,48 @@ well inside any test runner::
     def test_my_predictor_conforms():
         check_predictor(MyPredictor())
 
+``plugins_for_test(my_plugin)`` registers a plugin in-process for the length of a ``with`` block.
 The built-in plugins run the same checks (tests/test_conformance.py).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+import copy
+from collections.abc import Callable, Iterator, Mapping
+from contextlib import contextmanager
+from dataclasses import replace
+from typing import Any
 
 import numpy as np
 
+from . import plugins as _plugins
 from .errors import FollowMeError
 from .interfaces import Metric, Predictor, Sampler
+from .lead_plan import LeadPlan
+from .metric_context import CONTEXT_FIELDS, MetricContext
 from .scene import Batch, Scene, VehicleClass
+
+
+@contextmanager
+def plugins_for_test(*plugins: object, builtins: bool = True) -> Iterator[_plugins.FollowMePlugins]:
+    """A plugin manager holding ``plugins`` (modules or objects with ``@hookimpl`` functions), for tests.
+
+    It loads no entry points, includes the built-in plugins unless ``builtins=False``, and is
+    strict: a plugin that fails to register raises. Inside the ``with`` block it is the
+    process-wide manager, so ``followme_core.api`` and the CLI (click's ``CliRunner``) see the
+    plugins; the previous manager is restored afterwards. Create things with
+    ``manager.create(kind, name, **options)``, kind one of ``predictor``, ``sampler``, ``trainer``,
+    ``metric``, ``dataset``.
+    """
+    manager = _plugins.FollowMePlugins(load_entrypoints=False, builtins=_plugins.BUILTIN_PLUGINS if builtins else (), strict=True)
+    for plugin in plugins:
+        manager.register(plugin, getattr(plugin, "__name__", type(plugin).__name__))
+    previous = _plugins._manager
+    _plugins.set_plugin_manager(manager)
+    try:
+        yield manager
+    finally:
+        _plugins.set_plugin_manager(previous)
 
 
 def example_batch(num_windows: int = 6, pred_len: int = 12, obs_len: int = 10, seed: int = 0) -> Batch:
@@ -39,19 +69,56 @@ def example_batch(num_windows: int = 6, pred_len: int = 12, obs_len: int = 10, s
     return Batch.from_scenes(scenes)
 
 
+def following_batch(num_windows: int = 6, pred_len: int = 12, obs_len: int = 10, seed: int = 0, frame_rate: float = 10.0) -> Batch:
+    """Windows of an ego following its lead along one arc (curvature up to 1/250 ft) at 30-60 ft/s, 40-120 ft
+    behind, 0-3 ft off the lead's path, with 0-2 parked vehicles; with the lead's true future and plan
+    (from 4 s back). Feet, ``frame_rate`` Hz. Every ``MetricContext`` field is there, so context metrics can be checked."""
+    rng = np.random.default_rng(seed)
+    first_frame = -int(round(4 * frame_rate))
+    frames = np.arange(first_frame, pred_len + 1)  # relative to the ego's last observed frame
+    scenes = []
+    for i in range(num_windows):
+        kappa, heading = rng.uniform(-1 / 250, 1 / 250), rng.uniform(-np.pi, np.pi)
+        start = rng.uniform(-500, 500, 2)
+        speed, gap, offset = rng.uniform(30, 60), rng.uniform(40, 120), rng.uniform(-3, 3)
+        ego_speed = speed * rng.uniform(0.9, 1.1)
+        lead = _arc(gap + speed * frames / frame_rate, kappa, heading, start)
+        ego_frames = np.arange(-obs_len + 1, pred_len + 1)
+        ego = _arc(ego_speed * ego_frames / frame_rate, kappa, heading, start, offset)
+        parked = start + rng.uniform(-300, 300, (i % 3, 2))
+        obs = np.concatenate([ego[:obs_len, None], lead[frames <= 0][-obs_len:, None], np.repeat(parked[None], obs_len, 0)], axis=1)
+        classes = np.array([VehicleClass.EGO, VehicleClass.LEAD] + [VehicleClass.OTHER] * len(parked))
+        # The plan starts where the lead passed nearest the ego's last observed position.
+        passed = np.argmin(np.linalg.norm(lead - ego[obs_len - 1], axis=-1))
+        valid = np.arange(len(frames)) >= passed
+        plan = LeadPlan(lead[None], valid[None], first_frame, frame_rate)
+        scenes.append(Scene(obs, classes, ego[obs_len:], f"following-{i}", 10 * i, plan, lead[frames > 0]))
+    return Batch.from_scenes(scenes)
+
+
+def _arc(s: np.ndarray, kappa: float, heading: float, start: np.ndarray, lateral: float = 0.0) -> np.ndarray:
+    """``[len(s), 2]`` points at arc lengths ``s`` (feet) along a circle of curvature ``kappa`` from ``start``, ``lateral`` ft to its left."""
+    angle = heading + kappa * s
+    x = (np.sin(angle) - np.sin(heading)) / kappa
+    y = (np.cos(heading) - np.cos(angle)) / kappa
+    normal = np.stack([-np.sin(angle), np.cos(angle)], axis=-1)
+    return start + np.stack([x, y], axis=-1) + lateral * normal
+
+
 def with_extra_padding(batch: Batch, columns: int = 2) -> Batch:
     """``batch`` with ``columns`` more padded vehicle rows (zeros, masked out)."""
     pad = ((0, 0), (0, columns))
-    return Batch(
-        np.pad(batch.obs, ((0, 0), (0, 0), (0, columns), (0, 0))),
-        np.pad(batch.classes, pad, constant_values=VehicleClass.OTHER),
-        np.pad(batch.mask, pad, constant_values=False),
-        batch.pred_len, batch.future, batch.sources, batch.start_frames,
+    return replace(
+        batch,
+        obs=np.pad(batch.obs, ((0, 0), (0, 0), (0, columns), (0, 0))),
+        classes=np.pad(batch.classes, pad, constant_values=VehicleClass.OTHER),
+        mask=np.pad(batch.mask, pad, constant_values=False),
     )
 
 
 def check_samples_contract(name: str, samples: np.ndarray, batch: Batch, num_samples: int) -> None:
-    samples = np.asarray(samples)
+    """AssertionError unless ``samples`` is a finite float numpy array ``[B, K, T_pred, 2]``."""
+    assert isinstance(samples, np.ndarray), f"{name}: returned a {type(samples).__name__}, expected a numpy array [B, K, T_pred, 2]"
     expected = (len(batch), num_samples, batch.pred_len, 2)
     assert samples.shape == expected, f"{name}: returned shape {samples.shape}, expected [B, K, T_pred, 2] = {expected}"
     assert np.issubdtype(samples.dtype, np.floating), f"{name}: returned dtype {samples.dtype}, expected float"
@@ -59,18 +126,25 @@ def check_samples_contract(name: str, samples: np.ndarray, batch: Batch, num_sam
 
 
 def check_predictor(predictor: Predictor, batch: Batch | None = None, num_samples: int = 5, atol: float = 1e-4) -> None:
-    """Shapes, dtype, units (absolute feet), seeding, batching and padding invariance."""
+    """Output type, shape and dtype, units (absolute feet), seeding, padding and batching invariance."""
     batch = example_batch() if batch is None else batch
     name = f"predictor {getattr(predictor, 'name', type(predictor).__name__)!r}"
     assert isinstance(getattr(predictor, "name", None), str), f"{name}: needs a class attribute `name`"
-    samples = predictor.predict(batch, num_samples=num_samples, seed=7)
-    check_samples_contract(name, samples, batch, num_samples)
-    np.testing.assert_allclose(predictor.predict(batch, num_samples=num_samples, seed=7), samples, atol=atol,
-                               err_msg=f"{name}: the same seed gave different samples")
-    np.testing.assert_allclose(predictor.predict(batch[1:3], num_samples=num_samples, seed=7), samples[1:3], atol=atol,
+
+    def predict(windows: Batch) -> np.ndarray:
+        samples = predictor.predict(windows, num_samples=num_samples, seed=7)
+        check_samples_contract(name, samples, windows, num_samples)
+        return samples
+
+    samples = predict(batch)
+    np.testing.assert_allclose(predict(batch), samples, atol=atol, err_msg=f"{name}: the same seed gave different samples")
+    np.testing.assert_allclose(predict(with_extra_padding(batch)), samples, atol=atol,
+                               err_msg=f"{name}: padded (masked) vehicle rows changed the prediction; ignore rows where batch.mask is False")
+    # Padded back to the full batch's vehicle count, so that only the neighbouring windows differ.
+    pair = batch[1:3]
+    pair = with_extra_padding(pair, batch.obs.shape[2] - pair.obs.shape[2])
+    np.testing.assert_allclose(predict(pair), samples[1:3], atol=atol,
                                err_msg=f"{name}: a window's samples depend on the other windows in its batch")
-    np.testing.assert_allclose(predictor.predict(with_extra_padding(batch), num_samples=num_samples, seed=7), samples, atol=atol,
-                               err_msg=f"{name}: padded (masked) vehicle rows changed the prediction")
     last = batch.last_ego_position[:, None]
     reach = 3 * np.linalg.norm(np.diff(batch.obs[:, :, 0], axis=1), axis=-1).max() + 1.0
     assert (np.linalg.norm(samples[:, :, 0] - last, axis=-1) < reach).all(), (
@@ -93,29 +167,81 @@ def _values(result: float | Mapping[str, float]) -> dict[str, float]:
     return {"value": float(result)} if not isinstance(result, Mapping) else {k: float(v) for k, v in result.items()}
 
 
-def check_metric(make_metric: Callable[[], Metric], num_windows: int = 6, num_samples: int = 8) -> None:
-    """Metadata, accumulation over batches equals one update, reset, and clear errors on bad input."""
+def check_metric(make_metric: Callable[[], Metric], batch: Batch | None = None, num_samples: int = 8, frame_rate: float = 10.0) -> None:
+    """Metadata, state declared with ``add_state``, accumulation over uneven batches equals one update,
+    ``reset``, and one-line errors from ``update`` itself for truth of another length or batch size.
+
+    ``batch`` (default ``following_batch()``) supplies the truth and, for metrics with
+    ``context_fields``, the ``MetricContext``; samples are the truth plus 3 ft noise.
+    """
     metric = make_metric()
     name = f"metric {getattr(metric, 'name', type(metric).__name__)!r}"
     assert isinstance(getattr(metric, "name", None), str), f"{name}: needs a class attribute `name`"
     assert isinstance(metric.unit, str) and isinstance(metric.lower_is_better, bool), f"{name}: needs `unit` (str) and `lower_is_better` (bool)"
-    rng = np.random.default_rng(0)
-    truth = np.cumsum(rng.normal(4.0, 1.0, (num_windows, 12, 2)), axis=1)
-    samples = truth[:, None] + rng.normal(0, 3.0, (num_windows, num_samples, 12, 2))
-    metric(samples, truth)
+    unknown = [field for field in metric.context_fields if field not in CONTEXT_FIELDS]
+    assert not unknown, f"{name}: context_fields names {unknown}, not fields of MetricContext ({', '.join(CONTEXT_FIELDS)})"
+    batch = following_batch(frame_rate=frame_rate) if batch is None else batch
+    count = len(batch)
+    assert count >= 3 and batch.future is not None, f"{name}: check_metric needs a batch of at least 3 windows with futures"
+    truth = batch.future
+    samples = truth[:, None] + np.random.default_rng(0).normal(0, 3.0, (count, num_samples, *truth.shape[1:]))
+    context = MetricContext.from_batch(batch, frame_rate, source="check_metric's batch")
+
+    def score(target: Metric, rows: slice) -> None:
+        target(samples[rows], truth[rows], context[rows])
+
+    before = _snapshot(metric)
+    score(metric, slice(None))
+    hidden = [attr for attr, value in vars(metric).items() if attr not in metric._defaults and not _same(before.get(attr), value)]
+    assert not hidden, (
+        f"{name}: update() changed attribute {hidden[0]!r}, which it keeps outside add_state, so reset() does not clear it; "
+        "declare accumulators with self.add_state(name, default)"
+    )
     whole = _values(metric.compute())
     assert all(np.isfinite(v) for v in whole.values()), f"{name}: compute() gave a non-finite value {whole}"
+
     metric.reset()
-    half = num_windows // 2
-    metric(samples[:half], truth[:half])
-    metric(samples[half:], truth[half:])
-    split = _values(metric.compute())
-    assert whole.keys() == split.keys() and all(np.isclose(whole[k], split[k], rtol=1e-6) for k in whole), (
-        f"{name}: two updates gave {split}, one update of the same windows gave {whole}"
-    )
+    score(metric, slice(0, 2))
+    fresh = make_metric()
+    score(fresh, slice(0, 2))
+    _assert_same(name, _values(metric.compute()), _values(fresh.compute()), "after reset() it scored {0} where a fresh metric scored {1}: reset() misses some state")
+
+    metric.reset()
+    score(metric, slice(0, 1))
+    score(metric, slice(1, None))
+    _assert_same(name, _values(metric.compute()), whole, f"updates of 1 and {count - 1} windows gave {{0}}, one update of all {count} gave {{1}}: "
+                 "it averages per-batch means; accumulate sums and counts instead")
+
+    for what, bad in (("length", truth[:, :-2]), ("batch size", truth[:-1])):
+        try:
+            metric.update(samples, bad, context) if metric.context_fields else metric.update(samples, bad)
+        except FollowMeError:
+            continue
+        except Exception as exc:
+            raise AssertionError(f"{name}: update() given truth of another {what} raised {type(exc).__name__} ({exc}), "
+                                 "not a one-line FollowMeError; check inputs with followme_core.check_samples") from None
+        raise AssertionError(f"{name}: update() accepted truth of another {what} ({bad.shape} against samples {samples.shape}); "
+                             "check inputs with followme_core.check_samples")
+
+
+def _assert_same(name: str, got: dict[str, float], expected: dict[str, float], message: str) -> None:
+    same = got.keys() == expected.keys() and all(np.isclose(got[k], expected[k], rtol=1e-6, equal_nan=True) for k in got)
+    assert same, f"{name}: " + message.format(got, expected)
+
+
+def _snapshot(metric: Metric) -> dict[str, Any]:
+    return {attr: copy.deepcopy(value) for attr, value in vars(metric).items()}
+
+
+def _same(a: Any, b: Any) -> bool:
+    """Equality for state values: arrays, containers of them, numbers."""
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        return isinstance(a, np.ndarray) and isinstance(b, np.ndarray) and np.array_equal(a, b, equal_nan=a.dtype.kind == "f")
+    if isinstance(a, Mapping) and isinstance(b, Mapping):
+        return a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
+    if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
     try:
-        metric(samples, truth[:, :5])
-    except FollowMeError:
-        pass
-    else:
-        raise AssertionError(f"{name}: accepted samples and truth of different lengths")
+        return bool(a == b)
+    except (TypeError, ValueError):
+        return a is b

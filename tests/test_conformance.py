@@ -2,9 +2,10 @@
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 
-from followme_core import CheckpointError, TrainablePredictor, TrainConfig
+from followme_core import CheckpointError, Metric, TrainablePredictor, TrainConfig, check_samples
 from followme_core.plugins import FollowMePlugins
 from followme_core.testing import check_metric, check_predictor, check_sampler, example_batch
 from followme_plugins.predictors.kalman import KalmanPredictor
@@ -63,3 +64,105 @@ def test_conformance_catches_a_predictor_that_reads_padding():
 
     with pytest.raises(AssertionError, match="padded|other windows"):
         check_predictor(ReadsPadding())
+
+
+class MeanOfBatchMeans(Metric):
+    """Averages per-batch means: right only when every batch has the same size."""
+
+    name = "mean-of-means"
+
+    def __init__(self):
+        super().__init__()
+        self.add_state("means", [])
+
+    def update(self, samples, truth):
+        check_samples(samples, truth)
+        self.means.append(float(np.linalg.norm(samples - truth[:, None], axis=-1).mean()))
+
+    def compute(self):
+        return float(np.mean(self.means))
+
+
+class UncheckedADE(Metric):
+    """Broadcasts whatever it is given: no input checks in update."""
+
+    name = "unchecked"
+
+    def __init__(self):
+        super().__init__()
+        self.add_state("total", 0.0)
+        self.add_state("count", 0)
+
+    def update(self, samples, truth):
+        self.total += float(np.linalg.norm(samples[:, :, -1] - truth[:, None, -1], axis=-1).sum())
+        self.count += samples.shape[0] * samples.shape[1]
+
+    def compute(self):
+        return self.total / self.count
+
+
+class StateOutsideAddState(Metric):
+    """Keeps its distances in a list that reset() does not know about."""
+
+    name = "hidden-state"
+
+    def __init__(self):
+        super().__init__()
+        self.distances = []
+
+    def update(self, samples, truth):
+        check_samples(samples, truth)
+        self.distances.extend(np.linalg.norm(samples - truth[:, None], axis=-1).mean((1, 2)).tolist())
+
+    def compute(self):
+        return float(np.mean(self.distances))
+
+
+def test_conformance_catches_a_metric_averaging_per_batch_means():
+    with pytest.raises(AssertionError, match="averages per-batch means"):
+        check_metric(MeanOfBatchMeans)
+
+
+def test_conformance_catches_a_metric_without_input_checks():
+    with pytest.raises(AssertionError, match=r"update\(\) accepted truth of another (length|batch size)"):
+        check_metric(UncheckedADE)
+
+
+def test_conformance_catches_state_kept_outside_add_state():
+    with pytest.raises(AssertionError, match="'distances'.*outside add_state"):
+        check_metric(StateOutsideAddState)
+
+
+def test_conformance_reports_a_predictor_reading_padding_as_such():
+    class CountsRows(KalmanPredictor):
+        name = "counts-rows"
+
+        def predict(self, batch, num_samples=20, seed=0):
+            return super().predict(batch, num_samples, seed) + 0.01 * batch.obs.shape[2]
+
+    with pytest.raises(AssertionError, match="padded .*rows changed the prediction") as caught:
+        check_predictor(CountsRows())
+    assert "other windows" not in str(caught.value)
+
+
+def test_conformance_still_catches_a_predictor_depending_on_its_batch():
+    class BatchMean(KalmanPredictor):
+        name = "batch-mean"
+
+        def predict(self, batch, num_samples=20, seed=0):
+            samples = super().predict(batch, num_samples, seed)
+            return samples + 0.01 * batch.obs[:, -1, 0].mean(0)
+
+    with pytest.raises(AssertionError, match="depend on the other windows in its batch"):
+        check_predictor(BatchMean())
+
+
+def test_conformance_names_a_predictor_returning_a_list():
+    class ReturnsList(KalmanPredictor):
+        name = "returns-list"
+
+        def predict(self, batch, num_samples=20, seed=0):
+            return super().predict(batch, num_samples, seed).tolist()
+
+    with pytest.raises(AssertionError, match="returned a list, expected a numpy array"):
+        check_predictor(ReturnsList())
