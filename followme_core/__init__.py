@@ -10,9 +10,15 @@ from .hookspecs import hookimpl  # noqa: E402
 from .interfaces import Dataset, Metric, Predictor, Sampler, Trainer, TrainablePredictor, TrainConfig, TrainReport, Windows  # noqa: E402
 from .lead_plan import LeadPlan, LeadRoute, load_plan_file  # noqa: E402
 from .scene import Batch, Scene, VehicleClass  # noqa: E402
+# What plugin authors use beside the interfaces (docs/plugins.md names nothing outside followme_core and followme_core.testing).
+from .errors import MissingDependencyError, TrainingDivergedError  # noqa: E402
+from .interfaces import FilterReport, check_samples, metric_unit  # noqa: E402
+from .metric_context import MetricContext  # noqa: E402
+from .seeding import standard_normal  # noqa: E402
 
 __all__ = [
     "Batch", "CheckpointError", "DataError", "DataNotFoundError", "Dataset", "FollowMeError", "LeadPlan", "LeadRoute", "Metric",
     "OptionError", "PluginError", "Predictor", "Sampler", "Scene", "ShapeError", "Trainer",
     "TrainablePredictor", "TrainConfig", "TrainReport", "ValueCheckError", "VehicleClass", "Windows", "__version__", "hookimpl", "load_plan_file",
 ]
+__all__ += ["FilterReport", "MetricContext", "MissingDependencyError", "TrainingDivergedError", "check_samples", "metric_unit", "standard_normal"]

@@ -223,6 +223,8 @@ class AverageMaximumEigenvalue(PointMetric):
         self.seed = seed
 
     def update(self, samples: np.ndarray, truth: np.ndarray) -> None:
+        # AMV reads no truth, but samples scored against truth of another shape are a caller's bug.
+        check_samples(samples, truth)
         self.accumulate(amv(samples, seed=self.seed))
 
 
