@@ -12,6 +12,7 @@ import numpy as np
 from followme_core.api import check_plan_support, create_metrics, create_predictor
 from followme_core.evaluation import evaluate
 from followme_core.interfaces import metric_unit
+from followme_core.metric_context import MetricContext
 from followme_core.paths import atomic_write_bytes
 
 from .options import dataset_options, echo_json, expected_errors, format_table, open_dataset_from_options, split_names
@@ -27,7 +28,7 @@ from .options import dataset_options, echo_json, expected_errors, format_table, 
 @click.option("--model", "model_path", type=click.Path(dir_okay=False), default=None, help="Model file, for predictors that read one (e.g. onnx).")
 @click.option("--metrics", "metric_names", default=None, help="Comma-separated metrics; default every registered metric.")
 @click.option("--batch-size", type=click.IntRange(min=1), default=512, show_default=True, help="Windows per predictor call.")
-@click.option("--save-samples", type=click.Path(dir_okay=False), default=None, help="Write gt [B,T,2], samples [B,K,T,2] and obs to this .npz.")
+@click.option("--save-samples", type=click.Path(dir_okay=False), default=None, help="Write gt [B,T,2], samples [B,K,T,2] and the metric context (obs, classes, mask, lead plan, ...) to this .npz.")
 @click.option("--json", "as_json", is_flag=True, help="One JSON object instead of a table.")
 @dataset_options
 @expected_errors
@@ -39,12 +40,14 @@ def eval_command(predictor_name, horizon, split, num_samples, seed, checkpoint, 
     check_plan_support(predictor, dataset)
     windows = dataset.windows(split, horizon)
     with click.progressbar(length=len(windows.batch), label=f"{predictor_name} on {dataset.name} {split} {horizon}", file=sys.stderr) as bar:
-        result = evaluate(predictor, windows.batch, metrics, num_samples, seed, batch_size, keep_samples=save_samples is not None, progress=bar.update)
+        result = evaluate(predictor, windows.batch, metrics, num_samples, seed, batch_size, keep_samples=save_samples is not None, progress=bar.update,
+                          frame_rate=dataset.frame_rate, length_unit=dataset.length_unit, source=f"data set {dataset.name!r}")
     if save_samples is not None:
         batch = windows.batch
         buffer = io.BytesIO()
-        np.savez_compressed(buffer, gt=batch.future, samples=result.samples, obs=batch.obs, mask=batch.mask,
-                            sources=np.array(batch.sources, dtype=str), start_frames=batch.start_frames)
+        context = MetricContext.from_batch(batch, dataset.frame_rate, dataset.length_unit)
+        np.savez_compressed(buffer, gt=batch.future, samples=result.samples, sources=np.array(batch.sources, dtype=str),
+                            start_frames=batch.start_frames, **context.to_arrays())
         atomic_write_bytes(Path(save_samples), buffer.getvalue())
         click.echo(f"followme: wrote samples to {save_samples}", err=True)
     units = {name: metric_unit(metric, dataset.length_unit) for name, metric in metrics.items()}

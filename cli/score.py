@@ -12,6 +12,7 @@ import numpy as np
 
 from followme_core.errors import FollowMeError, PluginError
 from followme_core.interfaces import Metric, metric_unit
+from followme_core.metric_context import CONTEXT_ARRAYS, MetricContext
 from followme_core.validation import as_float_array
 
 from .options import echo_json, expected_errors, format_table, split_names
@@ -24,22 +25,31 @@ _READ_ERRORS = (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile, zli
 @click.command("score")
 @click.argument("file", type=click.Path(dir_okay=False, path_type=Path))
 @click.option("--metrics", "metric_names", default=None, help="Comma-separated metrics; default every registered metric.")
-@click.option("--unit", "length_unit", default="ft", show_default=True, help="Length unit of the positions (m for ETH/UCY).")
+@click.option("--unit", "length_unit", default=None, help="Length unit of the positions (m for ETH/UCY); default the file's, else ft.")
 @click.option("--json", "as_json", is_flag=True, help="One JSON object instead of a table.")
 @expected_errors
-def score(file: Path, metric_names: str | None, length_unit: str, as_json: bool) -> None:
+def score(file: Path, metric_names: str | None, length_unit: str | None, as_json: bool) -> None:
     """Score predictions saved in FILE.npz: `gt` [B, T, 2] and `samples` [B, K, T, 2], feet unless --unit.
 
-    This is the format `followme eval --save-samples` writes; other arrays in FILE are ignored.
+    This is the format `followme eval --save-samples` writes. Metrics that need the batch context
+    (e.g. the lead's future) read the context arrays that command saves beside them (obs, classes,
+    mask, lead_future, lead_plan_*, frame_rate, length_unit); a file without the ones a metric
+    needs is refused in one line. Other arrays in FILE are ignored.
     """
     metrics = _create_metrics(split_names(metric_names))
     truth, samples = load_predictions(file)
+    # Only the arrays some metric needs, so that other tools' files with arrays of the same names still score.
+    needed = {field for metric in metrics.values() for field in metric.context_fields}
+    context = load_context(file, length_unit, tuple(key for key in CONTEXT_ARRAYS if key.startswith(tuple(needed)) or key == "length_unit"))
+    for metric in metrics.values():
+        context.require(metric.context_fields, metric.name)
     for start in range(0, len(truth), BATCH_WINDOWS):
+        rows = slice(start, start + BATCH_WINDOWS)
         for metric in metrics.values():
-            metric(samples[start : start + BATCH_WINDOWS], truth[start : start + BATCH_WINDOWS])
+            metric(samples[rows], truth[rows], context[rows])
     results = {name: _plain(metric.compute()) for name, metric in metrics.items()}
     b, k, t, _ = samples.shape
-    units = {name: metric_unit(metric, length_unit) for name, metric in metrics.items()}
+    units = {name: metric_unit(metric, context.length_unit) for name, metric in metrics.items()}
     if as_json:
         echo_json({"file": str(file), "n_windows": b, "num_samples": k, "pred_len": t, "metrics": _strict_json(results),
                    "units": units})
@@ -73,6 +83,16 @@ def load_predictions(file: Path) -> tuple[np.ndarray, np.ndarray]:
     if samples.shape[0] == 0 or samples.shape[1] == 0 or samples.shape[2] == 0:
         raise FollowMeError(f"{file}: samples of shape {samples.shape} hold no windows, samples or steps")
     return gt, samples
+
+
+def load_context(file: Path, length_unit: str | None, keys: tuple[str, ...] = CONTEXT_ARRAYS) -> MetricContext:
+    """The metric context saved in ``file`` from whichever of the arrays ``keys`` it holds, checked; FollowMeError says what is wrong."""
+    try:
+        with np.load(file, allow_pickle=False) as archive:
+            arrays = {key: archive[key] for key in keys if key in archive}
+    except _READ_ERRORS as exc:
+        raise FollowMeError(f"{file}: truncated or corrupt ({type(exc).__name__}: {exc})") from None
+    return MetricContext.from_arrays(arrays, f"file {file}", length_unit)
 
 
 def _create_metrics(names: list[str] | None) -> dict[str, Metric]:

@@ -10,6 +10,7 @@ import numpy as np
 
 from .errors import FollowMeError, OptionError, ShapeError, ValueCheckError
 from .interfaces import Metric, Predictor
+from .metric_context import MetricContext
 from .scene import Batch
 from .validation import check_shape
 
@@ -48,10 +49,16 @@ def evaluate(
     batch_size: int = 512,
     keep_samples: bool = False,
     progress: Callable[[int], None] | None = None,
+    frame_rate: float | None = None,
+    length_unit: str = "ft",
+    source: str = "these windows",
 ) -> EvalResult:
     """Score ``predictor`` on ``windows`` (which must carry futures) with every metric.
 
-    ``progress`` is called with the number of windows finished after each batch.
+    Metrics with ``context_fields`` get each batch's ``MetricContext`` (windows recorded at
+    ``frame_rate`` Hz in ``length_unit``; ``source`` names them in errors); one that needs what the
+    windows lack is refused before anything is predicted. ``progress`` is called with the number
+    of windows finished after each batch.
     """
     if windows.future is None:
         raise FollowMeError("windows: the ego's future is needed for evaluation")
@@ -59,13 +66,16 @@ def evaluate(
         raise FollowMeError(f"samples: must be at least 1, got {num_samples}")
     if predictor.plan_form is not None and windows.lead_plan is None:
         raise OptionError(f"predictor {predictor.name!r} needs the lead's plan ({predictor.plan_form}), which these windows do not carry")
+    whole = MetricContext.from_batch(windows, frame_rate, length_unit, source)
     for metric in metrics.values():
+        whole.require(metric.context_fields, metric.name)
         metric.reset()
     kept = []
     for batch in windows.batches(batch_size):
         samples = predict_checked(predictor, batch, num_samples, seed)
+        context = MetricContext.from_batch(batch, frame_rate, length_unit, source)
         for metric in metrics.values():
-            metric(samples, batch.future)
+            metric(samples, batch.future, context)
         if keep_samples:
             kept.append(samples)
         if progress is not None:

@@ -7,7 +7,7 @@ A metric that needs more than samples and truth names the fields it reads in
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -29,6 +29,10 @@ CONTEXT_FIELDS: dict[str, str] = {
     "lead_plan": "the lead's plan (lead_plan)",
     "frame_rate": "the frame rate (frame_rate)",
 }
+
+#: The .npz array names ``MetricContext.to_arrays`` writes.
+CONTEXT_ARRAYS = ("obs", "classes", "mask", "lead_future", "lead_plan_positions", "lead_plan_valid", "lead_plan_first_frame",
+                  "lead_plan_frame_rate", "frame_rate", "length_unit")
 
 
 @dataclass(frozen=True)
@@ -113,6 +117,32 @@ class MetricContext:
             raise ShapeError(f"context.lead_future: {self.lead_future.shape[1]} steps, samples {samples.shape[2]}")
         if self.lead_plan is not None and self.lead_plan.pred_len != samples.shape[2]:
             raise ShapeError(f"context.lead_plan: reaches frame {self.lead_plan.pred_len}, samples have {samples.shape[2]} steps")
+
+    def to_arrays(self) -> dict[str, np.ndarray]:
+        """The fields present, as named arrays for an .npz (``followme eval --save-samples``); see ``from_arrays``."""
+        arrays = {name: getattr(self, name) for name in ("obs", "classes", "mask", "lead_future") if getattr(self, name) is not None}
+        if self.lead_plan is not None:
+            arrays.update(lead_plan_positions=self.lead_plan.positions, lead_plan_valid=self.lead_plan.valid,
+                          lead_plan_first_frame=np.array(self.lead_plan.first_frame), lead_plan_frame_rate=np.array(self.lead_plan.frame_rate))
+        if self.frame_rate is not None:
+            arrays["frame_rate"] = np.array(self.frame_rate)
+        arrays["length_unit"] = np.array(self.length_unit)
+        return arrays
+
+    @classmethod
+    def from_arrays(cls, arrays: Mapping[str, np.ndarray], source: str, length_unit: str | None = None) -> MetricContext:
+        """The context ``to_arrays`` wrote, from whichever of its arrays ``arrays`` holds; ``length_unit``
+        overrides the stored one (default "ft" where none is stored)."""
+        from .lead_plan import LeadPlan
+
+        get = lambda name: arrays[name] if name in arrays else None  # noqa: E731
+        plan = None
+        if "lead_plan_positions" in arrays:
+            plan = LeadPlan(arrays["lead_plan_positions"], arrays["lead_plan_valid"], int(arrays["lead_plan_first_frame"]),
+                            float(arrays["lead_plan_frame_rate"]))
+        frame_rate = None if get("frame_rate") is None else float(arrays["frame_rate"])
+        unit = length_unit or (str(arrays["length_unit"]) if "length_unit" in arrays else "ft")
+        return cls(get("obs"), get("classes"), get("mask"), get("lead_future"), plan, frame_rate, unit, source)
 
     @property
     def last_ego_position(self) -> np.ndarray:
