@@ -10,7 +10,7 @@ import click
 import numpy as np
 
 from followme_core.api import check_plan_support, create_metrics, create_predictor
-from followme_core.evaluation import evaluate
+from followme_core.evaluation import evaluate, split_by_context
 from followme_core.interfaces import metric_unit
 from followme_core.metric_context import MetricContext
 from followme_core.paths import atomic_write_bytes
@@ -39,9 +39,14 @@ def eval_command(predictor_name, horizon, split, num_samples, seed, checkpoint, 
     predictor = create_predictor(predictor_name, checkpoint, dataset.frame_rate, **({"model": model_path} if model_path else {}))
     check_plan_support(predictor, dataset)
     windows = dataset.windows(split, horizon)
+    source = f"data set {dataset.name!r}"
+    if metric_names is None:
+        metrics, skipped = split_by_context(metrics, MetricContext.from_batch(windows.batch, dataset.frame_rate, dataset.length_unit, source))
+        for problem in skipped:
+            click.echo(f"followme: skipped: {problem}", err=True)
     with click.progressbar(length=len(windows.batch), label=f"{predictor_name} on {dataset.name} {split} {horizon}", file=sys.stderr) as bar:
         result = evaluate(predictor, windows.batch, metrics, num_samples, seed, batch_size, keep_samples=save_samples is not None, progress=bar.update,
-                          frame_rate=dataset.frame_rate, length_unit=dataset.length_unit, source=f"data set {dataset.name!r}")
+                          frame_rate=dataset.frame_rate, length_unit=dataset.length_unit, source=source)
     if save_samples is not None:
         batch = windows.batch
         buffer = io.BytesIO()

@@ -11,6 +11,7 @@ import click
 import numpy as np
 
 from followme_core.errors import FollowMeError, PluginError
+from followme_core.evaluation import split_by_context
 from followme_core.interfaces import Metric, metric_unit
 from followme_core.metric_context import CONTEXT_ARRAYS, MetricContext
 from followme_core.validation import as_float_array
@@ -41,6 +42,10 @@ def score(file: Path, metric_names: str | None, length_unit: str | None, as_json
     # Only the arrays some metric needs, so that other tools' files with arrays of the same names still score.
     needed = {field for metric in metrics.values() for field in metric.context_fields}
     context = load_context(file, length_unit, tuple(key for key in CONTEXT_ARRAYS if key.startswith(tuple(needed)) or key == "length_unit"))
+    if metric_names is None:
+        metrics, skipped = split_by_context(metrics, context)
+        for problem in skipped:
+            click.echo(f"followme: skipped: {problem}", err=True)
     for metric in metrics.values():
         context.require(metric.context_fields, metric.name)
     for start in range(0, len(truth), BATCH_WINDOWS):

@@ -40,6 +40,22 @@ def predict_checked(predictor: Predictor, batch: Batch, num_samples: int, seed: 
     return samples
 
 
+def split_by_context(metrics: Mapping[str, Metric], context: MetricContext) -> tuple[dict[str, Metric], list[str]]:
+    """The metrics that can score with ``context``, and one line for each that cannot (what it lacks).
+
+    Commands use it for their default metric set ("every registered metric"), so that data without a
+    lead still gets the metrics it can; a metric asked for by name is refused instead.
+    """
+    kept, skipped = {}, []
+    for name, metric in metrics.items():
+        problem = context.missing(metric.context_fields, metric.name)
+        if problem is None:
+            kept[name] = metric
+        else:
+            skipped.append(problem)
+    return kept, skipped
+
+
 def evaluate(
     predictor: Predictor,
     windows: Batch,

@@ -28,6 +28,7 @@ CONTEXT_FIELDS: dict[str, str] = {
     "lead_future": "the lead's true future (lead_future)",
     "lead_plan": "the lead's plan (lead_plan)",
     "frame_rate": "the frame rate (frame_rate)",
+    "length_unit": "the length unit (length_unit)",
 }
 
 #: The .npz array names ``MetricContext.to_arrays`` writes.
@@ -100,13 +101,20 @@ class MetricContext:
         return MetricContext(take(self.obs), take(self.classes), take(self.mask), take(self.lead_future), plan,
                              self.frame_rate, self.length_unit, self.source)
 
-    def require(self, fields: Iterable[str], metric_name: str) -> None:
-        """OptionError naming the first of ``fields`` this context lacks."""
+    def missing(self, fields: Iterable[str], metric_name: str) -> str | None:
+        """Why a metric reading ``fields`` cannot score with this context (one line), or None when it can."""
         for name in fields:
             if name not in CONTEXT_FIELDS:
-                raise OptionError(f"metric {metric_name!r}: unknown context field {name!r}; known: {', '.join(CONTEXT_FIELDS)}")
+                return f"metric {metric_name!r}: unknown context field {name!r}; known: {', '.join(CONTEXT_FIELDS)}"
             if getattr(self, name) is None:
-                raise OptionError(f"metric {metric_name!r} needs {CONTEXT_FIELDS[name]}, which {self.source} does not provide")
+                return f"metric {metric_name!r} needs {CONTEXT_FIELDS[name]}, which {self.source} does not provide"
+        return None
+
+    def require(self, fields: Iterable[str], metric_name: str) -> None:
+        """OptionError naming the first of ``fields`` this context lacks."""
+        problem = self.missing(fields, metric_name)
+        if problem is not None:
+            raise OptionError(problem)
 
     def check_windows(self, samples: np.ndarray) -> None:
         """ShapeError unless this context describes the B windows and T_pred steps of ``samples [B, K, T, 2]``."""

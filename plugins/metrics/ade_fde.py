@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from followme_core import Metric, hookimpl
-from followme_core.interfaces import check_samples
+from followme_core import check_samples, hookimpl
+
+from .mean import MeanMetric
 
 
 def displacement(samples: np.ndarray, truth: np.ndarray) -> np.ndarray:
@@ -25,36 +26,22 @@ def best_of_k_fde(samples: np.ndarray, truth: np.ndarray) -> np.ndarray:
     return np.linalg.norm(samples[:, :, -1] - truth[:, None, -1], axis=-1).min(-1)
 
 
-class _MeanOverWindows(Metric):
-    def __init__(self) -> None:
-        super().__init__()
-        self.add_state("total", 0.0)
-        self.add_state("count", 0)
-
-    def compute(self) -> float:
-        return self.total / self.count if self.count else float("nan")
-
-
-class BestOfKADE(_MeanOverWindows):
+class BestOfKADE(MeanMetric):
     """Best-of-K ADE averaged over windows (feet); each window's best sample is chosen by its ADE."""
 
     name = "ade"
 
     def update(self, samples: np.ndarray, truth: np.ndarray) -> None:
-        per_window = best_of_k_ade(samples, truth)
-        self.total += float(per_window.sum())
-        self.count += per_window.size
+        self.accumulate(best_of_k_ade(samples, truth))
 
 
-class BestOfKFDE(_MeanOverWindows):
+class BestOfKFDE(MeanMetric):
     """Best-of-K FDE averaged over windows (feet); each window's best sample is chosen by its FDE."""
 
     name = "fde"
 
     def update(self, samples: np.ndarray, truth: np.ndarray) -> None:
-        per_window = best_of_k_fde(samples, truth)
-        self.total += float(per_window.sum())
-        self.count += per_window.size
+        self.accumulate(best_of_k_fde(samples, truth))
 
 
 @hookimpl
