@@ -11,7 +11,7 @@ import click
 import numpy as np
 
 from followme_core.errors import FollowMeError, PluginError
-from followme_core.evaluation import split_by_context
+from followme_core.scoring.evaluation import split_by_context
 from followme_core.interfaces import Metric, metric_unit
 from followme_core.metric_context import CONTEXT_ARRAYS, MetricContext
 from followme_core.validation import as_float_array
@@ -41,7 +41,13 @@ def score(file: Path, metric_names: str | None, length_unit: str | None, as_json
     truth, samples = load_predictions(file)
     # Only the arrays some metric needs, so that other tools' files with arrays of the same names still score.
     needed = {field for metric in metrics.values() for field in metric.context_fields}
-    context = load_context(file, length_unit, tuple(key for key in CONTEXT_ARRAYS if key.startswith(tuple(needed)) or key == "length_unit"))
+    try:
+        context = load_context(file, length_unit, tuple(key for key in CONTEXT_ARRAYS if key.startswith(tuple(needed)) or key == "length_unit"))
+    except FollowMeError as exc:
+        if metric_names is not None:
+            raise
+        click.echo(f"followme: the file's context arrays are unusable ({exc}); scoring without them", err=True)
+        context = load_context(file, length_unit, ("length_unit",))
     if metric_names is None:
         metrics, skipped = split_by_context(metrics, context)
         for problem in skipped:
@@ -101,7 +107,7 @@ def load_context(file: Path, length_unit: str | None, keys: tuple[str, ...] = CO
 
 
 def _create_metrics(names: list[str] | None) -> dict[str, Metric]:
-    from followme_core.plugins import get_plugin_manager
+    from followme_core.plugin_system.manager import get_plugin_manager
 
     manager = get_plugin_manager()
     available = manager.names("metric")

@@ -13,12 +13,12 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .errors import OptionError, ShapeError
-from .validation import as_float_array, check_shape
+from followme_core.errors import OptionError, ShapeError
+from followme_core.validation import as_float_array, check_shape
 
 if TYPE_CHECKING:
-    from .lead_plan import LeadPlan
-    from .scene import Batch
+    from followme_core.lead_plan import LeadPlan
+    from followme_core.scene import Batch
 
 #: The context fields a metric may need -> how an error message names them.
 CONTEXT_FIELDS: dict[str, str] = {
@@ -141,7 +141,7 @@ class MetricContext:
     def from_arrays(cls, arrays: Mapping[str, np.ndarray], source: str, length_unit: str | None = None) -> MetricContext:
         """The context ``to_arrays`` wrote, from whichever of its arrays ``arrays`` holds; ``length_unit``
         overrides the stored one (default "ft" where none is stored)."""
-        from .lead_plan import LeadPlan
+        from followme_core.lead_plan import LeadPlan
 
         get = lambda name: arrays[name] if name in arrays else None  # noqa: E731
         plan = None

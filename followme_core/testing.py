@@ -21,12 +21,12 @@ from typing import Any
 
 import numpy as np
 
-from . import plugins as _plugins
-from .errors import FollowMeError
-from .interfaces import Metric, Predictor, Sampler
-from .lead_plan import LeadPlan
-from .metric_context import CONTEXT_FIELDS, MetricContext
-from .scene import Batch, Scene, VehicleClass
+from followme_core.plugin_system import manager as _plugins
+from followme_core.errors import FollowMeError
+from followme_core.interfaces import Metric, Predictor, Sampler
+from followme_core.lead_plan import LeadPlan
+from followme_core.metric_context import CONTEXT_FIELDS, MetricContext
+from followme_core.scene import Batch, Scene, VehicleClass
 
 
 @contextmanager

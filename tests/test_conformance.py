@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from followme_core import CheckpointError, Metric, TrainablePredictor, TrainConfig, check_samples
-from followme_core.plugins import FollowMePlugins
+from followme_core.plugin_system.manager import FollowMePlugins
 from followme_core.testing import check_metric, check_predictor, check_sampler, example_batch
 from followme_plugins.predictors.kalman import KalmanPredictor
 

@@ -8,7 +8,7 @@ from click.testing import CliRunner
 
 from followme_cli.main import cli
 from followme_core import Batch, LeadPlan, Metric, MetricContext, OptionError, ShapeError, VehicleClass
-from followme_core.evaluation import evaluate
+from followme_core.scoring.evaluation import evaluate
 from followme_core.testing import following_batch
 from followme_plugins.metrics.along_track import AlongTrackError, along_track_error
 from followme_plugins.metrics.cross_track import CrossTrackError, cross_track_error

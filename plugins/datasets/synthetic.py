@@ -21,7 +21,7 @@ from followme_core import hookimpl
 from followme_core.errors import OptionError
 from followme_core.interfaces import Dataset, Windows
 from followme_core.lead_plan import ROUTE, SPACE_TIME, plan_first_frame
-from followme_core.windows import WindowProtocol, windows_from_recordings
+from followme_core.data.windows import WindowProtocol, windows_from_recordings
 
 FRAME_RATE = 10.0
 FT_PER_S_PER_MPH = 5280.0 / 3600.0
