@@ -28,9 +28,10 @@ def test_plugins_lists_the_example_with_its_distribution(with_example):
     report = json.loads(result.stdout)
     (plugin,) = [p for p in report["plugins"] if p["name"] == "ctrv"]
     assert plugin["distribution"] == "followme-plugin-example" and plugin["version"] == "0.1.0"
-    assert plugin["hooks"] == ["register_commands", "register_metrics", "register_predictors"]
+    assert plugin["hooks"] == ["register_commands", "register_datasets", "register_metrics", "register_predictors"]
     assert "ctrv" in [e["name"] for e in report["kinds"]["predictor"]]
-    assert "miss-rate" in [e["name"] for e in report["kinds"]["metric"]]
+    assert "gap-error" in [e["name"] for e in report["kinds"]["metric"]]
+    assert "csv-tracks" in [e["name"] for e in report["kinds"]["dataset"]]
 
 
 def test_eval_with_the_example_predictor_and_metric(with_example, tmp_path):
@@ -49,9 +50,9 @@ def test_eval_with_the_example_predictor_and_metric(with_example, tmp_path):
 def test_example_metric_scores_saved_samples(with_example, tmp_path):
     samples = tmp_path / "ctrv.npz"
     CliRunner().invoke(cli, ["eval", "--predictor", "ctrv", "--dataset", "synthetic", "--metrics", "ade", "--save-samples", str(samples)])
-    result = CliRunner().invoke(cli, ["score", str(samples), "--metrics", "miss-rate", "--json"])
+    result = CliRunner().invoke(cli, ["score", str(samples), "--metrics", "gap-error", "--json"])
     assert result.exit_code == 0, result.output
-    assert "miss-rate" in result.stdout
+    assert json.loads(result.stdout)["metrics"]["gap-error"] > 0
 
 
 def test_disabled_example_is_gone(monkeypatch):

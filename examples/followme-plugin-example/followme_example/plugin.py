@@ -16,21 +16,28 @@ def register_predictors(register):
 
 @hookimpl
 def register_metrics(register):
-    from .miss_rate import MissRate
+    from .gap_error import GapError
 
-    register("miss-rate", MissRate, description="fraction of windows with best-of-K FDE above 6.56 ft (2 m)")
+    register("gap-error", GapError, description="best-of-K sample's mean |error| of the distance to the lead (ft)")
+
+
+@hookimpl
+def register_datasets(register):
+    from .csv_tracks import CsvTracksDataset
+
+    register("csv-tracks", CsvTracksDataset, description="tracks from CSV files (frame,vehicle,class,x,y; feet, 10 Hz)")
 
 
 @hookimpl
 def register_commands(cli):
     @cli.command("miss-curve")
     @click.argument("samples_file", type=click.Path(exists=True, dir_okay=False))
-    @click.option("--thresholds", default="1,3,6.56,10,20", show_default=True, help="Comma-separated thresholds in feet.")
+    @click.option("--thresholds", default="1,3,6,10,20", show_default=True, help="Comma-separated thresholds in feet.")
     def miss_curve(samples_file, thresholds):
         """Miss rate at several thresholds for a file from `followme eval --save-samples`."""
         import numpy as np
 
-        from .miss_rate import miss_rate
+        from followme_plugins.metrics.miss_rate import miss_rate
 
         try:
             with np.load(samples_file, allow_pickle=False) as data:
