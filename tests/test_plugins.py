@@ -226,3 +226,35 @@ def test_one_raising_hook_spares_the_plugins_after_it(builtin_plugins_only):
     builtin_plugins_only.register(Raising(), "raising")
     assert {"stand-still", "kalman"} <= set(builtin_plugins_only.names("predictor"))
     assert builtin_plugins_only.failures[-1].plugin == "raising"
+
+
+def test_plugins_for_test_registers_a_plugin_in_process_and_restores_the_manager():
+    from types import SimpleNamespace
+
+    from followme_core import hookimpl
+    from followme_core.api import create_predictor
+    from followme_core.plugin_system.manager import get_plugin_manager
+    from followme_core.testing import plugins_for_test
+
+    from tests.test_hooks import StandStill
+
+    @hookimpl
+    def register_predictors(register):
+        register("stand-still", StandStill, aliases=("still",))
+
+    before = get_plugin_manager()
+    with plugins_for_test(SimpleNamespace(__name__="my-plugin", register_predictors=register_predictors)) as plugins:
+        assert get_plugin_manager() is plugins
+        assert isinstance(create_predictor("still"), StandStill) and "kalman" in plugins.names("predictor")
+    assert get_plugin_manager() is before
+    with plugins_for_test(SimpleNamespace(__name__="alone", register_predictors=register_predictors), builtins=False) as plugins:
+        assert plugins.names("predictor") == ["stand-still"]
+
+    @hookimpl
+    def register_predictor(register):  # a typo: no such hook
+        pass
+
+    with pytest.raises(Exception, match="register_predictor"):
+        with plugins_for_test(SimpleNamespace(__name__="typo", register_predictor=register_predictor)):
+            pass
+    assert get_plugin_manager() is before
