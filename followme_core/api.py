@@ -13,9 +13,9 @@ from followme_core import __version__
 from followme_core.train.distributed import is_main_process, run_workers
 from followme_core.errors import CheckpointError, OptionError
 from followme_core.interfaces import Dataset, Metric, Predictor, TrainablePredictor, TrainConfig, TrainReport
+from followme_core.lead_plan import require_plan_form
 from followme_core.paths import atomic_write_bytes
 from followme_core.plugin_system.manager import get_plugin_manager
-from followme_core.lead_plan import require_plan_form
 
 RUN_FILE = "run.json"
 

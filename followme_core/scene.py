@@ -14,8 +14,8 @@ from enum import IntEnum
 import numpy as np
 
 from followme_core.errors import ShapeError, ValueCheckError
-from followme_core.validation import as_float_array, check_shape
 from followme_core.lead_plan import DEFAULT_ROUTE_POINTS, DEFAULT_SPACING_FT, LeadPlan, LeadRoute
+from followme_core.validation import as_float_array, check_shape
 
 
 def _check_plan(plan: object, windows: int, pred_len: int | None) -> None:

@@ -54,7 +54,7 @@ def test_json_with_chosen_metrics(good_file):
 def test_unknown_metric_lists_the_available_ones(good_file):
     result = run(good_file, "--metrics", "ade,nope")
     assert result.exit_code == 1
-    assert last_line(result).startswith("Error: unknown metric(s) nope; available: ade, amd, amv, fde, kde-nll")
+    assert last_line(result).startswith("Error: unknown metric(s) nope; available: ade, along-track-error, amd, amv, cross-track-error, fde, kde-nll")
 
 
 def write(tmp_path, **arrays):
