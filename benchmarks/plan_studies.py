@@ -23,9 +23,8 @@ of windows where the edited-plan prediction is.
 
     python benchmarks/plan_studies.py counterfactual --checkpoint RUN --horizon 8s
 
-``table``: test-split rows for the README's results table of issue 17: the given metrics and the
-best-of-20 sample's along- and cross-track error (its error along and across the true path's
-direction at each step, as ``followme_core.scoring.analysis.along_across`` splits it).
+``table``: test-split rows for the README's results table of issue 17 (``followme eval``'s scores
+for each predictor and horizon, every metric including the following ones, in one table).
 
     python benchmarks/plan_studies.py table kalman stgcnn@models_onnx/checkpoints/stgcnn-default-{horizon}
 """
@@ -38,18 +37,21 @@ from dataclasses import replace
 import numpy as np
 
 from followme_core import Batch, LeadPlan
-from followme_core.scoring.analysis import along_across, best_sample
 from followme_core.api import create_predictor, open_dataset
+from followme_plugins.metrics.along_track import along_track_error
+from followme_plugins.metrics.cross_track import cross_track_error
 
 SEED, SAMPLES = 0, 20
 
 
 def scores(samples: np.ndarray, batch: Batch) -> dict[str, float]:
-    """Best-of-K ADE, FDE and the best sample's mean |along| and |cross| track error, feet."""
+    """Best-of-K ADE, FDE and the best sample's mean along- and cross-track error (the metrics
+    ``along-track-error`` and ``cross-track-error``), feet."""
     error = np.linalg.norm(samples - batch.future[:, None], axis=-1)  # [B, K, T]
-    along, across = along_across(best_sample(samples, batch.future) - batch.future, batch.future, batch.last_ego_position)
+    last = batch.last_ego_position
     return {"ade": float(error.mean(-1).min(-1).mean()), "fde": float(error[..., -1].min(-1).mean()),
-            "along": float(np.abs(along).mean()), "cross": float(np.abs(across).mean())}
+            "along": float(along_track_error(samples, batch.future, last).mean()),
+            "cross": float(cross_track_error(samples, batch.future, last).mean())}
 
 
 def substituted_plans(batch: Batch, lead_track: dict[str, np.ndarray], route_of: list[str]) -> tuple[LeadPlan, np.ndarray]:
@@ -165,22 +167,22 @@ def table(args: argparse.Namespace) -> None:
     from followme_core.scoring.evaluation import evaluate
 
     dataset = open_dataset(args.dataset)
-    print(f"| predictor | plan form | horizon | {' | '.join(args.metrics.split(','))} | along | cross |")
-    print("| --- | --- | --- |" + " --- |" * (len(args.metrics.split(",")) + 2))
+    names = args.metrics.split(",")
+    print(f"| predictor | plan form | horizon | {' | '.join(names)} |")
+    print("| --- | --- | --- |" + " --- |" * len(names))
     for spec in args.predictors:
         name, _, checkpoint = spec.partition("@")
         for horizon in args.horizons:
             predictor = create_predictor(name, (checkpoint.format(horizon=horizon) or None), dataset.frame_rate)
             check_plan_support(predictor, dataset)
             windows = dataset.windows("test", horizon).batch
-            result = evaluate(predictor, windows, create_metrics(args.metrics.split(",")), SAMPLES, SEED, keep_samples=True)
-            values = {k: (v["value"] if isinstance(v, dict) else v) for k, v in result.metrics.items()}
-            values.update({k: v for k, v in scores(result.samples, windows).items() if k in ("along", "cross")})
-            row = {"predictor": spec, "plan_form": predictor.plan_form, "horizon": horizon, **values}
+            result = evaluate(predictor, windows, create_metrics(names), SAMPLES, SEED, frame_rate=dataset.frame_rate,
+                              length_unit=dataset.length_unit)
+            values = {k: (v.get("value") if isinstance(v, dict) else v) for k, v in result.metrics.items()}
             if args.out:
                 with open(args.out, "a") as out:
-                    out.write(json.dumps(row) + "\n")
-            cells = " | ".join("n/a" if values.get(k) is None else f"{values[k]:.2f}" for k in [*args.metrics.split(","), "along", "cross"])
+                    out.write(json.dumps({"predictor": spec, "plan_form": predictor.plan_form, "horizon": horizon, **values}) + "\n")
+            cells = " | ".join("n/a" if values.get(k) is None else f"{values[k]:.3g}" for k in names)
             print(f"| {spec} | {predictor.plan_form or 'none'} | {horizon} | {cells} |", flush=True)
 
 
@@ -205,7 +207,8 @@ def main() -> None:
     tb.add_argument("predictors", nargs="+", help="NAME or NAME@CHECKPOINT ({horizon} is filled in)")
     tb.add_argument("--dataset", default="followme")
     tb.add_argument("--horizons", nargs="+", default=["3s", "5s", "8s"])
-    tb.add_argument("--metrics", default="ade,fde,amd,amv,kde-nll")
+    tb.add_argument("--metrics", default="ade,fde,amd,amv,kde-nll,along-track-error,cross-track-error,lateral-deviation,"
+                                          "time-gap-error,within-car-length,miss-rate")
     tb.add_argument("--out", default=None, help="append one JSON line per row here")
     args = parser.parse_args()
     {"table": table, "substitute": substitute, "twins": twins, "counterfactual": counterfactual}[args.command](args)
