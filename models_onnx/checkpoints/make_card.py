@@ -24,7 +24,7 @@ from followme_core.paths import file_sha256
 
 SHIPPED = ("*.pt", "*.json", "*.jsonl")
 NOT_SHIPPED = {"train_state.pt"}
-MANIFEST = Path(__file__).resolve().parents[2] / "followme_core" / "followme_data.sha256"
+MANIFEST = Path(__file__).resolve().parents[2] / "followme_core" / "data" / "followme_data.sha256"
 
 
 def data_fingerprint(dataset_name: str) -> dict[str, object]:
