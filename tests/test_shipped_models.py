@@ -82,6 +82,8 @@ def test_onnx_matches_torch_within_1e4_ft(model, test_windows):
         "mask": batch.mask,
         "noise": standard_normal(0, batch, (20, *card["noise"]["dims"])),
     }
+    if "plan" in card["inputs"]:
+        feeds["plan"], feeds["plan_valid"] = batch.lead_plan.positions - origin[:, None], batch.lead_plan.valid
     names = list(card["inputs"])
     feeds = {name: feeds[name].astype(card["inputs"][name]["dtype"]) for name in names}
     (onnx_out,) = runtime.session.run(["future"], {n: feeds[n] for n in names})
@@ -94,15 +96,23 @@ def test_onnx_matches_torch_within_1e4_ft(model, test_windows):
 
 @pytest.mark.parametrize("model", MODELS, ids=model_id)
 def test_embed_example_predicts_with_a_shipped_model(model, tmp_path):
-    from followme_core.testing import example_batch
+    from followme_core.lead_plan import plan_to_dict
+    from followme_core.testing import example_batch, example_plan_batch
 
-    scene = example_batch().scene(3)
+    card = read_card(model)
+    plan_model = "plan" in card["inputs"]
+    scene = example_plan_batch(pred_len=card["pred_len"], ahead=-card["plan"]["first_frame"] - 10).scene(3) if plan_model else example_batch().scene(3)
     array = np.zeros((scene.obs_len, scene.num_vehicles, 5))
     array[..., :2] = scene.obs
     array[np.arange(scene.obs_len)[:, None], np.arange(scene.num_vehicles), 2 + scene.classes] = 1
     path = tmp_path / "scene.npy"
     np.save(path, array)
-    proc = subprocess.run([sys.executable, str(ROOT / "examples" / "embed.py"), str(model), str(path)], capture_output=True, text=True)
+    plan = []
+    if "plan" in card["inputs"]:
+        plan = [tmp_path / "plan.json"]
+        plan[0].write_text(json.dumps(plan_to_dict(scene.lead_plan)))
+    proc = subprocess.run([sys.executable, str(ROOT / "examples" / "embed.py"), str(model), str(path), *map(str, plan)],
+                          capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
     assert json.loads(model.with_suffix(".json").read_text())["predictor"] in proc.stdout
 
