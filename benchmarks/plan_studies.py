@@ -110,7 +110,7 @@ def substitute(args: argparse.Namespace) -> None:
 
 
 def twins(args: argparse.Namespace) -> None:
-    windows = open_dataset(args.dataset).windows("test", args.horizon).batch
+    windows = open_dataset(args.dataset, windows=args.windows).windows("test", args.horizon).batch
     rows = {}
     for label, name, checkpoint in (("plan-free twin", "stgcnn", args.plan_free), ("plan model", "stgcnn-plan", args.plan)):
         rows[label] = scores(create_predictor(name, checkpoint).predict(windows, SAMPLES, SEED), windows)
@@ -139,9 +139,9 @@ def retimed(plan: LeadPlan, factor: float) -> LeadPlan:
 
 
 def counterfactual(args: argparse.Namespace) -> None:
-    dataset = open_dataset(args.dataset)
+    dataset = open_dataset(args.dataset, windows=args.windows)
     windows = dataset.windows("test", args.horizon).batch
-    windows = windows[np.linspace(0, len(windows) - 1, min(args.windows, len(windows))).astype(int)]
+    windows = windows[np.linspace(0, len(windows) - 1, min(args.max_windows, len(windows))).astype(int)]
     predictor = create_predictor("stgcnn-plan", args.checkpoint)
     original = predictor.predict(windows, SAMPLES, SEED)
     print(f"{args.dataset} test at {args.horizon}: {len(windows)} windows, each re-simulated under an edited plan "
@@ -197,11 +197,13 @@ def main() -> None:
     tw.add_argument("--plan-free", required=True)
     tw.add_argument("--dataset", default="synthetic")
     tw.add_argument("--horizon", default="8s")
+    tw.add_argument("--windows", default="intersections", choices=["intersections", "all"])
     cf = commands.add_parser("counterfactual")
     cf.add_argument("--checkpoint", required=True)
     cf.add_argument("--dataset", default="synthetic-plans")
     cf.add_argument("--horizon", default="8s")
-    cf.add_argument("--windows", type=int, default=300)
+    cf.add_argument("--windows", default="intersections", choices=["intersections", "all"])
+    cf.add_argument("--max-windows", type=int, default=300)
     cf.add_argument("--factors", type=float, nargs="+", default=[0.5, 0.75])
     tb = commands.add_parser("table")
     tb.add_argument("predictors", nargs="+", help="NAME or NAME@CHECKPOINT ({horizon} is filled in)")
