@@ -146,7 +146,7 @@ def counterfactual(args: argparse.Namespace) -> None:
     original = predictor.predict(windows, SAMPLES, SEED)
     print(f"{args.dataset} test at {args.horizon}: {len(windows)} windows, each re-simulated under an edited plan "
           f"(same driver, seed and past); K = {SAMPLES}, seed {SEED}")
-    print(f"{'edit':<34}{'truth moves':>12}{'ADE edited':>12}{'ADE original':>14}{'closer':>8}")
+    print(f"{'edit':<40}{'truth moves':>12}{'ADE edited':>12}{'ADE original':>14}{'closer':>8}")
     for factor in args.factors:
         plans = [retimed(windows.lead_plan.select(np.array([i])), factor) for i in range(len(windows))]
         truth = np.stack([dataset.simulate_window(windows.sources[i], int(windows.start_frames[i]), windows.pred_len, plan)
@@ -156,7 +156,7 @@ def counterfactual(args: argparse.Namespace) -> None:
         ade = {label: np.linalg.norm(samples - truth[:, None], axis=-1).mean(-1).min(-1)
                for label, samples in (("edited", under_edit), ("original", original))}
         moved = np.linalg.norm(truth - windows.future, axis=-1).mean()
-        print(f"{f'lead at {factor:g} x its pace after frame 0':<34}{moved:>12.2f}{ade['edited'].mean():>12.2f}"
+        print(f"{f'lead at {factor:g} x its pace after frame 0':<40}{moved:>12.2f}{ade['edited'].mean():>12.2f}"
               f"{ade['original'].mean():>14.2f}{(ade['edited'] < ade['original']).mean():>8.0%}")
 
 
