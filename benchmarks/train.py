@@ -1,11 +1,16 @@
-"""Training throughput: our vectorised IMLE step against the paper's per-window loop, same data, same run.
+"""Training throughput: our vectorised IMLE step against the paper's own per-window train.py loop, same windows, same run.
 
 Ours: minibatches of the recipe's size, the K = 20 samples a batch dimension of one forward pass.
-Per-window (the paper's train.py): one window at a time, 20 sequential forward passes with one
-noise draw each, the losses summed and one optimiser step every batch_size windows.
+The paper's loop (abduallahmohamed/FollowMe train.py, reproduced here on the CPU): its
+FollowMe-STGCNN (noise drawn inside the forward pass), a DataLoader of precomputed per-window
+tensors with batch size 1 and shuffling, 20 sequential forward passes per window concatenated,
+its loss (best-of-20 MSE plus the w_trip-weighted triplet term, three ``.item()`` per window),
+the window losses summed into one graph and one SGD step (lr 1e-3) every 128 windows.
+Its validation every 2000 windows is not timed, like ours. Both engines run with ``--threads``
+torch threads (default 1, as the paper's loop was timed), printed with the table.
 Prints windows per second of each, their ratio, and the process's peak memory.
 
-    python benchmarks/train.py [--recipe default|paper] [--horizon 3s] [--windows 512] [--loop-windows 128]
+    python benchmarks/train.py [--recipe default|paper] [--horizon 3s] [--windows 512] [--loop-windows 256] [--threads 1]
 
 With ``--nproc 1,2`` it measures data-parallel scaling instead: one epoch of the real training loop
 (``followme train --nproc N``) per worker count, windows per second and scaling efficiency.
@@ -27,31 +32,22 @@ from followme_core import TrainConfig
 from followme_core.api import open_dataset
 from followme_core.scene import Batch
 from followme_core.training import LoopSettings, make_optimizer
-from followme_plugins.predictors.stgcnn import NetworkSettings, StgcnnPredictor, network_inputs, window_noise
+from followme_plugins.predictors.stgcnn import NetworkSettings, StgcnnPredictor, window_noise
 from followme_plugins.trainers.imle import TRAIN_STREAM, ImleTrainer
 
+from paper_loop import time_paper_loop
 
-def train_windows(trainer: ImleTrainer, predictor: StgcnnPredictor, windows: Batch, per_window: bool) -> float:
-    """Seconds for one pass of optimiser steps over ``windows``."""
+
+def train_windows(trainer: ImleTrainer, predictor: StgcnnPredictor, windows: Batch) -> float:
+    """Seconds for one pass of our optimiser steps over ``windows``."""
     network = predictor.network
-    channels, samples = network.settings.input_channels, trainer.recipe.samples
     settings: LoopSettings = trainer.loop_settings()
     optimizer = make_optimizer(network, settings)
     network.train()
     started = time.perf_counter()
     for batch in windows.batches(settings.batch_size):
         optimizer.zero_grad(set_to_none=True)
-        if per_window:
-            total = 0.0
-            for i in range(len(batch)):
-                window = batch[i : i + 1]
-                draws = window_noise(window, samples, channels, 0, TRAIN_STREAM)
-                inputs = network_inputs(window)
-                outputs = [network.predict_local(*inputs, draws[:, k : k + 1]) for k in range(samples)]
-                total = total + trainer.samples_loss(torch.cat([local for local, _, _ in outputs], 1), outputs[0][2], window)[0]
-            loss = total / len(batch)
-        else:
-            loss, _ = trainer.batch_loss(network, batch, window_noise(batch, samples, channels, 0, TRAIN_STREAM))
+        loss, _ = trainer.batch_loss(network, batch, window_noise(batch, trainer.recipe.samples, network.settings.input_channels, 0, TRAIN_STREAM))
         loss.backward()
         optimizer.step()
     return time.perf_counter() - started
@@ -63,8 +59,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--horizon", default="3s")
     parser.add_argument("--dataset", default="followme")
     parser.add_argument("--windows", type=int, default=512, help="windows timed for our trainer")
-    parser.add_argument("--loop-windows", type=int, default=128, help="windows timed for the per-window loop")
-    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--loop-windows", type=int, default=257, help="windows timed for the paper's loop (two of its SGD steps)")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads of both engines")
     parser.add_argument("--nproc", default=None, help="instead: data-parallel scaling, e.g. 1,2 (one epoch of the real loop each)")
     args = parser.parse_args(argv)
     if args.nproc is not None:
@@ -79,21 +75,23 @@ def main(argv: list[str] | None = None) -> None:
     predictor = StgcnnPredictor()
     predictor.build(NetworkSettings(pred_len=train.pred_len, obs_len=train.obs_len, **trainer.recipe.network), args.recipe)
 
-    train_windows(trainer, predictor, train[order[:16]], per_window=False)  # warm-up
+    train_windows(trainer, predictor, train[order[:16]])  # warm-up
+    time_paper_loop(train[order[:8]])
     rows = []
-    for label, per_window, count in (("ours (vectorised)", False, args.windows), ("per-window loop", True, args.loop_windows)):
+    for label, count, timer in (("ours (vectorised)", args.windows, lambda w: train_windows(trainer, predictor, w)),
+                                ("paper's loop", args.loop_windows, time_paper_loop)):
         windows = train[order[:count]]
-        seconds = train_windows(trainer, predictor, windows, per_window)
-        rows.append((label, len(windows), seconds, len(windows) / seconds))
+        seconds = timer(windows)
+        rows.append((label, len(windows), torch.get_num_threads(), seconds, len(windows) / seconds))
     peak_mib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
     print(f"training throughput, {args.dataset} train {args.horizon}, recipe {args.recipe}, K={trainer.recipe.samples}, "
-          f"batch {trainer.loop_settings().batch_size}, {args.threads} threads, torch {torch.__version__}")
-    print(f"| {'method':<18} | windows | seconds | windows/s |")
-    print(f"| {'-' * 18} | ------: | ------: | --------: |")
-    for label, count, seconds, rate in rows:
-        print(f"| {label:<18} | {count:>7} | {seconds:>7.2f} | {rate:>9.1f} |")
-    print(f"ratio: {rows[0][3] / rows[1][3]:.1f}x; peak memory (max RSS): {peak_mib:.0f} MiB")
+          f"batch {trainer.loop_settings().batch_size}, torch {torch.__version__}, {os.cpu_count()} cores")
+    print(f"| {'method':<18} | windows | threads | seconds | windows/s |")
+    print(f"| {'-' * 18} | ------: | ------: | ------: | --------: |")
+    for label, count, threads, seconds, rate in rows:
+        print(f"| {label:<18} | {count:>7} | {threads:>7} | {seconds:>7.2f} | {rate:>9.1f} |")
+    print(f"ratio: {rows[0][4] / rows[1][4]:.1f}x; peak memory (max RSS): {peak_mib:.0f} MiB")
 
 
 def scaling(args: argparse.Namespace, worker_counts: list[int]) -> None:

@@ -12,7 +12,7 @@ import numpy as np
 
 from followme_core.analysis import conditions_from_name, error_breakdown, fusion_ablation, fusion_summary, manoeuvres
 from followme_core.evaluation import predict_checked
-from followme_core.paths import atomic_write_bytes
+from followme_core.paths import atomic_write_bytes, check_writable
 from followme_core.api import create_predictor, read_run
 from followme_core.errors import OptionError
 from followme_core.plotting import plot_error_breakdown, plot_fusion
@@ -38,6 +38,8 @@ def analyze() -> None:
 def errors(predictor_specs, checkpoint, model_path, horizon, split, num_samples, seed, out, as_json, **data_options) -> None:
     """Best-of-K ADE/FDE by manoeuvre, traffic and lead speed, and the best sample's error split
     into longitudinal and lateral parts along the true heading; every predictor in one table (feet)."""
+    if out is not None:
+        check_writable(out, "--out")
     dataset = open_dataset_from_options(**data_options)
     predictors = build_predictors(predictor_specs, checkpoint, model_path, dataset.frame_rate)
     batch = dataset.windows(split, horizon).batch
@@ -53,16 +55,16 @@ def errors(predictor_specs, checkpoint, model_path, horizon, split, num_samples,
         samples = np.concatenate([predict_checked(predictor, b, num_samples, seed) for b in batch.batches(512)])
         breakdowns[label] = error_breakdown(samples, batch, groups)
     numbers = {label: {g: {v: asdict(e) for v, e in values.items()} for g, values in b.items()} for label, b in breakdowns.items()}
-    if out is not None:
-        plot_error_breakdown(breakdowns, Path(out))
-        atomic_write_bytes(Path(out).with_suffix(".json"), json.dumps(numbers, indent=2).encode())
-        click.echo(f"followme: wrote {out} and {Path(out).with_suffix('.json')}", err=True)
     if as_json:
         echo_json({"dataset": dataset.name, "split": split, "horizon": horizon, "num_samples": num_samples, "seed": seed, "errors": numbers})
-        return
-    rows = [[label, grouping, value, e.n_windows, e.ade, e.fde, e.longitudinal, e.lateral]
-            for label, b in breakdowns.items() for grouping, values in b.items() for value, e in values.items()]
-    click.echo(format_table(["predictor", "grouping", "group", "windows", "ADE", "FDE", "|long|", "|lat|"], rows))
+    else:
+        rows = [[label, grouping, value, e.n_windows, e.ade, e.fde, e.longitudinal, e.lateral]
+                for label, b in breakdowns.items() for grouping, values in b.items() for value, e in values.items()]
+        click.echo(format_table(["predictor", "grouping", "group", "windows", "ADE", "FDE", "|long|", "|lat|"], rows))
+    if out is not None:  # after the results are out, so a failed write loses none of them
+        atomic_write_bytes(Path(out).with_suffix(".json"), json.dumps(numbers, indent=2).encode())
+        plot_error_breakdown(breakdowns, Path(out))
+        click.echo(f"followme: wrote {out} and {Path(out).with_suffix('.json')}", err=True)
 
 
 
@@ -80,6 +82,7 @@ def fusion(checkpoint, split, seed, num_samples, out, as_json, **data_options) -
     """The paper's behaviour analysis: how much the lead and the other vehicles contribute to the
     ego's embedding (weight histograms), the fusion's size against the ego's own embedding over
     the horizon, and best-of-K ADE/FDE with only some vehicles' contributions added (ablation)."""
+    check_writable(out, "--out")
     run = read_run(checkpoint)
     predictor = create_predictor(run["predictor"], checkpoint)
     if not hasattr(predictor, "fusion_breakdown"):
@@ -95,13 +98,18 @@ def fusion(checkpoint, split, seed, num_samples, out, as_json, **data_options) -
     summary = {"checkpoint": str(checkpoint), "split": split, "horizon": run["config"]["horizon"], "n_windows": len(batch), "seed": seed,
                **fusion_summary(breakdown, dataset.frame_rate), "num_samples": num_samples,
                "ablation": fusion_ablation(predictor, batch, num_samples, seed)}
-    plot_fusion(summary, Path(out))
-    atomic_write_bytes(Path(out).with_suffix(".json"), json.dumps(summary, indent=2).encode())
-    click.echo(f"followme: wrote {out} and {Path(out).with_suffix('.json')}", err=True)
     if as_json:
         echo_json(summary)
-        return
-    click.echo(f"{len(batch)} windows; mean fusion weight: lead {summary['mean_weight']['lead']:.3f}, "
+    else:
+        _print_fusion(summary)
+    atomic_write_bytes(Path(out).with_suffix(".json"), json.dumps(summary, indent=2).encode())
+    plot_fusion(summary, Path(out))
+    click.echo(f"followme: wrote {out} and {Path(out).with_suffix('.json')}", err=True)
+
+
+def _print_fusion(summary: dict) -> None:
+    num_samples = summary["num_samples"]
+    click.echo(f"{summary['n_windows']} windows; mean fusion weight: lead {summary['mean_weight']['lead']:.3f}, "
                f"others {summary['mean_weight']['others'] if summary['mean_weight']['others'] is None else round(summary['mean_weight']['others'], 3)}")
     click.echo(f"mean |fusion| / mean |own embedding| over the horizon: {summary['fusion_to_own_ratio']:.3f}")
     click.echo(format_table(["contributions added", f"ADE ({num_samples})", f"FDE ({num_samples})"],

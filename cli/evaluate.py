@@ -12,7 +12,7 @@ import numpy as np
 from followme_core.api import create_metrics, create_predictor
 from followme_core.evaluation import evaluate
 from followme_core.interfaces import metric_unit
-from followme_core.paths import atomic_write_bytes
+from followme_core.paths import atomic_write_bytes, check_writable
 
 from .options import dataset_options, echo_json, expected_errors, format_table, open_dataset_from_options, split_names
 
@@ -33,19 +33,14 @@ from .options import dataset_options, echo_json, expected_errors, format_table, 
 @expected_errors
 def eval_command(predictor_name, horizon, split, num_samples, seed, checkpoint, model_path, metric_names, batch_size, save_samples, as_json, **data_options) -> None:
     """Evaluate a predictor: best-of-K ADE/FDE and the other metrics, in feet."""
+    if save_samples is not None:
+        check_writable(save_samples, "--save-samples")
     metrics = create_metrics(split_names(metric_names))
     dataset = open_dataset_from_options(**data_options)
     predictor = create_predictor(predictor_name, checkpoint, dataset.frame_rate, **({"model": model_path} if model_path else {}))
     windows = dataset.windows(split, horizon)
     with click.progressbar(length=len(windows.batch), label=f"{predictor_name} on {dataset.name} {split} {horizon}", file=sys.stderr) as bar:
         result = evaluate(predictor, windows.batch, metrics, num_samples, seed, batch_size, keep_samples=save_samples is not None, progress=bar.update)
-    if save_samples is not None:
-        batch = windows.batch
-        buffer = io.BytesIO()
-        np.savez_compressed(buffer, gt=batch.future, samples=result.samples, obs=batch.obs, mask=batch.mask,
-                            sources=np.array(batch.sources, dtype=str), start_frames=batch.start_frames)
-        atomic_write_bytes(Path(save_samples), buffer.getvalue())
-        click.echo(f"followme: wrote samples to {save_samples}", err=True)
     units = {name: metric_unit(metric, dataset.length_unit) for name, metric in metrics.items()}
     report = {
         "predictor": predictor.describe(),
@@ -63,12 +58,25 @@ def eval_command(predictor_name, horizon, split, num_samples, seed, checkpoint, 
     }
     if as_json:
         echo_json(report)
-        return
+    else:
+        _print_table(predictor_name, report)
+    if save_samples is not None:  # after the scores are out, so a failed write loses none of them
+        batch = windows.batch
+        buffer = io.BytesIO()
+        np.savez_compressed(buffer, gt=batch.future, samples=result.samples, obs=batch.obs, mask=batch.mask,
+                            sources=np.array(batch.sources, dtype=str), start_frames=batch.start_frames)
+        atomic_write_bytes(Path(save_samples), buffer.getvalue())
+        click.echo(f"followme: wrote samples to {save_samples}", err=True)
+
+
+def _print_table(label: str, report: dict) -> None:
+    units = report["units"]
     rows = []
-    for name, value in result.metrics.items():
+    for name, value in report["metrics"].items():
         if isinstance(value, dict):
             rows.extend([f"{name}.{key}", v, units[name] if key == "value" else ""] for key, v in value.items())
         else:
             rows.append([name, value, units[name]])
-    click.echo(f"{predictor_name} on {dataset.name} {split} at {horizon}: {result.n_windows} windows, K={num_samples}, seed {seed}")
+    click.echo(f"{label} on {report['dataset']} {report['split']} at {report['horizon']}: {report['n_windows']} windows, "
+               f"K={report['num_samples']}, seed {report['seed']}")
     click.echo(format_table(["metric", "value", "unit"], rows))

@@ -11,6 +11,7 @@ import click
 from followme_core.api import create_metrics, create_predictor, read_run
 from followme_core.evaluation import evaluate
 from followme_core.interfaces import metric_unit
+from followme_core.paths import check_writable
 
 from .options import dataset_options, echo_json, expected_errors, open_dataset_from_options
 
@@ -37,6 +38,7 @@ def export(checkpoint, predictor_name, horizon, out, run_evaluation, dtype, num_
 
     if (checkpoint is None) == (predictor_name is None):
         raise click.UsageError("give exactly one of --checkpoint RUN or --predictor NAME")
+    check_writable(out, "--out")
     extra = {}
     if checkpoint is not None:
         run = read_run(checkpoint)

@@ -4,13 +4,15 @@ from __future__ import annotations
 
 import functools
 import json
+import math
 from pathlib import Path
 from collections.abc import Callable
 from typing import Any
 
 import click
+import numpy as np
 
-from followme_core.errors import FollowMeError
+from followme_core.errors import FollowMeError, missing_extra
 
 
 def dataset_options(function: Callable[..., Any]) -> Callable[..., Any]:
@@ -47,7 +49,8 @@ def open_dataset_from_options(**options: Any):
 
 
 def expected_errors(function: Callable[..., Any]) -> Callable[..., Any]:
-    """Show a FollowMeError as a one-line click error instead of a traceback."""
+    """Show a FollowMeError, a missing extra (torch, onnx, matplotlib) or a file system error as a
+    one-line click error instead of a traceback."""
 
     @functools.wraps(function)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
@@ -55,6 +58,15 @@ def expected_errors(function: Callable[..., Any]) -> Callable[..., Any]:
             return function(*args, **kwargs)
         except FollowMeError as exc:
             raise click.ClickException(str(exc)) from None
+        except ModuleNotFoundError as exc:
+            missing = missing_extra(exc, f"`{click.get_current_context().command_path}`")
+            if missing is None:
+                raise
+            raise click.ClickException(str(missing)) from None
+        except OSError as exc:
+            if exc.filename is None:
+                raise
+            raise click.ClickException(f"{exc.filename}: {exc.strerror or exc}") from None
 
     return wrapper
 
@@ -65,7 +77,21 @@ def split_names(value: str | None) -> list[str] | None:
 
 
 def echo_json(value: Any) -> None:
-    click.echo(json.dumps(value, indent=2, sort_keys=False))
+    """Print ``value`` as strict JSON: NaN and infinities (a metric with no successful point) become null."""
+    click.echo(json.dumps(strict_json(value), indent=2, allow_nan=False))
+
+
+def strict_json(value: Any) -> Any:
+    """``value`` with every non-finite float (numpy's too) replaced by None, recursively."""
+    if isinstance(value, dict):
+        return {key: strict_json(v) for key, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [strict_json(v) for v in value]
+    if isinstance(value, (float, np.floating)):
+        return float(value) if math.isfinite(value) else None
+    if isinstance(value, np.integer):
+        return int(value)
+    return value
 
 
 def format_table(header: list[str], rows: list[list[Any]]) -> str:

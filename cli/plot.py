@@ -7,6 +7,7 @@ import numpy as np
 
 from followme_core.errors import OptionError
 from followme_core.evaluation import predict_checked
+from followme_core.paths import check_writable
 from followme_core.plotting import plot_windows
 from followme_plugins.metrics.ade_fde import best_of_k_ade
 
@@ -43,6 +44,7 @@ def select_windows(batch, window_ids: tuple[str, ...], random: int | None, worst
 @expected_errors
 def plot(predictor_specs, checkpoint, model_path, horizon, split, window_ids, random, worst, num_samples, seed, out, **data_options) -> None:
     """Plot observed vehicles, the true future and K samples per predictor, side by side (feet)."""
+    check_writable(out, "--out")
     dataset = open_dataset_from_options(**data_options)
     predictors = build_predictors(predictor_specs, checkpoint, model_path, dataset.frame_rate)
     batch = dataset.windows(split, horizon).batch

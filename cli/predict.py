@@ -9,6 +9,8 @@ import click
 import numpy as np
 
 from followme_core.errors import DataError
+from followme_core.numpy_files import read_npy
+from followme_core.paths import check_writable
 from followme_core.runtime import OnnxPredictor, scene_from_positions
 from followme_core.scene import Batch, Scene
 
@@ -18,12 +20,14 @@ from .options import echo_json, expected_errors
 def read_scene(path: Path) -> Scene:
     """A scene from ``.npy`` (the data set's ``[T_obs, N, 5]`` layout) or ``.json``
     (``{"positions": [T_obs][N][2] feet, "classes": [N]}`` or ``{"scene": [T_obs][N][5]}``)."""
+    if path.suffix == ".npy":
+        return Scene.from_array(read_npy(path, DataError))
     try:
-        data = np.load(path, allow_pickle=False) if path.suffix == ".npy" else json.loads(path.read_text())
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise DataError(f"{path}: no such file") from None
     except (ValueError, OSError) as exc:
-        raise DataError(f"{path}: cannot read a scene ({exc})") from None
-    if isinstance(data, np.ndarray):
-        return Scene.from_array(data)
+        raise DataError(f"{path}: cannot read a scene as JSON ({exc})") from None
     if not isinstance(data, dict) or not ({"positions", "classes"} <= data.keys() or "scene" in data):
         raise DataError(f'{path}: expected {{"positions": [T][N][2], "classes": [N]}} or {{"scene": [T][N][5]}}')
     return Scene.from_array(np.asarray(data["scene"], float)) if "scene" in data else scene_from_positions(data["positions"], data["classes"])
@@ -41,6 +45,8 @@ def read_scene(path: Path) -> Scene:
 @expected_errors
 def predict(model_path, input_path, horizon, num_samples, seed, threads, as_json, plot_path) -> None:
     """Predict K futures of the ego (row 0) of one observed scene; positions in feet."""
+    if plot_path is not None:
+        check_writable(plot_path, "--plot")
     predictor = OnnxPredictor(model_path, threads)
     if horizon is not None and horizon != predictor.horizon:
         raise click.ClickException(f"{model_path} predicts {predictor.horizon}, not {horizon}")

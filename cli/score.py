@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import zipfile
-import zlib
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -12,13 +10,13 @@ import numpy as np
 
 from followme_core.errors import FollowMeError, PluginError
 from followme_core.interfaces import Metric, metric_unit
+from followme_core.numpy_files import read_npz
 from followme_core.validation import as_float_array
 
 from .options import echo_json, expected_errors, format_table, split_names
 
 #: Windows per metric update: bounds memory on large files without changing any score.
 BATCH_WINDOWS = 2048
-_READ_ERRORS = (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile, zlib.error)
 
 
 @click.command("score")
@@ -41,7 +39,7 @@ def score(file: Path, metric_names: str | None, length_unit: str, as_json: bool)
     b, k, t, _ = samples.shape
     units = {name: metric_unit(metric, length_unit) for name, metric in metrics.items()}
     if as_json:
-        echo_json({"file": str(file), "n_windows": b, "num_samples": k, "pred_len": t, "metrics": _strict_json(results),
+        echo_json({"file": str(file), "n_windows": b, "num_samples": k, "pred_len": t, "metrics": results,
                    "units": units})
         return
     click.echo(f"{file}: {b} windows, K={k} samples, {t} future steps")
@@ -51,22 +49,8 @@ def score(file: Path, metric_names: str | None, length_unit: str, as_json: bool)
 
 def load_predictions(file: Path) -> tuple[np.ndarray, np.ndarray]:
     """``gt [B, T, 2]`` and ``samples [B, K, T, 2]`` from ``file`` (no pickle), checked; FollowMeError says what is wrong."""
-    try:
-        loaded = np.load(file, allow_pickle=False)
-    except FileNotFoundError:
-        raise FollowMeError(f"{file}: no such file") from None
-    except _READ_ERRORS as exc:
-        raise FollowMeError(f"{file}: cannot read as .npz ({type(exc).__name__}: {exc})") from None
-    if not isinstance(loaded, Mapping):
-        raise FollowMeError(f"{file}: a single array, not an .npz archive of named arrays (gt, samples)")
-    with loaded as archive:
-        missing = [key for key in ("gt", "samples") if key not in archive]
-        if missing:
-            raise FollowMeError(f"{file}: missing array(s) {', '.join(missing)}; it holds: {', '.join(archive) or 'nothing'}")
-        try:
-            gt, samples = archive["gt"], archive["samples"]
-        except _READ_ERRORS as exc:
-            raise FollowMeError(f"{file}: truncated or corrupt ({type(exc).__name__}: {exc})") from None
+    arrays = read_npz(file, ("gt", "samples"))
+    gt, samples = arrays["gt"], arrays["samples"]
     sizes: dict[str, int] = {}
     samples = as_float_array("samples", samples, ("B", "K", "T", 2), sizes)
     gt = as_float_array("gt", gt, ("B", "T", 2), sizes)
@@ -96,14 +80,6 @@ def _registered(manager, name: str) -> bool:
 
 def _plain(value: float | Mapping[str, float]) -> float | dict[str, float]:
     return float(value) if not isinstance(value, Mapping) else {key: float(v) for key, v in value.items()}
-
-
-def _strict_json(results: dict[str, float | dict[str, float]]) -> dict[str, object]:
-    """NaN (a metric with no successful point) as null, so that the output is valid JSON."""
-    def clean(v: float) -> float | None:
-        return None if np.isnan(v) else v
-
-    return {name: {key: clean(v) for key, v in value.items()} if isinstance(value, dict) else clean(value) for name, value in results.items()}
 
 
 def _row(name: str, value: float | dict[str, float], unit: str) -> list[object]:

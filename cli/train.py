@@ -9,8 +9,9 @@ from pathlib import Path
 
 import click
 
-from followme_core.api import read_run, train_in_workers, train_predictor
+from followme_core.api import default_threads, read_run, train_in_workers, train_predictor
 from followme_core.interfaces import TrainConfig
+from followme_core.paths import check_writable
 
 from .options import dataset_kwargs, dataset_options, echo_json, expected_errors, open_dataset_from_options
 
@@ -26,10 +27,12 @@ from .options import dataset_kwargs, dataset_options, echo_json, expected_errors
 @click.option("--resume", is_flag=True, help="Continue the run in --out where it stopped.")
 @click.option("--nproc", type=click.IntRange(min=1), default=1, show_default=True,
               help="Data-parallel workers on this machine (DDP over gloo); under torchrun, leave it at 1.")
+@click.option("--threads", type=click.IntRange(min=1), default=None,
+              help="torch threads per worker; default half this machine's cores, shared among the workers.")
 @click.option("--json", "as_json", is_flag=True, help="Print the trainer's summary as JSON.")
 @dataset_options
 @expected_errors
-def train(predictor_name, horizon, trainer_name, recipe, epochs, seed, out_dir, resume, nproc, as_json, **data_options) -> None:
+def train(predictor_name, horizon, trainer_name, recipe, epochs, seed, out_dir, resume, nproc, threads, as_json, **data_options) -> None:
     """Train a predictor and save it to a run folder that `followme eval --checkpoint` reads.
 
     With --nproc N, or under `torchrun ... -m followme_cli train ...`, the windows are shared among
@@ -37,8 +40,9 @@ def train(predictor_name, horizon, trainer_name, recipe, epochs, seed, out_dir, 
     """
     from followme_core import distributed
 
-    out = Path(out_dir) if out_dir else Path("runs") / f"{predictor_name}-{horizon}"
-    config = TrainConfig(out_dir=out, horizon=horizon, seed=seed, epochs=epochs, resume=resume, recipe=recipe)
+    out = check_writable(Path(out_dir) if out_dir else Path("runs") / f"{predictor_name}-{horizon}", "--out", is_dir=True)
+    threads = threads or default_threads(nproc if nproc > 1 else int(os.environ.get("LOCAL_WORLD_SIZE", "1")))
+    config = TrainConfig(out_dir=out, horizon=horizon, seed=seed, epochs=epochs, resume=resume, recipe=recipe, threads=threads)
     command = shlex.join(["followme", *sys.argv[1:]])
     if nproc > 1:
         options = dataset_kwargs(**data_options)

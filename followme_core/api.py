@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import importlib.util
 import inspect
 import json
+import os
 import sys
 from dataclasses import asdict
 from pathlib import Path
@@ -63,6 +65,8 @@ def train_predictor(
     predictor = create_predictor(predictor_name, frame_rate=dataset.frame_rate)
     if not isinstance(predictor, TrainablePredictor):
         raise OptionError(f"predictor {predictor_name!r} has nothing to train")
+    if config.threads is not None:
+        set_torch_threads(config.threads)
     trainer_name = trainer_name or predictor.default_trainer
     trainer = get_plugin_manager().create("trainer", trainer_name, config=config)
     main = is_main_process()
@@ -88,6 +92,26 @@ def train_predictor(
     }
     atomic_write_bytes(config.out_dir / RUN_FILE, json.dumps(run, indent=2).encode())
     return report
+
+
+def default_threads(workers: int = 1) -> int:
+    """Torch threads per training process: half this process's usable cores, shared among ``workers``.
+
+    Leaving cores free keeps an epoch from collapsing when another process competes for them
+    (STGCNN epochs went from 2.3 s to 54-61 s with all of two cores taken and one busy).
+    """
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    return max(1, cores // (2 * workers))
+
+
+def set_torch_threads(threads: int) -> None:
+    """Use ``threads`` intra-op threads in torch, where torch is installed (numpy trainers need none)."""
+    if threads < 1:
+        raise OptionError(f"threads: must be at least 1, got {threads}")
+    if importlib.util.find_spec("torch") is not None:
+        import torch
+
+        torch.set_num_threads(threads)
 
 
 def train_in_workers(num_workers: int, predictor_name: str, dataset_name: str, dataset_options: dict[str, Any], config: TrainConfig,

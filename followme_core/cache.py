@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from .errors import OutputError
 from .interfaces import FilterReport, Windows
 from .paths import atomic_write_bytes, file_sha256
 from .scene import Batch
@@ -78,6 +79,6 @@ def cached_windows(cache_root: Path, label: str, settings: dict[str, Any], files
     windows = build()
     try:
         save_windows(path, windows)
-    except OSError as exc:
+    except (OSError, OutputError) as exc:
         print(f"followme: could not write cache {path}: {exc}", file=sys.stderr)
     return windows

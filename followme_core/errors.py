@@ -39,5 +39,21 @@ class MissingDependencyError(FollowMeError, ImportError):
     """An optional dependency (an extra) is needed for this command."""
 
 
+class OutputError(FollowMeError):
+    """An output file or folder cannot be written."""
+
+
+#: Optional modules -> the extra that installs them.
+EXTRAS = {"torch": "train", "onnx": "train", "matplotlib": "plot"}
+
+
+def missing_extra(exc: ImportError, needed_by: str) -> MissingDependencyError | None:
+    """The one-line error for ``exc`` when it is a missing optional module, naming the extra; else None."""
+    module = (getattr(exc, "name", None) or "").partition(".")[0]
+    if not isinstance(exc, ModuleNotFoundError) or module not in EXTRAS:
+        return None
+    return MissingDependencyError(f"{needed_by} needs {module}, which the base install leaves out: pip install 'followme[{EXTRAS[module]}]'")
+
+
 class TrainingDivergedError(FollowMeError):
     """The training loss became NaN or infinite; the run's last checkpoint is the last good epoch."""

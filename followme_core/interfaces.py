@@ -86,6 +86,8 @@ class TrainConfig:
     epochs: int | None = None
     resume: bool = False
     recipe: str | None = None
+    #: torch threads per training process; None leaves torch's own choice.
+    threads: int | None = None
 
 
 class Trainer(ABC):

@@ -11,17 +11,13 @@ from pathlib import Path
 import numpy as np
 
 from .errors import DataError
+from .numpy_files import read_npy
 from .scene import VehicleClass
 
 
 def load_recording(path: Path, require_lead: bool = True) -> np.ndarray:
     """Load and check one ``.npy`` recording; DataError names the file and frame of any fault."""
-    try:
-        array = np.load(path, allow_pickle=False)
-    except FileNotFoundError:
-        raise DataError(f"{path}: no such file") from None
-    except (ValueError, EOFError, OSError) as exc:
-        raise DataError(f"{path}: truncated or not a .npy array ({exc})") from None
+    array = read_npy(path, DataError)
     check_recording(array, str(path), require_lead)
     return array
 

@@ -142,10 +142,15 @@ def read_torch_file(file: Path) -> dict[str, Any]:
         data = file.read_bytes()
     except FileNotFoundError:
         raise CheckpointError(f"{file}: missing") from None
+    if not data.startswith(b"PK\x03\x04"):
+        raise CheckpointError(f"{file}: {'an empty file' if not data else 'not a PyTorch checkpoint'}; expected the zip archive "
+                              "torch.save writes, holding a followme state dict")
     try:
         content = torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises a variety of types for truncated or foreign files
-        raise CheckpointError(f"{file}: damaged or not a followme checkpoint ({type(exc).__name__}: {str(exc).splitlines()[0]})") from None
+        # torch's own text advises weights_only=False, i.e. running the file's code: never shown.
+        raise CheckpointError(f"{file}: a truncated or foreign PyTorch file ({type(exc).__name__}), not a followme state dict "
+                              "of tensors, numbers and strings") from None
     if not isinstance(content, dict):
         raise CheckpointError(f"{file}: expected a dict of state, got {type(content).__name__}")
     return content

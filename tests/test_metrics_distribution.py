@@ -111,15 +111,34 @@ def test_amd_is_finite_and_exact_for_far_truths_and_tight_mixtures(spread, dista
         assert got[i] == pytest.approx(want, rel=1e-6)
 
 
-def test_identical_samples_do_not_crash_and_are_reported():
+def test_identical_samples_are_failed_points_not_a_large_distance():
     samples = np.full((3, 20, 4, 2), 7.0)
     truth = np.full((3, 4, 2), 9.0)
     distances = amd(samples, truth).summary()
-    assert distances["fit_success"] == 1.0 and distances["degenerate"] == 1.0
-    assert np.isfinite(distances["value"]) and distances["value"] > 1000  # 2.8 ft from a reg_covar-wide mixture
+    assert distances["fit_success"] == 0.0 and distances["failed_degenerate_samples"] == 1.0
+    assert math.isnan(distances["value"])  # not 2.8 ft over a reg_covar-wide mixture, i.e. thousands
+    spreads = amv(samples).summary()
+    assert spreads["fit_success"] == 0.0 and math.isnan(spreads["value"])
     density = kde_nll(samples, truth).summary()
     assert density["fit_success"] == 0.0 and density["failed_singular_covariance"] == 1.0
     assert math.isnan(density["value"])
+
+
+def test_degenerate_points_are_excluded_from_the_mean_and_counted_as_failed():
+    rng = np.random.default_rng(3)
+    samples = rng.normal(size=(4, 20, 5, 2)) * 3
+    truth = rng.normal(size=(4, 5, 2))
+    spread = amd(samples[2:], truth[2:]).summary()
+    samples[:2] = samples[:2, :1]  # two deterministic windows
+    mixed = amd(samples, truth).summary()
+    assert mixed["fit_success"] == 0.5 and mixed["failed_degenerate_samples"] == 0.5
+    assert mixed["value"] == pytest.approx(spread["value"])
+
+
+def test_one_sample_per_window_gives_no_amd():
+    rng = np.random.default_rng(4)
+    result = amd(rng.normal(size=(3, 1, 4, 2)), rng.normal(size=(3, 4, 2))).summary()
+    assert math.isnan(result["value"]) and result["failed_degenerate_samples"] == 1.0
 
 
 def test_failed_points_are_reported_and_left_out_not_counted_as_zero():

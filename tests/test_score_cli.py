@@ -96,7 +96,7 @@ def test_truncated_unreadable_and_missing_files(tmp_path, good_file):
     text.write_text("not numpy at all")
     single = tmp_path / "single.npy"
     np.save(single, np.zeros(3))
-    for path, message in [(truncated, "cannot read as .npz"), (text, "cannot read as .npz"), (single, "not an .npz archive"), (tmp_path / "absent.npz", "no such file")]:
+    for path, message in [(truncated, "truncated or corrupt .npz archive"), (text, "a text file, not a NumPy .npz archive"), (single, "not an .npz archive"), (tmp_path / "absent.npz", "no such file")]:
         result = run(path)
         assert result.exit_code == 1, (path, result.output)
         assert message in last_line(result) and "Traceback" not in result.output
@@ -107,7 +107,8 @@ def test_pickled_arrays_are_refused(tmp_path):
     path = write(tmp_path, gt=gt, samples=samples.astype(object))
     result = run(path)
     assert result.exit_code == 1
-    assert "allow_pickle" in last_line(result) or "pickled" in last_line(result)
+    assert "array 'samples' holds Python objects (dtype object); expected a float array" in last_line(result)
+    assert "truncated" not in last_line(result) and "allow_pickle" not in last_line(result)
 
 
 def test_identical_samples_score_with_failures_reported_and_nan_as_null(tmp_path):
@@ -116,6 +117,7 @@ def test_identical_samples_score_with_failures_reported_and_nan_as_null(tmp_path
     result = run(write(tmp_path, gt=gt, samples=samples), "--metrics", "amd,kde-nll", "--json")
     assert result.exit_code == 0, result.output
     report = json.loads(result.stdout)
-    assert report["metrics"]["amd"]["degenerate"] == 1.0 and report["metrics"]["amd"]["fit_success"] == 1.0
+    assert report["metrics"]["amd"]["value"] is None and report["metrics"]["amd"]["fit_success"] == 0.0
+    assert report["metrics"]["amd"]["failed_degenerate_samples"] == 1.0
     assert report["metrics"]["kde-nll"]["value"] is None
     assert report["metrics"]["kde-nll"]["failed_singular_covariance"] == 1.0

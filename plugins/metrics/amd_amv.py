@@ -37,7 +37,7 @@ from .gaussian_mixture import FIT_FAILURES, OK, MixtureFit, cholesky_2x2, fit_be
 
 NON_FINITE_DISTANCE = max(FIT_FAILURES) + 1
 AMD_FAILURES = {**FIT_FAILURES, NON_FINITE_DISTANCE: "non_finite_distance"}
-DIAGNOSTICS = ("not_converged", "degenerate", "mean_components")
+DIAGNOSTICS = ("not_converged", "mean_components")
 
 _GL_NODES, _GL_WEIGHTS = np.polynomial.legendre.leggauss(8)
 _GL_NODES = (_GL_NODES + 1) / 2
@@ -164,7 +164,6 @@ def _mixtures(samples: np.ndarray, seed: int) -> MixtureFit:
 def _diagnostics(fit: MixtureFit, shape: tuple[int, int]) -> dict[str, np.ndarray]:
     return {
         "not_converged": (~fit.converged).reshape(shape).astype(np.float64),
-        "degenerate": fit.degenerate.reshape(shape).astype(np.float64),
         "mean_components": fit.n_components.reshape(shape).astype(np.float64),
     }
 
@@ -195,7 +194,8 @@ def amv(samples: np.ndarray, *, seed: int = 0) -> PointScores:
 
 class AverageMahalanobisDistance(PointMetric):
     """AMD over windows and steps; ``compute()`` returns ``value``, ``fit_success``, ``failed_<reason>``,
-    ``not_converged``, ``degenerate`` (fractions of points) and ``mean_components``."""
+    ``not_converged`` (a fraction of points) and ``mean_components``; points whose K samples are all
+    identical fail as ``failed_degenerate_samples``, so deterministic or K = 1 samples give ``value`` NaN."""
 
     name = "amd"
     unit = ""

@@ -32,8 +32,11 @@ _LOG_2PI = float(np.log(2 * np.pi))
 _EMPTY_MASS = 10 * np.finfo(np.float64).eps
 
 #: ``status`` codes of a fit.
-OK, NON_FINITE, NOT_POSITIVE_DEFINITE = 0, 1, 2
-FIT_FAILURES: dict[int, str] = {NON_FINITE: "non_finite_parameters", NOT_POSITIVE_DEFINITE: "not_positive_definite"}
+OK, NON_FINITE, NOT_POSITIVE_DEFINITE, DEGENERATE = 0, 1, 2, 3
+#: A point whose K samples are all identical (deterministic predictors, K = 1) has no spread to fit:
+#: its covariance would be ``reg_covar`` alone and any distance from it meaningless, so it fails.
+FIT_FAILURES: dict[int, str] = {NON_FINITE: "non_finite_parameters", NOT_POSITIVE_DEFINITE: "not_positive_definite",
+                                DEGENERATE: "degenerate_samples"}
 
 
 @dataclass(frozen=True)
@@ -288,6 +291,7 @@ def _to_fit(p: _Params, offset: np.ndarray, n_components: np.ndarray, converged:
         positive = ((l11 > 0) & (l22 > 0)).all(axis=1)
     status[~positive] = NOT_POSITIVE_DEFINITE
     status[~finite] = NON_FINITE
+    status[degenerate] = DEGENERATE
     return MixtureFit(weights, means, covariances, n_components, converged, degenerate, status)
 
 
