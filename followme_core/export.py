@@ -92,6 +92,7 @@ def export_onnx(predictor: Predictor, out: Path, horizon: str, obs_len: int, pre
         "obs_len": obs_len,
         "pred_len": pred_len,
         "frame_rate": frame_rate,
+        "needs_lead_row": predictor.needs_lead_row,
         "units": "feet, map frame; outputs relative to the last observed ego position",
         "inputs": {name: shapes[name] for name in used},
         "outputs": {OUTPUT: {**shapes[OUTPUT], "kind": output_kind}},

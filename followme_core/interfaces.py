@@ -14,8 +14,8 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from .errors import OptionError
-from .scene import Batch
+from .errors import OptionError, ValueCheckError
+from .scene import Batch, VehicleClass
 from .validation import check_finite, check_shape
 
 
@@ -35,6 +35,9 @@ class Predictor(ABC):
     name: ClassVar[str]
     #: Name of the registered Sampler this predictor draws with, or None if deterministic.
     sampler_name: ClassVar[str | None] = None
+    #: Whether every window must hold the lead vehicle (class 1) in row 1, as models conditioned
+    #: on the lead do; exported models carry it in their card, and the runtime checks it too.
+    needs_lead_row: ClassVar[bool] = False
 
     @abstractmethod
     def predict(self, batch: Batch, num_samples: int = 20, seed: int = 0) -> np.ndarray:
@@ -43,6 +46,16 @@ class Predictor(ABC):
     def describe(self) -> dict[str, Any]:
         """JSON-ready settings that identify this predictor in reports."""
         return {"name": self.name}
+
+
+def check_lead_row(predictor_name: str, batch: Batch) -> None:
+    """ValueCheckError naming the first window without the lead vehicle (class 1) in row 1."""
+    has_lead = batch.mask[:, 1] & (batch.classes[:, 1] == VehicleClass.LEAD) if batch.obs.shape[2] > 1 else np.zeros(len(batch), bool)
+    if not has_lead.all():
+        i = int(np.flatnonzero(~has_lead)[0])
+        where = f"{batch.sources[i]}:{batch.start_frames[i]}" if batch.sources[i] else f"window {i}"
+        raise ValueCheckError(f"{predictor_name} needs the lead vehicle (class 1) in row 1 of every window; {where} has "
+                              f"{int(batch.mask[i].sum())} vehicle row(s) and none is the lead")
 
 
 class TrainablePredictor(Predictor):

@@ -28,6 +28,7 @@ run of 20 samples and 2 vehicles: 0.145 instead of 0.199 ms). Batches run on the
 from __future__ import annotations
 
 import json
+import re
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -35,7 +36,7 @@ from typing import Any
 import numpy as np
 
 from .errors import CheckpointError, OptionError, ShapeError
-from .interfaces import Predictor
+from .interfaces import Predictor, check_lead_row
 from .scene import Batch, Scene
 from .seeding import standard_normal
 from .validation import as_float_array
@@ -66,10 +67,28 @@ def read_card(model_path: Path) -> dict[str, Any]:
         raise CheckpointError(f"{path}: model card is not valid JSON ({exc})") from None
     if card.get("format") != CARD_FORMAT:
         raise CheckpointError(f"{path}: card format {card.get('format')!r}, this runtime reads {CARD_FORMAT!r}")
-    for key in ("predictor", "horizon", "obs_len", "pred_len", "inputs", "outputs", "noise"):
+    for key in ("predictor", "horizon", "obs_len", "pred_len", "frame_rate", "inputs", "outputs", "noise"):
         if key not in card:
             raise CheckpointError(f"{path}: model card has no {key!r}")
+    _check_horizon(card, path)
     return card
+
+
+def horizon_seconds(horizon: str) -> float | None:
+    """``"3s"`` -> 3.0, ``"4.8s"`` -> 4.8; None for a name that is not a duration in seconds."""
+    match = re.fullmatch(r"(\d+(?:\.\d+)?)s", str(horizon))
+    return float(match.group(1)) if match else None
+
+
+def _check_horizon(card: dict[str, Any], path: Path) -> None:
+    """The card's horizon must be its pred_len frames at its frame rate (an edited card is refused)."""
+    seconds = horizon_seconds(card["horizon"])
+    if seconds is None:
+        raise CheckpointError(f"{path}: the card's horizon {card['horizon']!r} is not a duration such as '3s'")
+    frames = seconds * float(card["frame_rate"])
+    if abs(frames - int(card["pred_len"])) > 1e-6:
+        raise CheckpointError(f"{path}: the card's horizon {card['horizon']} at {card['frame_rate']:g} Hz is {frames:g} frames, "
+                              f"but the model predicts pred_len {card['pred_len']} frames")
 
 
 def _check_card_against_graph(card: dict[str, Any], session: Any, path: Path) -> None:
@@ -188,6 +207,8 @@ class OnnxPredictor(Predictor):
             raise OptionError(f"{self.path.name}: predicts {self.pred_len} frames ({self.horizon}); the windows ask for {batch.pred_len}")
         if batch.obs_len != self.obs_len:
             raise ShapeError(f"obs: {self.path.name} observes {self.obs_len} frames, got {batch.obs_len}")
+        if self.card.get("needs_lead_row", False):
+            check_lead_row(self.path.name, batch)
         origin = batch.last_ego_position[:, None, None]  # [B, 1, 1, 2], float64
         feeds = {
             "obs": (batch.obs - origin) * batch.mask[:, None, :, None],

@@ -23,7 +23,7 @@ def kalman_model(tmp_path_factory):
     from followme_core.export import export_onnx
 
     out = tmp_path_factory.mktemp("onnx") / "kalman-1s.onnx"
-    export_onnx(KalmanPredictor(), out, "1s", 10, 12, 10.0)
+    export_onnx(KalmanPredictor(), out, "1.2s", 10, 12, 10.0)
     return out
 
 
@@ -51,7 +51,7 @@ def test_missing_or_disagreeing_card_is_refused(kalman_model, tmp_path):
         OnnxPredictor(copy)
     card = read_card(kalman_model)
     card["outputs"]["future"]["shape"][2] = 30
-    card["pred_len"] = 30
+    card["pred_len"], card["horizon"] = 30, "3s"
     (tmp_path / "m.json").write_text(json.dumps(card))
     with pytest.raises(CheckpointError, match="future has shape"):
         OnnxPredictor(copy)
@@ -119,7 +119,7 @@ def test_predict_command_rejects_wrong_shape_and_horizon(kalman_model, tmp_path)
     assert result.exit_code == 1 and "observes 10 frames, got 4" in result.stderr
     good, _ = scene_file(tmp_path)
     result = CliRunner().invoke(cli, ["predict", "--model", str(kalman_model), "--input", str(good), "--horizon", "3s"])
-    assert result.exit_code == 1 and "predicts 1s, not 3s" in result.stderr
+    assert result.exit_code == 1 and "predicts 1.2s, not 3s" in result.stderr
 
 
 def test_embed_example_runs_with_numpy_and_onnxruntime_only(kalman_model, tmp_path):

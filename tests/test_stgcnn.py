@@ -14,6 +14,7 @@ torch = pytest.importorskip("torch")
 from followme_core import Batch, CheckpointError, OptionError, Scene, TrainConfig  # noqa: E402
 from followme_core import training  # noqa: E402
 from followme_core.api import open_dataset  # noqa: E402
+from followme_core.errors import OutputError  # noqa: E402
 from followme_plugins.predictors.stgcnn import NetworkSettings, StgcnnPredictor  # noqa: E402
 from followme_plugins.trainers.imle import RECIPES, ImleTrainer, imle_loss  # noqa: E402
 
@@ -195,7 +196,7 @@ def test_a_crash_while_writing_a_checkpoint_leaves_the_previous_one(tmp_path, mo
 
     with monkeypatch.context() as patch:
         patch.setattr(os, "fsync", fsync_then_crash_on_second_checkpoint)
-        with pytest.raises(OSError, match="disk gone"):
+        with pytest.raises(OutputError, match="disk gone"):
             train(tmp_path, epochs=2)
     state = training.read_torch_file(tmp_path / training.STATE_FILE)
     assert len(__import__("json").loads(state["history"])) == 1
@@ -212,12 +213,12 @@ def test_save_load_round_trip_and_weights_only_loading(tmp_path):
 
     weights = tmp_path / "stgcnn.pt"
     weights.write_bytes(weights.read_bytes()[:100])
-    with pytest.raises(CheckpointError, match="damaged"):
+    with pytest.raises(CheckpointError, match="truncated or foreign PyTorch file"):
         StgcnnPredictor.load(tmp_path)
     buffer = io.BytesIO()
     torch.save({"record": replace}, buffer)  # a function: only a full unpickler would rebuild it
     weights.write_bytes(buffer.getvalue())
-    with pytest.raises(CheckpointError, match="damaged"):
+    with pytest.raises(CheckpointError, match="truncated or foreign PyTorch file"):
         StgcnnPredictor.load(tmp_path)
     with pytest.raises(CheckpointError, match="missing"):
         StgcnnPredictor.load(tmp_path / "nowhere")

@@ -11,7 +11,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from followme_core import Batch, OptionError, ValueCheckError, VehicleClass, hookimpl
+from followme_core import Batch, OptionError, ValueCheckError, hookimpl
+from followme_core.interfaces import check_lead_row
 from followme_core.networks import NetworkPredictor
 from followme_core.seeding import standard_normal
 
@@ -89,8 +90,7 @@ def network_inputs(batch: Batch) -> tuple[torch.Tensor, torch.Tensor, torch.Tens
     """
     import torch
 
-    if batch.obs.shape[2] < 2 or not (batch.mask[:, 1] & (batch.classes[:, 1] == VehicleClass.LEAD)).all():
-        raise ValueCheckError("stgcnn: every window needs the lead vehicle (class 1) in row 1")
+    check_lead_row("stgcnn", batch)
     if (batch.mask[:, 1:] & ~batch.mask[:, :-1]).any():
         raise ValueCheckError("mask: stgcnn needs the padded vehicle rows after the real ones")
     return (
@@ -121,6 +121,7 @@ class StgcnnPredictor(NetworkPredictor):
     """
 
     name = "stgcnn"
+    needs_lead_row = True
     default_trainer = "imle"
     checkpoint_stem = "stgcnn"
     checkpoint_format = FORMAT
