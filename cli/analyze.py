@@ -26,7 +26,7 @@ def analyze() -> None:
 
 
 @analyze.command("errors")
-@predictor_options
+@predictor_options(multiple=True)
 @click.option("--horizon", default="3s", show_default=True)
 @click.option("--split", default="test", show_default=True)
 @click.option("--samples", "num_samples", type=click.IntRange(min=1), default=20, show_default=True)
@@ -35,13 +35,13 @@ def analyze() -> None:
 @click.option("--json", "as_json", is_flag=True)
 @dataset_options
 @expected_errors
-def errors(predictor_specs, checkpoint, model_path, horizon, split, num_samples, seed, out, as_json, **data_options) -> None:
+def errors(predictor_specs, checkpoint, model_path, option_values, horizon, split, num_samples, seed, out, as_json, **data_options) -> None:
     """Best-of-K ADE/FDE by manoeuvre, traffic and lead speed, and the best sample's error split
     into longitudinal and lateral parts along the true heading; every predictor in one table (feet)."""
     if out is not None:
         check_writable(out, "--out")
     dataset = open_dataset_from_options(**data_options)
-    predictors = build_predictors(predictor_specs, checkpoint, model_path, dataset.frame_rate)
+    predictors = build_predictors(predictor_specs, checkpoint, model_path, option_values, dataset)
     batch = dataset.windows(split, horizon).batch
     conditions = [conditions_from_name(s) for s in batch.sources]
     groups = {

@@ -13,7 +13,7 @@ from followme_core.evaluation import evaluate
 from followme_core.interfaces import metric_unit
 from followme_core.paths import check_writable
 
-from .options import dataset_options, echo_json, expected_errors, open_dataset_from_options
+from .options import dataset_options, echo_json, expected_errors, open_dataset_from_options, parse_predictor_options, predictor_option_values
 
 
 @click.command("export")
@@ -27,10 +27,11 @@ from .options import dataset_options, echo_json, expected_errors, open_dataset_f
               help="Precision of the graph (float64 keeps ONNX within 1e-4 ft of torch for outputs of hundreds of feet).")
 @click.option("--samples", "num_samples", type=click.IntRange(min=1), default=20, show_default=True)
 @click.option("--seed", type=int, default=0, show_default=True)
+@predictor_option_values
 @click.option("--json", "as_json", is_flag=True, help="Print the card.")
 @dataset_options
 @expected_errors
-def export(checkpoint, predictor_name, horizon, out, run_evaluation, dtype, num_samples, seed, as_json, **data_options) -> None:
+def export(checkpoint, predictor_name, horizon, out, run_evaluation, dtype, num_samples, seed, option_values, as_json, **data_options) -> None:
     """Export to ONNX (noise as an explicit input, dynamic batch, vehicle and sample axes), check the
     graph with onnx's checker, and write the model card the runtime verifies."""
     from followme_core.export import export_onnx, write_card
@@ -48,7 +49,7 @@ def export(checkpoint, predictor_name, horizon, out, run_evaluation, dtype, num_
     elif horizon is None:
         raise click.UsageError("--horizon is needed with --predictor")
     dataset = open_dataset_from_options(**data_options)
-    predictor = create_predictor(predictor_name, checkpoint, dataset.frame_rate)
+    predictor = create_predictor(predictor_name, checkpoint, dataset.frame_rate, dataset.length_unit, **parse_predictor_options(option_values, predictor_name))
     out = Path(out)
     windows = dataset.windows("test", horizon)
     obs_len = windows.protocol["obs_len"]

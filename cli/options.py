@@ -12,6 +12,7 @@ from typing import Any
 import click
 import numpy as np
 
+from followme_core.api import DATA_PARAMETERS
 from followme_core.errors import FollowMeError, missing_extra
 
 
@@ -108,29 +109,66 @@ def _cell(value: Any) -> str:
     return str(value)
 
 
-def predictor_options(function: Callable[..., Any]) -> Callable[..., Any]:
-    """``--predictor NAME[@RUN]`` (repeatable), ``--checkpoint DIR`` and ``--model PATH`` for a single predictor."""
+#: ``--predictor-option [NAME:]KEY=VALUE`` alone, for commands that name their predictor otherwise (train, export).
+predictor_option_values = click.option(
+    "--predictor-option", "option_values", multiple=True, metavar="[NAME:]KEY=VALUE",
+    help="An option of the predictor's factory (VALUE as JSON, else a string), e.g. accel_psd=3; NAME: limits it to one "
+         "predictor. Repeatable; `followme plugins --json` lists each predictor's options.")
+
+
+def predictor_options(multiple: bool = False) -> Callable[[Callable[..., Any]], Callable[..., Any]]:
+    """``--predictor NAME[@RUN]`` (repeatable where ``multiple``), ``--checkpoint DIR``, ``--model PATH``
+    and ``--predictor-option [NAME:]KEY=VALUE``; the command receives them as ``predictor_specs``
+    (a tuple, or one name), ``checkpoint``, ``model_path`` and ``option_values``."""
     decorators = [
-        click.option("--predictor", "predictor_specs", multiple=True, required=True,
-                     help="Registered predictor; repeat to compare. NAME@RUN_DIR loads a trained run."),
-        click.option("--checkpoint", type=click.Path(), default=None, help="Run folder of the (single) trained predictor."),
+        click.option("--predictor", "predictor_specs", multiple=multiple, required=True,
+                     help="Registered predictor (see `followme plugins`)" + ("; repeat to compare. NAME@RUN_DIR loads a trained run." if multiple else ".")),
+        click.option("--checkpoint", type=click.Path(), default=None, help="Run folder of the (single) trained predictor (from `followme train`)."),
         click.option("--model", "model_path", type=click.Path(dir_okay=False), default=None, help="Model file, for predictors that read one (e.g. onnx)."),
+        predictor_option_values,
     ]
-    for decorator in reversed(decorators):
-        function = decorator(function)
-    return function
+
+    def decorate(function: Callable[..., Any]) -> Callable[..., Any]:
+        for decorator in reversed(decorators):
+            function = decorator(function)
+        return function
+
+    return decorate
 
 
-def build_predictors(predictor_specs: tuple[str, ...], checkpoint: str | None, model_path: str | None, frame_rate: float) -> dict[str, Any]:
-    """Label -> predictor for each ``NAME[@RUN]`` spec (for data of ``frame_rate`` Hz); ``--checkpoint``/``--model`` apply to a lone predictor."""
+def parse_predictor_options(option_values: tuple[str, ...], predictor: str) -> dict[str, Any]:
+    """The ``--predictor-option`` values that apply to ``predictor``: ``KEY=VALUE`` to every one, ``NAME:KEY=VALUE`` to NAME's."""
+    options: dict[str, Any] = {}
+    for text in option_values:
+        target, colon, assignment = text.partition(":") if ":" in text.partition("=")[0] else ("", "", text)
+        key, equals, raw = assignment.partition("=")
+        if not equals or not key.strip():
+            raise click.UsageError(f"--predictor-option {text!r}: expected KEY=VALUE or NAME:KEY=VALUE")
+        if colon and target != predictor:
+            continue
+        if key.strip() in DATA_PARAMETERS:
+            raise click.UsageError(f"--predictor-option {text!r}: {key.strip()} comes from the data set, not an option")
+        try:
+            options[key.strip()] = json.loads(raw)
+        except ValueError:
+            options[key.strip()] = raw
+    return options
+
+
+def build_predictors(predictor_specs: tuple[str, ...] | str, checkpoint: str | None, model_path: str | None, option_values: tuple[str, ...],
+                     dataset: Any = None) -> dict[str, Any]:
+    """Label -> predictor for each ``NAME[@RUN]`` spec, for the data of ``dataset`` (its frame rate and
+    length unit); ``--checkpoint``/``--model`` apply to a lone predictor."""
     from followme_core.api import create_predictor
 
-    if (checkpoint or model_path) and len(predictor_specs) > 1:
+    specs = (predictor_specs,) if isinstance(predictor_specs, str) else predictor_specs
+    if (checkpoint or model_path) and len(specs) > 1:
         raise click.UsageError("--checkpoint and --model apply to one --predictor; compare trained runs with NAME@RUN_DIR")
+    data = {"frame_rate": dataset.frame_rate, "length_unit": dataset.length_unit} if dataset is not None else {}
     predictors = {}
-    for spec in predictor_specs:
+    for spec in specs:
         name, _, run = spec.partition("@")
-        options = {"model": model_path} if model_path else {}
+        options = {**({"model": model_path} if model_path else {}), **parse_predictor_options(option_values, name)}
         label = f"{name}@{Path(run).name}" if run else name
-        predictors[label] = create_predictor(name, run or checkpoint, frame_rate, **options)
+        predictors[label] = create_predictor(name, run or checkpoint, **data, **options)
     return predictors

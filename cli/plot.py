@@ -31,7 +31,7 @@ def select_windows(batch, window_ids: tuple[str, ...], random: int | None, worst
     return np.argsort(-first_ade())[:worst]
 
 @click.command()
-@predictor_options
+@predictor_options(multiple=True)
 @click.option("--horizon", default="3s", show_default=True, help="Prediction horizon.")
 @click.option("--split", default="test", show_default=True)
 @click.option("--window", "window_ids", multiple=True, help="A window as FILE:FRAME (its first observed frame); repeatable.")
@@ -42,11 +42,11 @@ def select_windows(batch, window_ids: tuple[str, ...], random: int | None, worst
 @click.option("--out", type=click.Path(dir_okay=False), required=True, help="Figure file (.png, .pdf, .svg).")
 @dataset_options
 @expected_errors
-def plot(predictor_specs, checkpoint, model_path, horizon, split, window_ids, random, worst, num_samples, seed, out, **data_options) -> None:
+def plot(predictor_specs, checkpoint, model_path, option_values, horizon, split, window_ids, random, worst, num_samples, seed, out, **data_options) -> None:
     """Plot observed vehicles, the true future and K samples per predictor, side by side (feet)."""
     check_writable(out, "--out")
     dataset = open_dataset_from_options(**data_options)
-    predictors = build_predictors(predictor_specs, checkpoint, model_path, dataset.frame_rate)
+    predictors = build_predictors(predictor_specs, checkpoint, model_path, option_values, dataset)
     batch = dataset.windows(split, horizon).batch
     first = next(iter(predictors.values()))
 

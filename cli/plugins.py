@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import click
 
+from followme_core.api import predictor_option_names
 from followme_core.plugins import KINDS, get_plugin_manager
 
 from .options import echo_json, format_table
@@ -15,7 +16,7 @@ def plugins(as_json: bool) -> None:
     """List every predictor, sampler, trainer, metric and data set, and every plugin."""
     manager = get_plugin_manager()
     report = {
-        "kinds": {kind: [e.to_dict() for e in manager.entries(kind)] for kind in KINDS},
+        "kinds": {kind: [_describe(kind, e) for e in manager.entries(kind)] for kind in KINDS},
         "plugins": [
             {"name": name, "distribution": dist, "version": version, "builtin": builtin, "hooks": manager.plugin_hooks(name)}
             for name, (dist, version, builtin) in manager.plugin_origins().items()
@@ -37,3 +38,11 @@ def plugins(as_json: bool) -> None:
         click.echo("\nfailed to load:")
         for failure in report["failed"]:
             click.echo(f"  {failure['plugin']} ({failure['distribution']} {failure['version']}): {failure['error']}")
+
+
+def _describe(kind: str, entry) -> dict:
+    """The entry's facts; a predictor's also list the options ``--predictor-option`` accepts (null: any)."""
+    described = entry.to_dict()
+    if kind == "predictor":
+        described["options"] = predictor_option_names(entry.name)
+    return described

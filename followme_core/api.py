@@ -26,15 +26,38 @@ def open_dataset(name: str, **options: Any) -> Dataset:
     return get_plugin_manager().create("dataset", name, **options)
 
 
-def create_predictor(name: str, checkpoint: str | Path | None = None, frame_rate: float | None = None, **options: Any) -> Predictor:
-    """The registered predictor ``name``; with ``checkpoint``, its trained parameters loaded from there.
+#: Factory parameters filled from the data, never from user options.
+DATA_PARAMETERS = ("frame_rate", "length_unit")
 
-    ``frame_rate`` (the data's, frames per second) goes to predictors whose factory takes one, and
-    a loaded predictor made for another rate is refused.
+
+def predictor_option_names(name: str) -> list[str] | None:
+    """The options predictor ``name``'s factory accepts (its keyword parameters less the data's
+    ``frame_rate`` and ``length_unit``); None when it takes any (``**kwargs``)."""
+    parameters = inspect.signature(get_plugin_manager().get("predictor", name).factory).parameters.values()
+    if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in parameters):
+        return None
+    return [p.name for p in parameters if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY) and p.name not in DATA_PARAMETERS]
+
+
+def create_predictor(name: str, checkpoint: str | Path | None = None, frame_rate: float | None = None, length_unit: str | None = None,
+                     **options: Any) -> Predictor:
+    """The registered predictor ``name`` built with ``options``; with ``checkpoint``, its trained parameters loaded from there.
+
+    The data's ``frame_rate`` (frames per second) and ``length_unit`` ("ft", "m") go to factories
+    that declare a parameter of that name, and a loaded predictor made for another rate is refused.
+    An option the factory does not accept is an OptionError listing those it does.
     """
     factory = get_plugin_manager().get("predictor", name).factory
-    if frame_rate is not None and "frame_rate" in inspect.signature(factory).parameters:
-        options.setdefault("frame_rate", frame_rate)
+    if checkpoint is not None and options:
+        raise OptionError(f"predictor {name!r}: options ({', '.join(options)}) do not apply to a trained run; its settings come from {checkpoint}")
+    accepted = predictor_option_names(name)
+    unknown = [key for key in options if accepted is not None and key not in accepted]
+    if unknown:
+        raise OptionError(f"predictor {name!r} has no option {', '.join(unknown)}; it accepts: {', '.join(accepted or []) or 'none'}")
+    options = {key: _coerce_option(name, factory, key, value) for key, value in options.items()}
+    for key, value in (("frame_rate", frame_rate), ("length_unit", length_unit)):
+        if value is not None and key in inspect.signature(factory).parameters:
+            options[key] = value
     predictor = factory(**options)
     if checkpoint is not None:
         if not isinstance(predictor, TrainablePredictor):
@@ -49,6 +72,18 @@ def create_predictor(name: str, checkpoint: str | Path | None = None, frame_rate
     return predictor
 
 
+def _coerce_option(name: str, factory: Any, key: str, value: Any) -> Any:
+    """``value`` as the type of the parameter's default (an int is a float where a float is wanted); OptionError otherwise."""
+    parameter = inspect.signature(factory).parameters.get(key)
+    default = None if parameter is None else parameter.default
+    if default is None or default is inspect.Parameter.empty or isinstance(value, type(default)) and not (
+            isinstance(value, bool) and not isinstance(default, bool)):
+        return value
+    if isinstance(default, float) and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    raise OptionError(f"predictor {name!r} option {key}: expected {type(default).__name__} (like its default {default!r}), got {value!r}")
+
+
 def create_metrics(names: list[str] | None = None) -> dict[str, Metric]:
     """Metrics by name; every registered metric when ``names`` is None."""
     manager = get_plugin_manager()
@@ -56,13 +91,15 @@ def create_metrics(names: list[str] | None = None) -> dict[str, Metric]:
 
 
 def train_predictor(
-    predictor_name: str, dataset: Dataset, config: TrainConfig, trainer_name: str | None = None, command: str = ""
+    predictor_name: str, dataset: Dataset, config: TrainConfig, trainer_name: str | None = None, command: str = "",
+    predictor_options: dict[str, Any] | None = None,
 ) -> TrainReport:
-    """Fit ``predictor_name`` on the train split (selecting on val) and save it to ``config.out_dir``.
+    """Fit ``predictor_name`` (built with ``predictor_options``) on the train split, selecting on
+    val, and save it to ``config.out_dir``.
 
     Writes the trained parameters and ``run.json`` (settings, trainer summary, version) there.
     """
-    predictor = create_predictor(predictor_name, frame_rate=dataset.frame_rate)
+    predictor = create_predictor(predictor_name, frame_rate=dataset.frame_rate, length_unit=dataset.length_unit, **(predictor_options or {}))
     if not isinstance(predictor, TrainablePredictor):
         raise OptionError(f"predictor {predictor_name!r} has nothing to train")
     if config.threads is not None:
@@ -81,6 +118,7 @@ def train_predictor(
     predictor.save(config.out_dir)
     run = {
         "predictor": predictor_name,
+        "predictor_options": predictor_options or {},
         "trainer": trainer_name,
         "dataset": dataset.name,
         "protocol": train.protocol,
@@ -115,14 +153,14 @@ def set_torch_threads(threads: int) -> None:
 
 
 def train_in_workers(num_workers: int, predictor_name: str, dataset_name: str, dataset_options: dict[str, Any], config: TrainConfig,
-                     trainer_name: str | None = None, command: str = "") -> None:
+                     trainer_name: str | None = None, command: str = "", predictor_options: dict[str, Any] | None = None) -> None:
     """``train_predictor`` in ``num_workers`` local data-parallel workers (DDP); rank 0 saves the run."""
-    run_workers(num_workers, _train_worker, predictor_name, dataset_name, dataset_options, config, trainer_name, command)
+    run_workers(num_workers, _train_worker, predictor_name, dataset_name, dataset_options, config, trainer_name, command, predictor_options)
 
 
 def _train_worker(predictor_name: str, dataset_name: str, dataset_options: dict[str, Any], config: TrainConfig,
-                  trainer_name: str | None, command: str) -> None:
-    train_predictor(predictor_name, open_dataset(dataset_name, **dataset_options), config, trainer_name, command)
+                  trainer_name: str | None, command: str, predictor_options: dict[str, Any] | None) -> None:
+    train_predictor(predictor_name, open_dataset(dataset_name, **dataset_options), config, trainer_name, command, predictor_options)
 
 
 def read_run(path: str | Path) -> dict[str, Any]:
