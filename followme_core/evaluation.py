@@ -27,16 +27,54 @@ class EvalResult:
     extra: dict[str, Any] = field(default_factory=dict)
 
 
+#: How far a sample's first predicted step may lie from the last observed position: this many
+#: times the ego's largest observed step (at least the batch's median of it, as learnt models move
+#: a stopped ego a few feet), plus ``FIRST_STEP_SLACK`` length units. The shipped models stay
+#: within a third of it on every FollowMe test window; displacements instead of positions, or K
+#: and T swapped, land far outside it.
+FIRST_STEP_STEPS = 5.0
+FIRST_STEP_SLACK = 10.0
+
+
 def predict_checked(predictor: Predictor, batch: Batch, num_samples: int, seed: int) -> np.ndarray:
-    """Run ``predictor`` and check that it returned finite ``[B, K, T_pred, 2]``."""
-    samples = np.asarray(predictor.predict(batch, num_samples=num_samples, seed=seed))
+    """Run ``predictor`` and check its output contract: a float ndarray ``[B, K, T_pred, 2]``,
+    finite, each sample starting near the window's last observed ego position."""
+    return check_predictions(predictor.name, predictor.predict(batch, num_samples=num_samples, seed=seed), batch, num_samples)
+
+
+def check_predictions(name: str, samples: object, batch: Batch, num_samples: int) -> np.ndarray:
+    """``samples`` if they keep the predictor contract for ``batch``; else an error naming the breach and the window."""
+    broke = f"predictor {name!r} broke its contract"
+    if not isinstance(samples, np.ndarray):
+        raise ShapeError(f"{broke}: it returned a {type(samples).__name__}, not a numpy array [B, K, T, 2]")
+    if not np.issubdtype(samples.dtype, np.floating):
+        raise ShapeError(f"{broke}: it returned dtype {samples.dtype}; positions are floats")
     try:
-        check_shape(f"{predictor.name} output", samples, (len(batch), num_samples, batch.pred_len, 2))
+        check_shape(f"{name} output", samples, (len(batch), num_samples, batch.pred_len, 2))
     except ShapeError as exc:
-        raise FollowMeError(f"predictor {predictor.name!r} broke its contract: {exc}") from None
-    if not np.isfinite(samples).all():
-        raise ValueCheckError(f"predictor {predictor.name!r} returned NaN or inf samples")
+        raise ShapeError(f"{broke}: {exc}") from None
+    bad = ~np.isfinite(samples)
+    if bad.any():
+        b, k, t, _ = np.argwhere(bad)[0]
+        raise ValueCheckError(f"predictor {name!r} returned NaN or inf for window {_window_name(batch, b)} (sample {k}, step {t})")
+    last = batch.last_ego_position  # [B, 2]
+    ego = batch.obs[:, :, 0]  # [B, T_obs, 2]
+    largest_step = np.linalg.norm(np.diff(ego, axis=1), axis=-1).max(axis=1) if ego.shape[1] > 1 else np.zeros(len(batch))
+    largest_step = np.maximum(largest_step, np.median(largest_step))
+    first_step = np.linalg.norm(samples[:, :, 0] - last[:, None], axis=-1).max(axis=1)  # [B], the farthest sample
+    far = first_step > FIRST_STEP_STEPS * largest_step + FIRST_STEP_SLACK
+    if far.any():
+        b = int(np.flatnonzero(far)[0])
+        raise ValueCheckError(
+            f"{broke}: in window {_window_name(batch, b)} a sample's first step lies {first_step[b]:.4g} from the last observed "
+            f"position (the ego's largest observed step is {largest_step[b]:.3g}); samples must be absolute positions "
+            f"[B, K, T, 2], not displacements, relative positions or [B, T, K, 2]")
     return samples
+
+
+def _window_name(batch: Batch, index: int) -> str:
+    source = batch.sources[index]
+    return f"{source}:{batch.start_frames[index]}" if source and batch.start_frames is not None else f"{index} of its batch"
 
 
 def evaluate(
@@ -55,6 +93,8 @@ def evaluate(
     """
     if windows.future is None:
         raise FollowMeError("windows: the ego's future is needed for evaluation")
+    if len(windows) == 0:
+        raise FollowMeError("windows: none to evaluate (an empty split, or every window filtered out; see `followme data info`)")
     if num_samples < 1:
         raise FollowMeError(f"samples: must be at least 1, got {num_samples}")
     for metric in metrics.values():

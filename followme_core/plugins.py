@@ -171,10 +171,11 @@ class FollowMePlugins:
                 continue
             self.register(plugin, ep.name, dist_name, dist_version)
 
-    def _fail(self, plugin: str, distribution: str, version: str, exc: BaseException) -> None:
+    def _fail(self, plugin: str, distribution: str, version: str, exc: BaseException, hook: str | None = None) -> None:
+        """Record (or, when strict, raise) a plugin's failure; ``hook`` names the hook that raised, if one did."""
         if self.strict:
             raise exc
-        failure = PluginFailure(plugin, distribution, version, f"{type(exc).__name__}: {exc}")
+        failure = PluginFailure(plugin, distribution, version, f"{hook + ': ' if hook else ''}{type(exc).__name__}: {exc}")
         self.failures.append(failure)
         print(failure.message(), file=sys.stderr)
 
@@ -194,7 +195,7 @@ class FollowMePlugins:
             except Exception as exc:
                 if origin.builtin:
                     raise
-                self._fail(plugin_name, origin.distribution, origin.version, exc)
+                self._fail(plugin_name, origin.distribution, origin.version, exc, hook_name)
 
     def _collect(self) -> dict[str, dict[str, Entry]]:
         if self._entries is not None:
@@ -224,7 +225,7 @@ class FollowMePlugins:
                 except Exception as exc:
                     if origin.builtin:
                         raise
-                    self._fail(plugin_name, origin.distribution, origin.version, exc)
+                    self._fail(plugin_name, origin.distribution, origin.version, exc, hook_name)
         self._entries = entries
         return entries
 
