@@ -112,7 +112,7 @@ def _loss(model_futures: torch.Tensor, truth: torch.Tensor, pred_len: int, log: 
     return total
 
 
-def time_paper_loop(windows: Batch, seed: int = 0) -> float:
+def time_paper_loop(windows: Batch, seed: int = 0, batch_size: int = BATCH_SIZE) -> float:
     """Seconds for the paper's loop over ``windows`` (one epoch of them, validation not included)."""
     torch.manual_seed(seed)
     model = PaperStgcnn(windows.obs.shape[1], windows.pred_len)
@@ -126,8 +126,8 @@ def time_paper_loop(windows: Batch, seed: int = 0) -> float:
         optimizer.zero_grad()
         futures = torch.cat([model(obs) for _ in range(SAMPLES)], dim=0)
         batch_loss = batch_loss + _loss(futures, future.squeeze(2)[..., :2], windows.pred_len, log)
-        if count % BATCH_SIZE == 0 and count != 0:
-            batch_loss = batch_loss / BATCH_SIZE
+        if count % batch_size == 0 and count != 0:  # as the paper's: the first step after batch_size + 1 windows
+            batch_loss = batch_loss / batch_size
             batch_loss.backward()
             optimizer.step()
             batch_loss = 0.0
