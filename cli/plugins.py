@@ -5,7 +5,7 @@ from __future__ import annotations
 import click
 
 from followme_core.api import predictor_option_names
-from followme_core.plugins import KINDS, get_plugin_manager
+from followme_core.plugin_system.manager import KINDS, get_plugin_manager
 
 from .options import echo_json, format_table
 

@@ -10,7 +10,7 @@ import numpy as np
 
 from followme_core.errors import FollowMeError, PluginError
 from followme_core.interfaces import Metric, metric_unit
-from followme_core.numpy_files import read_npz
+from followme_core.data.numpy_files import read_npz
 from followme_core.validation import as_float_array
 
 from .options import echo_json, expected_errors, format_table, split_names
@@ -60,7 +60,7 @@ def load_predictions(file: Path) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _create_metrics(names: list[str] | None) -> dict[str, Metric]:
-    from followme_core.plugins import get_plugin_manager
+    from followme_core.plugin_system.manager import get_plugin_manager
 
     manager = get_plugin_manager()
     available = manager.names("metric")

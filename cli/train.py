@@ -39,7 +39,7 @@ def train(predictor_name, horizon, trainer_name, recipe, epochs, seed, out_dir, 
     With --nproc N, or under `torchrun ... -m followme_cli train ...`, the windows are shared among
     data-parallel workers; only rank 0 writes the run folder.
     """
-    from followme_core import distributed
+    from followme_core.train import distributed
 
     out = check_writable(Path(out_dir) if out_dir else Path("runs") / f"{predictor_name}-{horizon}", "--out", is_dir=True)
     threads = threads or default_threads(nproc if nproc > 1 else int(os.environ.get("LOCAL_WORLD_SIZE", "1")))

@@ -7,9 +7,9 @@ from click.testing import CliRunner
 
 from followme_cli.main import cli
 from followme_core import Batch, Dataset, Predictor, hookimpl
-from followme_core.evaluation import check_predictions
+from followme_core.scoring.evaluation import check_predictions
 from followme_core.interfaces import FilterReport, Windows
-from followme_core.plugins import FollowMePlugins
+from followme_core.plugin_system.manager import FollowMePlugins
 from followme_core.testing import example_batch
 
 SYNTHETIC = ("--dataset", "synthetic")

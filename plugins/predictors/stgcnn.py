@@ -13,7 +13,7 @@ import numpy as np
 
 from followme_core import Batch, OptionError, ValueCheckError, hookimpl
 from followme_core.interfaces import check_lead_row
-from followme_core.networks import NetworkPredictor
+from followme_core.train.network_predictor import NetworkPredictor
 from followme_core.seeding import standard_normal
 
 if TYPE_CHECKING:

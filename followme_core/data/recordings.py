@@ -10,9 +10,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import DataError
-from .numpy_files import read_npy
-from .scene import VehicleClass
+from followme_core.data.numpy_files import read_npy
+from followme_core.errors import DataError
+from followme_core.scene import VehicleClass
 
 
 def load_recording(path: Path, require_lead: bool = True) -> np.ndarray:

@@ -16,10 +16,10 @@ from typing import Any
 
 import numpy as np
 
-from .errors import OutputError
-from .interfaces import FilterReport, Windows
-from .paths import atomic_write_bytes, file_sha256
-from .scene import Batch
+from followme_core.errors import OutputError
+from followme_core.interfaces import FilterReport, Windows
+from followme_core.paths import atomic_write_bytes, file_sha256
+from followme_core.scene import Batch
 
 CACHE_FORMAT = 1
 
