@@ -29,10 +29,11 @@ class EvalResult:
 
 #: How far a sample's first predicted step may lie from the last observed position: this many
 #: times the ego's largest observed step (at least the batch's median of it, as learnt models move
-#: a stopped ego a few feet), plus ``FIRST_STEP_SLACK`` length units. On every FollowMe test
-#: window the shipped models' farthest first step uses at most 0.70 of it (stgcnn-paper-5s; Kalman
-#: 0.16); displacements instead of positions, or K and T swapped, land far outside it.
-FIRST_STEP_STEPS = 5.0
+#: a stopped ego a few feet), plus ``FIRST_STEP_SLACK`` length units. Generous, so that a model
+#: early in training (seen 7x its largest step) is scored, not refused; displacements or relative
+#: positions instead of positions (thousands of feet off in map coordinates), or K and T swapped
+#: (a sample's first step then lies K - 1 steps along the trajectory), land far outside it.
+FIRST_STEP_STEPS = 15.0
 FIRST_STEP_SLACK = 10.0
 
 
