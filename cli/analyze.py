@@ -1,23 +1,15 @@
-"""``followme analyze``: the paper's analyses of errors and of the fusion block."""
+"""``followme analyze``: the paper's analyses of errors and of the fusion block (``followme_core.api.analyze_*``)."""
 
 from __future__ import annotations
 
-import json
-
-from dataclasses import asdict
 from pathlib import Path
 
 import click
-import numpy as np
 
-from followme_core.scoring.analysis import conditions_from_name, error_breakdown, fusion_ablation, fusion_summary, manoeuvres
-from followme_core.scoring.evaluation import predict_checked
-from followme_core.paths import atomic_write_bytes, check_writable
-from followme_core.api import create_predictor, read_run
-from followme_core.errors import OptionError
-from followme_core.scoring.plotting import plot_error_breakdown, plot_fusion
+from followme_core import api
 
-from .options import build_predictors, dataset_options, echo_json, expected_errors, format_table, open_dataset_from_options, predictor_options
+from .options import (build_predictors, checkpoint_option, dataset_kwargs, dataset_options, echo_json, expected_errors, format_table, horizon_option, json_option,
+                      open_dataset_from_options, predictor_options, samples_option, seed_option, split_option)
 
 
 @click.group()
@@ -27,90 +19,60 @@ def analyze() -> None:
 
 @analyze.command("errors")
 @predictor_options(multiple=True)
-@click.option("--horizon", default="3s", show_default=True)
-@click.option("--split", default="test", show_default=True)
-@click.option("--samples", "num_samples", type=click.IntRange(min=1), default=20, show_default=True)
-@click.option("--seed", type=int, default=0, show_default=True)
+@horizon_option()
+@split_option
+@samples_option
+@seed_option
 @click.option("--out", type=click.Path(dir_okay=False), default=None, help="Also write a bar chart here (.png) and its numbers beside it (.json).")
-@click.option("--json", "as_json", is_flag=True)
+@json_option
 @dataset_options
 @expected_errors
 def errors(predictor_specs, checkpoint, model_path, option_values, horizon, split, num_samples, seed, out, as_json, **data_options) -> None:
     """Best-of-K ADE/FDE by manoeuvre, traffic and lead speed, and the best sample's error split
     into longitudinal and lateral parts along the true heading; every predictor in one table (feet)."""
     if out is not None:
-        check_writable(out, "--out")
+        api.check_writable(out, "--out")
     dataset = open_dataset_from_options(**data_options)
     predictors = build_predictors(predictor_specs, checkpoint, model_path, option_values, dataset)
-    batch = dataset.windows(split, horizon).batch
-    conditions = [conditions_from_name(s) for s in batch.sources]
-    groups = {
-        "manoeuvre": manoeuvres(batch, dataset.recordings(split)),
-        "traffic": np.array([c["traffic"] for c in conditions]),
-        "lead speed": np.array([c["lead speed"] for c in conditions]),
-    }
-    breakdowns = {}
-    for label, predictor in predictors.items():
-        click.echo(f"followme: predicting {label} on {len(batch)} windows", err=True)
-        samples = np.concatenate([predict_checked(predictor, b, num_samples, seed) for b in batch.batches(512)])
-        breakdowns[label] = error_breakdown(samples, batch, groups)
-    numbers = {label: {g: {v: asdict(e) for v, e in values.items()} for g, values in b.items()} for label, b in breakdowns.items()}
+    report = api.analyze_errors(predictors, dataset, split, horizon, num_samples, seed,
+                                progress=lambda label, n: click.echo(f"followme: predicting {label} on {n} windows", err=True))
     if as_json:
-        echo_json({"dataset": dataset.name, "split": split, "horizon": horizon, "num_samples": num_samples, "seed": seed, "errors": numbers})
+        echo_json(report)
     else:
-        rows = [[label, grouping, value, e.n_windows, e.ade, e.fde, e.longitudinal, e.lateral]
-                for label, b in breakdowns.items() for grouping, values in b.items() for value, e in values.items()]
+        rows = [[label, grouping, value, e["n_windows"], e["ade"], e["fde"], e["longitudinal"], e["lateral"]]
+                for label, b in report["errors"].items() for grouping, values in b.items() for value, e in values.items()]
         click.echo(format_table(["predictor", "grouping", "group", "windows", "ADE", "FDE", "|long|", "|lat|"], rows))
     if out is not None:  # after the results are out, so a failed write loses none of them
-        atomic_write_bytes(Path(out).with_suffix(".json"), json.dumps(numbers, indent=2).encode())
-        plot_error_breakdown(breakdowns, Path(out))
+        api.write_error_analysis(report, out)
         click.echo(f"followme: wrote {out} and {Path(out).with_suffix('.json')}", err=True)
 
 
-
-
 @analyze.command("fusion")
-@click.option("--checkpoint", type=click.Path(file_okay=False), required=True, help="Run folder of a trained model with a fusion block (stgcnn).")
-@click.option("--split", default="test", show_default=True)
-@click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--samples", "num_samples", type=click.IntRange(min=1), default=20, show_default=True, help="Samples K for the ablation's best-of-K.")
+@checkpoint_option(required=True, help="Run folder of a trained model with a fusion block (stgcnn).")
+@split_option
+@seed_option
+@samples_option
 @click.option("--out", type=click.Path(dir_okay=False), required=True, help="Figure (.png); its numbers go beside it (.json).")
-@click.option("--json", "as_json", is_flag=True)
+@json_option
 @dataset_options
 @expected_errors
 def fusion(checkpoint, split, seed, num_samples, out, as_json, **data_options) -> None:
     """The paper's behaviour analysis: how much the lead and the other vehicles contribute to the
     ego's embedding (weight histograms), the fusion's size against the ego's own embedding over
     the horizon, and best-of-K ADE/FDE with only some vehicles' contributions added (ablation)."""
-    check_writable(out, "--out")
-    run = read_run(checkpoint)
-    predictor = create_predictor(run["predictor"], checkpoint)
-    if not hasattr(predictor, "fusion_breakdown"):
-        raise OptionError(f"predictor {run['predictor']!r} has no fusion block to analyse")
-    data_options["dataset_name"] = run["dataset"]
-    dataset = open_dataset_from_options(**data_options)
-    batch = dataset.windows(split, run["config"]["horizon"]).batch
-    parts = [predictor.fusion_breakdown(b, seed) for b in batch.batches(256)]
-    width = max(p["weights"].shape[1] for p in parts)
-    breakdown = {key: np.concatenate([p[key] for p in parts]) for key in ("own", "fusion", "lead", "others")}
-    breakdown["weights"] = np.concatenate([np.pad(p["weights"], ((0, 0), (0, width - p["weights"].shape[1])), constant_values=np.nan) for p in parts])
+    api.check_writable(out, "--out")
+    options = dataset_kwargs(**data_options)
+    options.pop("name")  # the run's own data set
     click.echo("followme: fusion ablation (best-of-K with only some contributions added)", err=True)
-    summary = {"checkpoint": str(checkpoint), "split": split, "horizon": run["config"]["horizon"], "n_windows": len(batch), "seed": seed,
-               **fusion_summary(breakdown, dataset.frame_rate), "num_samples": num_samples,
-               "ablation": fusion_ablation(predictor, batch, num_samples, seed)}
+    summary = api.analyze_fusion(checkpoint, split, num_samples, seed, **options)
     if as_json:
         echo_json(summary)
     else:
-        _print_fusion(summary)
-    atomic_write_bytes(Path(out).with_suffix(".json"), json.dumps(summary, indent=2).encode())
-    plot_fusion(summary, Path(out))
+        others = summary["mean_weight"]["others"]
+        click.echo(f"{summary['n_windows']} windows; mean fusion weight: lead {summary['mean_weight']['lead']:.3f}, "
+                   f"others {others if others is None else round(others, 3)}")
+        click.echo(f"mean |fusion| / mean |own embedding| over the horizon: {summary['fusion_to_own_ratio']:.3f}")
+        click.echo(format_table(["contributions added", f"ADE ({num_samples})", f"FDE ({num_samples})"],
+                                [[name, scores["ade"], scores["fde"]] for name, scores in summary["ablation"].items()]))
+    api.write_fusion_analysis(summary, out)
     click.echo(f"followme: wrote {out} and {Path(out).with_suffix('.json')}", err=True)
-
-
-def _print_fusion(summary: dict) -> None:
-    num_samples = summary["num_samples"]
-    click.echo(f"{summary['n_windows']} windows; mean fusion weight: lead {summary['mean_weight']['lead']:.3f}, "
-               f"others {summary['mean_weight']['others'] if summary['mean_weight']['others'] is None else round(summary['mean_weight']['others'], 3)}")
-    click.echo(f"mean |fusion| / mean |own embedding| over the horizon: {summary['fusion_to_own_ratio']:.3f}")
-    click.echo(format_table(["contributions added", f"ADE ({num_samples})", f"FDE ({num_samples})"],
-                            [[name, scores["ade"], scores["fde"]] for name, scores in summary["ablation"].items()]))

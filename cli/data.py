@@ -9,7 +9,7 @@ import click
 from followme_core.data import download as dl
 from followme_core.errors import FollowMeError
 
-from .options import dataset_options, echo_json, expected_errors, format_table, open_dataset_from_options
+from .options import dataset_options, echo_json, expected_errors, format_table, json_option, open_dataset_from_options
 
 
 @click.group()
@@ -18,7 +18,7 @@ def data() -> None:
 
 
 @data.command("info")
-@click.option("--json", "as_json", is_flag=True, help="One JSON object instead of a table.")
+@json_option
 @dataset_options
 @expected_errors
 def info(as_json: bool, **data_options) -> None:

@@ -19,10 +19,10 @@ class FollowMeGroup(click.Group):
     """
 
     def _plugin_commands(self) -> dict[str, click.Command]:
-        from followme_core.plugin_system.manager import get_plugin_manager
+        from followme_core import api
 
         group = click.Group()
-        get_plugin_manager().call_each("register_commands", cli=group)
+        api.register_plugin_commands(group)
         return {name: command for name, command in group.commands.items() if name not in self.commands}
 
     def list_commands(self, ctx: click.Context) -> list[str]:

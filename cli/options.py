@@ -1,40 +1,68 @@
-"""Options shared by several commands, and the error translation every command uses."""
+"""Options shared by several commands, declared once here, and the error translation every command uses."""
 
 from __future__ import annotations
 
 import functools
 import json
-import math
-from pathlib import Path
+import sys
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import click
-import numpy as np
 
-from followme_core.api import DATA_PARAMETERS
+from followme_core.api import DATA_PARAMETERS, create_predictor, open_dataset
 from followme_core.errors import FollowMeError, missing_extra
+from followme_core.paths import strict_json
+
+Decorator = Callable[[Callable[..., Any]], Callable[..., Any]]
 
 
-def dataset_options(function: Callable[..., Any]) -> Callable[..., Any]:
-    """``--dataset``, ``--data``, ``--cache-dir``, ``--windows``, ``--skip-bad-files``, ``--scene``."""
-    decorators = [
-        click.option("--dataset", "dataset_name", default="followme", show_default=True, help="Registered data set (see `followme plugins`)."),
-        click.option("--data", "data_dir", type=click.Path(file_okay=False), default=None,
-                     help="Data folder; default $FOLLOWME_DATA, then ../shared/data beside the checkout, then the user data folder."),
-        click.option("--cache-dir", type=click.Path(file_okay=False), default=None, help="Window cache; default $FOLLOWME_CACHE or the user cache folder."),
-        click.option("--windows", "window_mode", type=click.Choice(["intersections", "all"]), default="intersections", show_default=True,
-                     help="The paper's intersection windows, or every start frame."),
-        click.option("--skip-bad-files", is_flag=True, help="Skip malformed recordings with a warning instead of failing."),
-        click.option("--scene", default=None, help="Scene of data sets that have several (eth_ucy: the held-out one, e.g. zara1)."),
-    ]
-    for decorator in reversed(decorators):
-        function = decorator(function)
-    return function
+def stacked(*decorators: Decorator) -> Decorator:
+    """One decorator applying ``decorators`` so that the options appear in ``--help`` in the given order."""
+    def decorate(function: Callable[..., Any]) -> Callable[..., Any]:
+        for decorator in reversed(decorators):
+            function = decorator(function)
+        return function
+
+    return decorate
+
+
+seed_option = click.option("--seed", type=int, default=0, show_default=True, help="Seed: the same seed gives the same samples (or model).")
+samples_option = click.option("--samples", "num_samples", type=click.IntRange(min=1), default=20, show_default=True, help="Samples K per window.")
+split_option = click.option("--split", default="test", show_default=True, help="Which split.")
+json_option = click.option("--json", "as_json", is_flag=True, help="One strict JSON object (null for NaN) instead of a table.")
+
+
+def checkpoint_option(required: bool = False, help: str = "Run folder of the (single) trained predictor (from `followme train`).") -> Decorator:
+    return click.option("--checkpoint", type=click.Path(file_okay=False), required=required, default=None, help=help)
+
+
+def model_option(required: bool = False, help: str = "Model file, for predictors that read one (e.g. onnx).") -> Decorator:
+    return click.option("--model", "model_path", type=click.Path(dir_okay=False), required=required, default=None, help=help)
+
+
+def horizon_option(default: str | None = "3s", help: str = "Prediction horizon, e.g. 3s, 5s, 8s.") -> Decorator:
+    return click.option("--horizon", default=default, show_default=default is not None, help=help)
+
+
+dataset_options = stacked(
+    click.option("--dataset", "dataset_name", default="followme", show_default=True, help="Registered data set (see `followme plugins`)."),
+    click.option("--data", "data_dir", type=click.Path(file_okay=False), default=None,
+                 help="Data folder; default $FOLLOWME_DATA, then ../shared/data beside the checkout, then the user data folder."),
+    click.option("--cache-dir", type=click.Path(file_okay=False), default=None, help="Window cache; default $FOLLOWME_CACHE or the user cache folder."),
+    click.option("--windows", "window_mode", type=click.Choice(["intersections", "all"]), default="intersections", show_default=True,
+                 help="The paper's intersection windows, or every start frame."),
+    click.option("--skip-bad-files", is_flag=True, help="Skip malformed recordings with a warning instead of failing."),
+    click.option("--scene", default=None, help="Scene of data sets that have several (eth_ucy: the held-out one, e.g. zara1)."),
+)
+"""``--dataset``, ``--data``, ``--cache-dir``, ``--windows``, ``--skip-bad-files``, ``--scene``: the command gets
+them as keyword arguments, which ``dataset_kwargs`` and ``open_dataset_from_options`` read."""
 
 
 def dataset_kwargs(dataset_name: str, data_dir: str | None, cache_dir: str | None, window_mode: str, skip_bad_files: bool,
                    scene: str | None = None) -> dict[str, Any]:
+    """The data set options as ``open_dataset``'s keyword arguments, its name under ``name``."""
     kwargs = {"name": dataset_name, "data_dir": data_dir, "cache_dir": cache_dir, "windows": window_mode, "skip_bad_files": skip_bad_files}
     # Only when given, so data sets without scenes never see the option.
     if scene is not None:
@@ -43,10 +71,64 @@ def dataset_kwargs(dataset_name: str, data_dir: str | None, cache_dir: str | Non
 
 
 def open_dataset_from_options(**options: Any):
-    from followme_core.api import open_dataset
-
     kwargs = dataset_kwargs(**options)
     return open_dataset(kwargs.pop("name"), **kwargs)
+
+
+#: ``--predictor-option [NAME:]KEY=VALUE`` alone, for commands that name their predictor otherwise (train, export).
+predictor_option_values = click.option(
+    "--predictor-option", "option_values", multiple=True, metavar="[NAME:]KEY=VALUE",
+    help="An option of the predictor's factory (VALUE as JSON, else a string), e.g. accel_psd=3; NAME: limits it to one "
+         "predictor. Repeatable; `followme plugins --json` lists each predictor's options.")
+
+
+def predictor_options(multiple: bool = False) -> Decorator:
+    """``--predictor NAME[@RUN]`` (repeatable where ``multiple``), ``--checkpoint DIR``, ``--model PATH``
+    and ``--predictor-option [NAME:]KEY=VALUE``; the command receives them as ``predictor_specs``
+    (a tuple, or one name), ``checkpoint``, ``model_path`` and ``option_values``, which ``build_predictors`` reads."""
+    return stacked(
+        click.option("--predictor", "predictor_specs", multiple=multiple, required=True,
+                     help="Registered predictor (see `followme plugins`)" + ("; repeat to compare. NAME@RUN_DIR loads a trained run." if multiple else ".")),
+        checkpoint_option(),
+        model_option(),
+        predictor_option_values,
+    )
+
+
+def parse_predictor_options(option_values: tuple[str, ...], predictor: str) -> dict[str, Any]:
+    """The ``--predictor-option`` values that apply to ``predictor``: ``KEY=VALUE`` to every one, ``NAME:KEY=VALUE`` to NAME's."""
+    options: dict[str, Any] = {}
+    for text in option_values:
+        target, colon, assignment = text.partition(":") if ":" in text.partition("=")[0] else ("", "", text)
+        key, equals, raw = assignment.partition("=")
+        key = key.strip()
+        if not equals or not key:
+            raise click.UsageError(f"--predictor-option {text!r}: expected KEY=VALUE or NAME:KEY=VALUE")
+        if colon and target != predictor:
+            continue
+        if key in DATA_PARAMETERS:
+            raise click.UsageError(f"--predictor-option {text!r}: {key} comes from the data set, not an option")
+        try:
+            options[key] = json.loads(raw)
+        except ValueError:
+            options[key] = raw
+    return options
+
+
+def build_predictors(predictor_specs: tuple[str, ...] | str, checkpoint: str | None, model_path: str | None, option_values: tuple[str, ...],
+                     dataset: Any) -> dict[str, Any]:
+    """Label -> predictor for each ``NAME[@RUN]`` spec, for ``dataset``'s data (its frame rate and
+    length unit); ``--checkpoint``/``--model`` apply to a lone predictor."""
+    specs = (predictor_specs,) if isinstance(predictor_specs, str) else predictor_specs
+    if (checkpoint or model_path) and len(specs) > 1:
+        raise click.UsageError("--checkpoint and --model apply to one --predictor; compare trained runs with NAME@RUN_DIR")
+    predictors = {}
+    for spec in specs:
+        name, _, run = spec.partition("@")
+        options = {**({"model": model_path} if model_path else {}), **parse_predictor_options(option_values, name)}
+        label = f"{name}@{Path(run).name}" if run else name
+        predictors[label] = create_predictor(name, run or checkpoint, dataset.frame_rate, dataset.length_unit, **options)
+    return predictors
 
 
 def expected_errors(function: Callable[..., Any]) -> Callable[..., Any]:
@@ -72,6 +154,26 @@ def expected_errors(function: Callable[..., Any]) -> Callable[..., Any]:
     return wrapper
 
 
+class Progress:
+    """``progress(done, total)`` callbacks drawn as a click progress bar on stderr, opened at the first call."""
+
+    def __init__(self, label: str) -> None:
+        self.label = label
+        self.bar: Any = None
+
+    def __call__(self, done: int, total: int) -> None:
+        if self.bar is None:
+            self.bar = click.progressbar(length=total, label=self.label, file=sys.stderr).__enter__()
+        self.bar.update(done)
+
+    def __enter__(self) -> Progress:
+        return self
+
+    def __exit__(self, *exc_info: Any) -> None:
+        if self.bar is not None:
+            self.bar.__exit__(*exc_info)
+
+
 def split_names(value: str | None) -> list[str] | None:
     """``"ade,fde"`` -> ``["ade", "fde"]``; None stays None."""
     return None if value is None else [part.strip() for part in value.split(",") if part.strip()]
@@ -80,19 +182,6 @@ def split_names(value: str | None) -> list[str] | None:
 def echo_json(value: Any) -> None:
     """Print ``value`` as strict JSON: NaN and infinities (a metric with no successful point) become null."""
     click.echo(json.dumps(strict_json(value), indent=2, allow_nan=False))
-
-
-def strict_json(value: Any) -> Any:
-    """``value`` with every non-finite float (numpy's too) replaced by None, recursively."""
-    if isinstance(value, dict):
-        return {key: strict_json(v) for key, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [strict_json(v) for v in value]
-    if isinstance(value, (float, np.floating)):
-        return float(value) if math.isfinite(value) else None
-    if isinstance(value, np.integer):
-        return int(value)
-    return value
 
 
 def format_table(header: list[str], rows: list[list[Any]]) -> str:
@@ -106,69 +195,6 @@ def format_table(header: list[str], rows: list[list[Any]]) -> str:
 def _cell(value: Any) -> str:
     if isinstance(value, float):
         return f"{value:.4g}" if abs(value) < 1e-2 and value != 0 else f"{value:.3f}"
+    if value is None:
+        return "-"
     return str(value)
-
-
-#: ``--predictor-option [NAME:]KEY=VALUE`` alone, for commands that name their predictor otherwise (train, export).
-predictor_option_values = click.option(
-    "--predictor-option", "option_values", multiple=True, metavar="[NAME:]KEY=VALUE",
-    help="An option of the predictor's factory (VALUE as JSON, else a string), e.g. accel_psd=3; NAME: limits it to one "
-         "predictor. Repeatable; `followme plugins --json` lists each predictor's options.")
-
-
-def predictor_options(multiple: bool = False) -> Callable[[Callable[..., Any]], Callable[..., Any]]:
-    """``--predictor NAME[@RUN]`` (repeatable where ``multiple``), ``--checkpoint DIR``, ``--model PATH``
-    and ``--predictor-option [NAME:]KEY=VALUE``; the command receives them as ``predictor_specs``
-    (a tuple, or one name), ``checkpoint``, ``model_path`` and ``option_values``."""
-    decorators = [
-        click.option("--predictor", "predictor_specs", multiple=multiple, required=True,
-                     help="Registered predictor (see `followme plugins`)" + ("; repeat to compare. NAME@RUN_DIR loads a trained run." if multiple else ".")),
-        click.option("--checkpoint", type=click.Path(), default=None, help="Run folder of the (single) trained predictor (from `followme train`)."),
-        click.option("--model", "model_path", type=click.Path(dir_okay=False), default=None, help="Model file, for predictors that read one (e.g. onnx)."),
-        predictor_option_values,
-    ]
-
-    def decorate(function: Callable[..., Any]) -> Callable[..., Any]:
-        for decorator in reversed(decorators):
-            function = decorator(function)
-        return function
-
-    return decorate
-
-
-def parse_predictor_options(option_values: tuple[str, ...], predictor: str) -> dict[str, Any]:
-    """The ``--predictor-option`` values that apply to ``predictor``: ``KEY=VALUE`` to every one, ``NAME:KEY=VALUE`` to NAME's."""
-    options: dict[str, Any] = {}
-    for text in option_values:
-        target, colon, assignment = text.partition(":") if ":" in text.partition("=")[0] else ("", "", text)
-        key, equals, raw = assignment.partition("=")
-        if not equals or not key.strip():
-            raise click.UsageError(f"--predictor-option {text!r}: expected KEY=VALUE or NAME:KEY=VALUE")
-        if colon and target != predictor:
-            continue
-        if key.strip() in DATA_PARAMETERS:
-            raise click.UsageError(f"--predictor-option {text!r}: {key.strip()} comes from the data set, not an option")
-        try:
-            options[key.strip()] = json.loads(raw)
-        except ValueError:
-            options[key.strip()] = raw
-    return options
-
-
-def build_predictors(predictor_specs: tuple[str, ...] | str, checkpoint: str | None, model_path: str | None, option_values: tuple[str, ...],
-                     dataset: Any = None) -> dict[str, Any]:
-    """Label -> predictor for each ``NAME[@RUN]`` spec, for the data of ``dataset`` (its frame rate and
-    length unit); ``--checkpoint``/``--model`` apply to a lone predictor."""
-    from followme_core.api import create_predictor
-
-    specs = (predictor_specs,) if isinstance(predictor_specs, str) else predictor_specs
-    if (checkpoint or model_path) and len(specs) > 1:
-        raise click.UsageError("--checkpoint and --model apply to one --predictor; compare trained runs with NAME@RUN_DIR")
-    data = {"frame_rate": dataset.frame_rate, "length_unit": dataset.length_unit} if dataset is not None else {}
-    predictors = {}
-    for spec in specs:
-        name, _, run = spec.partition("@")
-        options = {**({"model": model_path} if model_path else {}), **parse_predictor_options(option_values, name)}
-        label = f"{name}@{Path(run).name}" if run else name
-        predictors[label] = create_predictor(name, run or checkpoint, **data, **options)
-    return predictors

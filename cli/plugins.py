@@ -4,26 +4,16 @@ from __future__ import annotations
 
 import click
 
-from followme_core.api import predictor_option_names
-from followme_core.plugin_system.manager import KINDS, get_plugin_manager
+from followme_core import api
 
-from .options import echo_json, format_table
+from .options import echo_json, format_table, json_option
 
 
 @click.command()
-@click.option("--json", "as_json", is_flag=True, help="One JSON object instead of tables.")
+@json_option
 def plugins(as_json: bool) -> None:
     """List every predictor, sampler, trainer, metric and data set, and every plugin."""
-    manager = get_plugin_manager()
-    report = {
-        "kinds": {kind: [_describe(kind, e) for e in manager.entries(kind)] for kind in KINDS},
-        "plugins": [
-            {"name": name, "distribution": dist, "version": version, "builtin": builtin, "hooks": manager.plugin_hooks(name)}
-            for name, (dist, version, builtin) in manager.plugin_origins().items()
-        ],
-        "failed": [f.__dict__ for f in manager.failures],
-        "warnings": list(manager.warnings),
-    }
+    report = api.plugin_report()
     if as_json:
         echo_json(report)
         return
@@ -39,10 +29,3 @@ def plugins(as_json: bool) -> None:
         for failure in report["failed"]:
             click.echo(f"  {failure['plugin']} ({failure['distribution']} {failure['version']}): {failure['error']}")
 
-
-def _describe(kind: str, entry) -> dict:
-    """The entry's facts; a predictor's also list the options ``--predictor-option`` accepts (null: any)."""
-    described = entry.to_dict()
-    if kind == "predictor":
-        described["options"] = predictor_option_names(entry.name)
-    return described

@@ -1,4 +1,11 @@
-"""The small core API the CLI is a thin layer over; usable from Python the same way."""
+"""The small core API the CLI is a thin layer over; usable from Python (a notebook) the same way.
+
+Every ``followme`` command is a call here: ``train``, ``evaluate``, ``score``, ``export_model``,
+``plot_predictions``, ``analyze_errors`` (+ ``write_error_analysis``), ``analyze_fusion`` (+
+``write_fusion_analysis``), ``load_model`` + ``read_scene`` (``predict``), ``plugin_report``
+(``plugins``) and ``open_dataset(...).info()`` (``data info``).
+Importing it imports no torch.
+"""
 
 from __future__ import annotations
 
@@ -6,17 +13,26 @@ import importlib.util
 import inspect
 import json
 import os
+import shlex
 import sys
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from followme_core import __version__
 from followme_core.train.distributed import is_main_process, run_workers
-from followme_core.errors import CheckpointError, OptionError
+from followme_core.errors import CheckpointError, OptionError, PluginError
+from followme_core.scene import Batch, Scene
 from followme_core.interfaces import Dataset, Metric, Predictor, TrainablePredictor, TrainConfig, TrainReport
-from followme_core.paths import atomic_write_bytes
-from followme_core.plugin_system.manager import get_plugin_manager
+from followme_core.paths import atomic_write_bytes, check_writable, write_json  # noqa: F401 (check_writable: for the CLI)
+from followme_core.plugin_system.manager import KINDS, get_plugin_manager
+from followme_core.runtime import card_path, read_scene  # noqa: F401 (for the CLI and notebooks)
+from followme_core.scoring.evaluation import predict_checked
+from followme_core.scoring.reports import Evaluation, error_analysis, evaluation, fusion_analysis, load_predictions, predictions, score_predictions
+from followme_core.scoring.selection import select_windows, window_id
 
 RUN_FILE = "run.json"
 
@@ -84,10 +100,23 @@ def _coerce_option(name: str, factory: Any, key: str, value: Any) -> Any:
     raise OptionError(f"predictor {name!r} option {key}: expected {type(default).__name__} (like its default {default!r}), got {value!r}")
 
 
-def create_metrics(names: list[str] | None = None) -> dict[str, Metric]:
-    """Metrics by name; every registered metric when ``names`` is None."""
+def create_metrics(names: Sequence[str] | None = None) -> dict[str, Metric]:
+    """Metrics by name (or alias); every registered metric when ``names`` is None. PluginError names
+    every unknown one and lists the available ones."""
     manager = get_plugin_manager()
-    return {name: manager.create("metric", name) for name in (names if names is not None else manager.names("metric"))}
+    available = manager.names("metric")
+    unknown = [name for name in names or () if not _registered(manager, name)]
+    if unknown:
+        raise PluginError(f"unknown metric(s) {', '.join(unknown)}; available: {', '.join(available)}")
+    return {name: manager.create("metric", name) for name in (names if names is not None else available)}
+
+
+def _registered(manager: Any, name: str) -> bool:
+    try:
+        manager.get("metric", name)
+    except PluginError:
+        return False
+    return True
 
 
 def train_predictor(
@@ -132,13 +161,15 @@ def train_predictor(
     return report
 
 
-def default_threads(workers: int = 1) -> int:
-    """Torch threads per training process: half this process's usable cores, shared among ``workers``.
+def default_threads(workers: int | None = None) -> int:
+    """Torch threads per training process: half this process's usable cores, shared among ``workers``
+    (default: torchrun's ``LOCAL_WORLD_SIZE`` workers on this machine, else 1).
 
     Leaving cores free keeps an epoch from collapsing when another process competes for them
     (STGCNN epochs went from 2.3 s to 54-61 s with all of two cores taken and one busy).
     """
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    workers = workers or int(os.environ.get("LOCAL_WORLD_SIZE", "1"))
     return max(1, cores // (2 * workers))
 
 
@@ -172,3 +203,187 @@ def read_run(path: str | Path) -> dict[str, Any]:
         raise CheckpointError(f"{file}: not a training run (no {RUN_FILE})") from None
     except json.JSONDecodeError as exc:
         raise CheckpointError(f"{file}: damaged ({exc})") from None
+
+
+# The commands' work, callable from Python (a notebook) as the CLI calls it.
+
+def train(predictor_name: str, config: TrainConfig, dataset_name: str = "followme", dataset_options: dict[str, Any] | None = None,
+          trainer_name: str | None = None, command: str = "", predictor_options: dict[str, Any] | None = None,
+          workers: int = 1) -> dict[str, Any] | None:
+    """``followme train``: fit and save to ``config.out_dir``, in ``workers`` local DDP workers or, under
+    torchrun, as one of its workers. Returns the run's ``run.json``; None on workers other than rank 0."""
+    from followme_core.train import distributed
+
+    dataset_options = dataset_options or {}
+    if workers > 1:
+        train_in_workers(workers, predictor_name, dataset_name, dataset_options, config, trainer_name, command, predictor_options)
+    elif distributed.launched_by_torchrun():
+        distributed.init_process_group()
+        try:
+            train_predictor(predictor_name, open_dataset(dataset_name, **dataset_options), config, trainer_name, command, predictor_options)
+            main = is_main_process()
+        finally:
+            distributed.destroy_process_group()
+        if not main:
+            return None
+    else:
+        train_predictor(predictor_name, open_dataset(dataset_name, **dataset_options), config, trainer_name, command, predictor_options)
+    return read_run(config.out_dir)
+
+
+def _dataset(dataset: Dataset | str) -> Dataset:
+    return open_dataset(dataset) if isinstance(dataset, str) else dataset
+
+
+def _predictor(predictor: Predictor | str, dataset: Dataset) -> Predictor:
+    return create_predictor(predictor, frame_rate=dataset.frame_rate, length_unit=dataset.length_unit) if isinstance(predictor, str) else predictor
+
+
+def evaluate(predictor: Predictor | str, dataset: Dataset | str = "followme", split: str = "test", horizon: str = "3s",
+             metrics: list[str] | None = None, num_samples: int = 20, seed: int = 0, batch_size: int = 512, keep_samples: bool = False,
+             progress: Callable[[int, int], None] | None = None, checkpoint: str | None = None) -> Evaluation:
+    """``followme eval``: every metric (or ``metrics``) of ``predictor`` on ``split`` at ``horizon``;
+    ``.report`` is the ``--json`` output, ``.save_samples(path)`` the ``--save-samples`` file.
+
+    >>> api.evaluate("kalman", "synthetic", horizon="3s").report["metrics"]["ade"]  # feet
+    """
+    data = _dataset(dataset)
+    return evaluation(_predictor(predictor, data), data, create_metrics(metrics), split, horizon, num_samples, seed, batch_size,
+                      keep_samples, progress, checkpoint)
+
+
+def score(file: str | Path, metrics: list[str] | None = None, length_unit: str = "ft") -> dict[str, Any]:
+    """``followme score``: every metric (or ``metrics``) of the ``gt``/``samples`` arrays saved in ``file`` (.npz)."""
+    truth, samples = load_predictions(file)
+    return {"file": str(file), **score_predictions(truth, samples, create_metrics(metrics), length_unit)}
+
+
+def analyze_errors(predictors: Mapping[str, Predictor], dataset: Dataset | str = "followme", split: str = "test", horizon: str = "3s",
+                   num_samples: int = 20, seed: int = 0, progress: Callable[[str, int], None] | None = None) -> dict[str, Any]:
+    """``followme analyze errors``: best-of-K errors by manoeuvre, traffic and lead speed per predictor
+    (label -> predictor), in the data's unit; ``write_error_analysis`` draws them."""
+    data = _dataset(dataset)
+    numbers = error_analysis(predictors, data, split, horizon, num_samples, seed, progress)
+    return {"dataset": data.name, "split": split, "horizon": horizon, "num_samples": num_samples, "seed": seed, "errors": numbers}
+
+
+def write_error_analysis(report: Mapping[str, Any], out: str | Path) -> None:
+    """``analyze_errors``' bar chart to ``out`` (.png, .pdf, .svg) and its numbers beside it (.json)."""
+    from followme_core.scoring.plotting import plot_error_breakdown
+
+    write_json(Path(out).with_suffix(".json"), report["errors"])
+    plot_error_breakdown(report["errors"], Path(out))
+
+
+def analyze_fusion(checkpoint: str | Path, split: str = "test", num_samples: int = 20, seed: int = 0, **dataset_options: Any) -> dict[str, Any]:
+    """``followme analyze fusion``: the paper's behaviour analysis of a trained model with a fusion
+    block, on the data set it was trained on; ``write_fusion_analysis`` draws it."""
+    run = read_run(checkpoint)
+    predictor = create_predictor(run["predictor"], checkpoint)
+    if not hasattr(predictor, "fusion_breakdown"):
+        raise OptionError(f"predictor {run['predictor']!r} has no fusion block to analyse")
+    dataset = open_dataset(run["dataset"], **dataset_options)
+    return {"checkpoint": str(checkpoint), **fusion_analysis(predictor, dataset, split, run["config"]["horizon"], num_samples, seed)}
+
+
+def write_fusion_analysis(summary: Mapping[str, Any], out: str | Path) -> None:
+    """``analyze_fusion``'s figure to ``out`` and its numbers beside it (.json)."""
+    from followme_core.scoring.plotting import plot_fusion
+
+    write_json(Path(out).with_suffix(".json"), summary)
+    plot_fusion(summary, Path(out))
+
+
+def plot_predictions(predictors: Mapping[str, Predictor], out: str | Path, dataset: Dataset | str = "followme", split: str = "test",
+                     horizon: str = "3s", window_ids: Sequence[str] = (), random: int | None = None, worst: int | None = None,
+                     num_samples: int = 20, seed: int = 0) -> list[str]:
+    """``followme plot``: observed vehicles, the truth and K samples per predictor on the chosen
+    windows (named ``FILE:FRAME``, ``random`` ones, or the ``worst`` by the first predictor's ADE), drawn to ``out``.
+    Returns the windows' names."""
+    from followme_core.scoring.plotting import plot_windows
+    from followme_plugins.metrics.ade_fde import best_of_k_ade
+
+    batch = _dataset(dataset).windows(split, horizon).batch
+    first = next(iter(predictors.values()))
+    chosen = batch[select_windows(batch, window_ids, random, worst, seed,
+                                  lambda: best_of_k_ade(predictions(first, batch, num_samples, seed), batch.future))]
+    drawn = {label: predict_checked(p, chosen, num_samples, seed) for label, p in predictors.items()}
+    plot_windows(chosen, drawn, Path(out), {label: best_of_k_ade(s, chosen.future) for label, s in drawn.items()})
+    return [window_id(chosen, i) for i in range(len(chosen))]
+
+
+def export_model(out: str | Path, checkpoint: str | Path | None = None, predictor: str | None = None, horizon: str | None = None,
+                 dataset_options: dict[str, Any] | None = None, dtype: str = "float32", score: bool = True, num_samples: int = 20,
+                 seed: int = 0, command: str = "", predictor_options: dict[str, Any] | None = None) -> dict[str, Any]:
+    """``followme export``: a trained run (``checkpoint``) or an untrained ``predictor`` at ``horizon``
+    to the ONNX graph ``out``, scored on the test split when ``score``, and its card written once beside it. Returns the card."""
+    from followme_core.runtime import OnnxPredictor
+    from followme_core.runtime.export import export_onnx, write_card
+
+    if (checkpoint is None) == (predictor is None):
+        raise OptionError("export: give exactly one of a checkpoint (a run folder) or a predictor name")
+    options = dict(dataset_options or {})
+    extra: dict[str, Any] = {}
+    if checkpoint is not None:
+        run = read_run(checkpoint)
+        predictor, horizon = run["predictor"], run["config"]["horizon"]
+        options["name"] = run["dataset"]
+        extra = {"source_checkpoint": str(checkpoint), "training_command": run.get("command"), "training_summary": run.get("summary")}
+    elif horizon is None:
+        raise OptionError("export: a horizon is needed with a predictor name")
+    dataset = open_dataset(options.pop("name", "followme"), **options)
+    model = create_predictor(predictor, checkpoint, dataset.frame_rate, dataset.length_unit, **(predictor_options or {}))
+    out = Path(out)
+    windows = dataset.windows("test", horizon)
+    card = export_onnx(model, out, horizon, windows.protocol["obs_len"], dataset.pred_len(horizon), dataset.frame_rate,
+                       {"dataset": dataset.name, **extra}, dtype, card_file=False)
+    if score:
+        metrics = create_metrics()
+        result = evaluation(OnnxPredictor(out, card=card), dataset, metrics, "test", horizon, num_samples, seed).report
+        card["test_metrics"] = {
+            "split": "test", "n_windows": result["n_windows"], "num_samples": num_samples, "seed": seed, "protocol": result["protocol"],
+            "metrics": result["metrics"], "units": result["units"],
+            "measured_with": shlex.join(["followme", "eval", "--predictor", "onnx", "--model", str(out), "--horizon", horizon,
+                                         "--dataset", dataset.name, "--samples", str(num_samples), "--seed", str(seed), "--json"]),
+        }
+    card["export_command"] = command
+    write_card(out, card)
+    return card
+
+
+def load_model(path: str | Path, threads: int = 1) -> Predictor:
+    """An exported ``.onnx`` model with its card, run by onnxruntime (no torch): ``followme predict``'s model."""
+    from followme_core.runtime import OnnxPredictor
+
+    return OnnxPredictor(path, threads)
+
+
+def plot_scene(scene: Scene, samples: Mapping[str, np.ndarray], out: str | Path) -> None:
+    """One observed ``scene`` and each label's samples ``[K, T_pred, 2]`` drawn to ``out`` (``followme predict --plot``)."""
+    from followme_core.scoring.plotting import plot_windows
+
+    pred_len = next(iter(samples.values())).shape[1]
+    plot_windows(Batch.from_scenes([scene], pred_len=pred_len), {label: s[None] for label, s in samples.items()}, Path(out))
+
+
+def register_plugin_commands(group: Any) -> None:
+    """Let every plugin add its commands to the click ``group`` (its ``register_commands`` hook)."""
+    get_plugin_manager().call_each("register_commands", cli=group)
+
+
+def plugin_report() -> dict[str, Any]:
+    """``followme plugins --json``: every registered thing per kind (predictors with their options), every plugin, the failures."""
+    manager = get_plugin_manager()
+
+    def describe(kind: str, entry: Any) -> dict[str, Any]:
+        return {**entry.to_dict(), **({"options": predictor_option_names(entry.name)} if kind == "predictor" else {})}
+
+    return {
+        "kinds": {kind: [describe(kind, e) for e in manager.entries(kind)] for kind in KINDS},
+        "plugins": [
+            {"name": name, "distribution": dist, "version": version, "builtin": builtin, "hooks": manager.plugin_hooks(name)}
+            for name, (dist, version, builtin) in manager.plugin_origins().items()
+        ],
+        "failed": [f.__dict__ for f in manager.failures],
+        "warnings": list(manager.warnings),
+    }

@@ -97,9 +97,9 @@ def test_an_unwritable_output_is_refused_before_the_work(blocked, args, option):
 
 
 def test_eval_prints_its_scores_when_writing_the_samples_fails(monkeypatch, blocked):
-    import followme_cli.evaluate as evaluate_command
+    from followme_core import api
 
-    monkeypatch.setattr(evaluate_command, "check_writable", lambda path, option: Path(path))  # the disk fills up later
+    monkeypatch.setattr(api, "check_writable", lambda path, option: Path(path))  # the disk fills up later
     result = run("eval", "--predictor", "constant-velocity", *SYNTHETIC, "--metrics", "ade", "--json", "--save-samples", blocked / "s.npz")
     assert result.exit_code == 1
     assert strict_loads(result.stdout)["metrics"]["ade"] > 0

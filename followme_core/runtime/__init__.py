@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from followme_core.errors import CheckpointError, OptionError, ShapeError
+from followme_core.errors import CheckpointError, DataError, OptionError, ShapeError
 from followme_core.interfaces import Predictor, check_lead_row
 from followme_core.scene import Batch, Scene
 from followme_core.seeding import standard_normal
@@ -65,6 +65,11 @@ def read_card(model_path: Path) -> dict[str, Any]:
         raise CheckpointError(f"{path}: model card missing; every .onnx ships with its card beside it (NAME.json)") from None
     except json.JSONDecodeError as exc:
         raise CheckpointError(f"{path}: model card is not valid JSON ({exc})") from None
+    return checked_card(card, path)
+
+
+def checked_card(card: dict[str, Any], path: Path) -> dict[str, Any]:
+    """``card`` (of the card file ``path``) if it has every key the runtime reads and a consistent horizon."""
     if card.get("format") != CARD_FORMAT:
         raise CheckpointError(f"{path}: card format {card.get('format')!r}, this runtime reads {CARD_FORMAT!r}")
     for key in ("predictor", "horizon", "obs_len", "pred_len", "frame_rate", "inputs", "outputs", "noise"):
@@ -124,17 +129,19 @@ class OnnxPredictor(Predictor):
         threads: intra-op threads for onnxruntime (1 suits many small calls on a 2-core CPU).
         specialise: run single-window calls on sessions specialised to their shapes (see the
             module docstring); False runs everything on the dynamic session.
+        card: the model's card, when it is not (yet) written beside the model (``followme export``
+            scores the graph before it writes the card once); checked as a card read from disk.
     """
 
     name = "onnx"
 
-    def __init__(self, model: str | Path | None = None, threads: int = 1, specialise: bool = True) -> None:
+    def __init__(self, model: str | Path | None = None, threads: int = 1, specialise: bool = True, card: dict[str, Any] | None = None) -> None:
         if model is None:
             raise OptionError("onnx: pass the model file (--model models_onnx/NAME.onnx)")
         self.path = Path(model)
         if not self.path.is_file():
             raise CheckpointError(f"{self.path}: no such model file")
-        self.card = read_card(self.path)
+        self.card = read_card(self.path) if card is None else checked_card(card, card_path(self.path))
         self.threads = threads
         self.session = self._new_session({})
         _check_card_against_graph(self.card, self.session, self.path)
@@ -232,6 +239,25 @@ def relative_positions(card: dict[str, Any], future: np.ndarray) -> np.ndarray:
     """The graph's ``future [B, K, T, 2]`` as float64 positions relative to the last observed ego position."""
     future = future.astype(np.float64)
     return np.cumsum(future, axis=2) if card["outputs"][OUTPUT].get("kind", "positions") == "displacements" else future
+
+
+def read_scene(path: str | Path) -> Scene:
+    """A scene from ``.npy`` (the data set's ``[T_obs, N, 5]`` layout) or ``.json``
+    (``{"positions": [T_obs][N][2] feet, "classes": [N]}`` or ``{"scene": [T_obs][N][5]}``); DataError says what is wrong."""
+    from followme_core.data.numpy_files import read_npy
+
+    path = Path(path)
+    if path.suffix == ".npy":
+        return Scene.from_array(read_npy(path, DataError))
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise DataError(f"{path}: no such file") from None
+    except (ValueError, OSError) as exc:
+        raise DataError(f"{path}: cannot read a scene as JSON ({exc})") from None
+    if not isinstance(data, dict) or not ({"positions", "classes"} <= data.keys() or "scene" in data):
+        raise DataError(f'{path}: expected {{"positions": [T][N][2], "classes": [N]}} or {{"scene": [T][N][5]}}')
+    return Scene.from_array(np.asarray(data["scene"], float)) if "scene" in data else scene_from_positions(data["positions"], data["classes"])
 
 
 def scene_from_positions(positions: Sequence[Sequence[Sequence[float]]] | np.ndarray, classes: Sequence[int]) -> Scene:

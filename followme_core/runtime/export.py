@@ -49,8 +49,8 @@ def git_commit() -> str | None:
 
 
 def export_onnx(predictor: Predictor, out: Path, horizon: str, obs_len: int, pred_len: int, frame_rate: float,
-                extra_card: dict[str, Any] | None = None, dtype: str = "float32") -> dict[str, Any]:
-    """Write ``out`` (.onnx) and its card (.json); returns the card. The graph is checked with onnx's checker.
+                extra_card: dict[str, Any] | None = None, dtype: str = "float32", card_file: bool = True) -> dict[str, Any]:
+    """Write ``out`` (.onnx) and, with ``card_file``, its card (.json); returns the card. The graph is checked with onnx's checker.
 
     ``dtype`` (float32 or float64) is the precision of the graph's floating inputs and output.
     """
@@ -107,7 +107,8 @@ def export_onnx(predictor: Predictor, out: Path, horizon: str, obs_len: int, pre
     }
     out = Path(out)
     atomic_write_bytes(out, model.SerializeToString())
-    write_card(out, card)
+    if card_file:
+        write_card(out, card)
     return card
 
 

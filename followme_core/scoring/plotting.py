@@ -94,7 +94,7 @@ def plot_windows(batch: Batch, predictions: Mapping[str, np.ndarray], out: Path,
 
 
 def plot_error_breakdown(breakdowns: Mapping[str, Mapping[str, Mapping[str, Any]]], out: Path) -> Figure:
-    """Bars of ADE per group for every predictor; ``breakdowns``: predictor -> grouping -> value -> GroupErrors."""
+    """Bars of ADE per group for every predictor; ``breakdowns``: predictor -> grouping -> value -> GroupErrors as a dict."""
     groupings = [g for g in next(iter(breakdowns.values())) if g != "all"]
     fig = new_figure((4 * (len(groupings) + 1), 3.2))
     axes = fig.subplots(1, len(groupings) + 1, squeeze=False)
@@ -103,14 +103,14 @@ def plot_error_breakdown(breakdowns: Mapping[str, Mapping[str, Mapping[str, Any]
         ax = axes[0, col]
         values = list(next(iter(breakdowns.values()))[grouping])
         for p, (name, breakdown) in enumerate(breakdowns.items()):
-            ax.bar(np.arange(len(values)) + p * width, [breakdown[grouping][v].ade for v in values], width, label=name)
+            ax.bar(np.arange(len(values)) + p * width, [breakdown[grouping][v]["ade"] for v in values], width, label=name)
         ax.set_xticks(np.arange(len(values)) + width * (len(breakdowns) - 1) / 2, values, fontsize=7)
         ax.set_title(f"ADE by {grouping}", fontsize=9)
         ax.set_ylabel("ft")
     ax = axes[0, -1]
     for p, (name, breakdown) in enumerate(breakdowns.items()):
         group = breakdown["all"]["all"]
-        ax.bar(np.arange(2) + p * width, [group.longitudinal, group.lateral], width, label=name)
+        ax.bar(np.arange(2) + p * width, [group["longitudinal"], group["lateral"]], width, label=name)
     ax.set_xticks(np.arange(2) + width * (len(breakdowns) - 1) / 2, ["longitudinal", "lateral"], fontsize=7)
     ax.set_title("best sample's mean |error|", fontsize=9)
     axes[0, 0].legend(fontsize=7)
