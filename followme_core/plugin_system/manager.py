@@ -187,10 +187,11 @@ class FollowMePlugins:
                 continue
             self.register(plugin, ep.name, dist_name, dist_version)
 
-    def _fail(self, plugin: str, distribution: str, version: str, exc: BaseException) -> None:
+    def _fail(self, plugin: str, distribution: str, version: str, exc: BaseException, hook: str | None = None) -> None:
+        """Record (or, when strict, raise) a plugin's failure; ``hook`` names the hook that raised, if one did."""
         if self.strict:
             raise exc
-        failure = PluginFailure(plugin, distribution, version, f"{type(exc).__name__}: {exc}")
+        failure = PluginFailure(plugin, distribution, version, f"{hook + ': ' if hook else ''}{type(exc).__name__}: {exc}")
         self.failures.append(failure)
         print(failure.message(), file=sys.stderr)
 
@@ -212,7 +213,7 @@ class FollowMePlugins:
                 if origin.builtin:
                     self._builtin_error = exc
                     raise
-                self._fail(plugin_name, origin.distribution, origin.version, exc)
+                self._fail(plugin_name, origin.distribution, origin.version, exc, function.__name__)
                 return None
 
         impl.function = guarded
@@ -233,7 +234,7 @@ class FollowMePlugins:
                 for impl in wrappers:
                     origin = self._origins[impl.plugin_name]
                     self.pm.unregister(name=impl.plugin_name)
-                    self._fail(impl.plugin_name, origin.distribution, origin.version, exc)
+                    self._fail(impl.plugin_name, origin.distribution, origin.version, exc, hook_name)
                 if "register" in kwargs:
                     kwargs["register"].clear()
 
