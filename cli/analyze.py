@@ -9,7 +9,7 @@ import click
 from followme_core import api
 
 from .options import (build_predictors, checkpoint_option, dataset_kwargs, dataset_options, echo_json, expected_errors, format_table, horizon_option, json_option,
-                      open_dataset_from_options, predictor_options, samples_option, seed_option, split_option)
+                      open_dataset_from_options, predictor_options, samples_option, seed_option, split_names, split_option)
 
 
 @click.group()
@@ -45,6 +45,25 @@ def errors(predictor_specs, checkpoint, model_path, option_values, horizon, spli
     if out is not None:  # after the results are out, so a failed write loses none of them
         api.write_error_analysis(report, out)
         click.echo(f"followme: wrote {out} and {Path(out).with_suffix('.json')}", err=True)
+
+
+@analyze.command("lead-plan")
+@horizon_option("8s")
+@click.option("--split", "split_names_", default="train,val,test", show_default=True, help="Comma-separated splits, one row each.")
+@json_option
+@dataset_options
+@expected_errors
+def lead_plan(horizon, split_names_, as_json, **data_options) -> None:
+    """Per-window check that the lead drives a plan: its future speed residual (against the mean speed of
+    other recordings' leads of the same condition at the same place) regressed on the ego's gap to it."""
+    report = api.lead_plan_check(open_dataset_from_options(**data_options), horizon, split_names(split_names_))
+    if as_json:
+        echo_json(report)
+        return
+    rows = [[split, r["windows"], r["slope_per_100ft"], r["correlation"], f"{r['correlation_95'][0]:.3f}..{r['correlation_95'][1]:.3f}",
+             r["time_gap_correlation"], r["residual_std"], r["lead_speed_std"], r["mean_gap_ft"]] for split, r in report["checks"].items()]
+    click.echo(format_table(["split", "windows", "slope ft/s per 100 ft", "corr", "corr 95%", "corr (time gap)", "resid std ft/s",
+                             "lead speed std", "mean gap ft"], rows))
 
 
 @analyze.command("fusion")

@@ -6,7 +6,7 @@ import click
 
 from followme_core import api
 
-from .options import (Progress, build_predictors, dataset_options, echo_json, expected_errors, format_table, horizon_option, json_option,
+from .options import (Progress, build_predictors, warn, dataset_options, echo_json, expected_errors, format_table, horizon_option, json_option,
                       open_dataset_from_options, predictor_options, samples_option, seed_option, split_names, split_option)
 
 
@@ -18,7 +18,8 @@ from .options import (Progress, build_predictors, dataset_options, echo_json, ex
 @seed_option
 @click.option("--metrics", "metric_names", default=None, help="Comma-separated metrics; default every registered metric.")
 @click.option("--batch-size", type=click.IntRange(min=1), default=512, show_default=True, help="Windows per predictor call.")
-@click.option("--save-samples", type=click.Path(dir_okay=False), default=None, help="Write gt [B,T,2], samples [B,K,T,2] and obs to this .npz.")
+@click.option("--save-samples", type=click.Path(dir_okay=False), default=None,
+              help="Write gt [B,T,2], samples [B,K,T,2] and the metric context (obs, classes, mask, lead plan, ...) to this .npz.")
 @json_option
 @dataset_options
 @expected_errors
@@ -31,7 +32,7 @@ def eval_command(predictor_specs, checkpoint, model_path, option_values, horizon
     ((label, predictor),) = build_predictors(predictor_specs, checkpoint, model_path, option_values, dataset).items()
     with Progress(f"{label} on {dataset.name} {split} {horizon}") as progress:
         result = api.evaluate(predictor, dataset, split, horizon, split_names(metric_names), num_samples, seed, batch_size,
-                              keep_samples=save_samples is not None, progress=progress, checkpoint=checkpoint)
+                              keep_samples=save_samples is not None, progress=progress, checkpoint=checkpoint, warn=warn)
     report = result.report
     if as_json:
         echo_json(report)

@@ -51,8 +51,8 @@ dataset_options = stacked(
     click.option("--data", "data_dir", type=click.Path(file_okay=False), default=None,
                  help="Data folder; default $FOLLOWME_DATA, then ../shared/data beside the checkout, then the user data folder."),
     click.option("--cache-dir", type=click.Path(file_okay=False), default=None, help="Window cache; default $FOLLOWME_CACHE or the user cache folder."),
-    click.option("--windows", "window_mode", type=click.Choice(["intersections", "all"]), default="intersections", show_default=True,
-                 help="The paper's intersection windows, or every start frame."),
+    click.option("--windows", "window_mode", type=click.Choice(["intersections", "all"]), default=None,
+                 help="The paper's intersection windows, or every start frame; default the data set's (followme: intersections)."),
     click.option("--skip-bad-files", is_flag=True, help="Skip malformed recordings with a warning instead of failing."),
     click.option("--scene", default=None, help="Scene of data sets that have several (eth_ucy: the held-out one, e.g. zara1)."),
 )
@@ -60,11 +60,13 @@ dataset_options = stacked(
 them as keyword arguments, which ``dataset_kwargs`` and ``open_dataset_from_options`` read."""
 
 
-def dataset_kwargs(dataset_name: str, data_dir: str | None, cache_dir: str | None, window_mode: str, skip_bad_files: bool,
+def dataset_kwargs(dataset_name: str, data_dir: str | None, cache_dir: str | None, window_mode: str | None, skip_bad_files: bool,
                    scene: str | None = None) -> dict[str, Any]:
     """The data set options as ``open_dataset``'s keyword arguments, its name under ``name``."""
-    kwargs = {"name": dataset_name, "data_dir": data_dir, "cache_dir": cache_dir, "windows": window_mode, "skip_bad_files": skip_bad_files}
-    # Only when given, so data sets without scenes never see the option.
+    kwargs = {"name": dataset_name, "data_dir": data_dir, "cache_dir": cache_dir, "skip_bad_files": skip_bad_files}
+    # Only when given, so each data set keeps its own default and data sets without scenes never see the option.
+    if window_mode is not None:
+        kwargs["windows"] = window_mode
     if scene is not None:
         kwargs["scene"] = scene
     return kwargs
@@ -172,6 +174,11 @@ class Progress:
     def __exit__(self, *exc_info: Any) -> None:
         if self.bar is not None:
             self.bar.__exit__(*exc_info)
+
+
+def warn(message: str) -> None:
+    """A ``followme: ...`` line on stderr, for what the API reports while it works."""
+    click.echo(f"followme: {message}", err=True)
 
 
 def split_names(value: str | None) -> list[str] | None:

@@ -27,11 +27,13 @@ from followme_core.train.distributed import is_main_process, run_workers
 from followme_core.errors import CheckpointError, OptionError, PluginError
 from followme_core.scene import Batch, Scene
 from followme_core.interfaces import Dataset, Metric, Predictor, TrainablePredictor, TrainConfig, TrainReport
+from followme_core.lead_plan import require_plan_form
 from followme_core.paths import atomic_write_bytes, check_writable, write_json  # noqa: F401 (check_writable: for the CLI)
 from followme_core.plugin_system.manager import KINDS, get_plugin_manager
 from followme_core.runtime import card_path, read_scene  # noqa: F401 (for the CLI and notebooks)
+from followme_core.runtime.export import export_model  # noqa: F401 (followme export)
 from followme_core.scoring.evaluation import predict_checked
-from followme_core.scoring.reports import Evaluation, error_analysis, evaluation, fusion_analysis, load_predictions, predictions, score_predictions
+from followme_core.scoring.reports import Evaluation, error_analysis, evaluation, fusion_analysis, predictions, score_file
 from followme_core.scoring.selection import select_windows, window_id
 
 RUN_FILE = "run.json"
@@ -88,6 +90,11 @@ def create_predictor(name: str, checkpoint: str | Path | None = None, frame_rate
     return predictor
 
 
+def check_plan_support(predictor: Predictor, dataset: Dataset) -> None:
+    """One-line OptionError when ``predictor`` needs a lead-plan form that ``dataset`` does not provide."""
+    require_plan_form(predictor.name, predictor.plan_form, dataset.name, dataset.plan_forms)
+
+
 def _coerce_option(name: str, factory: Any, key: str, value: Any) -> Any:
     """``value`` as the type of the parameter's default (an int is a float where a float is wanted); OptionError otherwise."""
     parameter = inspect.signature(factory).parameters.get(key)
@@ -131,6 +138,7 @@ def train_predictor(
     predictor = create_predictor(predictor_name, frame_rate=dataset.frame_rate, length_unit=dataset.length_unit, **(predictor_options or {}))
     if not isinstance(predictor, TrainablePredictor):
         raise OptionError(f"predictor {predictor_name!r} has nothing to train")
+    check_plan_support(predictor, dataset)
     if config.threads is not None:
         set_torch_threads(config.threads)
     trainer_name = trainer_name or predictor.default_trainer
@@ -241,21 +249,24 @@ def _predictor(predictor: Predictor | str, dataset: Dataset) -> Predictor:
 
 def evaluate(predictor: Predictor | str, dataset: Dataset | str = "followme", split: str = "test", horizon: str = "3s",
              metrics: list[str] | None = None, num_samples: int = 20, seed: int = 0, batch_size: int = 512, keep_samples: bool = False,
-             progress: Callable[[int, int], None] | None = None, checkpoint: str | None = None) -> Evaluation:
-    """``followme eval``: every metric (or ``metrics``) of ``predictor`` on ``split`` at ``horizon``;
-    ``.report`` is the ``--json`` output, ``.save_samples(path)`` the ``--save-samples`` file.
+             progress: Callable[[int, int], None] | None = None, checkpoint: str | None = None,
+             warn: Callable[[str], None] | None = None) -> Evaluation:
+    """``followme eval``: ``metrics`` (default: every registered metric the data has the context for;
+    ``warn`` hears of the others) of ``predictor`` on ``split`` at ``horizon``; ``.report`` is the
+    ``--json`` output, ``.save_samples(path)`` the ``--save-samples`` file.
 
     >>> api.evaluate("kalman", "synthetic", horizon="3s").report["metrics"]["ade"]  # feet
     """
     data = _dataset(dataset)
     return evaluation(_predictor(predictor, data), data, create_metrics(metrics), split, horizon, num_samples, seed, batch_size,
-                      keep_samples, progress, checkpoint)
+                      keep_samples, progress, checkpoint, every_metric=metrics is None, warn=warn)
 
 
-def score(file: str | Path, metrics: list[str] | None = None, length_unit: str = "ft") -> dict[str, Any]:
-    """``followme score``: every metric (or ``metrics``) of the ``gt``/``samples`` arrays saved in ``file`` (.npz)."""
-    truth, samples = load_predictions(file)
-    return {"file": str(file), **score_predictions(truth, samples, create_metrics(metrics), length_unit)}
+def score(file: str | Path, metrics: list[str] | None = None, length_unit: str | None = None,
+          warn: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """``followme score``: ``metrics`` (default every registered metric the file has the context for) of the
+    ``gt``/``samples`` arrays saved in ``file`` (.npz), in ``length_unit`` (default the file's, else ft)."""
+    return score_file(file, create_metrics(metrics), length_unit, every_metric=metrics is None, warn=warn)
 
 
 def analyze_errors(predictors: Mapping[str, Predictor], dataset: Dataset | str = "followme", split: str = "test", horizon: str = "3s",
@@ -312,43 +323,25 @@ def plot_predictions(predictors: Mapping[str, Predictor], out: str | Path, datas
     return [window_id(chosen, i) for i in range(len(chosen))]
 
 
-def export_model(out: str | Path, checkpoint: str | Path | None = None, predictor: str | None = None, horizon: str | None = None,
-                 dataset_options: dict[str, Any] | None = None, dtype: str = "float32", score: bool = True, num_samples: int = 20,
-                 seed: int = 0, command: str = "", predictor_options: dict[str, Any] | None = None) -> dict[str, Any]:
-    """``followme export``: a trained run (``checkpoint``) or an untrained ``predictor`` at ``horizon``
-    to the ONNX graph ``out``, scored on the test split when ``score``, and its card written once beside it. Returns the card."""
-    from followme_core.runtime import OnnxPredictor
-    from followme_core.runtime.export import export_onnx, write_card
+def lead_plan_check(dataset: Dataset | str, horizon: str = "8s", splits: Sequence[str] = ("train", "val", "test")) -> dict[str, Any]:
+    """``followme analyze lead-plan``: per split, whether the lead drives a plan (its speed residual against the ego's gap)."""
+    from followme_core.scoring.lead_plan_check import lead_reaction_check
 
-    if (checkpoint is None) == (predictor is None):
-        raise OptionError("export: give exactly one of a checkpoint (a run folder) or a predictor name")
-    options = dict(dataset_options or {})
-    extra: dict[str, Any] = {}
-    if checkpoint is not None:
-        run = read_run(checkpoint)
-        predictor, horizon = run["predictor"], run["config"]["horizon"]
-        options["name"] = run["dataset"]
-        extra = {"source_checkpoint": str(checkpoint), "training_command": run.get("command"), "training_summary": run.get("summary")}
-    elif horizon is None:
-        raise OptionError("export: a horizon is needed with a predictor name")
-    dataset = open_dataset(options.pop("name", "followme"), **options)
-    model = create_predictor(predictor, checkpoint, dataset.frame_rate, dataset.length_unit, **(predictor_options or {}))
-    out = Path(out)
-    windows = dataset.windows("test", horizon)
-    card = export_onnx(model, out, horizon, windows.protocol["obs_len"], dataset.pred_len(horizon), dataset.frame_rate,
-                       {"dataset": dataset.name, **extra}, dtype, card_file=False)
-    if score:
-        metrics = create_metrics()
-        result = evaluation(OnnxPredictor(out, card=card), dataset, metrics, "test", horizon, num_samples, seed).report
-        card["test_metrics"] = {
-            "split": "test", "n_windows": result["n_windows"], "num_samples": num_samples, "seed": seed, "protocol": result["protocol"],
-            "metrics": result["metrics"], "units": result["units"],
-            "measured_with": shlex.join(["followme", "eval", "--predictor", "onnx", "--model", str(out), "--horizon", horizon,
-                                         "--dataset", dataset.name, "--samples", str(num_samples), "--seed", str(seed), "--json"]),
-        }
-    card["export_command"] = command
-    write_card(out, card)
-    return card
+    data = _dataset(dataset)
+    recordings = [r for split in data.splits for r in data.recordings(split)]
+    checks = {}
+    for split in splits:
+        windows = data.windows(split, horizon)
+        checks[split] = lead_reaction_check(windows.batch, recordings, data.plan_group, data.frame_rate, windows.protocol["obs_len"]).to_dict()
+    return {"dataset": data.name, "horizon": horizon, "checks": checks}
+
+
+def import_tracks(source_format: str, src: str | Path, out: str | Path, frame_rate: float | None = None, unit: str | None = None,
+                  progress: Callable[[Any], None] | None = None) -> dict[str, Any]:
+    """``followme data import``: NGSIM, highD or track tables from ``src`` into the track format in ``out`` (docs/tracks.md)."""
+    from followme_core.data.track_import import import_tracks as run_import
+
+    return run_import(source_format, Path(src), Path(out), frame_rate, unit, progress=progress).to_dict()
 
 
 def load_model(path: str | Path, threads: int = 1) -> Predictor:

@@ -8,8 +8,9 @@ from typing import Any
 
 import numpy as np
 
-from followme_core.errors import FollowMeError, ShapeError, ValueCheckError
+from followme_core.errors import FollowMeError, OptionError, ShapeError, ValueCheckError
 from followme_core.interfaces import Metric, Predictor
+from followme_core.metric_context import MetricContext
 from followme_core.scene import Batch
 from followme_core.validation import check_shape
 
@@ -73,6 +74,22 @@ def check_predictions(name: str, samples: object, batch: Batch, num_samples: int
     return samples
 
 
+def split_by_context(metrics: Mapping[str, Metric], context: MetricContext) -> tuple[dict[str, Metric], list[str]]:
+    """The metrics that can score with ``context``, and one line for each that cannot (what it lacks).
+
+    Commands use it for their default metric set ("every registered metric"), so that data without a
+    lead still gets the metrics it can; a metric asked for by name is refused instead.
+    """
+    kept, skipped = {}, []
+    for name, metric in metrics.items():
+        problem = context.missing(metric.context_fields, metric.name)
+        if problem is None:
+            kept[name] = metric
+        else:
+            skipped.append(problem)
+    return kept, skipped
+
+
 def _window_name(batch: Batch, index: int) -> str:
     source = batch.sources[index]
     return f"{source}:{batch.start_frames[index]}" if source and batch.start_frames is not None else f"{index} of its batch"
@@ -87,10 +104,16 @@ def evaluate(
     batch_size: int = 512,
     keep_samples: bool = False,
     progress: Callable[[int], None] | None = None,
+    frame_rate: float | None = None,
+    length_unit: str = "ft",
+    source: str = "these windows",
 ) -> EvalResult:
     """Score ``predictor`` on ``windows`` (which must carry futures) with every metric.
 
-    ``progress`` is called with the number of windows finished after each batch.
+    Metrics with ``context_fields`` get each batch's ``MetricContext`` (windows recorded at
+    ``frame_rate`` Hz in ``length_unit``; ``source`` names them in errors); one that needs what the
+    windows lack is refused before anything is predicted. ``progress`` is called with the number
+    of windows finished after each batch.
     """
     if windows.future is None:
         raise FollowMeError("windows: the ego's future is needed for evaluation")
@@ -98,13 +121,18 @@ def evaluate(
         raise FollowMeError("windows: none to evaluate (an empty split, or every window filtered out; see `followme data info`)")
     if num_samples < 1:
         raise FollowMeError(f"samples: must be at least 1, got {num_samples}")
+    if predictor.plan_form is not None and windows.lead_plan is None:
+        raise OptionError(f"predictor {predictor.name!r} needs the lead's plan ({predictor.plan_form}), which these windows do not carry")
+    whole = MetricContext.from_batch(windows, frame_rate, length_unit, source)
     for metric in metrics.values():
+        whole.require(metric.context_fields, metric.name)
         metric.reset()
     kept = []
     for batch in windows.batches(batch_size):
         samples = predict_checked(predictor, batch, num_samples, seed)
+        context = MetricContext.from_batch(batch, frame_rate, length_unit, source)
         for metric in metrics.values():
-            metric(samples, batch.future)
+            metric(samples, batch.future, context)
         if keep_samples:
             kept.append(samples)
         if progress is not None:

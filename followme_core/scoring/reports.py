@@ -10,12 +10,14 @@ from typing import Any
 
 import numpy as np
 
-from followme_core.data.numpy_files import read_npz
+from followme_core.data.numpy_files import READ_ERRORS, read_npz
 from followme_core.errors import FollowMeError
 from followme_core.interfaces import Dataset, Metric, Predictor, Windows, metric_unit
+from followme_core.lead_plan import require_plan_form
+from followme_core.metric_context import CONTEXT_ARRAYS, MetricContext
 from followme_core.paths import atomic_write_bytes
 from followme_core.scene import Batch
-from followme_core.scoring.evaluation import evaluate, predict_checked
+from followme_core.scoring.evaluation import evaluate, predict_checked, split_by_context
 from followme_core.validation import as_float_array
 
 #: Windows per metric update when scoring a file: bounds memory on large files without changing any score.
@@ -31,29 +33,42 @@ class Evaluation:
 
     report: dict[str, Any]
     windows: Windows
+    context: MetricContext
     samples: np.ndarray | None = None
 
     def save_samples(self, path: str | Path) -> None:
-        """Write ``gt`` ``[B, T, 2]``, ``samples`` ``[B, K, T, 2]``, ``obs``, ``mask``, ``sources`` and
-        ``start_frames`` to the ``.npz`` file ``path`` (what ``followme score`` reads)."""
+        """Write ``gt`` ``[B, T, 2]``, ``samples`` ``[B, K, T, 2]``, ``sources``, ``start_frames`` and the
+        metric context (obs, classes, mask, lead plan, ...) to the ``.npz`` file ``path`` (what ``followme score`` reads)."""
         if self.samples is None:
             raise FollowMeError("samples: evaluate with keep_samples=True to save them")
         batch = self.windows.batch
         buffer = io.BytesIO()
-        np.savez_compressed(buffer, gt=batch.future, samples=self.samples, obs=batch.obs, mask=batch.mask,
-                            sources=np.array(batch.sources, dtype=str), start_frames=batch.start_frames)
+        np.savez_compressed(buffer, gt=batch.future, samples=self.samples, sources=np.array(batch.sources, dtype=str),
+                            start_frames=batch.start_frames, **self.context.to_arrays())
         atomic_write_bytes(Path(path), buffer.getvalue())
 
 
 def evaluation(predictor: Predictor, dataset: Dataset, metrics: Mapping[str, Metric], split: str = "test", horizon: str = "3s",
                num_samples: int = 20, seed: int = 0, batch_size: int = 512, keep_samples: bool = False,
-               progress: Callable[[int, int], None] | None = None, checkpoint: str | None = None) -> Evaluation:
+               progress: Callable[[int, int], None] | None = None, checkpoint: str | None = None, every_metric: bool = False,
+               warn: Callable[[str], None] | None = None) -> Evaluation:
     """Score ``predictor`` on ``dataset``'s ``split`` at ``horizon`` with every metric; ``progress(done, total)``
-    is called after each batch with the windows it finished and the split's total."""
+    is called after each batch with the windows it finished and the split's total. With ``every_metric``
+    (the default set rather than metrics asked for by name), those the data lacks the context for are
+    left out, each with a line to ``warn``."""
+    require_plan_form(predictor.name, predictor.plan_form, dataset.name, dataset.plan_forms)
     windows = dataset.windows(split, horizon)
+    source = f"data set {dataset.name!r}"
+    context = MetricContext.from_batch(windows.batch, dataset.frame_rate, dataset.length_unit, source)
+    if every_metric:
+        metrics, skipped = split_by_context(metrics, context)
+        for problem in skipped:
+            if warn is not None:
+                warn(f"skipped: {problem}")
     total = len(windows.batch)
     result = evaluate(predictor, windows.batch, metrics, num_samples, seed, batch_size, keep_samples=keep_samples,
-                      progress=None if progress is None else lambda done: progress(done, total))
+                      progress=None if progress is None else lambda done: progress(done, total),
+                      frame_rate=dataset.frame_rate, length_unit=dataset.length_unit, source=source)
     report = {
         "predictor": predictor.describe(),
         "checkpoint": checkpoint,
@@ -68,7 +83,7 @@ def evaluation(predictor: Predictor, dataset: Dataset, metrics: Mapping[str, Met
         "metrics": result.metrics,
         "units": {name: metric_unit(metric, dataset.length_unit) for name, metric in metrics.items()},
     }
-    return Evaluation(report, windows, result.samples)
+    return Evaluation(report, windows, context, result.samples)
 
 
 def load_predictions(file: str | Path) -> tuple[np.ndarray, np.ndarray]:
@@ -83,16 +98,48 @@ def load_predictions(file: str | Path) -> tuple[np.ndarray, np.ndarray]:
     return gt, samples
 
 
-def score_predictions(truth: np.ndarray, samples: np.ndarray, metrics: Mapping[str, Metric], length_unit: str = "ft") -> dict[str, Any]:
-    """Every metric of ``samples [B, K, T, 2]`` against ``truth [B, T, 2]``: what ``followme score --json`` prints, less the file."""
+def load_context(file: str | Path, length_unit: str | None, keys: tuple[str, ...] = CONTEXT_ARRAYS) -> MetricContext:
+    """The metric context saved in ``file`` from whichever of the arrays ``keys`` it holds, checked; FollowMeError says what is wrong."""
+    try:
+        with np.load(file, allow_pickle=False) as archive:
+            arrays = {key: archive[key] for key in keys if key in archive}
+    except READ_ERRORS as exc:
+        raise FollowMeError(f"{file}: truncated or corrupt ({type(exc).__name__}: {exc})") from None
+    return MetricContext.from_arrays(arrays, f"file {file}", length_unit)
+
+
+def score_file(file: str | Path, metrics: Mapping[str, Metric], length_unit: str | None = None, every_metric: bool = False,
+               warn: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """Every metric of the ``gt``/``samples`` arrays saved in ``file``; metrics that need the batch context
+    read the context arrays ``followme eval --save-samples`` saves beside them. With ``every_metric`` those
+    the file lacks the context for (or whose context arrays are unusable) are left out with a line to ``warn``.
+    What ``followme score --json`` prints."""
+    truth, samples = load_predictions(file)
+    # Only the arrays some metric needs, so that other tools' files with arrays of the same names still score.
+    needed = {field for metric in metrics.values() for field in metric.context_fields}
+    try:
+        context = load_context(file, length_unit, tuple(key for key in CONTEXT_ARRAYS if key.startswith(tuple(needed)) or key == "length_unit"))
+    except FollowMeError as exc:
+        if not every_metric:
+            raise
+        if warn is not None:
+            warn(f"the file's context arrays are unusable ({exc}); scoring without them")
+        context = load_context(file, length_unit, ("length_unit",))
+    if every_metric:
+        metrics, skipped = split_by_context(metrics, context)
+        for problem in skipped:
+            if warn is not None:
+                warn(f"skipped: {problem}")
     for metric in metrics.values():
+        context.require(metric.context_fields, metric.name)
         metric.reset()
     for start in range(0, len(truth), SCORE_BATCH_WINDOWS):
+        rows = slice(start, start + SCORE_BATCH_WINDOWS)
         for metric in metrics.values():
-            metric(samples[start : start + SCORE_BATCH_WINDOWS], truth[start : start + SCORE_BATCH_WINDOWS])
+            metric(samples[rows], truth[rows], context[rows])
     b, k, t, _ = samples.shape
-    return {"n_windows": b, "num_samples": k, "pred_len": t, "metrics": {name: _plain(m.compute()) for name, m in metrics.items()},
-            "units": {name: metric_unit(m, length_unit) for name, m in metrics.items()}}
+    return {"file": str(file), "n_windows": b, "num_samples": k, "pred_len": t, "metrics": {name: _plain(m.compute()) for name, m in metrics.items()},
+            "units": {name: metric_unit(m, context.length_unit) for name, m in metrics.items()}}
 
 
 def _plain(value: float | Mapping[str, float]) -> float | dict[str, float]:
