@@ -2,8 +2,9 @@
 
 Every ``followme`` command is a call here: ``train``, ``evaluate``, ``score``, ``export_model``,
 ``plot_predictions``, ``analyze_errors`` (+ ``write_error_analysis``), ``analyze_fusion`` (+
-``write_fusion_analysis``), ``load_model`` + ``read_scene`` (``predict``), ``plugin_report``
-(``plugins``) and ``open_dataset(...).info()`` (``data info``).
+``write_fusion_analysis``), ``lead_plan_check`` (``analyze lead-plan``), ``load_model`` +
+``read_scene`` (``predict``), ``import_tracks`` (``data import``), ``open_dataset(...).info()``
+(``data info``), ``plugin_report`` and ``register_plugin_commands`` (``plugins``, plugin commands).
 Importing it imports no torch.
 """
 
@@ -13,7 +14,6 @@ import importlib.util
 import inspect
 import json
 import os
-import shlex
 import sys
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict
