@@ -6,8 +6,8 @@ import click
 
 from followme_core import api
 
-from .options import (Progress, build_predictors, warn, dataset_options, echo_json, expected_errors, format_table, horizon_option, json_option,
-                      open_dataset_from_options, predictor_options, samples_option, seed_option, split_names, split_option)
+from .options import (Progress, build_predictors, dataset_options, echo_json, expected_errors, format_table, horizon_option, json_option,
+                      open_dataset_from_options, predictor_options, samples_option, seed_option, split_names, split_option, warn)
 
 
 @click.command("eval")
