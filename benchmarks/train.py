@@ -26,7 +26,8 @@ import torch
 from followme_core import TrainConfig
 from followme_core.api import open_dataset
 from followme_core.scene import Batch
-from followme_core.train.loop import LoopSettings, make_optimizer
+from followme_core.train.loop import make_optimizer
+from followme_core.train.recipe import LoopSettings
 from followme_plugins.predictors.stgcnn import NetworkSettings, StgcnnPredictor, network_inputs, window_noise
 from followme_plugins.trainers.imle import TRAIN_STREAM, ImleTrainer
 
@@ -34,7 +35,7 @@ from followme_plugins.trainers.imle import TRAIN_STREAM, ImleTrainer
 def train_windows(trainer: ImleTrainer, predictor: StgcnnPredictor, windows: Batch, per_window: bool) -> float:
     """Seconds for one pass of optimiser steps over ``windows``."""
     network = predictor.network
-    channels, samples = network.settings.input_channels, trainer.recipe.samples
+    channels, samples = network.input_channels, trainer.recipe.samples
     settings: LoopSettings = trainer.loop_settings()
     optimizer = make_optimizer(network, settings)
     network.train()
@@ -77,7 +78,7 @@ def main(argv: list[str] | None = None) -> None:
     trainer = ImleTrainer(TrainConfig(out_dir=Path("unused"), horizon=args.horizon, recipe=args.recipe))
     torch.manual_seed(0)
     predictor = StgcnnPredictor()
-    predictor.build(NetworkSettings(pred_len=train.pred_len, obs_len=train.obs_len, **trainer.recipe.network), args.recipe)
+    predictor.build(NetworkSettings(trainer.recipe.variant, pred_len=train.pred_len, obs_len=train.obs_len), args.recipe)
 
     train_windows(trainer, predictor, train[order[:16]], per_window=False)  # warm-up
     rows = []

@@ -121,18 +121,18 @@ def test_fusion_ablation_without_contributions_is_the_own_embedding_alone():
     import torch
 
     from followme_plugins.predictors.stgcnn import NetworkSettings, StgcnnPredictor, network_inputs, window_noise
-    from followme_plugins.trainers.imle import RECIPES
+    from followme_plugins.predictors.stgcnn_variants.ours import DISPLACEMENT_SCALE_FT
 
     torch.manual_seed(0)
     predictor = StgcnnPredictor()
-    network = predictor.build(NetworkSettings(pred_len=12, obs_len=10, **RECIPES["default"].network), "default")
+    network = predictor.build(NetworkSettings("ours", pred_len=12, obs_len=10), "default")
     batch = example_batch(4, pred_len=12)
-    inputs, noise = network_inputs(batch), window_noise(batch, 3, network.settings.input_channels, 0)
+    inputs, noise = network_inputs(batch), window_noise(batch, 3, network.input_channels, 0)
     with torch.no_grad():
         parts = network.fuse(*inputs, noise)
         own_only = network.predict_steps(*inputs, noise, torch.zeros(batch.mask.shape))[0]
         full = network.predict_steps(*inputs, noise)[0]
-        expected = (network.head(parts.own) + parts.features[:, None, None, -1, 0, :2]) * network.settings.displacement_scale_ft
+        expected = (network.head(parts.own) + parts.features[:, None, None, -1, 0, :2]) * DISPLACEMENT_SCALE_FT
     torch.testing.assert_close(own_only, expected)
     assert not torch.allclose(own_only, full)
     everyone = np.ones(batch.mask.shape, bool)

@@ -10,7 +10,8 @@ torch = pytest.importorskip("torch", reason="distributed training needs the trai
 
 from followme_core.train.distributed import DistributedError, rank_and_world_size, run_workers  # noqa: E402
 from followme_core.testing import example_batch  # noqa: E402
-from followme_core.train.loop import LOG_FILE, STATE_FILE, LoopSettings, fit, read_torch_file  # noqa: E402
+from followme_core.train.loop import LOG_FILE, STATE_FILE, fit, read_torch_file  # noqa: E402
+from followme_core.train.recipe import LoopSettings  # noqa: E402
 
 SETTINGS = LoopSettings(epochs=3, batch_size=8, optimizer="adam", lr=0.05)
 

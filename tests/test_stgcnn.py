@@ -14,18 +14,18 @@ torch = pytest.importorskip("torch")
 from followme_core import Batch, CheckpointError, OptionError, Scene, TrainConfig  # noqa: E402
 from followme_core.train import loop as training  # noqa: E402
 from followme_core.api import open_dataset  # noqa: E402
-from followme_plugins.predictors.stgcnn import NetworkSettings, StgcnnPredictor  # noqa: E402
-from followme_plugins.trainers.imle import RECIPES, ImleTrainer, imle_loss  # noqa: E402
+from followme_plugins.predictors.stgcnn import VARIANTS, NetworkSettings, StgcnnPredictor  # noqa: E402
+from followme_plugins.trainers.imle import ImleTrainer, imle_loss  # noqa: E402
 
 from .helpers import straight_recording  # noqa: E402
 
 PRED_LEN = 6
 
 
-def built(recipe: str, pred_len: int = PRED_LEN, seed: int = 0) -> StgcnnPredictor:
+def built(variant: str, pred_len: int = PRED_LEN, seed: int = 0) -> StgcnnPredictor:
     torch.manual_seed(seed)
     predictor = StgcnnPredictor()
-    predictor.build(NetworkSettings(pred_len=pred_len, **RECIPES[recipe].network), recipe)
+    predictor.build(NetworkSettings(variant, pred_len=pred_len), "test")
     return predictor
 
 
@@ -41,30 +41,30 @@ def tiny_synthetic():
     return open_dataset("synthetic", num_recordings=(2, 1, 1), duration_s=40.0)
 
 
-@pytest.mark.parametrize("recipe", ["paper", "default"])
-def test_shapes_and_fusion_weights(recipe):
-    predictor = built(recipe)
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_shapes_and_fusion_weights(variant):
+    predictor = built(variant)
     batch = Batch.from_scenes([scene(3), scene(1, seed=1)])
     samples = predictor.predict(batch, num_samples=5, seed=0)
     assert samples.shape == (2, 5, PRED_LEN, 2) and samples.dtype == np.float64
     weights = predictor.fusion_weights(batch, num_samples=5)
-    assert weights.shape == (2, 5, 5, PRED_LEN, predictor.settings.hidden)
+    assert weights.shape == (2, 5, 5, PRED_LEN, predictor.network.hidden)
     assert ((weights >= 0) & (weights <= 1)).all()
     assert (weights[:, :, 0] == 0).all() and (weights[1, :, 3:] == 0).all()
     assert not np.allclose(samples[:, 0], samples[:, 1]), "the noise must make samples differ"
 
 
-@pytest.mark.parametrize("recipe", ["paper", "default"])
-def test_a_padded_vehicle_changes_nothing(recipe):
-    predictor = built(recipe)
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_a_padded_vehicle_changes_nothing(variant):
+    predictor = built(variant)
     alone = Batch.from_scenes([scene(1, seed=1)])
     padded = Batch.from_scenes([scene(1, seed=1), scene(4)])  # window 0 padded from 3 to 6 vehicles
     assert padded.obs.shape[2] == 6
     np.testing.assert_allclose(predictor.predict(padded, 4, seed=3)[0], predictor.predict(alone, 4, seed=3)[0], atol=1e-5)
 
 
-def test_default_ignores_the_order_of_the_other_vehicles():
-    predictor = built("default")
+def test_ours_ignores_the_order_of_the_other_vehicles():
+    predictor = built("ours")
     original = scene(4)
     order = [0, 1, 5, 3, 2, 4]
     permuted = Scene(original.obs[:, order], original.classes[order], original.future, original.source, original.start_frame)
@@ -74,11 +74,11 @@ def test_default_ignores_the_order_of_the_other_vehicles():
 
 
 def test_noise_is_an_explicit_input_of_a_deterministic_forward():
-    network = built("default").network
+    network = built("ours").network
     batch = Batch.from_scenes([scene(2)])
     inputs = (torch.from_numpy(batch.obs.astype(np.float32)), torch.from_numpy(batch.classes.astype(np.int64)),
               torch.from_numpy(batch.mask.astype(np.float32)))
-    noise = torch.randn(1, 3, network.settings.input_channels)
+    noise = torch.randn(1, 3, network.input_channels)
     with torch.no_grad():
         assert torch.equal(network(*inputs, noise), network(*inputs, noise))
         assert network(*inputs, noise).shape == (1, 3, PRED_LEN, 2)
@@ -86,7 +86,7 @@ def test_noise_is_an_explicit_input_of_a_deterministic_forward():
 
 def test_paper_network_follows_the_papers_noise_kernel_and_first_frame():
     """The paper's 3x3 noise kernel is the 1x3 map with the paper's initial scale; its first frame has no classes."""
-    paper, ours = built("paper").network, built("default").network
+    paper, ours = built("paper").network, built("ours").network
     assert paper.noise_cnn.weight.shape[2:] == (3, 3)
     assert float(paper.noise_cnn.weight.detach().abs().max()) <= (20 * 9) ** -0.5  # PyTorch's default bound, fan-in 180
     middle_row = torch.nn.Conv2d(20, 10, (1, 3), padding=(0, 1))
@@ -123,7 +123,7 @@ def test_wrong_horizon_and_untrained_model_are_clear_errors():
     with pytest.raises(CheckpointError, match="untrained"):
         StgcnnPredictor().predict(batch)
     with pytest.raises(OptionError, match="predict 9 frames, asked 10 and 6"):
-        built("default", pred_len=9).predict(batch)
+        built("ours", pred_len=9).predict(batch)
 
 
 def train(tmp_path, recipe="default", epochs=2, resume=False, seed=0):
@@ -235,3 +235,26 @@ def test_cli_trains_and_evaluates_stgcnn(tmp_path):
     result = CliRunner().invoke(cli, ["eval", "--predictor", "stgcnn", "--checkpoint", str(run), "--metrics", "ade,fde", "--json", *data])
     assert result.exit_code == 0, result.output
     assert '"ade"' in result.output
+
+
+def test_each_variant_is_a_module_with_its_network():
+    import importlib
+
+    from followme_plugins.predictors.stgcnn_network import StgcnnNetwork
+
+    for variant in VARIANTS:
+        network = importlib.import_module(f"followme_plugins.predictors.stgcnn_variants.{variant}").Network
+        assert issubclass(network, StgcnnNetwork) and built(variant).network.__class__ is network
+
+
+def test_checkpoints_from_before_named_variants_load_as_their_variant():
+    import json
+
+    from followme_plugins.predictors.stgcnn import settings_from_flags
+
+    root = __import__("pathlib").Path(__file__).resolve().parents[1] / "models_onnx" / "checkpoints"
+    for run, variant in (("stgcnn-paper-3s", "paper"), ("stgcnn-default-5s", "ours")):
+        network = json.loads((root / run / "stgcnn.json").read_text())["network"]
+        assert "variant" not in network and settings_from_flags(network).variant == variant
+    with pytest.raises(OptionError, match="none of the variants"):
+        settings_from_flags({"pred_len": 30, "hidden": 3})

@@ -40,6 +40,7 @@ from followme_core.train.distributed import rank_and_world_size
 from followme_core.errors import CheckpointError, MissingDependencyError, OptionError, TrainingDivergedError
 from followme_core.paths import atomic_write_bytes
 from followme_core.scene import Batch
+from followme_core.train.recipe import BestOnValidation, LoopSettings, Selection
 
 STATE_FILE = "train_state.pt"
 LOG_FILE = "train_log.jsonl"
@@ -50,56 +51,6 @@ CURVES_FILE = "train_curves.png"
 LossFunction = Callable[[Batch, int], tuple[torch.Tensor, Mapping[str, float]]]
 #: ``validate() -> scores`` (e.g. best-of-20 ADE/FDE in feet) of the model as it is now.
 Validation = Callable[[], Mapping[str, float]]
-
-
-@dataclass(frozen=True)
-class LoopSettings:
-    """How to optimise.
-
-    Attributes:
-        epochs: passes over the training windows.
-        batch_size: windows per optimiser step.
-        optimizer: ``sgd``, ``adam`` or ``adamw``.
-        lr: initial learning rate.
-        schedule: ``step`` (lr x ``gamma`` every ``step_epochs``), ``cosine`` (to 0 at the last epoch) or ``constant``.
-        weight_decay, momentum: optimiser settings (momentum for sgd only).
-        grad_clip: clip the gradient's global norm to this, or None.
-        select_on: the validation score (lower is better) that picks the best model.
-        select_every_windows: where set, the model is scored for selection (by the ``select``
-            callable given to ``fit``) after every this many training windows within an epoch,
-            and only then, instead of at the end of each epoch; the paper's train.py uses 2000.
-        select_from_epoch: the first epoch (0-based) whose scores may select a model; until one
-            is selected the latest epoch's model stands in.
-        select_min_gain: the relative improvement over the selected model's score that a new
-            score needs (the paper's train.py: 0.03, i.e. 3% lower).
-    """
-
-    epochs: int
-    batch_size: int
-    optimizer: str = "sgd"
-    lr: float = 1e-3
-    schedule: str = "constant"
-    step_epochs: int = 40
-    gamma: float = 0.1
-    weight_decay: float = 0.0
-    momentum: float = 0.0
-    grad_clip: float | None = None
-    select_on: str = "ade"
-    select_every_windows: int | None = None
-    select_from_epoch: int = 0
-    select_min_gain: float = 0.0
-
-    def __post_init__(self) -> None:
-        if self.epochs < 1 or self.batch_size < 1:
-            raise OptionError(f"epochs and batch_size: must be at least 1, got {self.epochs} and {self.batch_size}")
-        if self.optimizer not in ("sgd", "adam", "adamw"):
-            raise OptionError(f"optimizer: {self.optimizer!r} is not one of sgd, adam, adamw")
-        if self.schedule not in ("step", "cosine", "constant"):
-            raise OptionError(f"schedule: {self.schedule!r} is not one of step, cosine, constant")
-        if self.select_every_windows is not None and self.select_every_windows < 1:
-            raise OptionError(f"select_every_windows: must be at least 1, got {self.select_every_windows}")
-        if not 0.0 <= self.select_min_gain < 1.0:
-            raise OptionError(f"select_min_gain: must be in [0, 1), got {self.select_min_gain}")
 
 
 @dataclass
@@ -224,6 +175,24 @@ class _Progress:
         print(("\r" if self.live else "") + line + "\x1b[K" * self.live, file=sys.stderr, flush=True)
 
 
+@dataclass
+class _Kept:
+    """The model the selection keeps; ``provisional`` while none is selected and the latest epoch's stands in."""
+
+    epoch: int = -1
+    scores: dict[str, float] = field(default_factory=dict)
+    state_dict: dict[str, torch.Tensor] | None = None
+    provisional: bool = True
+
+    @classmethod
+    def of(cls, model: torch.nn.Module, epoch: int, scores: Mapping[str, float], provisional: bool = False) -> _Kept:
+        return cls(epoch, dict(scores), {k: v.detach().clone() for k, v in model.state_dict().items()}, provisional)
+
+    @property
+    def selected_scores(self) -> dict[str, float] | None:
+        return None if self.provisional else self.scores
+
+
 def fit(
     model: torch.nn.Module,
     loss: LossFunction,
@@ -234,56 +203,80 @@ def fit(
     run_dir: Path,
     resume: bool = False,
     run_config: Mapping[str, Any] | None = None,
-    select: Validation | None = None,
+    selection: Selection | None = None,
+    check: Validation | None = None,
 ) -> FitResult:
-    """Train ``model`` on ``train``, keep the epoch with the lowest ``validate()[settings.select_on]``.
+    """Train ``model`` on ``train`` and keep the model ``selection`` (default: best ``ade`` on validation) picks.
 
-    With ``settings.select_every_windows``, ``select()`` (default ``validate``) scores the model
-    within epochs instead and the selection follows ``settings.select_*`` (the paper's rule).
-    ``run_config`` (JSON-ready) is saved beside the log together with ``settings`` and ``seed``;
-    with ``resume`` the run continues from ``run_dir``'s last checkpoint, which must have been
-    made with the same configuration. Returns with the best model's weights loaded.
+    ``validate()`` scores the model after every epoch; within-epoch checks (``selection.checks_after``)
+    score it with ``check()`` (default ``validate``). ``run_config`` (JSON-ready) is saved beside the
+    log together with ``settings``, ``selection`` and ``seed``; with ``resume`` the run continues from
+    ``run_dir``'s last checkpoint, which must have been made with the same configuration. Returns
+    with the kept model's weights loaded.
     """
     started = time.perf_counter()
+    selection = selection or BestOnValidation()
     rank, world_size = rank_and_world_size()
-    main = rank == 0
     run_dir = Path(run_dir)
-    config = {"loop": asdict(settings), "seed": seed, "train_windows": len(train), **(run_config or {})}
+    config = {"loop": asdict(settings), "selection": selection.describe(), "seed": seed, "train_windows": len(train), **(run_config or {})}
     optimizer = make_optimizer(model, settings)
     scheduler = make_scheduler(optimizer, settings)
-    state_file = run_dir / STATE_FILE
-    history: list[dict[str, Any]] = []
-    best: dict[str, Any] = {"epoch": -1, "scores": {}, "state_dict": None, "provisional": True}
-    checks = settings.select_every_windows
-    if resume:
-        history, best = _restore(run_dir, config, model, optimizer, scheduler)
-    elif state_file.exists():
-        raise OptionError(f"{run_dir}: already holds a training run; pass --resume to continue it or choose another --out")
-    elif main:
-        atomic_write_bytes(run_dir / CONFIG_FILE, _json_bytes(config))
+    history, kept = _start(run_dir, config, model, optimizer, scheduler, resume, write=rank == 0)
     resumed_from = len(history)
-    if world_size > 1:
-        from torch.nn.parallel import DistributedDataParallel
-
-        step_loss: Callable[[Batch, int], tuple[torch.Tensor, Mapping[str, float]]] = DistributedDataParallel(_LossModule(model, loss))
-    else:
-        step_loss = loss
-
-    starts = [s for s in range(0, len(train), settings.batch_size) if min(settings.batch_size, len(train) - s) >= world_size]
-    steps = len(starts)
-    progress = _Progress(settings.epochs, steps) if main else None
+    epochs = _Epochs(model, loss, train, settings, selection, check or validate, seed, run_dir / STATE_FILE)
+    progress = _Progress(settings.epochs, len(epochs.starts)) if rank == 0 else None
     for epoch in range(len(history), settings.epochs):
+        record, kept = epochs.train(epoch, optimizer, kept, progress, saved=len(history))
+        record["lr"] = optimizer.param_groups[0]["lr"]
+        scheduler.step()
+        model.eval()
+        record["val"] = _scores(validate, selection.on if selection.at_epoch_end else None)
+        history.append(record)
+        if selection.at_epoch_end and selection.eligible(epoch) and selection.keeps(record["val"], kept.selected_scores):
+            kept = _Kept.of(model, epoch, record["val"])
+        elif kept.provisional:
+            kept = _Kept.of(model, epoch, record["val"], provisional=True)
+        if rank == 0:
+            _save(run_dir, config, history, kept, model, optimizer, scheduler)
+            progress.epoch(record, kept.epoch)
+    if rank == 0:
+        _plot_curves(history, run_dir / CURVES_FILE)
+    model.load_state_dict(kept.state_dict)
+    return FitResult(kept.epoch, kept.scores, history, resumed_from, time.perf_counter() - started)
+
+
+class _Epochs:
+    """One epoch's optimiser steps over shuffled minibatches, and the selection's within-epoch checks."""
+
+    def __init__(self, model: torch.nn.Module, loss: LossFunction, train: Batch, settings: LoopSettings, selection: Selection,
+                 check: Validation, seed: int, state_file: Path) -> None:
+        self.rank, self.world_size = rank_and_world_size()
+        self.model, self.train_windows, self.settings, self.selection, self.check = model, train, settings, selection, check
+        self.seed, self.state_file = seed, state_file
+        if self.world_size > 1:
+            from torch.nn.parallel import DistributedDataParallel
+
+            self.loss: LossFunction = DistributedDataParallel(_LossModule(model, loss))
+        else:
+            self.loss = loss
+        size = settings.batch_size
+        self.starts = [s for s in range(0, len(train), size) if min(size, len(train) - s) >= self.world_size]
+
+    def train(self, epoch: int, optimizer: torch.optim.Optimizer, kept: _Kept, progress: _Progress | None,
+              saved: int) -> tuple[dict[str, Any], _Kept]:
+        """The epoch's record (mean loss and parts, checks, time) and the model kept after it."""
+        model, settings, rank, world_size = self.model, self.settings, self.rank, self.world_size
         model.train()
-        order = epoch_order(len(train), seed, epoch)
+        order = epoch_order(len(self.train_windows), self.seed, epoch)
         total, parts_total, check_log = 0.0, {}, []
-        epoch_started = time.perf_counter()
-        for step, start in enumerate(starts):
+        started = time.perf_counter()
+        for step, start in enumerate(self.starts):
             minibatch = order[start : start + settings.batch_size]
             share = minibatch[rank::world_size]
-            value, parts = step_loss(train[share], epoch)
+            value, parts = self.loss(self.train_windows[share], epoch)
             if not torch.isfinite(value):
-                kept = f"{state_file} holds epoch {len(history)}" if history else "no epoch was saved"
-                raise TrainingDivergedError(f"training diverged: loss {value.item()} at epoch {epoch + 1}, step {step + 1}; {kept}")
+                held = f"{self.state_file} holds epoch {saved}" if saved else "no epoch was saved"
+                raise TrainingDivergedError(f"training diverged: loss {value.item()} at epoch {epoch + 1}, step {step + 1}; {held}")
             optimizer.zero_grad(set_to_none=True)
             (value * (len(share) * world_size / len(minibatch))).backward()
             if settings.grad_clip is not None:
@@ -296,63 +289,53 @@ def fit(
             if progress is not None:
                 progress.step(epoch, step + 1, total / (step + 1))
             seen = start + len(minibatch)
-            if checks and epoch >= settings.select_from_epoch and seen // checks > start // checks:
+            if self.selection.checks_after(epoch, start, seen):
                 model.eval()
-                check = _scores(select or validate, settings.select_on)
+                scores = _scores(self.check, self.selection.on)
                 model.train()
-                selected = _improves(check, best, settings)
+                selected = self.selection.keeps(scores, kept.selected_scores)
                 if selected:
-                    best = _snapshot(model, epoch, check)
-                check_log.append({"windows": seen, **check, "selected": selected})
-        train_seconds = time.perf_counter() - epoch_started
-        lr = optimizer.param_groups[0]["lr"]
-        scheduler.step()
-        model.eval()
-        scores = _scores(validate, None if checks else settings.select_on)
-        record = {"epoch": epoch, "loss": total / steps, **{k: v / steps for k, v in parts_total.items()}, "lr": lr, "val": scores,
-                  "workers": world_size, "train_seconds": round(train_seconds, 3), **({"checks": check_log} if checks else {})}
-        history.append(record)
-        if not checks and epoch >= settings.select_from_epoch and _improves(scores, best, settings):
-            best = _snapshot(model, epoch, scores)
-        elif best["provisional"]:
-            best = {**_snapshot(model, epoch, scores), "provisional": True}
-        if not main:
-            continue
-        _write_torch_file(state_file, {
-            "config": json.dumps(config, sort_keys=True),
-            "history": json.dumps(history),
-            "best": json.dumps({"epoch": best["epoch"], "scores": best["scores"], "provisional": best["provisional"]}),
-            "model": model.state_dict(),
-            "best_model": best["state_dict"],
-            "optimizer": optimizer.state_dict(),
-            "scheduler": scheduler.state_dict(),
-        })
-        atomic_write_bytes(run_dir / LOG_FILE, "".join(json.dumps(r) + "\n" for r in history).encode())
-        progress.epoch(record, best["epoch"])
-
-    if main:
-        _plot_curves(history, run_dir / CURVES_FILE)
-    model.load_state_dict(best["state_dict"])
-    return FitResult(best["epoch"], best["scores"], history, resumed_from, time.perf_counter() - started)
+                    kept = _Kept.of(model, epoch, scores)
+                check_log.append({"windows": seen, **scores, "selected": selected})
+        steps = len(self.starts)
+        record = {"epoch": epoch, "loss": total / steps, **{k: v / steps for k, v in parts_total.items()}, "workers": world_size,
+                  "train_seconds": round(time.perf_counter() - started, 3)}
+        if not self.selection.at_epoch_end:
+            record["checks"] = check_log
+        return record, kept
 
 
 def _scores(validate: Validation, required: str | None) -> dict[str, float]:
     scores = {name: float(v) for name, v in validate().items()}
     if required is not None and required not in scores:
-        raise OptionError(f"select_on: validation gives {sorted(scores)}, not {required!r}")
+        raise OptionError(f"selection: validation gives {sorted(scores)}, not {required!r}")
     return scores
 
 
-def _improves(scores: Mapping[str, float], best: Mapping[str, Any], settings: LoopSettings) -> bool:
-    """Whether ``scores`` select a new model: the first, or lower than the selected one by ``select_min_gain``."""
-    if best["provisional"]:
-        return True
-    return scores[settings.select_on] < best["scores"][settings.select_on] * (1.0 - settings.select_min_gain)
+def _start(run_dir: Path, config: Mapping[str, Any], model: torch.nn.Module, optimizer: torch.optim.Optimizer,
+           scheduler: torch.optim.lr_scheduler.LRScheduler, resume: bool, write: bool) -> tuple[list[dict[str, Any]], _Kept]:
+    """The history and kept model to continue from: restored with ``resume``, else none (the config written)."""
+    if resume:
+        return _restore(run_dir, config, model, optimizer, scheduler)
+    if (run_dir / STATE_FILE).exists():
+        raise OptionError(f"{run_dir}: already holds a training run; pass --resume to continue it or choose another --out")
+    if write:
+        atomic_write_bytes(run_dir / CONFIG_FILE, _json_bytes(config))
+    return [], _Kept()
 
 
-def _snapshot(model: torch.nn.Module, epoch: int, scores: Mapping[str, float]) -> dict[str, Any]:
-    return {"epoch": epoch, "scores": dict(scores), "state_dict": {k: v.detach().clone() for k, v in model.state_dict().items()},
-            "provisional": False}
+def _save(run_dir: Path, config: Mapping[str, Any], history: list[dict[str, Any]], kept: _Kept, model: torch.nn.Module,
+          optimizer: torch.optim.Optimizer, scheduler: torch.optim.lr_scheduler.LRScheduler) -> None:
+    _write_torch_file(run_dir / STATE_FILE, {
+        "config": json.dumps(config, sort_keys=True),
+        "history": json.dumps(history),
+        "best": json.dumps({"epoch": kept.epoch, "scores": kept.scores, "provisional": kept.provisional}),
+        "model": model.state_dict(),
+        "best_model": kept.state_dict,
+        "optimizer": optimizer.state_dict(),
+        "scheduler": scheduler.state_dict(),
+    })
+    atomic_write_bytes(run_dir / LOG_FILE, "".join(json.dumps(r) + "\n" for r in history).encode())
 
 
 def _plot_curves(history: list[dict[str, Any]], out: Path) -> None:
@@ -367,7 +350,7 @@ def _plot_curves(history: list[dict[str, Any]], out: Path) -> None:
 def _restore(
     run_dir: Path, config: Mapping[str, Any], model: torch.nn.Module, optimizer: torch.optim.Optimizer,
     scheduler: torch.optim.lr_scheduler.LRScheduler,
-) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+) -> tuple[list[dict[str, Any]], _Kept]:
     """Load the last checkpoint of ``run_dir`` into the model, optimizer and scheduler."""
     state_file = run_dir / STATE_FILE
     if not state_file.exists():
@@ -385,7 +368,5 @@ def _restore(
         scheduler.load_state_dict(state["scheduler"])
     except (KeyError, TypeError, ValueError, RuntimeError) as exc:
         raise CheckpointError(f"{state_file}: not a checkpoint of this model ({type(exc).__name__}: {exc})") from None
-    best["state_dict"] = state["best_model"]
-    best.setdefault("provisional", False)
     print(f"followme: resuming {run_dir} after epoch {len(history)}", file=sys.stderr)
-    return history, best
+    return history, _Kept(best["epoch"], best["scores"], state["best_model"], best.get("provisional", False))

@@ -15,11 +15,11 @@ from typing import TYPE_CHECKING, Any, ClassVar
 
 from followme_core.errors import CheckpointError, OptionError
 from followme_core.interfaces import TrainablePredictor, TrainConfig, Trainer
+from followme_core.train.recipe import LoopSettings, Recipe
 
 if TYPE_CHECKING:
     import torch
 
-    from followme_core.train.loop import LoopSettings
 
 
 class NetworkPredictor(TrainablePredictor):
@@ -37,12 +37,17 @@ class NetworkPredictor(TrainablePredictor):
         self.recipe: str | None = None
 
     @abstractmethod
-    def network_type(self) -> type[torch.nn.Module]:
-        """The network class (imports torch)."""
+    def network_type(self, settings: Any) -> type[torch.nn.Module]:
+        """The class of the network ``settings`` describe (imports torch)."""
+
+    @classmethod
+    def settings_from_record(cls, network: dict[str, Any]) -> Any:
+        """The settings a checkpoint's ``network`` record holds."""
+        return cls.settings_type(**network)
 
     def build(self, settings: Any, recipe: str) -> Any:
         """A freshly initialised network (torch's global RNG draws its weights)."""
-        self._network = self.network_type()(settings)
+        self._network = self.network_type(settings)(settings)
         self.recipe = recipe
         return self._network
 
@@ -84,7 +89,7 @@ class NetworkPredictor(TrainablePredictor):
         record, state_dict = load_network(path, cls.checkpoint_stem, cls.checkpoint_format)
         try:
             predictor = cls()
-            predictor.build(cls.settings_type(**record["network"]), record["recipe"]).load_state_dict(state_dict)
+            predictor.build(cls.settings_from_record(record["network"]), record["recipe"]).load_state_dict(state_dict)
         except (KeyError, TypeError, ValueError, RuntimeError, OptionError) as exc:
             raise CheckpointError(f"{Path(path) / f'{cls.checkpoint_stem}.pt'}: not a {cls.name} model ({type(exc).__name__}: {exc})") from None
         return predictor
@@ -93,11 +98,11 @@ class NetworkPredictor(TrainablePredictor):
 class RecipeTrainer(Trainer):
     """A trainer whose settings come from a named recipe (``config.recipe``, else ``recipe``).
 
-    Each recipe has a ``loop`` mapping of ``followme_core.train.loop.LoopSettings`` fields;
-    ``config.epochs`` overrides the recipe's epochs.
+    Each recipe is a ``followme_core.train.recipe.Recipe``: the loop's settings and the selection
+    policy, plus what the trainer adds; ``config.epochs`` overrides the recipe's epochs.
     """
 
-    recipes: ClassVar[Mapping[str, Any]]
+    recipes: ClassVar[Mapping[str, Recipe]]
 
     def __init__(self, config: TrainConfig, recipe: str = "default") -> None:
         name = config.recipe or recipe
@@ -110,7 +115,5 @@ class RecipeTrainer(Trainer):
         self.recipe = self.recipes[name]
 
     def loop_settings(self) -> LoopSettings:
-        from followme_core.train.loop import LoopSettings
-
-        settings = LoopSettings(**self.recipe.loop)
+        settings = self.recipe.loop
         return settings if self.config.epochs is None else replace(settings, epochs=self.config.epochs)

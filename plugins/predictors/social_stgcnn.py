@@ -84,7 +84,7 @@ class SocialStgcnnPredictor(NetworkPredictor):
     checkpoint_format = FORMAT
     settings_type = SocialStgcnnSettings
 
-    def network_type(self) -> type[SocialStgcnnNetwork]:
+    def network_type(self, settings: SocialStgcnnSettings) -> type[SocialStgcnnNetwork]:
         from followme_plugins.predictors.social_stgcnn_network import SocialStgcnnNetwork
 
         return SocialStgcnnNetwork

@@ -6,6 +6,7 @@ Importing this module is cheap: torch is imported only when a network is built, 
 
 from __future__ import annotations
 
+import importlib
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -23,60 +24,56 @@ if TYPE_CHECKING:
 FORMAT = "followme-stgcnn/1"
 
 
+#: The named architectures of FollowMe-STGCNN, each a module of ``stgcnn_variants`` whose ``Network``
+#: class (torch, imported when a network is built or loaded) is the whole architecture: ``paper``
+#: (the paper's model.py) and ``ours``. A new variant is a new module and name here.
+VARIANTS: tuple[str, ...] = ("paper", "ours")
+
+
 @dataclass(frozen=True)
 class NetworkSettings:
-    """Everything that fixes the network's shape and input conventions (JSON-ready).
+    """Which network to build (JSON-ready): the variant and the data's lengths.
 
     Attributes:
+        variant: one of VARIANTS.
         pred_len: T_pred, predicted frames.
         obs_len: T_obs, observed frames.
-        hidden: H, embedding channels per node (the paper: 2, the coordinates themselves).
-        vehicle_kernel: vehicle rows the class and fusion CNNs span (3 the paper's, 1 order-free).
-        ego_frame: work in a frame rotated to the ego's heading (else the map's axes).
-        relative_positions: add each vehicle's position relative to the ego as input channels.
-        displacement_scale_ft: feet per unit of displacement inputs and outputs.
-        position_scale_ft: feet per unit of relative-position inputs.
-        head_hidden: width of the output MLP from the ego's embedding; 0: the embedding is the output.
-        cv_residual: predict displacements as residuals over the ego's last observed one.
-        noise_on_all_vehicles: add the lead-conditioned noise to every vehicle's input (the
-            paper's), else to the ego's only, so the others are embedded once instead of K times.
-        noise_kernel_rows: rows of the noise CNN's kernel over its one-row input: 3 is the paper's
-            3x3 kernel, whose outer rows never meet data but triple the fan-in that scales
-            PyTorch's initial weights; 1 is the same map, initialised sqrt(3) times larger.
-        classes_on_first_frame: give the class CNN the one-hot classes at the first observed
-            frame too; the paper's data loader zeroes that whole frame, classes included.
     """
 
+    variant: str
     pred_len: int
     obs_len: int = 10
-    hidden: int = 2
-    vehicle_kernel: int = 3
-    ego_frame: bool = False
-    relative_positions: bool = False
-    displacement_scale_ft: float = 1.0
-    position_scale_ft: float = 1.0
-    head_hidden: int = 0
-    cv_residual: bool = False
-    noise_on_all_vehicles: bool = True
-    noise_kernel_rows: int = 1
-    classes_on_first_frame: bool = True
 
     def __post_init__(self) -> None:
-        if self.vehicle_kernel not in (1, 3):
-            raise OptionError(f"vehicle_kernel: must be 1 or 3, got {self.vehicle_kernel}")
-        if self.noise_kernel_rows not in (1, 3):
-            raise OptionError(f"noise_kernel_rows: must be 1 or 3, got {self.noise_kernel_rows}")
-        if self.head_hidden == 0 and self.hidden != 2:
-            raise OptionError(f"hidden: without an output head the embedding is the displacement, so hidden must be 2, got {self.hidden}")
-        if not self.noise_on_all_vehicles and self.vehicle_kernel != 1:
-            raise OptionError("noise_on_all_vehicles: False needs vehicle_kernel 1 (a wider kernel lets the ego's noise reach the others' weights)")
-        if min(self.pred_len, self.obs_len - 1, self.hidden) < 1:
-            raise OptionError(f"network settings: pred_len, hidden must be >= 1 and obs_len >= 2, got {self}")
+        if self.variant not in VARIANTS:
+            raise OptionError(f"variant: {self.variant!r} is not one of {', '.join(VARIANTS)}")
+        if min(self.pred_len, self.obs_len - 1) < 1:
+            raise OptionError(f"network settings: pred_len must be >= 1 and obs_len >= 2, got {self}")
 
-    @property
-    def input_channels(self) -> int:
-        """C: displacement (2), plus relative position (2) when used; also the noise dimension."""
-        return 4 if self.relative_positions else 2
+
+#: The network flags that checkpoints written before the variants had names (followme-stgcnn/1
+#: without ``variant``) stored, by the variant they describe; flags they left out took these defaults.
+_FLAGS_OF_VARIANT: dict[str, dict[str, Any]] = {
+    "paper": {"hidden": 2, "vehicle_kernel": 3, "ego_frame": False, "relative_positions": False, "displacement_scale_ft": 1.0,
+              "position_scale_ft": 1.0, "head_hidden": 0, "cv_residual": False, "noise_on_all_vehicles": True, "noise_kernel_rows": 3,
+              "classes_on_first_frame": False},
+    "ours": {"hidden": 16, "vehicle_kernel": 1, "ego_frame": True, "relative_positions": True, "displacement_scale_ft": 5.0,
+             "position_scale_ft": 100.0, "head_hidden": 32, "cv_residual": True, "noise_on_all_vehicles": False, "noise_kernel_rows": 1,
+             "classes_on_first_frame": True},
+}
+_FLAG_DEFAULTS = {"noise_kernel_rows": 1, "classes_on_first_frame": True}
+
+
+def settings_from_flags(network: dict[str, Any]) -> NetworkSettings:
+    """The settings of a checkpoint's ``network`` record, also one written before variants had names."""
+    if "variant" in network:
+        return NetworkSettings(**network)
+    lengths = {k: network[k] for k in ("pred_len", "obs_len") if k in network}
+    flags = {**_FLAG_DEFAULTS, **{k: v for k, v in network.items() if k not in lengths}}
+    for variant, known in _FLAGS_OF_VARIANT.items():
+        if flags == known:
+            return NetworkSettings(variant, **lengths)
+    raise OptionError(f"network flags {flags} are none of the variants {', '.join(VARIANTS)}")
 
 
 def network_inputs(batch: Batch) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -127,10 +124,12 @@ class StgcnnPredictor(NetworkPredictor):
     settings_type = NetworkSettings
     step_name = "frames"
 
-    def network_type(self) -> type[StgcnnNetwork]:
-        from followme_plugins.predictors.stgcnn_network import StgcnnNetwork
+    def network_type(self, settings: NetworkSettings) -> type[StgcnnNetwork]:
+        return importlib.import_module(f"followme_plugins.predictors.stgcnn_variants.{settings.variant}").Network
 
-        return StgcnnNetwork
+    @classmethod
+    def settings_from_record(cls, network: dict[str, Any]) -> NetworkSettings:
+        return settings_from_flags(network)
 
     def _run(
         self, batch: Batch, num_samples: int, seed: int, contributors: np.ndarray | None = None
@@ -141,7 +140,7 @@ class StgcnnPredictor(NetworkPredictor):
         network = self.network
         network.eval()
         with torch.no_grad():
-            noise = window_noise(batch, num_samples, self.settings.input_channels, seed)
+            noise = window_noise(batch, num_samples, self.network.input_channels, seed)
             keep = None if contributors is None else torch.from_numpy(contributors.astype(np.float32))
             return network.predict_local(*network_inputs(batch), noise, keep)
 
@@ -158,7 +157,7 @@ class StgcnnPredictor(NetworkPredictor):
 
     def noise_dims(self, pred_len: int) -> tuple[int, ...]:
         """Per-sample noise: one standard normal per input channel, entering through the lead."""
-        return (self.settings.input_channels,)
+        return (self.network.input_channels,)
 
     def export_module(self, obs_len: int, pred_len: int) -> torch.nn.Module:
         """A torch module ``(obs, classes, mask, noise) -> future`` equal to ``predict`` (followme_core.runtime's contract)."""
@@ -176,7 +175,7 @@ class StgcnnPredictor(NetworkPredictor):
 
         self.check_lengths(batch.obs_len, batch.pred_len)
         with torch.no_grad():
-            parts = self.network.fuse(*network_inputs(batch), window_noise(batch, 1, self.settings.input_channels, seed))
+            parts = self.network.fuse(*network_inputs(batch), window_noise(batch, 1, self.network.input_channels, seed))
         weights = parts.weights[:, 0].mean((2, 3)).double().numpy()
         weights[:, 0] = np.nan
         weights[~batch.mask] = np.nan

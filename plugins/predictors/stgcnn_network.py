@@ -6,7 +6,9 @@ T_pred predicted frames, C input channels per vehicle and frame, H embedding cha
 
 from __future__ import annotations
 
+from abc import abstractmethod
 from dataclasses import dataclass
+from typing import ClassVar
 
 import torch
 from torch import Tensor, nn
@@ -94,38 +96,57 @@ class ResidualConv1d(nn.Module):
 class StgcnnNetwork(nn.Module):
     """FollowMe-STGCNN: per-node spatial and temporal CNNs, a spatial-class CNN and a fusion block.
 
-    ``settings.vehicle_kernel`` is how many vehicle rows the class and fusion CNNs span: 3 is the
-    paper's design (the result depends on row order), 1 makes the others an unordered set.
+    What every variant shares; a variant (a module of ``stgcnn_variants``) says how wide it is, in
+    which frame and with which input features it works (``frame``, ``features``), where the
+    lead-conditioned noise enters (``embed_conditioned``) and how the ego's fused embedding
+    becomes displacements (``displacements``).
     """
+
+    #: C, input channels per vehicle and frame; also the noise dimension.
+    input_channels: ClassVar[int]
+    #: H, embedding channels per node.
+    hidden: ClassVar[int]
+    #: Vehicle rows the class and fusion CNNs span: 3 makes the result depend on row order, 1 makes the others a set.
+    vehicle_kernel: ClassVar[int]
+    #: Rows of the noise CNN's kernel over its one-row input (see the paper variant).
+    noise_kernel_rows: ClassVar[int] = 1
 
     def __init__(self, settings: NetworkSettings) -> None:
         super().__init__()
         self.settings = settings
-        c, h, t_obs, t_pred = settings.input_channels, settings.hidden, settings.obs_len, settings.pred_len
-        pad = settings.vehicle_kernel // 2
+        c, h, t_obs, t_pred = self.input_channels, self.hidden, settings.obs_len, settings.pred_len
+        pad = self.vehicle_kernel // 2
         self.noise_weight = nn.Parameter(torch.randn(1))
-        rows = settings.noise_kernel_rows
+        rows = self.noise_kernel_rows
         self.noise_cnn = nn.Conv2d(2 * t_obs, t_obs, (rows, 3), padding=(rows // 2, 1))
         self.spatial = ResidualConv1d(c, h, activate=True)
         self.temporal = ResidualConv1d(t_obs, t_pred, activate=False)
-        self.class_cnn = nn.Conv2d(c + NUM_CLASSES, h, (3, settings.vehicle_kernel), padding=(1, pad))
-        self.fusion_cnn = nn.Conv2d(t_obs + t_pred, t_pred, (3, settings.vehicle_kernel), padding=(1, pad))
-        self.head = (
-            nn.Sequential(nn.Linear(h, settings.head_hidden), nn.ReLU(), nn.Linear(settings.head_hidden, 2))
-            if settings.head_hidden else None
-        )
+        self.class_cnn = nn.Conv2d(c + NUM_CLASSES, h, (3, self.vehicle_kernel), padding=(1, pad))
+        self.fusion_cnn = nn.Conv2d(t_obs + t_pred, t_pred, (3, self.vehicle_kernel), padding=(1, pad))
 
+    @abstractmethod
     def frame(self, obs: Tensor) -> ModelFrame:
-        return ModelFrame.of(obs[:, :, 0], self.settings.ego_frame)
+        """The frame of ``obs [B, T_obs, N, 2]`` (feet, map frame) the network works in."""
 
+    @abstractmethod
     def features(self, obs: Tensor, frame: ModelFrame, mask: Tensor) -> Tensor:
-        """``[B, T_obs, N, C]`` inputs: per-frame displacements (first frame 0), then optionally
-        positions relative to the ego's last one, in model-frame units; padding is zero."""
-        s = self.settings
-        local = frame.to_local(obs)
-        displacement = torch.cat([torch.zeros_like(local[:, :1]), local[:, 1:] - local[:, :-1]], 1) / s.displacement_scale_ft
-        parts = [displacement, local / s.position_scale_ft] if s.relative_positions else [displacement]
-        return torch.cat(parts, -1) * mask[:, None, :, None]
+        """``[B, T_obs, N, C]`` inputs, the per-frame displacements (first frame 0) in channels 0-1, in
+        model-frame units; padding is zero."""
+
+    @abstractmethod
+    def embed_conditioned(self, feats: Tensor, condition: Tensor, class_emb: Tensor, mask: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """The ego's embedding ``[B, K, T_pred, H]`` with the noise ``condition [B, K, T_obs, 1, C]``
+        added to the inputs, every vehicle's embedding ``[B, K or 1, N, T_pred, H]`` and their fusion
+        weights ``[B, K or 1, N, T_pred, H]``."""
+
+    @abstractmethod
+    def displacements(self, ego: Tensor, feats: Tensor) -> Tensor:
+        """The ego's per-frame displacements ``[B, K, T_pred, 2]`` (feet, model frame) from its fused
+        embedding ``ego [B, K, T_pred, H]`` and the inputs ``feats``."""
+
+    def displacement_features(self, local: Tensor) -> Tensor:
+        """Per-frame displacements ``[B, T_obs, N, 2]`` of model-frame positions, the first frame 0."""
+        return torch.cat([torch.zeros_like(local[:, :1]), local[:, 1:] - local[:, :-1]], 1)
 
     def predict_local(
         self, obs: Tensor, classes: Tensor, mask: Tensor, noise: Tensor, contributors: Tensor | None = None
@@ -146,13 +167,9 @@ class StgcnnNetwork(nn.Module):
     ) -> tuple[Tensor, Tensor, ModelFrame]:
         """As ``predict_local``, but the ego's per-frame displacements ``[B, K, T_pred, 2]`` (feet, model frame)."""
         parts = self.fuse(obs, classes, mask, noise)
-        s = self.settings
         contributions = parts.contributions if contributors is None else parts.contributions * contributors[:, None, :, None, None]
         ego = parts.own + contributions.sum(2)  # [B, K, T_pred, H]
-        step = ego if self.head is None else self.head(ego)
-        if s.cv_residual:
-            step = step + parts.features[:, None, None, -1, 0, :2]
-        return step * s.displacement_scale_ft, parts.weights, parts.frame
+        return self.displacements(ego, parts.features), parts.weights, parts.frame
 
     def fuse(self, obs: Tensor, classes: Tensor, mask: Tensor, noise: Tensor) -> FusionParts:
         """The ego's own embedding and every vehicle's weighted contribution to it, before the output.
@@ -168,9 +185,8 @@ class StgcnnNetwork(nn.Module):
             embedding) ``[B, K or 1, N, T_pred, H]``, fusion weights ``[B, K, N, T_pred, H]`` in 0..1
             (zero for the ego and padding), the input features and the frame.
         """
-        s = self.settings
         batch, t_obs, n = obs.shape[:3]
-        k, c = noise.shape[1], s.input_channels
+        k, c = noise.shape[1], self.input_channels
         frame = self.frame(obs)
         feats = self.features(obs, frame, mask)  # [B, T_obs, N, C]
         vehicle_mask = mask[:, None, None, :]
@@ -180,32 +196,25 @@ class StgcnnNetwork(nn.Module):
         lead = feats[:, None, :, 1].expand(batch, k, t_obs, c)
         condition_in = torch.cat([lead, noise[:, :, None].expand(batch, k, t_obs, c)], 2).reshape(batch * k, 2 * t_obs, 1, c)
         condition = self.noise_weight * torch.relu(self.noise_cnn(condition_in)).reshape(batch, k, t_obs, 1, c)
-        if s.noise_on_all_vehicles:
-            embedding = self.embed(feats[:, None] + condition, mask)  # [B, K, N, T_pred, H]
-            weights = self.fusion_weights(embedding, class_emb, mask)
-            ego = embedding[:, :, 0]
-        else:
-            # The others' embeddings and (with a one-row kernel) weights do not see the noise: computed once, not K times.
-            embedding = self.embed(feats[:, None], mask)  # [B, 1, N, T_pred, H]
-            weights = self.fusion_weights(embedding, class_emb, mask)
-            ego = self.embed(feats[:, None, :, :1] + condition, mask[:, :1])[:, :, 0]
-        return FusionParts(ego, weights * embedding, weights.expand(batch, k, n, s.pred_len, s.hidden), feats, frame)
+        ego, embedding, weights = self.embed_conditioned(feats, condition, class_emb, mask)
+        return FusionParts(ego, weights * embedding, weights.expand(batch, k, n, self.settings.pred_len, self.hidden), feats, frame)
 
     def class_inputs(self, feats: Tensor, classes: Tensor, mask: Tensor) -> Tensor:
         """The spatial-class CNN's input ``[B, C + 3, T_obs, N]``: ``feats [B, T_obs, N, C]`` and the one-hot classes."""
+        return torch.cat([feats, self.class_onehot(feats, classes, mask)], -1).permute(0, 3, 1, 2)
+
+    def class_onehot(self, feats: Tensor, classes: Tensor, mask: Tensor) -> Tensor:
+        """``[B, T_obs, N, 3]`` one-hot classes at every observed frame, zero for padding."""
         batch, t_obs, n = feats.shape[:3]
         onehot = nn.functional.one_hot(classes, NUM_CLASSES).to(feats.dtype) * mask[..., None]
-        onehot = onehot[:, None].expand(batch, t_obs, n, NUM_CLASSES)
-        if not self.settings.classes_on_first_frame:
-            onehot = torch.cat([torch.zeros_like(onehot[:, :1]), onehot[:, 1:]], 1)
-        return torch.cat([feats, onehot], -1).permute(0, 3, 1, 2)
+        return onehot[:, None].expand(batch, t_obs, n, NUM_CLASSES)
 
     def embed(self, feats: Tensor, mask: Tensor) -> Tensor:
         """Per-node spatial then temporal CNN: ``[B, K, T_obs, N, C]`` inputs to ``[B, K, N, T_pred, H]`` embeddings."""
         batch, k, t_obs, n, c = feats.shape
         nodes = (feats * mask[:, None, None, :, None]).permute(0, 1, 3, 4, 2).reshape(batch * k * n, c, t_obs)
         nodes = self.temporal(self.spatial(nodes).transpose(1, 2))  # [B*K*N, T_pred, H]
-        return nodes.reshape(batch, k, n, self.settings.pred_len, self.settings.hidden) * mask[:, None, :, None, None]
+        return nodes.reshape(batch, k, n, self.settings.pred_len, self.hidden) * mask[:, None, :, None, None]
 
     def fusion_weights(self, embedding: Tensor, class_emb: Tensor, mask: Tensor) -> Tensor:
         """Sigmoid weights ``[B, K, N, T_pred, H]`` of each vehicle's embedding, zero for the ego and padding.

@@ -8,10 +8,11 @@ dimension. Importing this module does not import torch.
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 from followme_core import Batch, OptionError, TrainReport, hookimpl
 from followme_core.train.network_predictor import RecipeTrainer
+from followme_core.train.recipe import BestOnValidation, EveryWindows, LoopSettings, Recipe
 from followme_plugins.predictors.stgcnn import NetworkSettings, StgcnnPredictor, centred, network_inputs, window_noise
 
 if TYPE_CHECKING:
@@ -21,12 +22,11 @@ if TYPE_CHECKING:
 
 
 @dataclass(frozen=True)
-class Recipe:
-    """A named way to build and train the network.
+class ImleRecipe(Recipe):
+    """A named way to build and train the network: the loop and selection, and
 
     Attributes:
-        network: NetworkSettings fields other than the horizon-dependent ``pred_len``.
-        loop: LoopSettings fields (epochs, batch size, optimiser, schedule).
+        variant: the stgcnn variant it builds (``followme_plugins.predictors.stgcnn.VARIANTS``).
         samples: K, noise draws per window in training.
         loss_on: ``displacements`` (per-frame, the paper's) or ``positions`` (what ADE/FDE measure).
         triplet_weight: weight of the triplet term.
@@ -34,36 +34,31 @@ class Recipe:
             sample towards the truth and so bounds the spread (0 in the paper).
     """
 
-    network: dict[str, Any]
-    loop: dict[str, Any]
+    variant: str = "ours"
     samples: int = 20
     loss_on: str = "displacements"
     triplet_weight: float = 1e-4
     all_samples_weight: float = 0.0
 
 
-RECIPES: dict[str, Recipe] = {
+RECIPES: dict[str, ImleRecipe] = {
     # The paper's train.py: SGD, lr 0.001 x 0.1 every 40 epochs, 120 epochs of 128 windows, K = 20;
     # it keeps the model whose one-sample validation loss is 3% below the kept one's, checked
-    # every 2000 training windows from the fourth epoch on. Its network as in its model.py and
-    # dataset.py: a 3x3 noise kernel, no classes at the (zeroed) first frame.
-    "paper": Recipe(
-        network={"noise_kernel_rows": 3, "classes_on_first_frame": False},
-        loop={"epochs": 120, "batch_size": 128, "optimizer": "sgd", "lr": 1e-3, "schedule": "step", "step_epochs": 40, "gamma": 0.1,
-              "select_on": "loss", "select_every_windows": 2000, "select_from_epoch": 3, "select_min_gain": 0.03},
+    # every 2000 training windows from the fourth epoch on; the loss on displacements.
+    "paper": ImleRecipe(
+        LoopSettings(epochs=120, batch_size=128, optimizer="sgd", lr=1e-3, schedule="step", step_epochs=40, gamma=0.1),
+        EveryWindows(on="loss", min_gain=0.03, every_windows=2000, from_epoch=3),
+        variant="paper",
     ),
-    # Ours: an ego-centred frame rotated to the ego's heading, normalised inputs with positions
-    # relative to the ego, residuals over constant velocity, order-free over the other vehicles, the
-    # noise on the ego's input only, a wider embedding with an output head, AdamW with a cosine
-    # schedule, the loss on positions. No triplet term: it has no lower bound, and past ~35 epochs
-    # the furthest sample runs away and training diverges; instead a small all-samples MSE keeps
-    # the samples near the data (validation, 3 s, 30 epochs: weight 0 -> ADE 0.930 ft, AMV 110 ft^2;
-    # 0.1 -> 0.912, 12.5; 0.3 -> 1.122).
-    "default": Recipe(
-        network={"hidden": 16, "vehicle_kernel": 1, "ego_frame": True, "relative_positions": True, "displacement_scale_ft": 5.0,
-                 "position_scale_ft": 100.0, "head_hidden": 32, "cv_residual": True, "noise_on_all_vehicles": False},
-        loop={"epochs": 120, "batch_size": 128, "optimizer": "adamw", "lr": 3e-3, "schedule": "cosine", "weight_decay": 1e-4,
-              "grad_clip": 5.0},
+    # Ours: the ``ours`` network, AdamW with a cosine schedule, the loss on positions, the model
+    # with the best validation best-of-20 ADE. No triplet term: it has no lower bound, and past
+    # ~35 epochs the furthest sample runs away and training diverges; instead a small all-samples
+    # MSE keeps the samples near the data (validation, 3 s, 30 epochs: weight 0 -> ADE 0.930 ft,
+    # AMV 110 ft^2; 0.1 -> 0.912, 12.5; 0.3 -> 1.122).
+    "default": ImleRecipe(
+        LoopSettings(epochs=120, batch_size=128, optimizer="adamw", lr=3e-3, schedule="cosine", weight_decay=1e-4, grad_clip=5.0),
+        BestOnValidation(on="ade"),
+        variant="ours",
         loss_on="positions",
         triplet_weight=0.0,
         all_samples_weight=0.1,
@@ -104,7 +99,7 @@ def displacements(positions: torch.Tensor) -> torch.Tensor:
 
 
 class ImleTrainer(RecipeTrainer):
-    """Trains an ``stgcnn`` predictor with lead-conditioned IMLE, selecting on validation best-of-20 ADE.
+    """Trains an ``stgcnn`` predictor with lead-conditioned IMLE; the recipe's selection picks the model.
 
     Args:
         config: the run (out folder, horizon, seed, epochs overriding the recipe's, resume, recipe).
@@ -142,8 +137,8 @@ class ImleTrainer(RecipeTrainer):
         # to ten times slower and carry no signal; flushing them is process-wide and deterministic.
         torch.set_flush_denormal(True)
         torch.manual_seed(seed)
-        network = predictor.build(NetworkSettings(pred_len=train.pred_len, obs_len=train.obs_len, **recipe.network), self.recipe_name)
-        channels = network.settings.input_channels
+        network = predictor.build(NetworkSettings(recipe.variant, pred_len=train.pred_len, obs_len=train.obs_len), self.recipe_name)
+        channels = network.input_channels
 
         def loss(batch: Batch, epoch: int) -> tuple[torch.Tensor, dict[str, float]]:
             return self.batch_loss(network, batch, window_noise(batch, recipe.samples, channels, seed, TRAIN_STREAM + epoch))
@@ -165,7 +160,7 @@ class ImleTrainer(RecipeTrainer):
         result = fit(network, loss, train, validate, self.loop_settings(), seed, self.config.out_dir, self.config.resume, {
             "trainer": self.name, "recipe": self.recipe_name, "recipe_settings": asdict(recipe), "horizon": self.config.horizon,
             "pred_len": train.pred_len, "val_windows": len(val),
-        }, select=one_sample_loss)
+        }, selection=recipe.selection, check=one_sample_loss)
         return TrainReport(self.name, {
             "recipe": self.recipe_name, "epochs": len(result.history), "best_epoch": result.best_epoch + 1,
             "val_best": result.best_scores, "resumed_from_epoch": result.resumed_from_epoch, "seconds": round(result.seconds, 1),

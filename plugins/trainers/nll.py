@@ -12,13 +12,14 @@ predicted; every vehicle still enters the graph as input. Importing this module 
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from followme_core import Batch, OptionError, TrainReport, ValueCheckError, hookimpl
 from followme_core.train.network_predictor import RecipeTrainer
+from followme_core.train.recipe import BestOnValidation, LoopSettings, Recipe
 from followme_plugins.predictors.social_stgcnn import SocialStgcnnPredictor, SocialStgcnnSettings, network_inputs
 
 if TYPE_CHECKING:
@@ -27,27 +28,23 @@ if TYPE_CHECKING:
 
 
 @dataclass(frozen=True)
-class Recipe:
-    """A named way to build and train the network.
+class NllRecipe(Recipe):
+    """A named way to build and train the network: the loop and selection, and
+    ``network``: SocialStgcnnSettings fields other than ``obs_len`` and ``pred_len`` (taken from the data)."""
 
-    Attributes:
-        network: SocialStgcnnSettings fields other than ``obs_len`` and ``pred_len`` (taken from the data).
-        loop: LoopSettings fields (epochs, batch size, optimiser, schedule).
-    """
-
-    network: dict[str, Any]
-    loop: dict[str, Any]
+    network: dict[str, Any] = field(default_factory=dict)
 
 
-_AUTHORS_LOOP = {"batch_size": 128, "optimizer": "sgd", "lr": 0.01, "grad_clip": 10.0, "select_on": "nll"}
-RECIPES: dict[str, Recipe] = {
+_AUTHORS = {"batch_size": 128, "optimizer": "sgd", "lr": 0.01, "grad_clip": 10.0}
+_FEWER_EPOCHS = LoopSettings(**{**_AUTHORS, "epochs": 50, "optimizer": "adam", "lr": 0.01, "schedule": "cosine"})
+_BEST_NLL = BestOnValidation(on="nll")
+RECIPES: dict[str, NllRecipe] = {
     # The authors' train.py: SGD lr 0.01, x0.2 after 150 epochs, 250 epochs of 128 windows, clip 10, best val loss.
-    "paper": Recipe(network={}, loop={**_AUTHORS_LOOP, "epochs": 250, "schedule": "step", "step_epochs": 150, "gamma": 0.2}),
+    "paper": NllRecipe(LoopSettings(**_AUTHORS, epochs=250, schedule="step", step_epochs=150, gamma=0.2), _BEST_NLL),
     # The authors' network and loss in fewer epochs: Adam with a cosine schedule converges in ~1/5 of the steps.
-    "default": Recipe(network={}, loop={**_AUTHORS_LOOP, "epochs": 50, "optimizer": "adam", "lr": 0.01, "schedule": "cosine"}),
+    "default": NllRecipe(_FEWER_EPOCHS, _BEST_NLL),
     # FollowMe: feet at 10 Hz, so displacements are ~5 ft per frame; the network works in units of 5 ft.
-    "followme": Recipe(network={"displacement_scale": 5.0},
-                       loop={**_AUTHORS_LOOP, "epochs": 50, "optimizer": "adam", "lr": 0.01, "schedule": "cosine"}),
+    "followme": NllRecipe(_FEWER_EPOCHS, _BEST_NLL, network={"displacement_scale": 5.0}),
 }
 
 
@@ -145,7 +142,8 @@ class NllTrainer(RecipeTrainer):
 
         result = fit(network, loss, train_set.windows, validate, self.loop_settings(), self.config.seed, self.config.out_dir,
                      self.config.resume, {"trainer": self.name, "recipe": self.recipe_name, "recipe_settings": asdict(self.recipe),
-                                          "horizon": self.config.horizon, "network": asdict(settings), "val_windows": len(val_set.windows)})
+                                          "horizon": self.config.horizon, "network": asdict(settings), "val_windows": len(val_set.windows)},
+                     selection=self.recipe.selection)
         return TrainReport(self.name, {
             "recipe": self.recipe_name, "epochs": len(result.history), "best_epoch": result.best_epoch + 1,
             "val_best": result.best_scores, "train_windows": len(train_set.windows), "train_agents_with_future": int(train_set.known.sum()),

@@ -1,0 +1,53 @@
+"""``ours``: FollowMe-STGCNN in the ego's frame, with normalised inputs and an output head.
+
+An ego-centred frame rotated to the ego's heading; inputs are displacements (in units of 5 ft)
+and positions relative to the ego (in units of 100 ft); a 16-channel embedding and an MLP head
+predict residuals over the ego's last observed displacement (constant velocity); class and
+fusion CNNs one vehicle row wide, so the other vehicles are a set; the noise enters the ego's
+input only, so the others are embedded once instead of K times.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import torch
+from torch import Tensor, nn
+
+from followme_plugins.predictors.stgcnn_network import ModelFrame, StgcnnNetwork
+
+if TYPE_CHECKING:
+    from followme_plugins.predictors.stgcnn import NetworkSettings
+
+#: Feet per unit of displacement inputs and outputs, and of relative-position inputs.
+DISPLACEMENT_SCALE_FT = 5.0
+POSITION_SCALE_FT = 100.0
+#: Width of the output MLP from the ego's embedding.
+HEAD_HIDDEN = 32
+
+
+class Network(StgcnnNetwork):
+    input_channels = 4
+    hidden = 16
+    vehicle_kernel = 1
+
+    def __init__(self, settings: NetworkSettings) -> None:
+        super().__init__(settings)
+        self.head = nn.Sequential(nn.Linear(self.hidden, HEAD_HIDDEN), nn.ReLU(), nn.Linear(HEAD_HIDDEN, 2))
+
+    def frame(self, obs: Tensor) -> ModelFrame:
+        return ModelFrame.of(obs[:, :, 0], rotate=True)
+
+    def features(self, obs: Tensor, frame: ModelFrame, mask: Tensor) -> Tensor:
+        local = frame.to_local(obs)
+        displacement = self.displacement_features(local) / DISPLACEMENT_SCALE_FT
+        return torch.cat([displacement, local / POSITION_SCALE_FT], -1) * mask[:, None, :, None]
+
+    def embed_conditioned(self, feats: Tensor, condition: Tensor, class_emb: Tensor, mask: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        # The others' embeddings and (with a one-row kernel) weights do not see the noise: computed once, not K times.
+        embedding = self.embed(feats[:, None], mask)  # [B, 1, N, T_pred, H]
+        ego = self.embed(feats[:, None, :, :1] + condition, mask[:, :1])[:, :, 0]
+        return ego, embedding, self.fusion_weights(embedding, class_emb, mask)
+
+    def displacements(self, ego: Tensor, feats: Tensor) -> Tensor:
+        return (self.head(ego) + feats[:, None, None, -1, 0, :2]) * DISPLACEMENT_SCALE_FT
