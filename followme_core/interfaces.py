@@ -126,14 +126,14 @@ class Metric(ABC):
 
     @abstractmethod
     def update(self, samples: np.ndarray, truth: np.ndarray) -> None:
-        """Accumulate ``samples [B, K, T, 2]`` against ``truth [B, T, 2]`` (feet)."""
+        """Accumulate ``samples [B, K, T, 2]`` against ``truth [B, T, 2]`` (feet); checks them with
+        ``check_samples`` (usually through its functional twin), so calls need not check again."""
 
     @abstractmethod
     def compute(self) -> float | Mapping[str, float]:
         """The score so far: a float, or named floats (e.g. a value and its fit success rate)."""
 
     def __call__(self, samples: np.ndarray, truth: np.ndarray) -> None:
-        check_samples(samples, truth)
         self.update(samples, truth)
 
 

@@ -19,7 +19,6 @@ import os
 import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from types import ModuleType
 from typing import Any, Protocol
 
 import pluggy
@@ -329,8 +328,3 @@ def set_plugin_manager(manager: FollowMePlugins | None) -> None:
     """Replace the process-wide manager (tests use this); None rebuilds it on next use."""
     global _manager
     _manager = manager
-
-
-def plugin_module(name: str) -> ModuleType:
-    """Import a built-in plugin module by its short name, e.g. ``"predictors.kalman"``."""
-    return importlib.import_module(f"followme_plugins.{name}")

@@ -193,36 +193,38 @@ def amv(samples: np.ndarray, *, seed: int = 0) -> PointScores:
     return PointScores(value.reshape(b, t), fit.status.reshape(b, t), FIT_FAILURES, _diagnostics(fit, (b, t)))
 
 
-class AverageMahalanobisDistance(PointMetric):
+class _MixtureMetric(PointMetric):
+    """A per-point score of the samples' BIC-chosen mixtures, fitted with ``seed`` (once per batch for AMD and AMV together)."""
+
+    diagnostics = DIAGNOSTICS
+
+    def __init__(self, seed: int = 0) -> None:
+        super().__init__()
+        self.seed = seed
+
+
+class AverageMahalanobisDistance(_MixtureMetric):
     """AMD over windows and steps; ``compute()`` returns ``value``, ``fit_success``, ``failed_<reason>``,
     ``not_converged``, ``degenerate`` (fractions of points) and ``mean_components``."""
 
     name = "amd"
     unit = ""
     failures = AMD_FAILURES
-    diagnostics = DIAGNOSTICS
-
-    def __init__(self, seed: int = 0) -> None:
-        super().__init__()
-        self.seed = seed
 
     def update(self, samples: np.ndarray, truth: np.ndarray) -> None:
         self.accumulate(amd(samples, truth, seed=self.seed))
 
 
-class AverageMaximumEigenvalue(PointMetric):
+class AverageMaximumEigenvalue(_MixtureMetric):
     """AMV (feet²) over windows and steps; ``compute()`` returns the same keys as AMD's."""
 
     name = "amv"
     unit = "{length}^2"
     failures = FIT_FAILURES
-    diagnostics = DIAGNOSTICS
-
-    def __init__(self, seed: int = 0) -> None:
-        super().__init__()
-        self.seed = seed
 
     def update(self, samples: np.ndarray, truth: np.ndarray) -> None:
+        # AMV reads no truth, but samples scored against truth of another shape are a caller's bug.
+        check_samples(samples, truth)
         self.accumulate(amv(samples, seed=self.seed))
 
 

@@ -37,11 +37,6 @@ def displacements(obs: Tensor) -> Tensor:
     return obs - torch.cat([obs[:, :1], obs[:, :-1]], dim=1)
 
 
-def future_displacements(last: Tensor, future: Tensor) -> Tensor:
-    """Per-step displacements ``[B, T_pred, ..., 2]`` of ``future``, the first relative to ``last [B, ..., 2]``."""
-    return torch.diff(future, dim=1, prepend=last[:, None])
-
-
 def adjacency(velocity: Tensor, mask: Tensor, normalization: str = "laplacian") -> Tensor:
     """The per-step graphs ``[B, T, N, N]`` of displacements ``velocity [B, T, N, 2]``.
 
