@@ -14,8 +14,9 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from followme_core.errors import OptionError
-from followme_core.scene import Batch
+from followme_core.errors import OptionError, ValueCheckError
+from followme_core.metric_context import MetricContext
+from followme_core.scene import Batch, VehicleClass
 from followme_core.validation import check_finite, check_shape
 
 
@@ -35,6 +36,12 @@ class Predictor(ABC):
     name: ClassVar[str]
     #: Name of the registered Sampler this predictor draws with, or None if deterministic.
     sampler_name: ClassVar[str | None] = None
+    #: The lead-plan form it needs: "space-time" (``batch.lead_plan``), "route" (``batch.lead_route()``,
+    #: derived from the plan) or None (plan-free). See docs/lead-plan.md.
+    plan_form: ClassVar[str | None] = None
+    #: Whether every window must hold the lead vehicle (class 1) in row 1, as models conditioned
+    #: on the lead do; exported models carry it in their card, and the runtime checks it too.
+    needs_lead_row: ClassVar[bool] = False
 
     @abstractmethod
     def predict(self, batch: Batch, num_samples: int = 20, seed: int = 0) -> np.ndarray:
@@ -43,6 +50,16 @@ class Predictor(ABC):
     def describe(self) -> dict[str, Any]:
         """JSON-ready settings that identify this predictor in reports."""
         return {"name": self.name}
+
+
+def check_lead_row(predictor_name: str, batch: Batch) -> None:
+    """ValueCheckError naming the first window without the lead vehicle (class 1) in row 1."""
+    has_lead = batch.mask[:, 1] & (batch.classes[:, 1] == VehicleClass.LEAD) if batch.obs.shape[2] > 1 else np.zeros(len(batch), bool)
+    if not has_lead.all():
+        i = int(np.flatnonzero(~has_lead)[0])
+        where = f"{batch.sources[i]}:{batch.start_frames[i]}" if batch.sources[i] else f"window {i}"
+        raise ValueCheckError(f"{predictor_name} needs the lead vehicle (class 1) in row 1 of every window; {where} has "
+                              f"{int(batch.mask[i].sum())} vehicle row(s) and none is the lead")
 
 
 class TrainablePredictor(Predictor):
@@ -86,6 +103,8 @@ class TrainConfig:
     epochs: int | None = None
     resume: bool = False
     recipe: str | None = None
+    #: torch threads per training process; None leaves torch's own choice.
+    threads: int | None = None
 
 
 class Trainer(ABC):
@@ -104,13 +123,18 @@ class Trainer(ABC):
 class Metric(ABC):
     """Accumulates a score over batches (torchmetrics style): override ``update`` and ``compute`` only.
 
-    State lives in attributes declared with ``add_state``; ``reset`` restores them.
+    State lives in attributes declared with ``add_state``; ``reset`` restores them. A metric that
+    needs more than samples and truth lists the ``MetricContext`` fields it reads in
+    ``context_fields`` and receives the context as ``update``'s third argument; one that lists
+    none may define ``update(samples, truth)`` and is called without it.
     """
 
     name: ClassVar[str]
     #: The unit of the score; ``{length}`` stands for the data set's length unit (feet for FollowMe).
     unit: ClassVar[str] = "{length}"
     lower_is_better: ClassVar[bool] = True
+    #: ``MetricContext`` fields ``update`` reads (e.g. ``("obs", "lead_future")``); () for none.
+    context_fields: ClassVar[tuple[str, ...]] = ()
 
     def __init__(self) -> None:
         self._defaults: dict[str, Any] = {}
@@ -125,16 +149,25 @@ class Metric(ABC):
             setattr(self, name, _copy(default))
 
     @abstractmethod
-    def update(self, samples: np.ndarray, truth: np.ndarray) -> None:
-        """Accumulate ``samples [B, K, T, 2]`` against ``truth [B, T, 2]`` (feet); checks them with
-        ``check_samples`` (usually through its functional twin), so calls need not check again."""
+    def update(self, samples: np.ndarray, truth: np.ndarray, context: MetricContext | None = None) -> None:
+        """Accumulate ``samples [B, K, T, 2]`` against ``truth [B, T, 2]`` (feet); ``context`` holds at
+        least ``context_fields`` for the same B windows. Checks its inputs (``check_samples``, usually
+        through its functional twin; the conformance suite requires it), so callers need not."""
 
     @abstractmethod
     def compute(self) -> float | Mapping[str, float]:
         """The score so far: a float, or named floats (e.g. a value and its fit success rate)."""
 
-    def __call__(self, samples: np.ndarray, truth: np.ndarray) -> None:
-        self.update(samples, truth)
+    def __call__(self, samples: np.ndarray, truth: np.ndarray, context: MetricContext | None = None) -> None:
+        """``update``, with ``context`` when the metric declares ``context_fields``."""
+        if not self.context_fields:
+            self.update(samples, truth)
+            return
+        if context is None:
+            raise OptionError(f"metric {self.name!r} needs the batch context ({', '.join(self.context_fields)}); none was given")
+        context.require(self.context_fields, self.name)
+        context.check_windows(samples)
+        self.update(samples, truth, context)
 
 
 def metric_unit(metric: Metric, length_unit: str = "ft") -> str:
@@ -191,6 +224,8 @@ class Dataset(ABC):
     frame_rate: ClassVar[float]
     #: The unit of its positions.
     length_unit: ClassVar[str] = "ft"
+    #: The lead-plan forms its windows provide ("space-time", "route"); () for none.
+    plan_forms: ClassVar[tuple[str, ...]] = ()
 
     @abstractmethod
     def windows(self, split: str, horizon: str) -> Windows:
