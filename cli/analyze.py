@@ -15,6 +15,7 @@ from followme_core.scoring.evaluation import predict_checked
 from followme_core.paths import atomic_write_bytes, check_writable
 from followme_core.api import create_predictor, read_run
 from followme_core.errors import OptionError
+from followme_core.interfaces import AnalysablePredictor
 from followme_core.scoring.plotting import plot_error_breakdown, plot_fusion
 
 from .options import build_predictors, dataset_options, echo_json, expected_errors, format_table, open_dataset_from_options, predictor_options
@@ -85,7 +86,7 @@ def fusion(checkpoint, split, seed, num_samples, out, as_json, **data_options) -
     check_writable(out, "--out")
     run = read_run(checkpoint)
     predictor = create_predictor(run["predictor"], checkpoint)
-    if not hasattr(predictor, "fusion_breakdown"):
+    if not isinstance(predictor, AnalysablePredictor):
         raise OptionError(f"predictor {run['predictor']!r} has no fusion block to analyse")
     data_options["dataset_name"] = run["dataset"]
     dataset = open_dataset_from_options(**data_options)

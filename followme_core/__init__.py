@@ -15,6 +15,7 @@ from followme_core.errors import MissingDependencyError, TrainingDivergedError  
 from followme_core.interfaces import FilterReport, check_samples, metric_unit  # noqa: E402
 from followme_core.metric_context import MetricContext  # noqa: E402
 from followme_core.seeding import standard_normal  # noqa: E402
+from followme_core.interfaces import AnalysablePredictor, ExportablePredictor, SamplingPredictor  # noqa: E402
 
 __all__ = [
     "Batch", "CheckpointError", "DataError", "DataNotFoundError", "Dataset", "FollowMeError", "LeadPlan", "LeadRoute", "Metric",
@@ -22,3 +23,4 @@ __all__ = [
     "TrainablePredictor", "TrainConfig", "TrainReport", "ValueCheckError", "VehicleClass", "Windows", "__version__", "hookimpl", "load_plan_file",
 ]
 __all__ += ["FilterReport", "MetricContext", "MissingDependencyError", "TrainingDivergedError", "check_samples", "metric_unit", "standard_normal"]
+__all__ += ["AnalysablePredictor", "ExportablePredictor", "SamplingPredictor"]

@@ -10,11 +10,11 @@ from abc import ABC, abstractmethod
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Protocol, runtime_checkable
 
 import numpy as np
 
-from followme_core.errors import OptionError, ValueCheckError
+from followme_core.errors import OptionError, PluginError, ValueCheckError
 from followme_core.metric_context import MetricContext
 from followme_core.scene import Batch, VehicleClass
 from followme_core.validation import check_finite, check_shape
@@ -24,10 +24,13 @@ class Sampler(ABC):
     """Draws K futures from a predictor's distribution; the same seed gives the same samples."""
 
     name: ClassVar[str]
+    #: The class of the distributions it draws from (what a ``SamplingPredictor``'s ``forecast`` returns).
+    distribution_type: ClassVar[type] = object
 
     @abstractmethod
     def sample(self, distribution: Any, batch: Batch, num_samples: int, seed: int) -> np.ndarray:
-        """Return ``[B, K, T_pred, 2]`` absolute positions in feet drawn from ``distribution``."""
+        """Return ``[B, K, T_pred, 2]`` absolute positions in feet drawn from ``distribution``
+        (a ``distribution_type``)."""
 
 
 class Predictor(ABC):
@@ -168,6 +171,77 @@ class Metric(ABC):
         context.require(self.context_fields, self.name)
         context.check_windows(samples)
         self.update(samples, truth, context)
+
+
+class SamplingPredictor(Predictor):
+    """A predictor whose K samples a registered ``Sampler`` draws from the distribution ``forecast(batch)``.
+
+    The sampler is the one registered as ``sampler_name``, looked up once; ``use_sampler(name)``
+    swaps in another registered sampler of the same ``distribution_type``. An exported model
+    (``ExportablePredictor``) draws inside its graph as its predictor's sampler did at export, so
+    it keeps that sampler: another sampler needs another export.
+    """
+
+    sampler_name: ClassVar[str]
+
+    @abstractmethod
+    def forecast(self, batch: Batch) -> Any:
+        """The distribution of each window's future, an instance of the sampler's ``distribution_type``."""
+
+    def use_sampler(self, name: str) -> None:
+        """Draw with the registered sampler ``name`` from now on; PluginError names the registered ones."""
+        from followme_core.plugin_system.manager import get_plugin_manager
+
+        self._sampler: Sampler = get_plugin_manager().create("sampler", name)
+
+    @property
+    def sampler(self) -> Sampler:
+        if getattr(self, "_sampler", None) is None:
+            self.use_sampler(self.sampler_name)
+        return self._sampler
+
+    def predict(self, batch: Batch, num_samples: int = 20, seed: int = 0) -> np.ndarray:
+        distribution = self.forecast(batch)
+        if not isinstance(distribution, self.sampler.distribution_type):
+            raise PluginError(f"sampler {self.sampler.name!r} draws from {self.sampler.distribution_type.__name__}, "
+                              f"but predictor {self.name!r} forecasts {type(distribution).__name__}")
+        return self.sampler.sample(distribution, batch, num_samples, seed)
+
+
+@runtime_checkable
+class ExportablePredictor(Protocol):
+    """A predictor ``followme export`` writes to ONNX (``followme_core.runtime.export``).
+
+    ``export_module(obs_len, pred_len)`` is a torch module ``forward(obs[, classes, mask], noise) ->
+    future`` that follows ``followme_core.runtime``'s contract and equals ``predict`` given the same
+    noise; its ``output_kind`` attribute ("positions", the default, or "displacements") says what
+    ``future`` holds. ``noise_dims(pred_len)`` is the shape of one sample's standard normal noise.
+    """
+
+    name: str
+
+    def export_module(self, obs_len: int, pred_len: int) -> Any: ...
+
+    def noise_dims(self, pred_len: int) -> tuple[int, ...]: ...
+
+
+@runtime_checkable
+class AnalysablePredictor(Protocol):
+    """A predictor with a fusion block, which ``followme analyze fusion`` takes apart (``followme_core.scoring.analysis``).
+
+    ``fusion_breakdown(batch, seed)`` returns, on one sample per window, ``weights [B, N]`` (the fusion
+    weight of each vehicle; NaN for the ego and padding) and ``own``, ``fusion``, ``lead``, ``others``
+    ``[B, T_pred]`` (norms of the ego's own embedding, of all fusion adds, and of the lead's and the
+    others' parts of it). ``predict_with_contributors(batch, contributors [B, N] bool or None,
+    num_samples, seed)`` is ``predict`` counting only the fusion contributions of the vehicles marked.
+    """
+
+    name: str
+
+    def fusion_breakdown(self, batch: Batch, seed: int = 0) -> dict[str, np.ndarray]: ...
+
+    def predict_with_contributors(self, batch: Batch, contributors: np.ndarray | None, num_samples: int = 20,
+                                  seed: int = 0) -> np.ndarray: ...
 
 
 def metric_unit(metric: Metric, length_unit: str = "ft") -> str:

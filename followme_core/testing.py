@@ -23,7 +23,7 @@ import numpy as np
 
 from followme_core.plugin_system import manager as _plugins
 from followme_core.errors import FollowMeError
-from followme_core.interfaces import Metric, Predictor, Sampler
+from followme_core.interfaces import AnalysablePredictor, ExportablePredictor, Metric, Predictor, Sampler
 from followme_core.lead_plan import LeadPlan
 from followme_core.metric_context import CONTEXT_FIELDS, MetricContext
 from followme_core.scene import Batch, Scene, VehicleClass
@@ -176,11 +176,31 @@ def check_predictor(predictor: Predictor, batch: Batch | None = None, num_sample
         f"{name}: the first predicted position is far from the last observed one; "
         "predictions must be absolute positions in feet, not displacements"
     )
+    if isinstance(predictor, ExportablePredictor):
+        dims = predictor.noise_dims(batch.pred_len)
+        assert isinstance(dims, tuple) and all(isinstance(d, int) and d > 0 for d in dims), (
+            f"{name}: noise_dims must be a tuple of positive ints (ExportablePredictor), got {dims!r}")
+    if isinstance(predictor, AnalysablePredictor):
+        check_analysable(predictor, batch, num_samples, atol)
+
+
+def check_analysable(predictor: AnalysablePredictor, batch: Batch, num_samples: int = 5, atol: float = 1e-4) -> None:
+    """``fusion_breakdown``'s keys and shapes, and ``predict_with_contributors`` with every vehicle equal to ``predict``."""
+    name = f"predictor {predictor.name!r}"
+    parts = predictor.fusion_breakdown(batch, seed=7)
+    shapes = {"weights": batch.mask.shape, **dict.fromkeys(("own", "fusion", "lead", "others"), (len(batch), batch.pred_len))}
+    got = {key: np.shape(value) for key, value in parts.items()}
+    assert got == shapes, f"{name}: fusion_breakdown gave {got}, expected {shapes} (AnalysablePredictor)"
+    everyone = predictor.predict_with_contributors(batch, np.ones(batch.mask.shape, bool), num_samples, seed=7)
+    np.testing.assert_allclose(everyone, predictor.predict(batch, num_samples=num_samples, seed=7), atol=atol,
+                               err_msg=f"{name}: predict_with_contributors with every vehicle is not predict")
 
 
 def check_sampler(sampler: Sampler, distribution: object, batch: Batch, num_samples: int = 5) -> None:
     """Shapes and seeding of ``sampler`` drawing from ``distribution`` for ``batch``."""
     name = f"sampler {getattr(sampler, 'name', type(sampler).__name__)!r}"
+    assert isinstance(distribution, sampler.distribution_type), (
+        f"{name}: draws from {sampler.distribution_type.__name__}, given {type(distribution).__name__}")
     samples = sampler.sample(distribution, batch, num_samples, seed=3)
     check_samples_contract(name, samples, batch, num_samples)
     np.testing.assert_array_equal(sampler.sample(distribution, batch, num_samples, seed=3), samples,

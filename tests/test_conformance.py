@@ -168,3 +168,22 @@ def test_conformance_names_a_predictor_returning_a_list():
 
     with pytest.raises(AssertionError, match="returned a list, expected a numpy array"):
         check_predictor(ReturnsList())
+
+
+def test_builtin_predictors_declare_the_contracts_they_meet():
+    from followme_core.interfaces import AnalysablePredictor, ExportablePredictor, SamplingPredictor
+
+    kinds = {name: {c.__name__ for c in (ExportablePredictor, AnalysablePredictor, SamplingPredictor)
+                    if isinstance(BUILTINS.create("predictor", name), c)} for name in ("kalman", "stgcnn", "social-stgcnn", "constant-velocity")}
+    assert kinds == {"kalman": {"ExportablePredictor", "SamplingPredictor"}, "stgcnn": {"ExportablePredictor", "AnalysablePredictor"},
+                     "social-stgcnn": {"ExportablePredictor", "SamplingPredictor"}, "constant-velocity": set()}
+
+
+def test_a_sampling_predictor_checks_its_samplers_distribution_type():
+    from followme_core.errors import PluginError
+
+    predictor, batch = KalmanPredictor(), example_batch()
+    assert predictor.sampler is predictor.sampler and predictor.sampler.name == "linear-gaussian"
+    predictor.use_sampler("bivariate-gaussian")
+    with pytest.raises(PluginError, match="draws from BivariateGaussianForecast, but predictor 'kalman' forecasts LinearGaussianForecast"):
+        predictor.predict(batch)

@@ -1,9 +1,7 @@
 """``followme export``: a predictor to an ONNX graph plus the model card the runtime checks.
 
-Needs the ``train`` extra (torch, onnx). A predictor is exportable when it has
-``export_module(obs_len, pred_len)`` returning a torch module ``(obs[, classes, mask], noise) -> future``
-that follows followme_core.runtime's contract (its ``output_kind`` attribute, "positions" by
-default, says whether ``future`` holds positions or per-frame displacements), and ``noise_dims(pred_len)``.
+Needs the ``train`` extra (torch, onnx). What an exportable predictor has is
+``followme_core.interfaces.ExportablePredictor``.
 """
 
 from __future__ import annotations
@@ -19,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from followme_core.errors import OptionError
-from followme_core.interfaces import Predictor
+from followme_core.interfaces import ExportablePredictor, Predictor
 from followme_core.paths import CHECKOUT_ROOT, atomic_write_bytes
 from followme_core.runtime import CARD_FORMAT, INPUTS, OUTPUT, OUTPUT_KINDS, card_path
 
@@ -57,8 +55,8 @@ def export_onnx(predictor: Predictor, out: Path, horizon: str, obs_len: int, pre
     import onnx
     import torch
 
-    if not hasattr(predictor, "export_module"):
-        raise OptionError(f"predictor {predictor.name!r} cannot be exported to ONNX")
+    if not isinstance(predictor, ExportablePredictor):
+        raise OptionError(f"predictor {predictor.name!r} cannot be exported to ONNX (it has no export_module and noise_dims)")
     if dtype not in ("float32", "float64"):
         raise OptionError(f"dtype: {dtype!r} is not one of float32, float64")
     float_type = getattr(torch, dtype)

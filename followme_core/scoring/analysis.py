@@ -7,10 +7,10 @@ from __future__ import annotations
 import re
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
+from followme_core.interfaces import AnalysablePredictor
 from followme_core.scene import Batch
 
 #: A lead heading change beyond this many degrees over the window is a turn.
@@ -124,7 +124,7 @@ def fusion_summary(breakdown: Mapping[str, np.ndarray], frame_rate: float, bins:
 FUSION_ABLATIONS: dict[str, tuple[int, ...]] = {"all": (1, 2), "lead only": (1,), "others only": (2,), "none": ()}
 
 
-def fusion_ablation(predictor: Any, batch: Batch, num_samples: int = 20, seed: int = 0, batch_size: int = 256) -> dict[str, dict[str, float]]:
+def fusion_ablation(predictor: AnalysablePredictor, batch: Batch, num_samples: int = 20, seed: int = 0, batch_size: int = 256) -> dict[str, dict[str, float]]:
     """Best-of-K ADE and FDE (feet) of ``predictor`` over ``batch`` when its fusion block adds the
     contributions of only some vehicles (``FUSION_ABLATIONS``), the trained weights unchanged.
 

@@ -15,8 +15,8 @@ from typing import Any
 import numpy as np
 
 from followme_core import Batch, CheckpointError, TrainablePredictor, hookimpl
+from followme_core.interfaces import ExportablePredictor, SamplingPredictor
 from followme_core.paths import atomic_write_bytes
-from followme_core.plugin_system.manager import get_plugin_manager
 from followme_plugins.samplers.linear_gaussian import LinearGaussianForecast, cholesky
 
 PARAMS_FILE = "kalman.json"
@@ -78,7 +78,7 @@ class ConstantVelocityModel:
         return np.stack(means, axis=1), np.stack(covs)
 
 
-class KalmanPredictor(TrainablePredictor):
+class KalmanPredictor(TrainablePredictor, SamplingPredictor, ExportablePredictor):
     """Constant-velocity Kalman filter on the ego; K samples drawn from its predictive distribution.
 
     Args:
@@ -104,10 +104,6 @@ class KalmanPredictor(TrainablePredictor):
         m = self.model
         state, cov = m.filter(batch.obs[:, :, 0])
         return LinearGaussianForecast(state, cov, m.transition, m.process_cov, m.observation)
-
-    def predict(self, batch: Batch, num_samples: int = 20, seed: int = 0) -> np.ndarray:
-        sampler = get_plugin_manager().create("sampler", self.sampler_name)
-        return sampler.sample(self.forecast(batch), batch, num_samples, seed)
 
     def noise_dims(self, pred_len: int) -> tuple[int, ...]:
         """Per-sample noise the linear-gaussian sampler draws: the initial state and each step's process noise."""

@@ -14,8 +14,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from followme_core import Batch, OptionError, ValueCheckError, hookimpl
+from followme_core.interfaces import ExportablePredictor, SamplingPredictor
 from followme_core.train.network_predictor import NetworkPredictor
-from followme_core.plugin_system.manager import get_plugin_manager
 from followme_plugins.samplers.bivariate_gaussian import BivariateGaussianForecast
 
 if TYPE_CHECKING:
@@ -71,7 +71,7 @@ def network_inputs(batch: Batch) -> tuple[torch.Tensor, torch.Tensor, np.ndarray
     return torch.from_numpy(obs.astype(np.float32)), torch.from_numpy(batch.mask.astype(np.float32)), origin
 
 
-class SocialStgcnnPredictor(NetworkPredictor):
+class SocialStgcnnPredictor(NetworkPredictor, SamplingPredictor, ExportablePredictor):
     """Social-STGCNN; K samples drawn from row 0's per-step Gaussians by the ``bivariate-gaussian`` sampler.
 
     Untrained until ``build`` (the trainer calls it) or ``load``.
@@ -100,11 +100,6 @@ class SocialStgcnnPredictor(NetworkPredictor):
         with torch.no_grad():
             mean, std, corr = network(obs, mask)
         return BivariateGaussianForecast(origin, mean[:, :, 0].double().numpy(), std[:, :, 0].double().numpy(), corr[:, :, 0].double().numpy())
-
-    def predict(self, batch: Batch, num_samples: int = 20, seed: int = 0) -> np.ndarray:
-        """``[B, K, T_pred, 2]`` absolute positions of row 0 (data units)."""
-        sampler = get_plugin_manager().create("sampler", self.sampler_name)
-        return sampler.sample(self.forecast(batch), batch, num_samples, seed)
 
     def noise_dims(self, pred_len: int) -> tuple[int, ...]:
         """Per-sample noise the ``bivariate-gaussian`` sampler draws: two standard normals per step."""

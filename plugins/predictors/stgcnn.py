@@ -14,6 +14,7 @@ import numpy as np
 
 from followme_core import Batch, OptionError, ValueCheckError, hookimpl
 from followme_core.interfaces import check_lead_row
+from followme_core.interfaces import AnalysablePredictor, ExportablePredictor
 from followme_core.train.network_predictor import NetworkPredictor
 from followme_core.seeding import standard_normal
 
@@ -110,7 +111,7 @@ def window_noise(batch: Batch, num_samples: int, channels: int, seed: int, strea
     return torch.from_numpy(standard_normal(seed, batch, (num_samples, channels), stream).astype(np.float32))
 
 
-class StgcnnPredictor(NetworkPredictor):
+class StgcnnPredictor(NetworkPredictor, ExportablePredictor, AnalysablePredictor):
     """FollowMe-STGCNN; K samples are K noise draws through the lead-conditioned input.
 
     Untrained until ``build`` (the trainer calls it) or ``load``. The sample noise is keyed to

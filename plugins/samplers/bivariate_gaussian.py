@@ -45,6 +45,7 @@ class BivariateGaussianSampler(Sampler):
     """
 
     name = "bivariate-gaussian"
+    distribution_type = BivariateGaussianForecast
 
     def sample(self, distribution: BivariateGaussianForecast, batch: Batch, num_samples: int, seed: int) -> np.ndarray:
         """``[B, K, T_pred, 2]`` absolute positions."""

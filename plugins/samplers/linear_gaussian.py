@@ -41,6 +41,7 @@ class LinearGaussianSampler(Sampler):
     """
 
     name = "linear-gaussian"
+    distribution_type = LinearGaussianForecast
 
     def sample(self, distribution: LinearGaussianForecast, batch: Batch, num_samples: int, seed: int) -> np.ndarray:
         d = distribution
