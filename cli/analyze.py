@@ -10,7 +10,7 @@ from pathlib import Path
 import click
 import numpy as np
 
-from followme_core.scoring.analysis import conditions_from_name, error_breakdown, fusion_ablation, fusion_summary, manoeuvres
+from followme_core.scoring.analysis import error_breakdown, fusion_ablation, fusion_summary
 from followme_core.scoring.evaluation import predict_checked
 from followme_core.paths import atomic_write_bytes, check_writable
 from followme_core.api import create_predictor, read_run
@@ -44,17 +44,11 @@ def errors(predictor_specs, checkpoint, model_path, option_values, horizon, spli
     dataset = open_dataset_from_options(**data_options)
     predictors = build_predictors(predictor_specs, checkpoint, model_path, option_values, dataset)
     batch = dataset.windows(split, horizon).batch
-    conditions = [conditions_from_name(s) for s in batch.sources]
-    groups = {
-        "manoeuvre": manoeuvres(batch, dataset.recordings(split)),
-        "traffic": np.array([c["traffic"] for c in conditions]),
-        "lead speed": np.array([c["lead speed"] for c in conditions]),
-    }
     breakdowns = {}
     for label, predictor in predictors.items():
         click.echo(f"followme: predicting {label} on {len(batch)} windows", err=True)
         samples = np.concatenate([predict_checked(predictor, b, num_samples, seed) for b in batch.batches(512)])
-        breakdowns[label] = error_breakdown(samples, batch, groups)
+        breakdowns[label] = error_breakdown(samples, batch)
     numbers = {label: {g: {v: asdict(e) for v, e in values.items()} for g, values in b.items()} for label, b in breakdowns.items()}
     if as_json:
         echo_json({"dataset": dataset.name, "split": split, "horizon": horizon, "num_samples": num_samples, "seed": seed, "errors": numbers})

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from followme_core.data import download as dl
+from followme_plugins.datasets.followme import download as dl
 from followme_core.errors import FollowMeError
 
 from .options import dataset_options, echo_json, expected_errors, format_table, open_dataset_from_options

@@ -9,7 +9,7 @@ from followme_core.errors import OptionError
 from followme_core.scoring.evaluation import predict_checked
 from followme_core.paths import check_writable
 from followme_core.scoring.plotting import plot_windows
-from followme_plugins.metrics.ade_fde import best_of_k_ade
+from followme_core.scoring.displacement import best_of_k_ade
 
 from .options import build_predictors, dataset_options, expected_errors, open_dataset_from_options, predictor_options
 

@@ -7,8 +7,8 @@ ego vehicle, the one whose future is predicted.
 from __future__ import annotations
 
 import zlib
-from collections.abc import Iterator, Sequence
-from dataclasses import dataclass
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
 from enum import IntEnum
 
 import numpy as np
@@ -119,6 +119,8 @@ class Batch:
         lead_plan: the lead's planned trajectory (``LeadPlan``, B windows, reaching frame
             ``pred_len``), or None where the data set has none (see docs/lead-plan.md).
         lead_future: the lead's true positions ``[B, T_pred, 2]`` feet over the predicted frames, or None.
+        metadata: per-window labels the data set attaches, name -> ``[B]`` array of strings (FollowMe:
+            ``traffic``, ``lead speed``, ``manoeuvre``), which the analyses group errors by; empty where none.
     """
 
     obs: np.ndarray
@@ -130,6 +132,7 @@ class Batch:
     start_frames: np.ndarray | None = None
     lead_plan: LeadPlan | None = None
     lead_future: np.ndarray | None = None
+    metadata: Mapping[str, np.ndarray] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         sizes: dict[str, int] = {}
@@ -163,6 +166,10 @@ class Batch:
         object.__setattr__(self, "mask", mask)
         object.__setattr__(self, "sources", sources)
         object.__setattr__(self, "start_frames", start_frames)
+        metadata = {name: np.asarray(labels) for name, labels in self.metadata.items()}
+        for name, labels in metadata.items():
+            check_shape(f"metadata[{name!r}]", labels, ("B",), sizes)
+        object.__setattr__(self, "metadata", metadata)
 
     @classmethod
     def from_scenes(cls, scenes: Sequence[Scene], pred_len: int | None = None) -> Batch:
@@ -216,6 +223,7 @@ class Batch:
             self.start_frames[rows],
             None if self.lead_plan is None else self.lead_plan.select(rows),
             None if self.lead_future is None else self.lead_future[rows],
+            {name: labels[rows] for name, labels in self.metadata.items()},
         )
 
     def batches(self, size: int) -> Iterator[Batch]:

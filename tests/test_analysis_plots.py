@@ -1,13 +1,15 @@
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
 from click.testing import CliRunner
 
 from followme_cli.main import cli
-from followme_core.scoring.analysis import along_across, conditions_from_name, error_breakdown, heading_change_degrees
+from followme_core.scoring.analysis import along_across, error_breakdown, heading_change_degrees
 from followme_core.errors import MissingDependencyError
 from followme_core.testing import example_batch
+from followme_plugins.datasets.followme import window_metadata
 
 matplotlib = pytest.importorskip("matplotlib", reason="matplotlib is not installed: pip install 'followme[plot]'")
 
@@ -36,9 +38,20 @@ def test_error_breakdown_groups_and_totals():
     assert breakdown["all"]["all"].ade == pytest.approx(np.sqrt(2))
 
 
-def test_conditions_from_recording_names():
-    assert conditions_from_name("PID06_NSF_CPS_YES30_LR_2021.daq.csv.npy") == {"traffic": "YES", "lead speed": "30 mph"}
-    assert conditions_from_name("other.npy") == {"traffic": "unknown", "lead speed": "unknown"}
+def test_followme_windows_carry_their_conditions_and_manoeuvre_and_the_breakdown_groups_by_them():
+    batch = example_batch(num_windows=2, pred_len=12)
+    angle = np.linspace(0, np.pi / 2, batch.obs_len + batch.pred_len)
+    turn = np.stack([np.sin(angle), 1 - np.cos(angle)], axis=1) * 100  # a left turn of the lead
+    straight = np.stack([np.linspace(0, 150, len(angle)), np.zeros(len(angle))], axis=1)
+    obs = batch.obs.copy()
+    obs[:, :, 1] = np.stack([turn, straight])[:, : batch.obs_len]
+    names = ("PID06_NSF_CPS_YES30_LR_2021.daq.csv.npy", "PID07_NSF_CPS_NO40_RL_2021.daq.csv.npy")
+    batch = replace(batch, obs=obs, sources=names, lead_future=np.stack([turn, straight])[:, batch.obs_len :])
+    labels = window_metadata(batch)
+    assert {k: v.tolist() for k, v in labels.items()} == {"manoeuvre": ["left turn", "straight"], "traffic": ["YES", "NO"],
+                                                          "lead speed": ["30 mph", "40 mph"]}
+    breakdown = error_breakdown(np.repeat(batch.future[:, None], 2, axis=1), replace(batch, metadata=labels))
+    assert list(breakdown) == ["all", "manoeuvre", "traffic", "lead speed"] and breakdown["traffic"]["NO"].n_windows == 1
 
 
 def test_plot_draws_exactly_the_inputs(tmp_path):

@@ -15,7 +15,7 @@ from click.testing import CliRunner
 
 import followme_core.paths
 from followme_cli.data import data as data_group
-from followme_core.data import download as dl
+from followme_plugins.datasets.followme import download as dl
 from followme_core.errors import DataError
 from followme_core.paths import file_sha256
 from tests.helpers import SHARED_DATA

@@ -1,2 +1,3 @@
-"""Data: recordings in the ``(T, N, 5)`` layout, cutting them into windows, the window cache,
-and fetching the FollowMe recordings. numpy and the standard library only."""
+"""Data: recordings in the ``(T, N, 5)`` layout, cutting them into windows, the window cache and
+reading numpy files. numpy and the standard library only; what is particular to one data set lives
+in its plugin (the FollowMe download in ``followme_plugins.datasets.followme``)."""

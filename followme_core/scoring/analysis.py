@@ -1,29 +1,21 @@
-"""The numbers behind ``followme analyze``: errors by manoeuvre, traffic and lead speed, split
-into longitudinal and lateral components, and the fusion block's weights, sizes and ablation.
+"""The numbers behind ``followme analyze``: errors per group of windows (the labels a data set
+attaches as ``Batch.metadata``, e.g. FollowMe's manoeuvre, traffic and lead speed), split into
+longitudinal and lateral components, and the fusion block's weights, sizes and ablation.
 numpy only; feet throughout."""
 
 from __future__ import annotations
 
-import re
-from collections.abc import Iterable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
 
 from followme_core.interfaces import AnalysablePredictor
 from followme_core.scene import Batch
+from followme_core.scoring.displacement import best_of_k_ade, best_of_k_fde, best_sample
 
-#: A lead heading change beyond this many degrees over the window is a turn.
+#: A lead heading change beyond this many degrees over a window is a turn.
 TURN_DEGREES = 30.0
-_CONDITIONS = re.compile(r"_(?P<traffic>YES|NO)(?P<speed>\d+)")
-
-
-def conditions_from_name(name: str) -> dict[str, str]:
-    """Traffic (YES/NO) and lead speed ("30 mph") encoded in a recording's name, else "unknown"."""
-    match = _CONDITIONS.search(name)
-    if match is None:
-        return {"traffic": "unknown", "lead speed": "unknown"}
-    return {"traffic": match["traffic"], "lead speed": f"{match['speed']} mph"}
 
 
 def heading_change_degrees(track: np.ndarray) -> float:
@@ -36,22 +28,12 @@ def heading_change_degrees(track: np.ndarray) -> float:
     return float(np.degrees(np.arctan2(first[0] * last[1] - first[1] * last[0], first @ last)))
 
 
-def manoeuvres(batch: Batch, recordings: Iterable[tuple[str, np.ndarray]]) -> np.ndarray:
-    """``[B]`` "left turn", "right turn" or "straight" from the lead's heading change over each
-    window's observed and predicted frames (read from its recording)."""
-    tracks = {name: recording[:, 1, :2] for name, recording in recordings}
-    span = batch.obs_len + batch.pred_len
-    labels = []
-    for source, start in zip(batch.sources, batch.start_frames):
-        change = heading_change_degrees(tracks[source][start : start + span])
-        labels.append("left turn" if change > TURN_DEGREES else "right turn" if change < -TURN_DEGREES else "straight")
-    return np.array(labels)
-
-
-def best_sample(samples: np.ndarray, truth: np.ndarray) -> np.ndarray:
-    """``[B, T, 2]`` the sample of ``samples [B, K, T, 2]`` with the lowest ADE per window."""
-    ade = np.linalg.norm(samples - truth[:, None], axis=-1).mean(-1)
-    return samples[np.arange(len(samples)), ade.argmin(1)]
+def lead_manoeuvres(batch: Batch) -> np.ndarray:
+    """``[B]`` "left turn", "right turn" or "straight" from the lead's (row 1) heading change over each
+    window's observed and predicted frames (``batch.lead_future``): a label data sets attach as metadata."""
+    lead = np.concatenate([batch.obs[:, :, 1], batch.lead_future], axis=1)  # [B, T_obs + T_pred, 2]
+    change = np.array([heading_change_degrees(track) for track in lead])
+    return np.where(change > TURN_DEGREES, "left turn", np.where(change < -TURN_DEGREES, "right turn", "straight"))
 
 
 def along_across(error: np.ndarray, truth: np.ndarray, last_observed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -80,12 +62,12 @@ class GroupErrors:
     lateral: float
 
 
-def error_breakdown(samples: np.ndarray, batch: Batch, groups: Mapping[str, np.ndarray]) -> dict[str, dict[str, GroupErrors]]:
+def error_breakdown(samples: np.ndarray, batch: Batch, groups: Mapping[str, np.ndarray] | None = None) -> dict[str, dict[str, GroupErrors]]:
     """Best-of-K ADE/FDE and the best sample's mean absolute longitudinal and lateral error,
-    for all windows and per value of each grouping (``groups``: name -> ``[B]`` labels)."""
+    for all windows and per value of each grouping (``groups``: name -> ``[B]`` labels; default ``batch.metadata``)."""
+    groups = batch.metadata if groups is None else groups
     truth = batch.future
-    distance = np.linalg.norm(samples - truth[:, None], axis=-1)  # [B, K, T]
-    ade, fde = distance.mean(-1).min(1), distance[..., -1].min(1)
+    ade, fde = best_of_k_ade(samples, truth), best_of_k_fde(samples, truth)
     along, across = along_across(best_sample(samples, truth) - truth, truth, batch.last_ego_position)
     longitudinal, lateral = np.abs(along).mean(-1), np.abs(across).mean(-1)
 

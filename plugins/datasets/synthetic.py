@@ -11,6 +11,7 @@ lead plan (``simulate_window``).
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import replace
 from functools import partial
 from pathlib import Path
 from typing import Any, ClassVar
@@ -22,6 +23,7 @@ from followme_core.data.windows import WindowProtocol, cut_lead_plans, windows_f
 from followme_core.errors import OptionError
 from followme_core.interfaces import Dataset, Windows
 from followme_core.lead_plan import ROUTE, SPACE_TIME, plan_first_frame
+from followme_core.scoring.analysis import lead_manoeuvres
 from followme_plugins.datasets.simulator.drive import Drive, simulate_drive
 from followme_plugins.datasets.simulator.driving import FRAME_RATE
 from followme_plugins.datasets.simulator.roads import BLOCK_FT, near_intersection
@@ -91,11 +93,15 @@ class SyntheticDataset(Dataset):
             self._drives[split] = dict(self._simulate(split, i) for i in range(self.num_recordings[split]))
         return self._drives[split]
 
-    def _simulate(self, split: str, index: int) -> tuple[str, Drive]:
+    def _conditions(self, split: str, index: int) -> tuple[str, int, bool]:
+        """Recording ``index`` of ``split``: its name, lead speed (mph) and whether it has traffic."""
         speed, traffic = CONDITIONS[index % len(CONDITIONS)]
         traffic = traffic and self.traffic
+        return f"SYN{self.seed}_{split}{index:02d}_{'YES' if traffic else 'NO'}{speed}.npy", speed, traffic
+
+    def _simulate(self, split: str, index: int) -> tuple[str, Drive]:
+        name, speed, traffic = self._conditions(split, index)
         seed = (self.seed, self.splits.index(split), index)
-        name = f"SYN{self.seed}_{split}{index:02d}_{'YES' if traffic else 'NO'}{speed}.npy"
         return name, simulate_drive(seed, self.duration_s, speed, traffic, self.block_ft, plans=self.plans)
 
     def simulate_window(self, source: str, start_frame: int, pred_len: int, lead_plan: LeadPlan | None = None) -> np.ndarray:
@@ -122,7 +128,15 @@ class SyntheticDataset(Dataset):
     def windows(self, split: str, horizon: str) -> Windows:
         protocol = self.protocol(horizon)
         window_filter = partial(intersection_filter, obs_len=protocol.obs_len, block_ft=self.block_ft) if self.window_mode == "intersections" else None
-        return windows_from_recordings(self.recordings(split), protocol, window_filter, self.skip_bad_files)
+        windows = windows_from_recordings(self.recordings(split), protocol, window_filter, self.skip_bad_files)
+        batch = windows.batch
+        conditions = {name: (speed, traffic) for name, speed, traffic in (self._conditions(split, i) for i in range(self.num_recordings[split]))}
+        metadata = {
+            "manoeuvre": lead_manoeuvres(batch),
+            "traffic": np.array(["YES" if conditions[name][1] else "NO" for name in batch.sources]),
+            "lead speed": np.array([f"{conditions[name][0]} mph" for name in batch.sources]),
+        }
+        return replace(windows, batch=replace(batch, metadata=metadata))
 
     def info(self) -> dict[str, Any]:
         splits: dict[str, Any] = {}

@@ -4,26 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from followme_core import check_samples, hookimpl
+from followme_core import hookimpl
+from followme_core.scoring.displacement import best_of_k_ade, best_of_k_fde
 
 from .mean import MeanMetric
-
-
-def displacement(samples: np.ndarray, truth: np.ndarray) -> np.ndarray:
-    """``[B, K, T]`` Euclidean distance of every sample from the truth at every step, feet."""
-    return np.linalg.norm(samples - truth[:, None], axis=-1)
-
-
-def best_of_k_ade(samples: np.ndarray, truth: np.ndarray) -> np.ndarray:
-    """``[B]`` smallest, over the K samples ``[B, K, T, 2]``, mean displacement from ``truth [B, T, 2]``; feet."""
-    check_samples(samples, truth)
-    return displacement(samples, truth).mean(-1).min(-1)
-
-
-def best_of_k_fde(samples: np.ndarray, truth: np.ndarray) -> np.ndarray:
-    """``[B]`` smallest, over the K samples ``[B, K, T, 2]``, displacement at the last step; feet."""
-    check_samples(samples, truth)
-    return np.linalg.norm(samples[:, :, -1] - truth[:, None, -1], axis=-1).min(-1)
 
 
 class BestOfKADE(MeanMetric):

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from followme_core import MetricContext, check_samples, hookimpl
+from followme_core import MetricContext, hookimpl
+from followme_core.scoring.displacement import best_of_k_fde
 
 from .following import feet_in_unit
 from .mean import MeanMetric
@@ -15,9 +16,7 @@ THRESHOLD_FT = 6.0
 def miss_rate(samples: np.ndarray, truth: np.ndarray, threshold: float = THRESHOLD_FT) -> np.ndarray:
     """``[B]`` 1.0 where no sample of ``samples [B, K, T, 2]`` ends within ``threshold`` (the data's length
     unit, feet by default) of ``truth [B, T, 2]`` at the last step, else 0.0."""
-    check_samples(samples, truth)
-    final = np.linalg.norm(samples[:, :, -1] - truth[:, None, -1], axis=-1).min(1)
-    return (final > threshold).astype(np.float64)
+    return (best_of_k_fde(samples, truth) > threshold).astype(np.float64)
 
 
 class MissRate(MeanMetric):

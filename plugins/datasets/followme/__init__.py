@@ -1,4 +1,6 @@
-"""The FollowMe driving-simulator recordings, windowed as the paper's protocol defines.
+"""The FollowMe driving-simulator recordings, windowed as the paper's protocol defines, each
+window labelled with its recording's traffic and lead speed and the lead's manoeuvre
+(``Batch.metadata``). ``download`` fetches the recordings.
 
 Upstream: https://github.com/abduallahmohamed/FollowMe (folder ``processed/``), MIT licence.
 """
@@ -6,13 +8,14 @@ Upstream: https://github.com/abduallahmohamed/FollowMe (folder ``processed/``), 
 from __future__ import annotations
 
 import re
+from dataclasses import replace
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from followme_core import hookimpl
+from followme_core import Batch, hookimpl
 from followme_core.data.cache import cached_windows
 from followme_core.errors import DataError, DataNotFoundError, OptionError
 from followme_core.interfaces import Dataset, Windows
@@ -20,6 +23,7 @@ from followme_core.paths import cache_dir, data_candidates
 from followme_core.data.recordings import load_recording
 from followme_core.lead_plan import ROUTE, SPACE_TIME, plan_first_frame
 from followme_core.data.windows import WindowProtocol, build_windows
+from followme_core.scoring.analysis import lead_manoeuvres
 
 UPSTREAM = "https://github.com/abduallahmohamed/FollowMe"
 FILE_PATTERN = "*.daq.csv.npy"
@@ -32,6 +36,18 @@ def recording_conditions(name: str) -> dict[str, Any]:
     if match is None:
         raise DataError(f"{name}: file name does not say the route (_LR_ or _RL_), traffic and speed")
     return {"participant": int(match["pid"]), "traffic": match["traffic"], "speed_mph": int(match["speed"]), "route": match["route"]}
+
+
+def window_metadata(batch: Batch) -> dict[str, np.ndarray]:
+    """``[B]`` labels per window: ``manoeuvre`` ("left turn", "right turn" or "straight", from the
+    lead's heading change over the observed and predicted frames), ``traffic`` (YES/NO) and
+    ``lead speed`` ("30 mph") from its recording's name."""
+    conditions = {name: recording_conditions(name) for name in set(batch.sources)}
+    return {
+        "manoeuvre": lead_manoeuvres(batch),
+        "traffic": np.array([conditions[name]["traffic"] for name in batch.sources]),
+        "lead speed": np.array([f"{conditions[name]['speed_mph']} mph" for name in batch.sources]),
+    }
 
 
 def intersection_filter(name: str, recording: np.ndarray, starts: np.ndarray, obs_len: int = 10) -> np.ndarray:
@@ -117,10 +133,12 @@ class FollowMeDataset(Dataset):
         def build() -> Windows:
             return build_windows(files, protocol, window_filter, self.skip_bad_files)
 
-        if not self.use_cache:
-            return build()
-        settings = {"dataset": self.name, "split": split, **protocol.to_dict(), "skip_bad_files": self.skip_bad_files}
-        return cached_windows(cache_dir(self._cache_dir), f"followme-{split}-{horizon}-{self.window_mode}", settings, files, build)
+        if self.use_cache:
+            settings = {"dataset": self.name, "split": split, **protocol.to_dict(), "skip_bad_files": self.skip_bad_files}
+            windows = cached_windows(cache_dir(self._cache_dir), f"followme-{split}-{horizon}-{self.window_mode}", settings, files, build)
+        else:
+            windows = build()
+        return replace(windows, batch=replace(windows.batch, metadata=window_metadata(windows.batch)))
 
     def info(self) -> dict[str, Any]:
         splits: dict[str, Any] = {}

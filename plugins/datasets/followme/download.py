@@ -107,7 +107,7 @@ def read_manifest(path: Path | None = None) -> list[ManifestEntry]:
     """Parse a ``sha256sum``-style list (``<sha256>  processed/<split>/<name>``); default: the shipped one."""
     if path is None:
         source = f"followme_core/{MANIFEST_RESOURCE}"
-        text = resources.files("followme_core.data").joinpath(MANIFEST_RESOURCE).read_text(encoding="utf-8")
+        text = resources.files("followme_plugins.datasets.followme").joinpath(MANIFEST_RESOURCE).read_text(encoding="utf-8")
     else:
         source = str(path)
         try:
