@@ -111,9 +111,17 @@ def test_nan_names_the_window(plugins):
 def test_the_window_named_is_the_bad_one():
     batch = example_batch()
     samples = positions(batch, 4)
-    samples[2, 0, 0] += 1e4
+    samples[2] -= batch.last_ego_position[2]  # only window 2 holds displacements
     with pytest.raises(ValueError, match=f"in window {batch.sources[2]}:{batch.start_frames[2]} a sample's first step"):
         check_predictions("p", samples, batch, 4)
+
+
+def test_a_poor_but_well_formed_prediction_passes():
+    # An untrained model may start far from the ego; that is a bad prediction, not a broken contract.
+    batch = example_batch()
+    samples = positions(batch, 4)
+    samples[2, 0] += 1e3
+    check_predictions("p", samples, batch, 4)
 
 
 def test_a_split_with_no_windows_is_an_error(plugins):

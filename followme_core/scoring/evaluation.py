@@ -63,13 +63,20 @@ def check_predictions(name: str, samples: object, batch: Batch, num_samples: int
     largest_step = np.linalg.norm(np.diff(ego, axis=1), axis=-1).max(axis=1) if ego.shape[1] > 1 else np.zeros(len(batch))
     largest_step = np.maximum(largest_step, np.median(largest_step))
     first_step = np.linalg.norm(samples[:, :, 0] - last[:, None], axis=-1).max(axis=1)  # [B], the farthest sample
-    far = first_step > FIRST_STEP_STEPS * largest_step + FIRST_STEP_SLACK
-    if far.any():
-        b = int(np.flatnonzero(far)[0])
-        raise ValueCheckError(
-            f"{broke}: in window {_window_name(batch, b)} a sample's first step lies {first_step[b]:.4g} from the last observed "
-            f"position (the ego's largest observed step is {largest_step[b]:.3g}); samples must be absolute positions "
-            f"[B, K, T, 2], not displacements, relative positions or [B, T, K, 2]")
+    limit = FIRST_STEP_STEPS * largest_step + FIRST_STEP_SLACK
+    # A far first step alone may be a poor model (an untrained one, say); it is a broken contract when
+    # the samples read as displacements or as [B, T, K, 2] do start near the last observed position.
+    readings = {
+        "displacements or positions relative to the last observed one": np.linalg.norm(samples[:, :, 0], axis=-1).max(axis=1),
+        "[B, T, K, 2] (K and T swapped)": np.linalg.norm(samples[:, 0] - last[:, None], axis=-1).max(axis=1),
+    }
+    for b in np.flatnonzero(first_step > limit):
+        for reading, distance in readings.items():
+            if distance[b] <= limit[b]:
+                raise ValueCheckError(
+                    f"{broke}: in window {_window_name(batch, int(b))} a sample's first step lies {first_step[b]:.4g} from the last "
+                    f"observed position (the ego's largest observed step is {largest_step[b]:.3g}) but they read as {reading}; "
+                    f"samples must be absolute positions [B, K, T, 2]")
     return samples
 
 
