@@ -31,7 +31,8 @@ import torch
 from followme_core import TrainConfig
 from followme_core.api import open_dataset
 from followme_core.scene import Batch
-from followme_core.train.loop import LoopSettings, make_optimizer
+from followme_core.train.loop import make_optimizer
+from followme_core.train.recipe import LoopSettings
 from followme_plugins.predictors.stgcnn import NetworkSettings, StgcnnPredictor, window_noise
 from followme_plugins.trainers.imle import TRAIN_STREAM, ImleTrainer
 
@@ -47,7 +48,7 @@ def train_windows(trainer: ImleTrainer, predictor: StgcnnPredictor, windows: Bat
     started = time.perf_counter()
     for batch in windows.batches(settings.batch_size):
         optimizer.zero_grad(set_to_none=True)
-        loss, _ = trainer.batch_loss(network, batch, window_noise(batch, trainer.recipe.samples, network.settings.input_channels, 0, TRAIN_STREAM))
+        loss, _ = trainer.batch_loss(network, batch, window_noise(batch, trainer.recipe.samples, network.input_channels, 0, TRAIN_STREAM))
         loss.backward()
         optimizer.step()
     return time.perf_counter() - started
@@ -73,7 +74,7 @@ def main(argv: list[str] | None = None) -> None:
     trainer = ImleTrainer(TrainConfig(out_dir=Path("unused"), horizon=args.horizon, recipe=args.recipe))
     torch.manual_seed(0)
     predictor = StgcnnPredictor()
-    predictor.build(NetworkSettings(pred_len=train.pred_len, obs_len=train.obs_len, **trainer.recipe.network), args.recipe)
+    predictor.build(NetworkSettings(trainer.recipe.variant, pred_len=train.pred_len, obs_len=train.obs_len), args.recipe)
 
     train_windows(trainer, predictor, train[order[:16]])  # warm-up
     time_paper_loop(train[order[:8]])

@@ -151,15 +151,15 @@ class Metric(ABC):
     @abstractmethod
     def update(self, samples: np.ndarray, truth: np.ndarray, context: MetricContext | None = None) -> None:
         """Accumulate ``samples [B, K, T, 2]`` against ``truth [B, T, 2]`` (feet); ``context`` holds at
-        least ``context_fields`` for the same B windows."""
+        least ``context_fields`` for the same B windows. Checks its inputs (``check_samples``, usually
+        through its functional twin; the conformance suite requires it), so callers need not."""
 
     @abstractmethod
     def compute(self) -> float | Mapping[str, float]:
         """The score so far: a float, or named floats (e.g. a value and its fit success rate)."""
 
     def __call__(self, samples: np.ndarray, truth: np.ndarray, context: MetricContext | None = None) -> None:
-        """Check the inputs, then ``update``: with ``context`` when the metric declares ``context_fields``."""
-        check_samples(samples, truth)
+        """``update``, with ``context`` when the metric declares ``context_fields``."""
         if not self.context_fields:
             self.update(samples, truth)
             return
