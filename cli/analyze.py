@@ -15,6 +15,7 @@ from followme_core.scoring.evaluation import predict_checked
 from followme_core.paths import atomic_write_bytes
 from followme_core.api import create_predictor, read_run
 from followme_core.errors import OptionError
+from followme_core.scoring.lead_plan_check import lead_reaction_check
 from followme_core.scoring.plotting import plot_error_breakdown, plot_fusion
 
 from .options import build_predictors, dataset_options, echo_json, expected_errors, format_table, open_dataset_from_options, predictor_options
@@ -65,6 +66,29 @@ def errors(predictor_specs, checkpoint, model_path, horizon, split, num_samples,
     click.echo(format_table(["predictor", "grouping", "group", "windows", "ADE", "FDE", "|long|", "|lat|"], rows))
 
 
+
+
+@analyze.command("lead-plan")
+@click.option("--horizon", default="8s", show_default=True)
+@click.option("--split", "split_names_", default="train,val,test", show_default=True, help="Comma-separated splits, one row each.")
+@click.option("--json", "as_json", is_flag=True)
+@dataset_options
+@expected_errors
+def lead_plan(horizon, split_names_, as_json, **data_options) -> None:
+    """Per-window check that the lead drives a plan: its future speed residual (against the mean speed of
+    other recordings' leads of the same condition at the same place) regressed on the ego's gap to it."""
+    dataset = open_dataset_from_options(**data_options)
+    recordings = [r for split in dataset.splits for r in dataset.recordings(split)]
+    results = {}
+    for split in split_names_.split(","):
+        windows = dataset.windows(split, horizon)
+        results[split] = lead_reaction_check(windows.batch, recordings, dataset.plan_group, dataset.frame_rate, windows.protocol["obs_len"]).to_dict()
+    if as_json:
+        echo_json({"dataset": dataset.name, "horizon": horizon, "checks": results})
+        return
+    rows = [[split, r["windows"], r["slope_per_100ft"], r["correlation"], f"{r['correlation_95'][0]:.3f}..{r['correlation_95'][1]:.3f}",
+             r["time_gap_correlation"], r["residual_std"], r["lead_speed_std"], r["mean_gap_ft"]] for split, r in results.items()]
+    click.echo(format_table(["split", "windows", "slope ft/s per 100 ft", "corr", "corr 95%", "corr (time gap)", "resid std ft/s", "lead speed std", "mean gap ft"], rows))
 
 
 @analyze.command("fusion")

@@ -210,6 +210,11 @@ class Dataset(ABC):
         more than the windows (e.g. the lead's whole track); optional."""
         raise OptionError(f"data set {self.name!r} does not expose its recordings")
 
+    def plan_group(self, source: str) -> str:
+        """Key of the recordings whose leads drive the same plan as recording ``source`` (for the
+        lead-plan check); by default every recording is its own group."""
+        return source
+
     def pred_len(self, horizon: str) -> int:
         if horizon not in self.horizons:
             raise OptionError(f"horizon: {horizon!r} is not one of {', '.join(self.horizons)} for data set {self.name!r}")

@@ -122,6 +122,11 @@ class FollowMeDataset(Dataset):
         settings = {"dataset": self.name, "split": split, **protocol.to_dict(), "skip_bad_files": self.skip_bad_files}
         return cached_windows(cache_dir(self._cache_dir), f"followme-{split}-{horizon}-{self.window_mode}", settings, files, build)
 
+    def plan_group(self, source: str) -> str:
+        """Lead speed and route: every driver of a condition had the same lead plan (../shared/data/README.md)."""
+        conditions = recording_conditions(source)
+        return f"{conditions['speed_mph']} mph {conditions['route']}"
+
     def info(self) -> dict[str, Any]:
         splits: dict[str, Any] = {}
         for split in self.splits:
