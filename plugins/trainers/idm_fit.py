@@ -16,11 +16,11 @@ from followme_plugins.predictors.idm import IDMParameters, IDMPredictor
 
 #: The law's grid: desired time gap (s), maximum acceleration (ft/s^2), free-road speed / lead's planned speed.
 HEADWAY_GRID = (1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0)
-ACCEL_GRID = (0.25, 0.5, 1.0, 2.0, 4.0)
+ACCEL_GRID = (0.1, 0.25, 0.5, 1.0, 2.0, 4.0)
 DESIRED_RATIO_GRID = (1.0, 1.1, 1.25)
 #: The noise grid: initial speed spread (relative), acceleration offset (ft/s^2), lateral offset (ft).
 SPEED_SPREAD_GRID = (0.02, 0.05, 0.1)
-ACCEL_STD_GRID = (0.1, 0.3, 0.6, 1.0)
+ACCEL_STD_GRID = (0.3, 0.6, 1.0, 1.5, 2.5)
 LATERAL_STD_GRID = (0.5, 1.0, 2.0)
 
 
