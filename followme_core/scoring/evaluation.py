@@ -10,6 +10,7 @@ import numpy as np
 
 from followme_core.errors import FollowMeError, OptionError, ShapeError, ValueCheckError
 from followme_core.interfaces import Metric, Predictor
+from followme_core.metric_context import MetricContext
 from followme_core.scene import Batch
 from followme_core.validation import check_shape
 
@@ -27,16 +28,70 @@ class EvalResult:
     extra: dict[str, Any] = field(default_factory=dict)
 
 
+#: How far a sample's first predicted step may lie from the last observed position: this many
+#: times the ego's largest observed step (at least the batch's median of it, as learnt models move
+#: a stopped ego a few feet), plus ``FIRST_STEP_SLACK`` length units. On every FollowMe test
+#: window the shipped models' farthest first step uses at most 0.70 of it (stgcnn-paper-5s; Kalman
+#: 0.16); displacements instead of positions, or K and T swapped, land far outside it.
+FIRST_STEP_STEPS = 5.0
+FIRST_STEP_SLACK = 10.0
+
+
 def predict_checked(predictor: Predictor, batch: Batch, num_samples: int, seed: int) -> np.ndarray:
-    """Run ``predictor`` and check that it returned finite ``[B, K, T_pred, 2]``."""
-    samples = np.asarray(predictor.predict(batch, num_samples=num_samples, seed=seed))
+    """Run ``predictor`` and check its output contract: a float ndarray ``[B, K, T_pred, 2]``,
+    finite, each sample starting near the window's last observed ego position."""
+    return check_predictions(predictor.name, predictor.predict(batch, num_samples=num_samples, seed=seed), batch, num_samples)
+
+
+def check_predictions(name: str, samples: object, batch: Batch, num_samples: int) -> np.ndarray:
+    """``samples`` if they keep the predictor contract for ``batch``; else an error naming the breach and the window."""
+    broke = f"predictor {name!r} broke its contract"
+    if not isinstance(samples, np.ndarray):
+        raise ShapeError(f"{broke}: it returned a {type(samples).__name__}, not a numpy array [B, K, T, 2]")
+    if not np.issubdtype(samples.dtype, np.floating):
+        raise ShapeError(f"{broke}: it returned dtype {samples.dtype}; positions are floats")
     try:
-        check_shape(f"{predictor.name} output", samples, (len(batch), num_samples, batch.pred_len, 2))
+        check_shape(f"{name} output", samples, (len(batch), num_samples, batch.pred_len, 2))
     except ShapeError as exc:
-        raise FollowMeError(f"predictor {predictor.name!r} broke its contract: {exc}") from None
-    if not np.isfinite(samples).all():
-        raise ValueCheckError(f"predictor {predictor.name!r} returned NaN or inf samples")
+        raise ShapeError(f"{broke}: {exc}") from None
+    bad = ~np.isfinite(samples)
+    if bad.any():
+        b, k, t, _ = np.argwhere(bad)[0]
+        raise ValueCheckError(f"predictor {name!r} returned NaN or inf for window {_window_name(batch, b)} (sample {k}, step {t})")
+    last = batch.last_ego_position  # [B, 2]
+    ego = batch.obs[:, :, 0]  # [B, T_obs, 2]
+    largest_step = np.linalg.norm(np.diff(ego, axis=1), axis=-1).max(axis=1) if ego.shape[1] > 1 else np.zeros(len(batch))
+    largest_step = np.maximum(largest_step, np.median(largest_step))
+    first_step = np.linalg.norm(samples[:, :, 0] - last[:, None], axis=-1).max(axis=1)  # [B], the farthest sample
+    far = first_step > FIRST_STEP_STEPS * largest_step + FIRST_STEP_SLACK
+    if far.any():
+        b = int(np.flatnonzero(far)[0])
+        raise ValueCheckError(
+            f"{broke}: in window {_window_name(batch, b)} a sample's first step lies {first_step[b]:.4g} from the last observed "
+            f"position (the ego's largest observed step is {largest_step[b]:.3g}); samples must be absolute positions "
+            f"[B, K, T, 2], not displacements, relative positions or [B, T, K, 2]")
     return samples
+
+
+def split_by_context(metrics: Mapping[str, Metric], context: MetricContext) -> tuple[dict[str, Metric], list[str]]:
+    """The metrics that can score with ``context``, and one line for each that cannot (what it lacks).
+
+    Commands use it for their default metric set ("every registered metric"), so that data without a
+    lead still gets the metrics it can; a metric asked for by name is refused instead.
+    """
+    kept, skipped = {}, []
+    for name, metric in metrics.items():
+        problem = context.missing(metric.context_fields, metric.name)
+        if problem is None:
+            kept[name] = metric
+        else:
+            skipped.append(problem)
+    return kept, skipped
+
+
+def _window_name(batch: Batch, index: int) -> str:
+    source = batch.sources[index]
+    return f"{source}:{batch.start_frames[index]}" if source and batch.start_frames is not None else f"{index} of its batch"
 
 
 def evaluate(
@@ -48,24 +103,35 @@ def evaluate(
     batch_size: int = 512,
     keep_samples: bool = False,
     progress: Callable[[int], None] | None = None,
+    frame_rate: float | None = None,
+    length_unit: str = "ft",
+    source: str = "these windows",
 ) -> EvalResult:
     """Score ``predictor`` on ``windows`` (which must carry futures) with every metric.
 
-    ``progress`` is called with the number of windows finished after each batch.
+    Metrics with ``context_fields`` get each batch's ``MetricContext`` (windows recorded at
+    ``frame_rate`` Hz in ``length_unit``; ``source`` names them in errors); one that needs what the
+    windows lack is refused before anything is predicted. ``progress`` is called with the number
+    of windows finished after each batch.
     """
     if windows.future is None:
         raise FollowMeError("windows: the ego's future is needed for evaluation")
+    if len(windows) == 0:
+        raise FollowMeError("windows: none to evaluate (an empty split, or every window filtered out; see `followme data info`)")
     if num_samples < 1:
         raise FollowMeError(f"samples: must be at least 1, got {num_samples}")
     if predictor.plan_form is not None and windows.lead_plan is None:
         raise OptionError(f"predictor {predictor.name!r} needs the lead's plan ({predictor.plan_form}), which these windows do not carry")
+    whole = MetricContext.from_batch(windows, frame_rate, length_unit, source)
     for metric in metrics.values():
+        whole.require(metric.context_fields, metric.name)
         metric.reset()
     kept = []
     for batch in windows.batches(batch_size):
         samples = predict_checked(predictor, batch, num_samples, seed)
+        context = MetricContext.from_batch(batch, frame_rate, length_unit, source)
         for metric in metrics.values():
-            metric(samples, batch.future)
+            metric(samples, batch.future, context)
         if keep_samples:
             kept.append(samples)
         if progress is not None:
