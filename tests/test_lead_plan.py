@@ -6,12 +6,14 @@ import json
 
 import numpy as np
 import pytest
+from click.testing import CliRunner
 
 from followme_core import Batch, LeadPlan, LeadRoute, Predictor, Scene, load_plan_file
 from followme_core.api import check_plan_support, open_dataset
 from followme_core.errors import DataError, OptionError, ShapeError, ValueCheckError
 from followme_core.scoring.evaluation import evaluate
 from followme_core.lead_plan import plan_to_dict
+from followme_cli.main import cli
 
 PRED_LEN = 5
 FIRST = -4
@@ -156,6 +158,14 @@ def test_a_plan_using_predictor_is_refused_on_a_data_set_without_plans(tmp_path)
     batch = Batch.from_scenes([scene()])
     with pytest.raises(OptionError, match="which these windows do not carry"):
         evaluate(PlanUser(), batch, {})
+
+
+@pytest.mark.parametrize(("command", "predictor", "form"), [("eval", "route-follow", "route"), ("train", "idm", "space-time")])
+def test_the_cli_refuses_a_plan_using_predictor_on_eth_ucy_in_one_line(tmp_path, command, predictor, form):
+    result = CliRunner().invoke(cli, [command, "--predictor", predictor, "--dataset", "eth_ucy", "--data", str(tmp_path), "--out", str(tmp_path / "run")]
+                                if command == "train" else [command, "--predictor", predictor, "--dataset", "eth_ucy", "--data", str(tmp_path)])
+    assert result.exit_code != 0
+    assert result.output.strip().splitlines()[-1] == f"Error: predictor '{predictor}' needs the lead's plan ({form}), which data set 'eth_ucy' does not provide"
 
 
 def test_synthetic_windows_carry_plans_that_start_where_the_lead_passed_the_ego():
