@@ -96,10 +96,9 @@ class MetricContext:
     def __getitem__(self, rows: slice | np.ndarray) -> MetricContext:
         """The context of windows ``rows`` (a slice or indices), as ``samples[rows]`` selects them."""
         index = np.arange(len(self))[rows] if isinstance(rows, slice) else np.asarray(rows)
-        take = lambda value: None if value is None else value[index]  # noqa: E731
+        obs, classes, mask, lead_future = (None if value is None else value[index] for value in (self.obs, self.classes, self.mask, self.lead_future))
         plan = None if self.lead_plan is None else self.lead_plan.select(index)
-        return MetricContext(take(self.obs), take(self.classes), take(self.mask), take(self.lead_future), plan,
-                             self.frame_rate, self.length_unit, self.source)
+        return MetricContext(obs, classes, mask, lead_future, plan, self.frame_rate, self.length_unit, self.source)
 
     def missing(self, fields: Iterable[str], metric_name: str) -> str | None:
         """Why a metric reading ``fields`` cannot score with this context (one line), or None when it can."""
@@ -143,14 +142,13 @@ class MetricContext:
         overrides the stored one (default "ft" where none is stored)."""
         from followme_core.lead_plan import LeadPlan
 
-        get = lambda name: arrays[name] if name in arrays else None  # noqa: E731
         plan = None
         if "lead_plan_positions" in arrays:
             plan = LeadPlan(arrays["lead_plan_positions"], arrays["lead_plan_valid"], int(arrays["lead_plan_first_frame"]),
                             float(arrays["lead_plan_frame_rate"]))
-        frame_rate = None if get("frame_rate") is None else float(arrays["frame_rate"])
+        frame_rate = float(arrays["frame_rate"]) if "frame_rate" in arrays else None
         unit = length_unit or (str(arrays["length_unit"]) if "length_unit" in arrays else "ft")
-        return cls(get("obs"), get("classes"), get("mask"), get("lead_future"), plan, frame_rate, unit, source)
+        return cls(arrays.get("obs"), arrays.get("classes"), arrays.get("mask"), arrays.get("lead_future"), plan, frame_rate, unit, source)
 
     @property
     def last_ego_position(self) -> np.ndarray:

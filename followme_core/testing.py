@@ -21,11 +21,11 @@ from typing import Any
 
 import numpy as np
 
-from followme_core.plugin_system import manager as _plugins
 from followme_core.errors import FollowMeError
 from followme_core.interfaces import Metric, Predictor, Sampler
 from followme_core.lead_plan import LeadPlan
 from followme_core.metric_context import CONTEXT_FIELDS, MetricContext
+from followme_core.plugin_system import manager as _plugins
 from followme_core.scene import Batch, Scene, VehicleClass
 
 
@@ -74,7 +74,7 @@ def following_batch(num_windows: int = 6, pred_len: int = 12, obs_len: int = 10,
     behind, 0-3 ft off the lead's path, with 0-2 parked vehicles; with the lead's true future and plan
     (from 4 s back). Feet, ``frame_rate`` Hz. Every ``MetricContext`` field is there, so context metrics can be checked."""
     rng = np.random.default_rng(seed)
-    first_frame = -int(round(4 * frame_rate))
+    first_frame = -round(4 * frame_rate)
     frames = np.arange(first_frame, pred_len + 1)  # relative to the ego's last observed frame
     scenes = []
     for i in range(num_windows):

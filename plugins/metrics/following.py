@@ -53,9 +53,11 @@ def project_onto_path(points: np.ndarray, path: np.ndarray) -> tuple[np.ndarray,
         along = np.nan_to_num(along)  # zero-length segments project onto their start
         gap = rel - along[..., None] * step[w, None]
         nearest = np.argmin((gap**2).sum(-1), axis=-1)[..., None]  # [b, M, 1]
-        pick = lambda a: np.take_along_axis(a, nearest, axis=2)[..., 0]  # noqa: E731
-        seg_len = np.broadcast_to(length[w, None], along.shape)
-        arc[w] = pick(np.broadcast_to(arc_at_start[w, None], along.shape)) + pick(along) * pick(seg_len)
+
+        def pick(values: np.ndarray, nearest: np.ndarray = nearest) -> np.ndarray:
+            return np.take_along_axis(np.broadcast_to(values, along.shape), nearest, axis=2)[..., 0]
+
+        arc[w] = pick(arc_at_start[w, None]) + pick(along) * pick(length[w, None])
         cross = step[w, None, :, 0] * gap[..., 1] - step[w, None, :, 1] * gap[..., 0]
         offset[w] = np.sign(pick(cross)) * np.sqrt(pick((gap**2).sum(-1)))
     return arc, offset

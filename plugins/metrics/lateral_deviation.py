@@ -64,8 +64,8 @@ class LateralDeviation(Metric):
         self.count += scores["crps"].size
 
     def compute(self) -> dict[str, float]:
-        mean = (lambda key: self.totals[key] / self.count) if self.count else (lambda key: float("nan"))
-        return {"value": mean("crps"), "predicted_mean_abs": mean("predicted_abs"), "true_mean_abs": mean("true_abs")}
+        means = {key: total / self.count if self.count else float("nan") for key, total in self.totals.items()}
+        return {"value": means["crps"], "predicted_mean_abs": means["predicted_abs"], "true_mean_abs": means["true_abs"]}
 
 
 @hookimpl
