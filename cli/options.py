@@ -20,8 +20,8 @@ def dataset_options(function: Callable[..., Any]) -> Callable[..., Any]:
         click.option("--data", "data_dir", type=click.Path(file_okay=False), default=None,
                      help="Data folder; default $FOLLOWME_DATA, then ../shared/data beside the checkout, then the user data folder."),
         click.option("--cache-dir", type=click.Path(file_okay=False), default=None, help="Window cache; default $FOLLOWME_CACHE or the user cache folder."),
-        click.option("--windows", "window_mode", type=click.Choice(["intersections", "all"]), default="intersections", show_default=True,
-                     help="The paper's intersection windows, or every start frame."),
+        click.option("--windows", "window_mode", type=click.Choice(["intersections", "all"]), default=None,
+                     help="The paper's intersection windows, or every start frame; default the data set's (followme: intersections)."),
         click.option("--skip-bad-files", is_flag=True, help="Skip malformed recordings with a warning instead of failing."),
         click.option("--scene", default=None, help="Scene of data sets that have several (eth_ucy: the held-out one, e.g. zara1)."),
     ]
@@ -30,10 +30,12 @@ def dataset_options(function: Callable[..., Any]) -> Callable[..., Any]:
     return function
 
 
-def dataset_kwargs(dataset_name: str, data_dir: str | None, cache_dir: str | None, window_mode: str, skip_bad_files: bool,
+def dataset_kwargs(dataset_name: str, data_dir: str | None, cache_dir: str | None, window_mode: str | None, skip_bad_files: bool,
                    scene: str | None = None) -> dict[str, Any]:
-    kwargs = {"name": dataset_name, "data_dir": data_dir, "cache_dir": cache_dir, "windows": window_mode, "skip_bad_files": skip_bad_files}
-    # Only when given, so data sets without scenes never see the option.
+    kwargs = {"name": dataset_name, "data_dir": data_dir, "cache_dir": cache_dir, "skip_bad_files": skip_bad_files}
+    # Only when given, so each data set keeps its own default and data sets without scenes never see the option.
+    if window_mode is not None:
+        kwargs["windows"] = window_mode
     if scene is not None:
         kwargs["scene"] = scene
     return kwargs

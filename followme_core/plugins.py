@@ -45,6 +45,7 @@ BUILTIN_PLUGINS: tuple[str, ...] = (
     "followme_plugins.metrics.kde_nll",
     "followme_plugins.datasets.followme",
     "followme_plugins.datasets.synthetic",
+    "followme_plugins.datasets.tracks",
     "followme_plugins.datasets.eth_ucy",
 )
 

@@ -1,0 +1,377 @@
+"""The track format: one CSV table per recording plus a JSON sidecar, read and written in chunks.
+
+``NAME.csv`` has a header and one row per vehicle per frame::
+
+    track_id,frame,x,y,lead_id
+    7,120,-4912.96,-2304.02,3
+    3,120,-4851.10,-2303.88,
+
+``track_id`` and ``lead_id`` are non-negative integers (``lead_id`` empty when the vehicle
+follows no one), ``frame`` an integer frame number (or ``time`` in seconds on the frame grid),
+``x``/``y`` positions in the sidecar's unit. ``NAME.json`` says ``{"unit": "ft" | "m",
+"frame_rate": 10.0}``. Within a track, frames strictly increase down the file; rows of
+different tracks may interleave. docs/tracks.md is the full description.
+
+Reading never holds more than one chunk of text: :func:`read_csv_chunks` parses a chunk with
+numpy's C reader and, only where that fails, re-reads the chunk with the csv module to say which
+line and column are wrong.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import itertools
+import json
+import math
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .errors import DataError
+
+#: Columns of a track table, in the order they are written.
+COLUMNS = ("track_id", "frame", "x", "y", "lead_id")
+UNITS = ("ft", "m")
+FT_PER_M = 1.0 / 0.3048
+#: Rows parsed at a time; bounds the memory of every reader.
+CHUNK_ROWS = 200_000
+#: ``lead_id`` (and any missing optional integer) after parsing.
+NO_LEAD = -1
+#: A ``time`` within this many frames of the grid counts as on it.
+GRID_TOLERANCE = 1e-6
+
+
+@dataclass(frozen=True)
+class Column:
+    """A CSV column to read: ``kind`` is ``float``, ``int``, ``optional_int`` (empty -> ``NO_LEAD``) or
+    ``code`` (text, read as an integer code per distinct value)."""
+
+    name: str
+    kind: str = "float"
+
+
+@dataclass(frozen=True)
+class RecordingInfo:
+    """A recording's sidecar: the length ``unit`` of x, y and the ``frame_rate`` in frames per second."""
+
+    unit: str
+    frame_rate: float
+
+    def to_dict(self) -> dict[str, object]:
+        return {"unit": self.unit, "frame_rate": self.frame_rate}
+
+
+@dataclass
+class TrackChunk:
+    """Rows ``first_line ..`` of a track table: int64 ``track_id, frame, lead_id`` and float64 ``x, y``, all ``[R]``."""
+
+    first_line: int
+    track_id: np.ndarray
+    frame: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    lead_id: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.track_id)
+
+
+def sidecar_path(table: Path) -> Path:
+    return table.with_suffix(".json")
+
+
+def read_sidecar(table: Path) -> RecordingInfo:
+    """The unit and frame rate of the recording ``table`` (``NAME.csv``) from ``NAME.json``."""
+    path = sidecar_path(table)
+    try:
+        meta = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise DataError(f"{path}: missing; every track table needs a sidecar saying its unit and frame rate") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise DataError(f"{path}: not JSON ({exc})") from None
+    unit = meta.get("unit") if isinstance(meta, dict) else None
+    rate = meta.get("frame_rate") if isinstance(meta, dict) else None
+    if unit not in UNITS:
+        raise DataError(f"{path}: unit must be one of {', '.join(UNITS)}, got {unit!r}")
+    if isinstance(rate, bool) or not isinstance(rate, (int, float)) or not math.isfinite(rate) or rate <= 0:
+        raise DataError(f"{path}: frame_rate must be a positive number of frames per second, got {rate!r}")
+    return RecordingInfo(unit, float(rate))
+
+
+def write_sidecar(table: Path, info: RecordingInfo, source: dict[str, object] | None = None) -> None:
+    meta = {**info.to_dict(), **({"source": source} if source else {})}
+    sidecar_path(table).write_text(json.dumps(meta, indent=2) + "\n")
+
+
+def read_header(path: Path) -> list[str]:
+    """The column names on line 1 of ``path`` (BOM and surrounding spaces removed)."""
+    try:
+        with open(path, newline="", encoding="utf-8-sig") as handle:
+            header = next(csv.reader(handle), None)
+    except FileNotFoundError:
+        raise DataError(f"{path}: no such file") from None
+    except UnicodeDecodeError as exc:
+        raise DataError(f"{path}: line 1: not UTF-8 text ({exc})") from None
+    if not header:
+        raise DataError(f"{path}: line 1: empty file, expected a header row")
+    return [name.strip() for name in header]
+
+
+def require_columns(path: Path, header: Sequence[str], names: Sequence[str]) -> None:
+    missing = [name for name in names if name not in header]
+    if missing:
+        raise DataError(f"{path}: line 1: missing column(s) {', '.join(missing)}; the header has {', '.join(header)}")
+
+
+def read_csv_chunks(path: Path, columns: Sequence[Column], chunk_rows: int = CHUNK_ROWS,
+                    codes: dict[str, int] | None = None) -> Iterator[tuple[int, dict[str, np.ndarray]]]:
+    """``(line number of the chunk's first row, name -> array)`` for each chunk of ``path``.
+
+    Floats are float64, integers int64; a ``code`` column's texts are numbered in ``codes``
+    (text -> code), which the caller keeps. Every value is checked: a missing column, a short row,
+    text where a number belongs, a fraction in an integer column, NaN or inf each raise a
+    DataError naming the file, line and column. Lines count from 1 (the header).
+    """
+    header = read_header(path)
+    require_columns(path, header, [c.name for c in columns])
+    indices = [header.index(c.name) for c in columns]
+    codes = {} if codes is None else codes
+
+    def code_of(text: str) -> float:
+        return float(codes.setdefault(text.strip(), len(codes)))
+
+    converters = {i: {"optional_int": _optional_int, "code": code_of}[c.kind] for i, c in zip(indices, columns) if c.kind in ("optional_int", "code")}
+    with open(path, newline="", encoding="utf-8-sig") as handle:
+        handle.readline()
+        line = 2
+        while True:
+            try:
+                lines = list(itertools.islice(handle, chunk_rows))
+            except UnicodeDecodeError as exc:
+                raise DataError(f"{path}: near line {line}: not UTF-8 text ({exc})") from None
+            if not lines:
+                return
+            values = _parse_fast(lines, indices, converters)
+            if values is None or len(values) != len(lines):
+                values = _parse_slow(path, line, lines, header, columns, indices, code_of)
+            yield line, _typed(path, line, values, columns)
+            line += len(lines)
+
+
+def _optional_int(text: str) -> float:
+    return float(text) if text.strip() else float(NO_LEAD)
+
+
+def _parse_fast(lines: list[str], indices: list[int], converters: dict) -> np.ndarray | None:
+    """The chunk as ``[R, C]`` float64 via numpy's C reader, or None where it cannot read it."""
+    try:
+        return np.loadtxt(lines, delimiter=",", usecols=indices, converters=converters or None, ndmin=2, dtype=np.float64, comments=None)
+    except ValueError:
+        return None
+
+
+def _parse_slow(path: Path, first_line: int, lines: list[str], header: list[str], columns: Sequence[Column],
+                indices: list[int], code_of: Callable[[str], float]) -> np.ndarray:
+    """The chunk read with the csv module (quotes, blank lines), raising DataError at the first bad cell."""
+    rows = []
+    for offset, fields in enumerate(csv.reader(io.StringIO("".join(lines)))):
+        line = first_line + offset
+        if len(fields) < len(header):
+            raise DataError(f"{path}: line {line}: {len(fields)} fields, the header has {len(header)}")
+        row = []
+        for column, index in zip(columns, indices):
+            text = fields[index].strip()
+            if column.kind == "optional_int" and not text:
+                row.append(float(NO_LEAD))
+                continue
+            if column.kind == "code":
+                row.append(code_of(text))
+                continue
+            try:
+                row.append(float(text))
+            except ValueError:
+                raise DataError(f"{path}: line {line}, column {column.name}: {fields[index]!r} is not a number") from None
+        rows.append(row)
+    return np.array(rows, np.float64).reshape(len(rows), len(columns))
+
+
+def _typed(path: Path, first_line: int, values: np.ndarray, columns: Sequence[Column]) -> dict[str, np.ndarray]:
+    bad = ~np.isfinite(values)
+    if bad.any():
+        row, col = np.argwhere(bad)[0]
+        raise DataError(f"{path}: line {first_line + row}, column {columns[col].name}: {values[row, col]} (NaN or inf)")
+    out = {}
+    for j, column in enumerate(columns):
+        value = values[:, j]
+        if column.kind != "float":
+            fraction = np.flatnonzero(value != np.round(value))
+            if fraction.size:
+                raise DataError(f"{path}: line {first_line + fraction[0]}, column {column.name}: {value[fraction[0]]} is not an integer")
+            value = value.astype(np.int64)
+        out[column.name] = value
+    return out
+
+
+class TrackChecker:
+    """Checks a track table as it streams past: frames increase within a track, every lead appears.
+
+    ``check`` takes one chunk at a time; ``finish`` reports a lead id that no row ever had as its
+    ``track_id``. Memory is two dicts of the size of the number of vehicles.
+    """
+
+    def __init__(self, path: Path, track_column: str = "track_id", frame_column: str = "frame", lead_column: str = "lead_id") -> None:
+        self.path = path
+        self.names = (track_column, frame_column, lead_column)
+        self.last_frame: dict[int, int] = {}
+        self.lead_line: dict[int, int] = {}
+
+    def check(self, chunk: TrackChunk) -> None:
+        track, frame = chunk.track_id, chunk.frame
+        negative = np.flatnonzero(track < 0)
+        if negative.size:
+            raise DataError(f"{self.path}: line {chunk.first_line + negative[0]}, column {self.names[0]}: "
+                            f"{track[negative[0]]} is negative; track ids are non-negative integers")
+        order = np.argsort(track, kind="stable")
+        ids, frames = track[order], frame[order]
+        same = ids[1:] == ids[:-1]
+        back = np.flatnonzero(same & (frames[1:] <= frames[:-1]))
+        if back.size:
+            rows = order[1:][back]
+            self._out_of_order(chunk, int(rows.min()))
+        first = np.concatenate([[True], ~same])
+        for row, tid, f in zip(order[first].tolist(), ids[first].tolist(), frames[first].tolist()):
+            last = self.last_frame.get(tid)
+            if last is not None and f <= last:
+                self._out_of_order(chunk, row)
+        last_rows = np.concatenate([~same, [True]])
+        self.last_frame.update(zip(ids[last_rows].tolist(), frames[last_rows].tolist()))
+        leads = chunk.lead_id
+        has_lead = np.flatnonzero(leads != NO_LEAD)
+        if has_lead.size:
+            bad = has_lead[leads[has_lead] < 0]
+            if bad.size:
+                raise DataError(f"{self.path}: line {chunk.first_line + bad[0]}, column {self.names[2]}: {leads[bad[0]]} is negative")
+            unique, first_row = np.unique(leads[has_lead], return_index=True)
+            for lead, row in zip(unique.tolist(), has_lead[first_row].tolist()):
+                self.lead_line.setdefault(lead, chunk.first_line + row)
+
+    def _out_of_order(self, chunk: TrackChunk, row: int) -> None:
+        tid, f = int(chunk.track_id[row]), int(chunk.frame[row])
+        raise DataError(f"{self.path}: line {chunk.first_line + row}, column {self.names[1]}: frame {f} of track {tid} "
+                        f"is not after its previous frame {self.last_frame.get(tid, f)}; frames out of order or repeated")
+
+    def finish(self) -> None:
+        missing = [(line, lead) for lead, line in self.lead_line.items() if lead not in self.last_frame]
+        if missing:
+            line, lead = min(missing)
+            raise DataError(f"{self.path}: line {line}, column {self.names[2]}: lead id {lead} never appears as a {self.names[0]}"
+                            f"{f' ({len(missing)} such ids)' if len(missing) > 1 else ''}")
+
+
+def read_track_chunks(table: Path, frame_rate: float, chunk_rows: int = CHUNK_ROWS) -> Iterator[TrackChunk]:
+    """The checked chunks of a track table (``frame`` or ``time`` column); a ``time`` becomes a frame number."""
+    header = read_header(table)
+    if "frame" in header:
+        time_column = Column("frame", "int")
+    elif "time" in header:
+        time_column = Column("time")
+    else:
+        raise DataError(f"{table}: line 1: missing column frame (or time); the header has {', '.join(header)}")
+    columns = [Column("track_id", "int"), time_column, Column("x"), Column("y"), Column("lead_id", "optional_int")]
+    checker = TrackChecker(table, frame_column=time_column.name)
+    for line, values in read_csv_chunks(table, columns, chunk_rows):
+        frame = values[time_column.name]
+        if time_column.name == "time":
+            frame = _time_to_frame(table, line, frame, frame_rate)
+        chunk = TrackChunk(line, values["track_id"], frame, values["x"], values["y"], values["lead_id"])
+        checker.check(chunk)
+        yield chunk
+    checker.finish()
+
+
+def _time_to_frame(table: Path, first_line: int, time: np.ndarray, frame_rate: float) -> np.ndarray:
+    frames = time * frame_rate
+    nearest = np.round(frames)
+    off = np.flatnonzero(np.abs(frames - nearest) > GRID_TOLERANCE * np.maximum(1.0, np.abs(frames)))
+    if off.size:
+        raise DataError(f"{table}: line {first_line + off[0]}, column time: {time[off[0]]} s is not on the {frame_rate:g} Hz frame grid")
+    return nearest.astype(np.int64)
+
+
+@dataclass
+class Tracks:
+    """A whole recording in memory, rows in file order: int64 ``track_id, frame, lead_id`` and float64 ``x, y``, all ``[R]``."""
+
+    track_id: np.ndarray
+    frame: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    lead_id: np.ndarray
+
+    @classmethod
+    def concatenate(cls, chunks: Sequence[TrackChunk]) -> Tracks:
+        if not chunks:
+            empty = np.zeros(0, np.int64)
+            return cls(empty, empty, empty.astype(float), empty.astype(float), empty)
+        return cls(*(np.concatenate([getattr(c, name) for c in chunks]) for name in COLUMNS))
+
+    def __len__(self) -> int:
+        return len(self.track_id)
+
+
+def read_tracks(table: Path, info: RecordingInfo | None = None) -> Tracks:
+    """The checked recording ``table`` (``NAME.csv``, its sidecar beside it) in memory."""
+    info = info or read_sidecar(table)
+    return Tracks.concatenate(list(read_track_chunks(table, info.frame_rate)))
+
+
+class TrackWriter:
+    """Writes a track table chunk by chunk; floats are written with Python's shortest round-trip repr."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.rows = 0
+        self._handle = open(path, "w", newline="")
+        self._handle.write(",".join(COLUMNS) + "\n")
+
+    def write(self, track_id: np.ndarray, frame: np.ndarray, x: np.ndarray, y: np.ndarray, lead_id: np.ndarray) -> None:
+        """Append rows; ``lead_id`` ``NO_LEAD`` is written empty."""
+        if not len(track_id):
+            return
+        leads = [str(v) if v != NO_LEAD else "" for v in np.asarray(lead_id).tolist()]
+        fields = zip(map(str, np.asarray(track_id).tolist()), map(str, np.asarray(frame).tolist()),
+                     map(repr, np.asarray(x, np.float64).tolist()), map(repr, np.asarray(y, np.float64).tolist()), leads)
+        self._handle.write("\n".join(map(",".join, fields)) + "\n")
+        self.rows += len(track_id)
+
+    def close(self) -> None:
+        self._handle.close()
+
+    def __enter__(self) -> TrackWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def write_recording(table: Path, tracks: Tracks, info: RecordingInfo) -> None:
+    """Write ``tracks`` as ``table`` (``NAME.csv``) and its sidecar."""
+    with TrackWriter(table) as writer:
+        writer.write(tracks.track_id, tracks.frame, tracks.x, tracks.y, tracks.lead_id)
+    write_sidecar(table, info)
+
+
+def recording_from_array(recording: np.ndarray) -> Tracks:
+    """A ``[T, N, 5]`` recording (row 0 the ego, row 1 its lead) as tracks: row k is track k at frames 0..T-1.
+
+    Row 0 follows track 1 in every frame; no other row has a lead. Rows in frame order.
+    """
+    frames, rows = recording.shape[:2]
+    track = np.tile(np.arange(rows), frames)
+    lead = np.full(track.shape, NO_LEAD)
+    lead[track == 0] = 1
+    xy = recording[..., :2].reshape(-1, 2)
+    return Tracks(track, np.repeat(np.arange(frames), rows), xy[:, 0].copy(), xy[:, 1].copy(), lead)
