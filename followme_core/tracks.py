@@ -239,13 +239,13 @@ class TrackChecker:
         same = ids[1:] == ids[:-1]
         back = np.flatnonzero(same & (frames[1:] <= frames[:-1]))
         if back.size:
-            rows = order[1:][back]
-            self._out_of_order(chunk, int(rows.min()))
+            first_bad = int(np.argmin(order[1:][back]))
+            self._out_of_order(chunk, int(order[1:][back][first_bad]), int(frames[back][first_bad]))
         first = np.concatenate([[True], ~same])
         for row, tid, f in zip(order[first].tolist(), ids[first].tolist(), frames[first].tolist()):
             last = self.last_frame.get(tid)
             if last is not None and f <= last:
-                self._out_of_order(chunk, row)
+                self._out_of_order(chunk, row, last)
         last_rows = np.concatenate([~same, [True]])
         self.last_frame.update(zip(ids[last_rows].tolist(), frames[last_rows].tolist()))
         leads = chunk.lead_id
@@ -258,10 +258,10 @@ class TrackChecker:
             for lead, row in zip(unique.tolist(), has_lead[first_row].tolist()):
                 self.lead_line.setdefault(lead, chunk.first_line + row)
 
-    def _out_of_order(self, chunk: TrackChunk, row: int) -> None:
+    def _out_of_order(self, chunk: TrackChunk, row: int, previous: int) -> None:
         tid, f = int(chunk.track_id[row]), int(chunk.frame[row])
         raise DataError(f"{self.path}: line {chunk.first_line + row}, column {self.names[1]}: frame {f} of track {tid} "
-                        f"is not after its previous frame {self.last_frame.get(tid, f)}; frames out of order or repeated")
+                        f"is not after its previous frame {previous}; frames out of order or repeated")
 
     def finish(self) -> None:
         missing = [(line, lead) for lead, line in self.lead_line.items() if lead not in self.last_frame]

@@ -20,6 +20,7 @@ import numpy as np
 from followme_core import hookimpl
 from followme_core.errors import OptionError
 from followme_core.interfaces import Dataset, Windows
+from followme_core.tracks import NO_LEAD, RecordingInfo, Tracks, write_recording
 from followme_core.windows import WindowProtocol, windows_from_recordings
 
 FRAME_RATE = 10.0
@@ -397,3 +398,62 @@ class SyntheticDataset(Dataset):
 @hookimpl
 def register_datasets(register):
     register("synthetic", SyntheticDataset, description="Seeded synthetic lead-following scenes on a road grid, no download (feet, 10 Hz)")
+
+
+#: Lane width of the synthetic highway, feet.
+HIGHWAY_LANE_FT = 12.0
+
+
+def highway_tracks(seed: Seed, duration_s: float = 120.0, lanes: int = 3, vehicles_per_lane: int = 8) -> Tracks:
+    """One seeded synthetic highway recording as tracks (feet, 10 Hz): platoons on a straight multi-lane road.
+
+    The first vehicle of each lane cruises at 55-70 mph with slow speed waves; every other one
+    follows the vehicle ahead in its lane (its ``lead_id``) with a per-driver IDM, and sways a
+    little within its lane. Nobody changes lanes. x runs along the road, y across it.
+    """
+    rng = np.random.default_rng(seed)
+    frames = int(round(duration_s * FRAME_RATE))
+    dt = 1 / FRAME_RATE
+    n = lanes * vehicles_per_lane
+    lane = np.repeat(np.arange(lanes), vehicles_per_lane)
+    rank = np.tile(np.arange(vehicles_per_lane), lanes)
+    cruise = np.repeat(rng.uniform(55, 70, lanes) * FT_PER_S_PER_MPH, vehicles_per_lane)
+    desired = cruise * rng.uniform(1.05, 1.25, n)
+    headway, accel, brake = rng.uniform(1.0, 2.0, n), rng.uniform(2.5, 4.0, n), rng.uniform(4.0, 6.0, n)
+    ahead = np.where(rank > 0, np.arange(n) - 1, -1)
+    speed = cruise.copy()
+    s = -rank * (CAR_FT + 20.0 + cruise * headway) + rng.uniform(-20, 20, n)
+    wave_period, wave_phase = rng.uniform(20, 60, lanes), rng.uniform(0, 2 * math.pi, lanes)
+    x = np.empty((frames, n))
+    for t in range(frames):
+        x[t] = s
+        wave = 1 + 0.15 * np.sin(2 * math.pi * t * dt / wave_period + wave_phase)
+        target = np.repeat(cruise[::vehicles_per_lane] * wave, vehicles_per_lane)
+        free = accel * (1 - (speed / desired) ** 4)
+        gap = np.where(ahead >= 0, s[ahead] - s - CAR_FT, np.inf)
+        closing = speed - np.where(ahead >= 0, speed[ahead], speed)
+        wanted = 20.0 + speed * headway + speed * closing / (2 * np.sqrt(accel * brake))
+        acc = np.where(ahead >= 0, free - accel * (np.maximum(wanted, 0) / np.maximum(gap, 1.0)) ** 2, (target - speed) / 2.0)
+        new_speed = np.maximum(speed + (acc + 0.2 * rng.standard_normal(n)) * dt, 0.0)
+        s = s + (speed + new_speed) / 2 * dt
+        speed = new_speed
+    times = np.arange(frames)[:, None] * dt
+    sway = 0.5 * np.sin(2 * math.pi * times / rng.uniform(8, 20, n) + rng.uniform(0, 2 * math.pi, n))
+    y = (lane + 0.5) * HIGHWAY_LANE_FT + sway
+    track = np.tile(np.arange(n), frames)
+    lead = np.tile(np.where(ahead >= 0, ahead, NO_LEAD), frames)
+    return Tracks(track, np.repeat(np.arange(frames), n), x.ravel(), y.ravel(), lead)
+
+
+def write_highway_tracks(out: str | Path, seed: int = 0, recordings: Sequence[int] = (6, 2, 2), **scene: Any) -> Path:
+    """Write synthetic highway recordings in the track format: ``out/{train,val,test}/highway-SEED-SPLIT-NN.csv`` + sidecars.
+
+    ``scene`` goes to ``highway_tracks`` (duration_s, lanes, vehicles_per_lane). Returns ``out``.
+    """
+    out = Path(out)
+    for index, (split, count) in enumerate(zip(("train", "val", "test"), recordings)):
+        (out / split).mkdir(parents=True, exist_ok=True)
+        for k in range(count):
+            table = out / split / f"highway-{seed}-{split}-{k:02d}.csv"
+            write_recording(table, highway_tracks((seed, index, k), **scene), RecordingInfo("ft", FRAME_RATE))
+    return out
