@@ -92,7 +92,15 @@ def train_predictor(
 
 def train_in_workers(num_workers: int, predictor_name: str, dataset_name: str, dataset_options: dict[str, Any], config: TrainConfig,
                      trainer_name: str | None = None, command: str = "") -> None:
-    """``train_predictor`` in ``num_workers`` local data-parallel workers (DDP); rank 0 saves the run."""
+    """``train_predictor`` in ``num_workers`` local data-parallel workers (DDP); rank 0 saves the run.
+
+    The windows are made (and cached) here first, so the workers memory-map one cached copy
+    instead of each building its own.
+    """
+    dataset = open_dataset(dataset_name, **dataset_options)
+    for split in ("train", "val"):
+        dataset.windows(split, config.horizon)
+    del dataset
     run_workers(num_workers, _train_worker, predictor_name, dataset_name, dataset_options, config, trainer_name, command)
 
 

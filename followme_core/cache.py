@@ -160,7 +160,7 @@ def load_windows(path: Path) -> Windows:
     if any(len(a) != meta["windows"] for a in arrays.values()):
         raise ValueError("arrays of different lengths")
     names = np.load(path / "source_names.npy", allow_pickle=False).tolist()
-    batch = Batch(
+    batch = Batch.trusted(
         arrays["obs"], arrays["classes"], arrays["mask"], meta["pred_len"], arrays["future"],
         tuple(names[i] for i in arrays["source_index"].tolist()), arrays["start_frames"],
     )

@@ -160,6 +160,21 @@ class Batch:
         future = None if any(f is None for f in futures) else np.stack(futures)
         return cls(obs, classes, mask, pred_len, future, tuple(s.source for s in scenes), np.array([s.start_frame for s in scenes]))
 
+    @classmethod
+    def trusted(cls, obs: np.ndarray, classes: np.ndarray, mask: np.ndarray, pred_len: int, future: np.ndarray | None,
+                sources: tuple[str, ...], start_frames: np.ndarray) -> Batch:
+        """A Batch of arrays that were checked when they were written (the memory-mapped window cache),
+        without reading them all again; only their shapes are checked. Selections of it are checked as usual."""
+        batch_size = len(obs)
+        if (obs.ndim != 4 or classes.shape != obs.shape[:1] + obs.shape[2:3] or mask.shape != classes.shape or len(sources) != batch_size
+                or start_frames.shape != (batch_size,) or (future is not None and future.shape != (batch_size, pred_len, 2))):
+            raise ShapeError(f"trusted batch: inconsistent shapes obs {obs.shape}, classes {classes.shape}, mask {mask.shape}")
+        batch = object.__new__(cls)
+        for name, value in (("obs", obs), ("classes", classes), ("mask", mask), ("pred_len", pred_len), ("future", future),
+                            ("sources", sources), ("start_frames", start_frames)):
+            object.__setattr__(batch, name, value)
+        return batch
+
     def __len__(self) -> int:
         return self.obs.shape[0]
 

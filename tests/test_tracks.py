@@ -81,7 +81,7 @@ def test_recordings_written_as_tracks_give_the_followme_windows(tmp_path):
         got = dataset.windows("test", horizon)
         assert_same_windows(got.batch, expected.batch)
         assert got.batch.sources[0] == "rec00:0"
-    assert isinstance(dataset.windows("test", "3s").batch.obs.base, np.memmap)
+    assert isinstance(dataset.windows("test", "3s").batch.obs, np.memmap)
 
 
 @pytest.mark.real_data
