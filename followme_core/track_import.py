@@ -169,8 +169,8 @@ def _convert(source: _Source, staging: Path, target: RecordingInfo) -> Iterator[
 
 
 def _by_recording(codes: np.ndarray | None, size: int) -> Iterator[tuple[int, np.ndarray | None]]:
-    if codes is None:
-        yield 0, None
+    if codes is None or (codes == codes[0]).all():
+        yield (0 if codes is None else int(codes[0])), None
         return
     for code in np.unique(codes).tolist():
         yield code, np.flatnonzero(codes == code)

@@ -40,6 +40,8 @@ FT_PER_M = 1.0 / 0.3048
 CHUNK_ROWS = 200_000
 #: ``lead_id`` (and any missing optional integer) after parsing.
 NO_LEAD = -1
+#: Longest text a ``code`` column's fast reader takes (longer texts go through the csv module).
+TEXT_CHARS = 64
 #: A ``time`` within this many frames of the grid counts as on it.
 GRID_TOLERANCE = 1e-6
 
@@ -143,7 +145,6 @@ def read_csv_chunks(path: Path, columns: Sequence[Column], chunk_rows: int = CHU
     def code_of(text: str) -> float:
         return float(codes.setdefault(text.strip(), len(codes)))
 
-    converters = {i: {"optional_int": _optional_int, "code": code_of}[c.kind] for i, c in zip(indices, columns) if c.kind in ("optional_int", "code")}
     with open(path, newline="", encoding="utf-8-sig") as handle:
         handle.readline()
         line = 2
@@ -154,7 +155,7 @@ def read_csv_chunks(path: Path, columns: Sequence[Column], chunk_rows: int = CHU
                 raise DataError(f"{path}: near line {line}: not UTF-8 text ({exc})") from None
             if not lines:
                 return
-            values = _parse_fast(lines, indices, converters)
+            values = _parse_fast(lines, indices, columns, code_of)
             if values is None or len(values) != len(lines):
                 values = _parse_slow(path, line, lines, header, columns, indices, code_of)
             yield line, _typed(path, line, values, columns)
@@ -165,12 +166,38 @@ def _optional_int(text: str) -> float:
     return float(text) if text.strip() else float(NO_LEAD)
 
 
-def _parse_fast(lines: list[str], indices: list[int], converters: dict) -> np.ndarray | None:
+def _parse_fast(lines: list[str], indices: list[int], columns: Sequence[Column], code_of: Callable[[str], float]) -> np.ndarray | None:
     """The chunk as ``[R, C]`` float64 via numpy's C reader, or None where it cannot read it."""
+    converters = {i: _optional_int for i, c in zip(indices, columns) if c.kind == "optional_int"} or None
+    text = [j for j, c in enumerate(columns) if c.kind == "code"]
     try:
-        return np.loadtxt(lines, delimiter=",", usecols=indices, converters=converters or None, ndmin=2, dtype=np.float64, comments=None)
+        if not text:
+            return np.loadtxt(lines, delimiter=",", usecols=indices, converters=converters, ndmin=2, dtype=np.float64, comments=None)
+        fields = np.dtype([(f"f{j}", f"U{TEXT_CHARS}" if c.kind == "code" else "f8") for j, c in enumerate(columns)])
+        table = np.loadtxt(lines, delimiter=",", usecols=indices, converters=converters, ndmin=1, dtype=fields, comments=None)
     except ValueError:
         return None
+    values = np.empty((len(table), len(columns)))
+    for j in range(len(columns)):
+        column = table[f"f{j}"]
+        if j not in text:
+            values[:, j] = column
+        elif (np.char.str_len(column) >= TEXT_CHARS).any():
+            return None
+        else:
+            values[:, j] = _codes(column, code_of)
+    return values
+
+
+def _codes(texts: np.ndarray, code_of: Callable[[str], float]) -> np.ndarray:
+    """The code of each text; one comparison pass per distinct value, since a coded column has few."""
+    out = np.empty(len(texts))
+    remaining = np.arange(len(texts))
+    while remaining.size:
+        same = texts[remaining] == texts[remaining[0]]
+        out[remaining[same]] = code_of(str(texts[remaining[0]]))
+        remaining = remaining[~same]
+    return out
 
 
 def _parse_slow(path: Path, first_line: int, lines: list[str], header: list[str], columns: Sequence[Column],
