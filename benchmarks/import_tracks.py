@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from followme_core.track_import import import_tracks
+from followme_core.data.track_import import import_tracks
 
 COLUMNS = ("Vehicle_ID,Frame_ID,Total_Frames,Global_Time,Local_X,Local_Y,Global_X,Global_Y,v_length,v_Width,v_Class,"
            "v_Vel,v_Acc,Lane_ID,O_Zone,D_Zone,Int_ID,Section_ID,Direction,Movement,Preceding,Following,"

@@ -8,7 +8,7 @@ train windows at 3 s, then runs two fresh processes, each measured with ``getrus
 - build: ``TracksDataset.windows("train", "3s")``: read the tables, cut the windows and stream
   them into the memory-mapped cache;
 - pass: open the cache and score the constant-velocity predictor on every window
-  (``followme_core.evaluation.evaluate``, batches of 4096), the access pattern of an evaluation
+  (``followme_core.scoring.evaluation.evaluate``, batches of 4096), the access pattern of an evaluation
   or a training epoch.
 
 The baseline, in the same run, is the size of the windows' arrays: what a cache that loads
@@ -35,7 +35,7 @@ DURATION_S = 600.0
 
 def generate(root: Path, windows: int) -> int:
     from followme_plugins.datasets.synthetic import write_highway_tracks
-    from followme_core.windows import WindowProtocol, start_frames
+    from followme_core.data.windows import WindowProtocol, start_frames
 
     per_recording = FOLLOWERS_PER_RECORDING * len(start_frames(int(DURATION_S * 10), WindowProtocol(pred_len=30)))
     recordings = -(-windows // per_recording)
@@ -62,7 +62,7 @@ def phase(name: str, root: Path, cache: Path, max_others: int | None) -> None:
     result: dict[str, object] = {"windows": len(windows.batch), "vehicles": int(windows.batch.obs.shape[2])}
     if name == "pass":
         from followme_core.api import create_metrics, create_predictor
-        from followme_core.evaluation import evaluate
+        from followme_core.scoring.evaluation import evaluate
 
         scores = evaluate(create_predictor("constant-velocity", frame_rate=10.0), windows.batch, create_metrics(["ade", "fde"]),
                           num_samples=1, batch_size=4096).metrics

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from followme_core import download as dl
+from followme_core.data import download as dl
 from followme_core.errors import FollowMeError
 
 from .options import dataset_options, echo_json, expected_errors, format_table, open_dataset_from_options
@@ -51,7 +51,7 @@ def info(as_json: bool, **data_options) -> None:
 @expected_errors
 def import_(source_format: str, src: Path, out: Path, frame_rate: float | None, unit: str | None, as_json: bool) -> None:
     """Import NGSIM, highD or track tables from SRC (a file or folder) into the track format (docs/tracks.md)."""
-    from followme_core.track_import import import_tracks
+    from followme_core.data.track_import import import_tracks
 
     def progress(recording) -> None:
         rate = recording.rows_read / recording.seconds if recording.seconds else float("nan")

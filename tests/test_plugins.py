@@ -6,7 +6,7 @@ import pytest
 
 from followme_core import Predictor, hookimpl
 from followme_core.errors import PluginError
-from followme_core.plugins import BUILTIN_PLUGINS, KINDS, FollowMePlugins
+from followme_core.plugin_system.manager import BUILTIN_PLUGINS, KINDS, FollowMePlugins
 from tests.helpers import assert_runs_without
 
 
@@ -50,7 +50,7 @@ def test_in_process_plugin_registers_a_predictor(builtin_plugins_only):
 
 
 def test_unknown_name_lists_the_available_ones(builtin_plugins_only):
-    with pytest.raises(PluginError, match=r"unknown predictor 'nope'; available: constant-velocity, kalman"):
+    with pytest.raises(PluginError, match=r"unknown predictor 'nope'; available: constant-velocity, idm, kalman"):
         builtin_plugins_only.get("predictor", "nope")
 
 
@@ -153,7 +153,7 @@ def test_register_commands_hook_adds_a_command(builtin_plugins_only):
 
 
 def test_hook_implementations_exist_for_every_hookspec():
-    from followme_core import hookspecs
+    from followme_core.plugin_system import hookspecs
 
     specs = {name for name in dir(hookspecs) if name.startswith("register_")}
     assert specs == set(KINDS.values()) | {"register_commands"}
@@ -170,3 +170,91 @@ def test_builtin_modules_are_importable():
 
     for name in BUILTIN_PLUGINS:
         importlib.import_module(name)
+
+
+def test_wrapper_hookimpl_runs_around_every_plugin(builtin_plugins_only):
+    seen = []
+
+    class Wrapper:
+        @hookimpl(wrapper=True)
+        def register_predictors(self, register):
+            seen.append("before")
+            result = yield
+            seen.append("after")
+            register("wrapped", StandStill)
+            return result
+
+    builtin_plugins_only.register(Wrapper(), "wrapper")
+    assert builtin_plugins_only.get("predictor", "wrapped").plugin == "wrapper"
+    assert "kalman" in builtin_plugins_only.names("predictor")
+    assert seen == ["before", "after"]
+
+
+def test_tryfirst_plugin_cannot_take_a_builtin_name(builtin_plugins_only):
+    class First:
+        @hookimpl(tryfirst=True)
+        def register_predictors(self, register):
+            register("kalman", StandStill)
+            register("first", StandStill)
+
+    builtin_plugins_only.register(First(), "first")
+    assert builtin_plugins_only.get("predictor", "kalman").plugin == "followme_plugins.predictors.kalman"
+    assert builtin_plugins_only.get("predictor", "first").plugin == "first"
+
+
+def test_raising_wrapper_is_reported_and_dropped(builtin_plugins_only):
+    class BadWrapper:
+        @hookimpl(wrapper=True)
+        def register_metrics(self, register):
+            yield
+            raise RuntimeError("bad wrapper")
+
+    builtin_plugins_only.register(BadWrapper(), "bad-wrapper")
+    builtin_plugins_only.register(FakePlugin(), "fake")
+    assert "ade" in builtin_plugins_only.names("metric") and "stand-still" in builtin_plugins_only.names("predictor")
+    assert [f.plugin for f in builtin_plugins_only.failures] == ["bad-wrapper"]
+    assert not builtin_plugins_only.pm.has_plugin("bad-wrapper")
+
+
+def test_one_raising_hook_spares_the_plugins_after_it(builtin_plugins_only):
+    class Raising:
+        @hookimpl(trylast=True)
+        def register_predictors(self, register):
+            raise RuntimeError("bad predictor plugin")
+
+    builtin_plugins_only.register(FakePlugin(), "fake")
+    builtin_plugins_only.register(Raising(), "raising")
+    assert {"stand-still", "kalman"} <= set(builtin_plugins_only.names("predictor"))
+    assert builtin_plugins_only.failures[-1].plugin == "raising"
+
+
+def test_plugins_for_test_registers_a_plugin_in_process_and_restores_the_manager():
+    from types import SimpleNamespace
+
+    from followme_core import hookimpl
+    from followme_core.api import create_predictor
+    from followme_core.plugin_system.manager import get_plugin_manager
+    from followme_core.testing import plugins_for_test
+
+    from tests.test_hooks import StandStill
+
+    @hookimpl
+    def register_predictors(register):
+        register("stand-still", StandStill, aliases=("still",))
+
+    before = get_plugin_manager()
+    with plugins_for_test(SimpleNamespace(__name__="my-plugin", register_predictors=register_predictors)) as plugins:
+        assert get_plugin_manager() is plugins
+        assert isinstance(create_predictor("still"), StandStill) and "kalman" in plugins.names("predictor")
+    assert get_plugin_manager() is before
+    with plugins_for_test(SimpleNamespace(__name__="alone", register_predictors=register_predictors), builtins=False) as plugins:
+        assert plugins.names("predictor") == ["stand-still"]
+
+    @hookimpl
+    def register_predictor(register):  # a typo: no such hook
+        pass
+
+    with pytest.raises(Exception, match="register_predictor"):
+        with plugins_for_test(SimpleNamespace(__name__="typo", register_predictor=register_predictor)):
+            pass
+    assert get_plugin_manager() is before

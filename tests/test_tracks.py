@@ -11,11 +11,12 @@ from click.testing import CliRunner
 
 from followme_cli.main import cli
 from followme_core.errors import DataError, OptionError
-from followme_core.track_import import import_tracks
-from followme_core.tracks import NO_LEAD, RecordingInfo, Tracks, read_tracks, recording_from_array, write_recording
-from followme_core.windows import WindowProtocol, windows_from_recordings
+from followme_core.data.track_import import import_tracks
+from followme_core.data.tracks import NO_LEAD, RecordingInfo, Tracks, read_tracks, recording_from_array, write_recording
+from followme_core.data.windows import WindowProtocol, windows_from_recordings
 from followme_plugins.datasets.followme import FollowMeDataset
-from followme_plugins.datasets.synthetic import simulate_recording, write_highway_tracks
+from followme_plugins.datasets.simulator.drive import simulate_recording
+from followme_plugins.datasets.synthetic import write_highway_tracks
 from followme_plugins.datasets.tracks import TracksDataset
 
 NGSIM_COLUMNS = ("Vehicle_ID,Frame_ID,Total_Frames,Global_Time,Local_X,Local_Y,Global_X,Global_Y,v_length,v_Width,v_Class,"

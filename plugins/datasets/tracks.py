@@ -24,13 +24,13 @@ from typing import Any
 import numpy as np
 
 from followme_core import hookimpl
-from followme_core.cache import cached_window_parts, concatenate_batches
+from followme_core.data.cache import cached_window_parts, concatenate_batches
 from followme_core.errors import DataError, DataNotFoundError, OptionError
 from followme_core.interfaces import Dataset, FilterReport, Windows
 from followme_core.paths import cache_dir, data_candidates
 from followme_core.scene import Batch, VehicleClass
-from followme_core.tracks import FT_PER_M, NO_LEAD, Column, RecordingInfo, Tracks, read_csv_chunks, read_header, read_sidecar, read_tracks
-from followme_core.windows import WindowProtocol, start_frames
+from followme_core.data.tracks import FT_PER_M, NO_LEAD, Column, RecordingInfo, Tracks, read_csv_chunks, read_header, read_sidecar, read_tracks
+from followme_core.data.windows import WindowProtocol, start_frames
 
 #: Optional settings file in the data folder; its keys are the constructor's options.
 SETTINGS_FILE = "followme-tracks.json"

@@ -1,0 +1,239 @@
+"""Torch-free inference: an exported ``.onnx`` model and its JSON card, run with onnxruntime.
+
+The contract between ``followme export`` and this runtime (written in every card):
+
+- inputs (a model may leave out ``classes`` and ``mask`` if it does not use them)
+  ``obs`` ``[batch, T_obs, vehicles, 2]``, positions in feet relative to each window's last
+  observed ego position (the subtraction is done here, in float64, so absolute map coordinates
+  of thousands of feet lose no precision in float32); ``classes`` ``[batch, vehicles]`` int64
+  (0 ego, 1 lead, 2 other); ``mask`` ``[batch, vehicles]`` (1 real, 0 padding); ``noise``
+  ``[batch, samples, *noise_dims]`` standard normal draws;
+- output ``future`` ``[batch, samples, T_pred, 2]`` feet relative to the same origin, or, where
+  the card's ``outputs.future.kind`` is "displacements", per-frame displacements that the runtime
+  sums in float64 (accumulated positions of hundreds of feet would lose digits in float32).
+
+Floating inputs and the output are float32, or float64 where the card says so (for models whose
+outputs reach hundreds of feet, where float32's resolution is a few 1e-5 ft).
+
+Noise is drawn per window with ``followme_core.seeding`` (keyed by seed, source and start frame),
+so a seed gives the same samples here as in the torch predictor the model was exported from.
+Imports numpy and onnxruntime only.
+
+Single-window calls (the embedded, latency-bound case) run on sessions specialised to their
+vehicle and sample counts (onnxruntime's free-dimension overrides), made on first use and kept:
+with every size fixed, onnxruntime folds the graph's shape arithmetic away (a 3 s FollowMe-STGCNN
+run of 20 samples and 2 vehicles: 0.145 instead of 0.199 ms). Batches run on the one dynamic session.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from followme_core.errors import CheckpointError, OptionError, ShapeError
+from followme_core.interfaces import Predictor, check_lead_row
+from followme_core.scene import Batch, Scene
+from followme_core.seeding import standard_normal
+from followme_core.validation import as_float_array
+
+#: Most shape-specialised sessions an OnnxPredictor keeps (vehicle count x sample count).
+MAX_SPECIALISED_SESSIONS = 32
+
+CARD_FORMAT = "followme-onnx/1"
+INPUTS = ("obs", "classes", "mask", "noise")
+REQUIRED_INPUTS = ("obs", "noise")
+OUTPUT_KINDS = ("positions", "displacements")
+OUTPUT = "future"
+_ORT_TYPES = {"tensor(float)": "float32", "tensor(int64)": "int64", "tensor(double)": "float64", "tensor(bool)": "bool"}
+
+
+def card_path(model_path: Path) -> Path:
+    """The model card that ships beside ``model_path``: ``NAME.onnx`` -> ``NAME.json``."""
+    return Path(model_path).with_suffix(".json")
+
+
+def read_card(model_path: Path) -> dict[str, Any]:
+    path = card_path(model_path)
+    try:
+        card = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise CheckpointError(f"{path}: model card missing; every .onnx ships with its card beside it (NAME.json)") from None
+    except json.JSONDecodeError as exc:
+        raise CheckpointError(f"{path}: model card is not valid JSON ({exc})") from None
+    if card.get("format") != CARD_FORMAT:
+        raise CheckpointError(f"{path}: card format {card.get('format')!r}, this runtime reads {CARD_FORMAT!r}")
+    for key in ("predictor", "horizon", "obs_len", "pred_len", "frame_rate", "inputs", "outputs", "noise"):
+        if key not in card:
+            raise CheckpointError(f"{path}: model card has no {key!r}")
+    _check_horizon(card, path)
+    return card
+
+
+def horizon_seconds(horizon: str) -> float | None:
+    """``"3s"`` -> 3.0, ``"4.8s"`` -> 4.8; None for a name that is not a duration in seconds."""
+    match = re.fullmatch(r"(\d+(?:\.\d+)?)s", str(horizon))
+    return float(match.group(1)) if match else None
+
+
+def _check_horizon(card: dict[str, Any], path: Path) -> None:
+    """The card's horizon must be its pred_len frames at its frame rate (an edited card is refused)."""
+    seconds = horizon_seconds(card["horizon"])
+    if seconds is None:
+        raise CheckpointError(f"{path}: the card's horizon {card['horizon']!r} is not a duration such as '3s'")
+    frames = seconds * float(card["frame_rate"])
+    if abs(frames - int(card["pred_len"])) > 1e-6:
+        raise CheckpointError(f"{path}: the card's horizon {card['horizon']} at {card['frame_rate']:g} Hz is {frames:g} frames, "
+                              f"but the model predicts pred_len {card['pred_len']} frames")
+
+
+def _check_card_against_graph(card: dict[str, Any], session: Any, path: Path) -> None:
+    """Names, dtypes and fixed sizes of the graph's inputs and outputs must be the card's."""
+    graph = {"inputs": session.get_inputs(), "outputs": session.get_outputs()}
+    for side, expected_names in (("inputs", INPUTS), ("outputs", (OUTPUT,))):
+        declared = card[side]
+        actual = {arg.name: arg for arg in graph[side]}
+        required = REQUIRED_INPUTS if side == "inputs" else expected_names
+        if set(declared) != set(actual) or not set(required) <= set(actual) <= set(expected_names):
+            raise CheckpointError(f"{path}: graph {side} {sorted(actual)} disagree with the card's {sorted(declared)} (allowed {list(expected_names)})")
+        for name, spec in declared.items():
+            arg = actual[name]
+            dtype = _ORT_TYPES.get(arg.type, arg.type)
+            if dtype != spec["dtype"]:
+                raise CheckpointError(f"{path}: {name} is {dtype} in the graph, {spec['dtype']} in the card")
+            if len(arg.shape) != len(spec["shape"]):
+                raise CheckpointError(f"{path}: {name} has {len(arg.shape)} dimensions in the graph, {len(spec['shape'])} in the card")
+            for graph_dim, card_dim in zip(arg.shape, spec["shape"]):
+                if isinstance(card_dim, int) and isinstance(graph_dim, int) and graph_dim != card_dim:
+                    raise CheckpointError(f"{path}: {name} has shape {arg.shape} in the graph, {spec['shape']} in the card")
+    if card["inputs"]["obs"]["shape"][1] != card["obs_len"] or card["outputs"][OUTPUT]["shape"][2] != card["pred_len"]:
+        raise CheckpointError(f"{path}: the card's obs_len/pred_len disagree with its input/output shapes")
+    if card["outputs"][OUTPUT].get("kind", "positions") not in OUTPUT_KINDS:
+        raise CheckpointError(f"{path}: output kind {card['outputs'][OUTPUT]['kind']!r} is not one of {', '.join(OUTPUT_KINDS)}")
+
+
+class OnnxPredictor(Predictor):
+    """A predictor exported by ``followme export``, run by onnxruntime on the CPU.
+
+    Args:
+        model: path of the ``.onnx`` file; its card ``NAME.json`` must be beside it.
+        threads: intra-op threads for onnxruntime (1 suits many small calls on a 2-core CPU).
+        specialise: run single-window calls on sessions specialised to their shapes (see the
+            module docstring); False runs everything on the dynamic session.
+    """
+
+    name = "onnx"
+
+    def __init__(self, model: str | Path | None = None, threads: int = 1, specialise: bool = True) -> None:
+        if model is None:
+            raise OptionError("onnx: pass the model file (--model models_onnx/NAME.onnx)")
+        self.path = Path(model)
+        if not self.path.is_file():
+            raise CheckpointError(f"{self.path}: no such model file")
+        self.card = read_card(self.path)
+        self.threads = threads
+        self.session = self._new_session({})
+        _check_card_against_graph(self.card, self.session, self.path)
+        #: Each window's noise is standard normal of shape ``[samples, *noise_dims]``.
+        self.noise_dims = tuple(int(d) for d in self.card["noise"]["dims"])
+        self._input_dtypes = [(name, np.dtype(spec["dtype"])) for name, spec in self.card["inputs"].items()]
+        #: The graph's symbolic dimensions: (input, axis, name) for each.
+        self._free_dims = [(arg.name, axis, d) for arg in self.session.get_inputs() for axis, d in enumerate(arg.shape) if isinstance(d, str)]
+        self.specialise = specialise
+        #: Sessions by the sizes of ``_free_dims``.
+        self._specialised: dict[tuple[int, ...], Any] = {}
+
+    @classmethod
+    def load(cls, path: str | Path, threads: int = 1) -> OnnxPredictor:
+        return cls(path, threads)
+
+    def _new_session(self, fixed_dims: dict[str, int]) -> Any:
+        import onnxruntime
+
+        options = onnxruntime.SessionOptions()
+        options.intra_op_num_threads = self.threads
+        options.inter_op_num_threads = 1
+        for name, size in fixed_dims.items():
+            options.add_free_dimension_override_by_name(name, size)
+        try:
+            return onnxruntime.InferenceSession(str(self.path), options, providers=["CPUExecutionProvider"])
+        except Exception as exc:  # onnxruntime raises its own untyped errors for damaged files
+            raise CheckpointError(f"{self.path}: not a loadable ONNX model ({type(exc).__name__}: {exc})") from None
+
+    def _session_for(self, feeds: dict[str, np.ndarray]) -> Any:
+        """The session for ``feeds``: specialised to their sizes for one window, else the dynamic one."""
+        if not self.specialise or len(feeds["obs"]) != 1:
+            return self.session
+        sizes = tuple(feeds[arg].shape[axis] for arg, axis, _ in self._free_dims)
+        session = self._specialised.get(sizes)
+        if session is None:
+            if len(self._specialised) >= MAX_SPECIALISED_SESSIONS:
+                return self.session
+            fixed = {name: size for (_, _, name), size in zip(self._free_dims, sizes)}
+            session = self._specialised[sizes] = self._new_session(fixed)
+        return session
+
+    @property
+    def specialised_session_count(self) -> int:
+        """How many shape-specialised sessions this predictor has made so far."""
+        return len(self._specialised)
+
+    @property
+    def horizon(self) -> str:
+        return self.card["horizon"]
+
+    @property
+    def frame_rate(self) -> float | None:
+        return self.card.get("frame_rate")
+
+    @property
+    def pred_len(self) -> int:
+        return int(self.card["pred_len"])
+
+    @property
+    def obs_len(self) -> int:
+        return int(self.card["obs_len"])
+
+    def describe(self) -> dict[str, Any]:
+        return {"name": self.name, "model": str(self.path), "predictor": self.card["predictor"], "horizon": self.horizon, "threads": self.threads}
+
+    def predict(self, batch: Batch, num_samples: int = 20, seed: int = 0) -> np.ndarray:
+        """``[B, K, T_pred, 2]`` absolute positions in feet for ``batch``."""
+        if batch.pred_len != self.pred_len:
+            raise OptionError(f"{self.path.name}: predicts {self.pred_len} frames ({self.horizon}); the windows ask for {batch.pred_len}")
+        if batch.obs_len != self.obs_len:
+            raise ShapeError(f"obs: {self.path.name} observes {self.obs_len} frames, got {batch.obs_len}")
+        if self.card.get("needs_lead_row", False):
+            check_lead_row(self.path.name, batch)
+        origin = batch.last_ego_position[:, None, None]  # [B, 1, 1, 2], float64
+        feeds = {
+            "obs": (batch.obs - origin) * batch.mask[:, None, :, None],
+            "classes": batch.classes,
+            "mask": batch.mask,
+            "noise": standard_normal(seed, batch, (num_samples, *self.noise_dims)),
+        }
+        feeds = {name: feeds[name].astype(dtype) for name, dtype in self._input_dtypes}
+        (future,) = self._session_for(feeds).run([OUTPUT], feeds)
+        return relative_positions(self.card, future) + origin
+
+    def predict_scene(self, scene: Scene | np.ndarray, num_samples: int = 20, seed: int = 0) -> np.ndarray:
+        """``[K, T_pred, 2]`` absolute positions in feet for one scene, given as a Scene or the
+        data set's ``[T_obs, N, 5]`` array (x, y, one-hot ego/lead/other; row 0 the ego)."""
+        if not isinstance(scene, Scene):
+            scene = Scene.from_array(as_float_array("scene", scene, (self.obs_len, None, 5)))
+        return self.predict(Batch.from_scenes([scene], pred_len=self.pred_len), num_samples, seed)[0]
+
+
+def relative_positions(card: dict[str, Any], future: np.ndarray) -> np.ndarray:
+    """The graph's ``future [B, K, T, 2]`` as float64 positions relative to the last observed ego position."""
+    future = future.astype(np.float64)
+    return np.cumsum(future, axis=2) if card["outputs"][OUTPUT].get("kind", "positions") == "displacements" else future
+
+
+def scene_from_positions(positions: Sequence[Sequence[Sequence[float]]] | np.ndarray, classes: Sequence[int]) -> Scene:
+    """A Scene from observed positions ``[T_obs, N, 2]`` (feet) and class ids ``[N]``."""
+    return Scene(as_float_array("positions", positions, (None, None, 2)), np.asarray(classes))

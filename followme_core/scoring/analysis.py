@@ -1,0 +1,144 @@
+"""The numbers behind ``followme analyze``: errors by manoeuvre, traffic and lead speed, split
+into longitudinal and lateral components, and the fusion block's weights, sizes and ablation.
+numpy only; feet throughout."""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from followme_core.scene import Batch
+
+#: A lead heading change beyond this many degrees over the window is a turn.
+TURN_DEGREES = 30.0
+_CONDITIONS = re.compile(r"_(?P<traffic>YES|NO)(?P<speed>\d+)")
+
+
+def conditions_from_name(name: str) -> dict[str, str]:
+    """Traffic (YES/NO) and lead speed ("30 mph") encoded in a recording's name, else "unknown"."""
+    match = _CONDITIONS.search(name)
+    if match is None:
+        return {"traffic": "unknown", "lead speed": "unknown"}
+    return {"traffic": match["traffic"], "lead speed": f"{match['speed']} mph"}
+
+
+def heading_change_degrees(track: np.ndarray) -> float:
+    """Signed change (left positive) between the first and last moving direction of ``track [T, 2]``."""
+    steps = np.diff(track, axis=0)
+    moving = steps[np.linalg.norm(steps, axis=-1) > 0.05]
+    if len(moving) < 2:
+        return 0.0
+    first, last = moving[0], moving[-1]
+    return float(np.degrees(np.arctan2(first[0] * last[1] - first[1] * last[0], first @ last)))
+
+
+def manoeuvres(batch: Batch, recordings: Iterable[tuple[str, np.ndarray]]) -> np.ndarray:
+    """``[B]`` "left turn", "right turn" or "straight" from the lead's heading change over each
+    window's observed and predicted frames (read from its recording)."""
+    tracks = {name: recording[:, 1, :2] for name, recording in recordings}
+    span = batch.obs_len + batch.pred_len
+    labels = []
+    for source, start in zip(batch.sources, batch.start_frames):
+        change = heading_change_degrees(tracks[source][start : start + span])
+        labels.append("left turn" if change > TURN_DEGREES else "right turn" if change < -TURN_DEGREES else "straight")
+    return np.array(labels)
+
+
+def best_sample(samples: np.ndarray, truth: np.ndarray) -> np.ndarray:
+    """``[B, T, 2]`` the sample of ``samples [B, K, T, 2]`` with the lowest ADE per window."""
+    ade = np.linalg.norm(samples - truth[:, None], axis=-1).mean(-1)
+    return samples[np.arange(len(samples)), ade.argmin(1)]
+
+
+def along_across(error: np.ndarray, truth: np.ndarray, last_observed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Split ``error [B, T, 2]`` into components along and across the true heading at each step.
+
+    The heading at step t is the direction from the true position before it (the last observed
+    position for t = 0) to the true position at t. Returns two ``[B, T]`` arrays, feet.
+    """
+    previous = np.concatenate([last_observed[:, None], truth[:, :-1]], axis=1)
+    direction = truth - previous
+    norm = np.linalg.norm(direction, axis=-1, keepdims=True)
+    direction = np.where(norm > 1e-6, direction / np.maximum(norm, 1e-6), np.array([1.0, 0.0]))
+    along = (error * direction).sum(-1)
+    across = error[..., 1] * direction[..., 0] - error[..., 0] * direction[..., 1]
+    return along, across
+
+
+@dataclass(frozen=True)
+class GroupErrors:
+    """Mean errors of one group of windows, feet."""
+
+    n_windows: int
+    ade: float
+    fde: float
+    longitudinal: float
+    lateral: float
+
+
+def error_breakdown(samples: np.ndarray, batch: Batch, groups: Mapping[str, np.ndarray]) -> dict[str, dict[str, GroupErrors]]:
+    """Best-of-K ADE/FDE and the best sample's mean absolute longitudinal and lateral error,
+    for all windows and per value of each grouping (``groups``: name -> ``[B]`` labels)."""
+    truth = batch.future
+    distance = np.linalg.norm(samples - truth[:, None], axis=-1)  # [B, K, T]
+    ade, fde = distance.mean(-1).min(1), distance[..., -1].min(1)
+    along, across = along_across(best_sample(samples, truth) - truth, truth, batch.last_ego_position)
+    longitudinal, lateral = np.abs(along).mean(-1), np.abs(across).mean(-1)
+
+    def summary(rows: np.ndarray) -> GroupErrors:
+        return GroupErrors(int(rows.sum()), float(ade[rows].mean()), float(fde[rows].mean()),
+                           float(longitudinal[rows].mean()), float(lateral[rows].mean()))
+
+    result = {"all": {"all": summary(np.ones(len(batch), bool))}}
+    for name, labels in groups.items():
+        result[name] = {str(value): summary(labels == value) for value in sorted(set(labels.tolist()))}
+    return result
+
+
+def fusion_summary(breakdown: Mapping[str, np.ndarray], frame_rate: float, bins: int = 20) -> dict[str, object]:
+    """JSON-ready numbers behind the fusion figure from a predictor's ``fusion_breakdown``:
+    weight histograms (fractions) of the lead and the other vehicles, their means and medians,
+    and the mean norms per predicted frame."""
+    weights = breakdown["weights"]
+    groups = {"lead": weights[:, 1], "others": weights[:, 2:].ravel()}
+    groups = {name: values[np.isfinite(values)] for name, values in groups.items()}
+    edges = np.linspace(0.0, 1.0, bins + 1)
+    steps = breakdown["own"].shape[1]
+    return {
+        "histogram_edges": edges.tolist(),
+        "histogram": {name: (np.histogram(v, edges)[0] / max(len(v), 1)).tolist() for name, v in groups.items()},
+        "count": {name: int(len(v)) for name, v in groups.items()},
+        "mean_weight": {name: float(v.mean()) if len(v) else None for name, v in groups.items()},
+        "median_weight": {name: float(np.median(v)) if len(v) else None for name, v in groups.items()},
+        "seconds": (np.arange(1, steps + 1) / frame_rate).tolist(),
+        "mean_norm": {name: breakdown[name].mean(0).tolist() for name in ("own", "fusion", "lead", "others")},
+        "fusion_to_own_ratio": float(breakdown["fusion"].mean() / max(breakdown["own"].mean(), 1e-12)),
+    }
+
+
+#: The fusion ablation: whose contributions the fusion block adds, by class (1 lead, 2 other).
+FUSION_ABLATIONS: dict[str, tuple[int, ...]] = {"all": (1, 2), "lead only": (1,), "others only": (2,), "none": ()}
+
+
+def fusion_ablation(predictor: Any, batch: Batch, num_samples: int = 20, seed: int = 0, batch_size: int = 256) -> dict[str, dict[str, float]]:
+    """Best-of-K ADE and FDE (feet) of ``predictor`` over ``batch`` when its fusion block adds the
+    contributions of only some vehicles (``FUSION_ABLATIONS``), the trained weights unchanged.
+
+    ``predictor`` has ``predict_with_contributors(batch, contributors [B, N] bool, num_samples, seed)``
+    (stgcnn); the same seed gives every variant the same noise.
+    """
+    from followme_core.api import create_metrics
+
+    result = {}
+    for name, classes in FUSION_ABLATIONS.items():
+        metrics = create_metrics(["ade", "fde"])
+        for part in batch.batches(batch_size):
+            samples = predictor.predict_with_contributors(part, np.isin(part.classes, classes) & part.mask, num_samples, seed)
+            for metric in metrics.values():
+                metric.update(samples, part.future)
+        result[name] = {metric_name: float(metric.compute()) for metric_name, metric in metrics.items()}
+    return result
