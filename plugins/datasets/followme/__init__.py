@@ -140,6 +140,11 @@ class FollowMeDataset(Dataset):
             windows = build()
         return replace(windows, batch=replace(windows.batch, metadata=window_metadata(windows.batch)))
 
+    def plan_group(self, source: str) -> str:
+        """Lead speed and route: every driver of a condition had the same lead plan (../shared/data/README.md)."""
+        conditions = recording_conditions(source)
+        return f"{conditions['speed_mph']} mph {conditions['route']}"
+
     def info(self) -> dict[str, Any]:
         splits: dict[str, Any] = {}
         for split in self.splits:
