@@ -13,7 +13,7 @@ from followme_cli.main import cli
 from followme_core.errors import DataError, OptionError
 from followme_core.data.track_import import import_tracks
 from followme_core.data.tracks import NO_LEAD, RecordingInfo, Tracks, read_tracks, recording_from_array, write_recording
-from followme_core.data.windows import WindowProtocol, windows_from_recordings
+from followme_core.data.windows import windows_from_recordings
 from followme_plugins.datasets.followme import FollowMeDataset
 from followme_plugins.datasets.simulator.drive import simulate_recording
 from followme_plugins.datasets.synthetic import write_highway_tracks
@@ -256,7 +256,7 @@ def test_mixed_units_in_a_data_folder_are_refused(tmp_path):
         (tmp_path / split).mkdir()
         write_recording(tmp_path / split / f"{split}.csv", tracks, RecordingInfo(unit, 10.0))
     with pytest.raises(DataError, match=r"mixed unit: .*train\.csv is ft at 10 Hz, .*val\.csv is m at 10 Hz"):
-        TracksDataset(tmp_path).frame_rate
+        assert TracksDataset(tmp_path).frame_rate
 
 
 def test_cli_imports_reports_and_trains(tmp_path):

@@ -235,10 +235,15 @@ def cached_window_parts(cache_root: Path, label: str, settings: dict[str, Any], 
         return load_windows(path)
     except OSError as exc:
         print(f"followme: could not write cache {path}: {exc}; keeping the windows in memory", file=sys.stderr)
+    return windows_in_memory(parts, protocol)
+
+
+def windows_in_memory(parts: Callable[[FilterReport], Iterable[Batch]], protocol: dict[str, Any]) -> Windows:
+    """The windows of ``parts(report)`` concatenated in memory (no cache)."""
     report = FilterReport()
     batches = list(parts(report))
     if not batches:
-        raise DataError("no windows: every recording was skipped or too short")
+        raise DataError("no windows: every recording was skipped, too short or has no ego following a lead")
     return Windows(concatenate_batches(batches), protocol, report)
 
 

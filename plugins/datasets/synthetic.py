@@ -24,7 +24,7 @@ from followme_core.errors import OptionError
 from followme_core.data.tracks import NO_LEAD, RecordingInfo, Tracks, write_recording
 from followme_core.interfaces import Dataset, Windows
 from followme_core.lead_plan import ROUTE, SPACE_TIME, plan_first_frame
-from followme_plugins.datasets.simulator.drive import Drive, simulate_drive
+from followme_plugins.datasets.simulator.drive import Drive, Seed, simulate_drive
 from followme_plugins.datasets.simulator.driving import CAR_FT, FRAME_RATE, FT_PER_S_PER_MPH
 from followme_plugins.datasets.simulator.roads import BLOCK_FT, near_intersection
 

@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from followme_core import hookimpl
-from followme_core.data.cache import cached_window_parts, concatenate_batches
+from followme_core.data.cache import cached_window_parts, concatenate_batches, windows_in_memory
 from followme_core.errors import DataError, DataNotFoundError, OptionError
 from followme_core.interfaces import Dataset, FilterReport, Windows
 from followme_core.paths import cache_dir, data_candidates
@@ -203,11 +203,7 @@ class TracksDataset(Dataset):
             return dataset_parts(files, protocol, extra, keep, report, self.skip_bad_files)
 
         if not self.use_cache:
-            report = FilterReport()
-            batches = list(parts(report))
-            if not batches:
-                raise DataError(f"{split}: no windows: every recording was skipped or has no ego following a lead")
-            return Windows(concatenate_batches(batches), protocol_dict, report)
+            return windows_in_memory(parts, protocol_dict)
         settings = {"dataset": self.name, "split": split, **protocol_dict, "fractions": self.settings["fractions"],
                     "skip_bad_files": self.skip_bad_files}
         return cached_window_parts(cache_dir(self._cache_dir), f"tracks-{split}-{horizon}", settings, files, parts, protocol_dict)
