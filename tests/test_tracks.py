@@ -131,6 +131,9 @@ def test_an_ego_must_keep_its_lead_through_the_observation(tmp_path):
     assert 90 in starts and 100 not in starts and 110 in starts and windows.report.removed["steady lead"] == 1
     future = TracksDataset(root, use_cache=False, lead_through_future=True).windows(dataset.splits[0], "3s")
     assert future.report.removed["steady lead"] > windows.report.removed["steady lead"]
+    lead = (tracks.track_id == 1) & (tracks.frame >= future.batch.start_frames[0] + 10)
+    np.testing.assert_array_equal(future.batch.lead_future[0], np.stack([tracks.x[lead], tracks.y[lead]], axis=1)[:30])
+    assert windows.batch.lead_future is None
 
 
 def test_splits_are_deterministic_by_recording_and_by_ego(tmp_path):

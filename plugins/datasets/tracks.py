@@ -312,13 +312,14 @@ def recording_windows(name: str, tracks: Tracks, protocol: WindowProtocol, extra
             report.candidates += rel.size
             part = _run_windows(int(ids[k]), rows[run], rel, tracks, frame_of, track_of, xy_of, offsets, first, protocol, extra, report)
             if part is not None:
-                yield Batch(*part[:4], future=part[4], sources=(f"{name}:{ids[k]}",) * len(part[5]), start_frames=part[5])
+                yield Batch(*part[:4], future=part[4], sources=(f"{name}:{ids[k]}",) * len(part[5]), start_frames=part[5], lead_future=part[6])
 
 
 def _run_windows(ego: int, rows: np.ndarray, rel: np.ndarray, tracks: Tracks, frame_of: np.ndarray, track_of: np.ndarray,
                  xy_of: np.ndarray, offsets: np.ndarray, first: int, protocol: WindowProtocol, extra: TrackWindowSettings,
                  report: FilterReport):
-    """obs, classes, mask, pred_len, future, start frames of one ego's windows at run offsets ``rel``, or None."""
+    """obs, classes, mask, pred_len, future, start frames and (with ``lead_through_future``) the lead's
+    future of one ego's windows at run offsets ``rel``, or None when none has a steady lead."""
     obs_len, pred_len = protocol.obs_len, protocol.pred_len
     ego_xy = np.stack([tracks.x[rows], tracks.y[rows]], axis=-1)  # [L, 2]
     leads = tracks.lead_id[rows]
@@ -371,8 +372,9 @@ def _run_windows(ego: int, rows: np.ndarray, rel: np.ndarray, tracks: Tracks, fr
     mask = np.concatenate([np.ones((len(rel), 2), bool), kept], axis=1)
     classes = np.full(mask.shape, VehicleClass.OTHER, np.int8)
     classes[:, 0], classes[:, 1] = VehicleClass.EGO, VehicleClass.LEAD
-    future = ego_xy[rel[:, None] + obs_len + np.arange(pred_len)]
-    return obs, classes, mask, pred_len, future, tracks.frame[rows[rel]]
+    future_frames = rel[:, None] + obs_len + np.arange(pred_len)
+    lead_future = dense[future_frames, lead_column[:, None]] if extra.lead_through_future else None
+    return obs, classes, mask, pred_len, ego_xy[future_frames], tracks.frame[rows[rel]], lead_future
 
 
 @hookimpl
