@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from followme_core import hookimpl
-from followme_core.data.cache import cached_window_parts, concatenate_batches
+from followme_core.data.cache import cached_window_parts, concatenate_batches, windows_in_memory
 from followme_core.errors import DataError, DataNotFoundError, OptionError
 from followme_core.interfaces import Dataset, FilterReport, Windows
 from followme_core.paths import cache_dir, data_candidates
@@ -203,11 +203,7 @@ class TracksDataset(Dataset):
             return dataset_parts(files, protocol, extra, keep, report, self.skip_bad_files)
 
         if not self.use_cache:
-            report = FilterReport()
-            batches = list(parts(report))
-            if not batches:
-                raise DataError(f"{split}: no windows: every recording was skipped or has no ego following a lead")
-            return Windows(concatenate_batches(batches), protocol_dict, report)
+            return windows_in_memory(parts, protocol_dict)
         settings = {"dataset": self.name, "split": split, **protocol_dict, "fractions": self.settings["fractions"],
                     "skip_bad_files": self.skip_bad_files}
         return cached_window_parts(cache_dir(self._cache_dir), f"tracks-{split}-{horizon}", settings, files, parts, protocol_dict)
@@ -316,13 +312,14 @@ def recording_windows(name: str, tracks: Tracks, protocol: WindowProtocol, extra
             report.candidates += rel.size
             part = _run_windows(int(ids[k]), rows[run], rel, tracks, frame_of, track_of, xy_of, offsets, first, protocol, extra, report)
             if part is not None:
-                yield Batch(*part[:4], future=part[4], sources=(f"{name}:{ids[k]}",) * len(part[5]), start_frames=part[5])
+                yield Batch(*part[:4], future=part[4], sources=(f"{name}:{ids[k]}",) * len(part[5]), start_frames=part[5], lead_future=part[6])
 
 
 def _run_windows(ego: int, rows: np.ndarray, rel: np.ndarray, tracks: Tracks, frame_of: np.ndarray, track_of: np.ndarray,
                  xy_of: np.ndarray, offsets: np.ndarray, first: int, protocol: WindowProtocol, extra: TrackWindowSettings,
                  report: FilterReport):
-    """obs, classes, mask, pred_len, future, start frames of one ego's windows at run offsets ``rel``, or None."""
+    """obs, classes, mask, pred_len, future, start frames and (with ``lead_through_future``) the lead's
+    future of one ego's windows at run offsets ``rel``, or None when none has a steady lead."""
     obs_len, pred_len = protocol.obs_len, protocol.pred_len
     ego_xy = np.stack([tracks.x[rows], tracks.y[rows]], axis=-1)  # [L, 2]
     leads = tracks.lead_id[rows]
@@ -375,8 +372,9 @@ def _run_windows(ego: int, rows: np.ndarray, rel: np.ndarray, tracks: Tracks, fr
     mask = np.concatenate([np.ones((len(rel), 2), bool), kept], axis=1)
     classes = np.full(mask.shape, VehicleClass.OTHER, np.int8)
     classes[:, 0], classes[:, 1] = VehicleClass.EGO, VehicleClass.LEAD
-    future = ego_xy[rel[:, None] + obs_len + np.arange(pred_len)]
-    return obs, classes, mask, pred_len, future, tracks.frame[rows[rel]]
+    future_frames = rel[:, None] + obs_len + np.arange(pred_len)
+    lead_future = dense[future_frames, lead_column[:, None]] if extra.lead_through_future else None
+    return obs, classes, mask, pred_len, ego_xy[future_frames], tracks.frame[rows[rel]], lead_future
 
 
 @hookimpl
