@@ -203,7 +203,7 @@ class Batch:
     @classmethod
     def trusted(cls, obs: np.ndarray, classes: np.ndarray, mask: np.ndarray, pred_len: int, future: np.ndarray | None,
                 sources: tuple[str, ...], start_frames: np.ndarray, lead_plan: LeadPlan | None = None,
-                lead_future: np.ndarray | None = None) -> Batch:
+                lead_future: np.ndarray | None = None, metadata: Mapping[str, np.ndarray] | None = None) -> Batch:
         """A Batch of arrays that were checked when they were written (the memory-mapped window cache),
         without reading them all again; only their shapes are checked. Selections of it are checked as usual."""
         size = len(obs)
@@ -213,7 +213,8 @@ class Batch:
             raise ShapeError(f"trusted batch: inconsistent shapes obs {obs.shape}, classes {classes.shape}, mask {mask.shape}")
         batch = object.__new__(cls)
         for name, value in (("obs", obs), ("classes", classes), ("mask", mask), ("pred_len", pred_len), ("future", future),
-                            ("sources", sources), ("start_frames", start_frames), ("lead_plan", lead_plan), ("lead_future", lead_future)):
+                            ("sources", sources), ("start_frames", start_frames), ("lead_plan", lead_plan), ("lead_future", lead_future),
+                            ("metadata", dict(metadata or {}))):
             object.__setattr__(batch, name, value)
         return batch
 
