@@ -7,7 +7,7 @@ import pytest
 from click.testing import CliRunner
 
 from followme_cli.main import cli
-from followme_core import Batch, LeadPlan, Metric, MetricContext, OptionError, ShapeError, VehicleClass
+from followme_core import Batch, LeadPlan, MetricContext, OptionError, ShapeError, VehicleClass
 from followme_core.scoring.evaluation import evaluate
 from followme_core.testing import following_batch
 from followme_plugins.metrics.along_track import AlongTrackError, along_track_error
@@ -16,6 +16,7 @@ from followme_plugins.metrics.lateral_deviation import LateralDeviation, crps, l
 from followme_plugins.metrics.miss_rate import MissRate, miss_rate
 from followme_plugins.metrics.time_gap import TimeGapError, time_gap, time_gap_error
 from followme_plugins.metrics.within_car_length import WithinCarLength, within_car_length
+from tests.test_hooks import Count
 
 
 def ego_observed_at(*last_positions):
@@ -123,20 +124,7 @@ def test_a_context_metric_without_the_context_it_needs_is_one_line():
 
 
 def test_a_plain_metric_keeps_its_two_argument_update():
-    class Count(Metric):
-        name = "count"
-
-        def __init__(self):
-            super().__init__()
-            self.add_state("n", 0)
-
-        def update(self, samples, truth):
-            self.n += len(truth)
-
-        def compute(self):
-            return float(self.n)
-
-    metric = Count()
+    metric = Count()  # update(samples, truth): called without the context, given or not
     metric(np.zeros((2, 1, 3, 2)), np.zeros((2, 3, 2)), MetricContext())
     metric(np.zeros((1, 1, 3, 2)), np.zeros((1, 3, 2)))
     assert metric.compute() == 3.0

@@ -11,7 +11,8 @@ from __future__ import annotations
 import numpy as np
 
 from followme_core import LeadPlan, OptionError, ShapeError
-from followme_core.scoring.analysis import along_across, best_sample
+from followme_core.scoring.analysis import along_across
+from followme_core.scoring.displacement import best_sample
 
 #: How many feet one length unit is.
 FEET_PER_UNIT = {"ft": 1.0, "m": 1 / 0.3048}

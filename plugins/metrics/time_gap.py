@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from followme_core import LeadPlan, MetricContext, check_samples, hookimpl
-from followme_core.scoring.analysis import best_sample
+from followme_core.scoring.displacement import best_sample
 
 from .following import check_plan, lead_arrival_time, project_onto_path
 from .mean import MeanMetric
