@@ -12,6 +12,7 @@ from followme_core.scoring.evaluation import evaluate
 from followme_core.testing import following_batch
 from followme_plugins.metrics.along_track import AlongTrackError, along_track_error
 from followme_plugins.metrics.cross_track import CrossTrackError, cross_track_error
+from followme_plugins.metrics.following import project_onto_path
 from followme_plugins.metrics.lateral_deviation import LateralDeviation, crps, lateral_deviation, lateral_offsets
 from followme_plugins.metrics.miss_rate import MissRate, miss_rate
 from followme_plugins.metrics.time_gap import TimeGapError, time_gap, time_gap_error
@@ -183,3 +184,26 @@ def test_score_refuses_a_context_metric_on_a_file_without_its_context_and_skips_
     default = CliRunner().invoke(cli, ["score", str(path), "--json"])
     assert default.exit_code == 0, default.output
     assert "time-gap-error" not in json.loads(default.stdout)["metrics"] and "skipped: metric 'time-gap-error'" in default.stderr
+
+
+def test_path_projection_matches_a_search_over_every_segment():
+    rng = np.random.default_rng(3)
+    angle = np.linspace(0, np.pi / 2, 30)  # a left turn of radius 80 ft, then a straight; the lead stops for 5 frames
+    turn = np.stack([80 * np.sin(angle), 80 * (1 - np.cos(angle))], axis=-1)
+    straight = turn[-1] + np.stack([np.zeros(20), 6.0 * np.arange(1, 21)], axis=-1)
+    path = np.concatenate([np.repeat(turn[:1], 4, 0), turn, np.repeat(turn[-1:], 5, 0), straight])[None]  # padding first, like a plan
+    points = path[:, rng.integers(0, path.shape[1], 200)] + rng.uniform(-30, 30, (1, 200, 2))
+    arc, offset = project_onto_path(points, path)
+
+    start, step = path[0, :-1], np.diff(path[0], axis=0)
+    length = np.linalg.norm(step, axis=-1)
+    moving = length > 0
+    start, step, length = start[moving], step[moving], length[moving]
+    before = np.concatenate([[0.0], np.cumsum(length)[:-1]])
+    rel = points[0, :, None] - start  # [M, S, 2]
+    along = np.clip((rel * step).sum(-1) / length**2, 0, 1)
+    gap = rel - along[..., None] * step
+    best = (gap**2).sum(-1).argmin(1)
+    rows = np.arange(len(best))
+    np.testing.assert_allclose(arc[0], before[best] + along[rows, best] * length[best], atol=1e-9)
+    np.testing.assert_allclose(np.abs(offset[0]), np.linalg.norm(gap[rows, best], axis=-1), atol=1e-9)

@@ -16,8 +16,10 @@ from followme_core.scoring.displacement import best_sample
 
 #: How many feet one length unit is.
 FEET_PER_UNIT = {"ft": 1.0, "m": 1 / 0.3048}
-#: Points x path segments handled at once by ``project_onto_path`` (bounds its memory to ~100 MB).
+#: Points x path vertices handled at once by ``project_onto_path`` (bounds its memory to ~50 MB).
 _PROJECTION_CHUNK = 2_000_000
+#: Path segments searched on each side of a point's nearest vertex.
+_NEIGHBOUR_SEGMENTS = 2
 
 
 def feet_in_unit(feet: float, unit: str) -> float:
@@ -38,30 +40,54 @@ def project_onto_path(points: np.ndarray, path: np.ndarray) -> tuple[np.ndarray,
     """Arc length ``[B, M]`` along ``path [B, P, 2]`` of each point's nearest path point, and the point's
     signed distance ``[B, M]`` from it (positive left of the direction of travel), for ``points [B, M, 2]``.
 
-    The nearest point is searched over the whole polyline; points beyond either end project onto
-    that end (arc length 0 or the path's length).
+    Repeated vertices (a stopped lead, ``LeadPlan``'s padding) are dropped first. The nearest point is
+    then searched on the segments next to the vertex nearest each point (``_NEIGHBOUR_SEGMENTS`` on each
+    side): exact unless the path passes about as near the point elsewhere, and then off by at most half
+    a segment (half a frame's travel). Points beyond either end project onto that end (arc length 0 or
+    the path's length).
     """
-    start, step = path[:, :-1], np.diff(path, axis=1)  # [B, S, 2]
+    batch, count = points.shape[:2]
+    # Centred on the path's start: squared distances of raw map coordinates (thousands of feet) lose digits.
+    origin = path[:, :1]
+    path, points = _distinct_vertices(path - origin), points - origin
+    step = np.diff(path, axis=1)  # [B, S, 2]
     length = np.linalg.norm(step, axis=-1)  # [B, S]
-    arc_at_start = np.concatenate([np.zeros((len(path), 1)), np.cumsum(length, axis=1)[:, :-1]], axis=1)
-    arc, offset = np.empty(points.shape[:2]), np.empty(points.shape[:2])
-    rows = max(1, _PROJECTION_CHUNK // max(points.shape[1] * step.shape[1], 1))
-    for lo in range(0, len(points), rows):
+    arc_at_start = np.concatenate([np.zeros((batch, 1)), np.cumsum(length, axis=1)[:, :-1]], axis=1)
+    nearest = np.empty((batch, count), np.int64)
+    rows = max(1, _PROJECTION_CHUNK // max(count * path.shape[1], 1))
+    for lo in range(0, batch, rows):
         w = slice(lo, lo + rows)
-        rel = points[w, :, None] - start[w, None]  # [b, M, S, 2]
-        with np.errstate(invalid="ignore", divide="ignore"):
-            along = np.clip((rel * step[w, None]).sum(-1) / (length[w, None] ** 2), 0.0, 1.0)
-        along = np.nan_to_num(along)  # zero-length segments project onto their start
-        gap = rel - along[..., None] * step[w, None]
-        nearest = np.argmin((gap**2).sum(-1), axis=-1)[..., None]  # [b, M, 1]
+        # |p - v|^2 - |p|^2 = |v|^2 - 2 p.v: one matrix product per chunk of windows.
+        squared = (path[w] ** 2).sum(-1)[:, None, :] - 2 * points[w] @ path[w].transpose(0, 2, 1)
+        nearest[w] = squared.argmin(-1)
+    # Segment i joins vertices i and i + 1.
+    segment = np.clip(nearest[..., None] + np.arange(-_NEIGHBOUR_SEGMENTS, _NEIGHBOUR_SEGMENTS), 0, step.shape[1] - 1)  # [B, M, C]
+    window = np.arange(batch)[:, None, None]
+    seg_step, seg_length = step[window, segment], length[window, segment]
+    rel = points[:, :, None] - path[window, segment]  # [B, M, C, 2]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        along = np.nan_to_num(np.clip((rel * seg_step).sum(-1) / seg_length**2, 0.0, 1.0))  # zero-length segments: their start
+    gap = rel - along[..., None] * seg_step
+    squared = (gap**2).sum(-1)
+    best = squared.argmin(-1)[..., None]  # [B, M, 1]
 
-        def pick(values: np.ndarray, nearest: np.ndarray = nearest, shape: tuple[int, ...] = along.shape) -> np.ndarray:
-            return np.take_along_axis(np.broadcast_to(values, shape), nearest, axis=2)[..., 0]
+    def pick(values: np.ndarray) -> np.ndarray:
+        return np.take_along_axis(values, best, axis=2)[..., 0]
 
-        arc[w] = pick(arc_at_start[w, None]) + pick(along) * pick(length[w, None])
-        cross = step[w, None, :, 0] * gap[..., 1] - step[w, None, :, 1] * gap[..., 0]
-        offset[w] = np.sign(pick(cross)) * np.sqrt(pick((gap**2).sum(-1)))
+    arc = pick(arc_at_start[window, segment] + along * seg_length)
+    cross = seg_step[..., 0] * gap[..., 1] - seg_step[..., 1] * gap[..., 0]
+    offset = np.sign(pick(cross)) * np.sqrt(pick(squared))
     return arc, offset
+
+
+def _distinct_vertices(path: np.ndarray) -> np.ndarray:
+    """``path [B, P, 2]`` without vertices that repeat the one before, each row padded at its end with copies
+    of its last vertex; the arc length to every kept vertex is unchanged."""
+    keep = np.concatenate([np.ones((len(path), 1), bool), (np.diff(path, axis=1) != 0).any(-1)], axis=1)  # [B, P]
+    order = np.argsort(~keep, axis=1, kind="stable")  # kept vertices first, in their order
+    last = keep.sum(1, keepdims=True) - 1
+    columns = np.take_along_axis(order, np.minimum(np.arange(path.shape[1]), last), axis=1)
+    return np.take_along_axis(path, columns[..., None], axis=1)
 
 
 def lead_arrival_time(plan: LeadPlan, arc: np.ndarray) -> np.ndarray:
