@@ -81,12 +81,12 @@ def project_onto_path(points: np.ndarray, path: np.ndarray) -> tuple[np.ndarray,
 
 
 def _distinct_vertices(path: np.ndarray) -> np.ndarray:
-    """``path [B, P, 2]`` without vertices that repeat the one before, each row padded at its end with copies
-    of its last vertex; the arc length to every kept vertex is unchanged."""
+    """``path [B, P, 2]`` without vertices that repeat the one before, as ``[B, P', 2]`` with each row padded
+    at its end with copies of its last vertex; the arc length to every kept vertex is unchanged."""
     keep = np.concatenate([np.ones((len(path), 1), bool), (np.diff(path, axis=1) != 0).any(-1)], axis=1)  # [B, P]
     order = np.argsort(~keep, axis=1, kind="stable")  # kept vertices first, in their order
     last = keep.sum(1, keepdims=True) - 1
-    columns = np.take_along_axis(order, np.minimum(np.arange(path.shape[1]), last), axis=1)
+    columns = np.take_along_axis(order, np.minimum(np.arange(max(int(last.max()) + 1, 2)), last), axis=1)
     return np.take_along_axis(path, columns[..., None], axis=1)
 
 
