@@ -29,8 +29,8 @@ def info(as_json: bool, **data_options) -> None:
         return
     click.echo(f"{report['dataset']} in {report['root']} ({report['window_mode']} windows)")
     if "split_by" in report:
-        shares = "/".join(f"{f:g}" for f in report["fractions"])
-        click.echo(f"split by {report['split_by']} (train/val/test {shares}); {report['unit']}, {report['frame_rate']:g} Hz")
+        shares = "" if report["split_by"] == "folder" else " (train/val/test " + "/".join(f"{f:g}" for f in report["fractions"]) + ")"
+        click.echo(f"split by {report['split_by']}{shares}; {report['unit']}, {report['frame_rate']:g} Hz")
     rows = []
     for split, facts in report["splits"].items():
         for horizon, counts in facts["windows"].items():
