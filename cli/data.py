@@ -7,7 +7,7 @@ from pathlib import Path
 import click
 
 from followme_core import api
-from followme_core.data import download as dl
+from followme_plugins.datasets.followme import download as dl
 from followme_core.errors import FollowMeError
 
 from .options import dataset_options, echo_json, expected_errors, format_table, json_option, open_dataset_from_options
@@ -30,8 +30,8 @@ def info(as_json: bool, **data_options) -> None:
         return
     click.echo(f"{report['dataset']} in {report['root']} ({report['window_mode']} windows)")
     if "split_by" in report:
-        shares = "/".join(f"{f:g}" for f in report["fractions"])
-        click.echo(f"split by {report['split_by']} (train/val/test {shares}); {report['unit']}, {report['frame_rate']:g} Hz")
+        shares = "" if report["split_by"] == "folder" else " (train/val/test " + "/".join(f"{f:g}" for f in report["fractions"]) + ")"
+        click.echo(f"split by {report['split_by']}{shares}; {report['unit']}, {report['frame_rate']:g} Hz")
     rows = []
     for split, facts in report["splits"].items():
         for horizon, counts in facts["windows"].items():

@@ -26,12 +26,13 @@ from followme_core import __version__
 from followme_core.train.distributed import is_main_process, run_workers
 from followme_core.errors import CheckpointError, OptionError, PluginError
 from followme_core.scene import Batch, Scene
-from followme_core.interfaces import Dataset, Metric, Predictor, TrainablePredictor, TrainConfig, TrainReport
+from followme_core.interfaces import AnalysablePredictor, Dataset, Metric, Predictor, TrainablePredictor, TrainConfig, TrainReport
 from followme_core.lead_plan import require_plan_form
 from followme_core.paths import atomic_write_bytes, check_writable, write_json  # noqa: F401 (check_writable: for the CLI)
 from followme_core.plugin_system.manager import KINDS, get_plugin_manager
 from followme_core.runtime import card_path, read_scene  # noqa: F401 (for the CLI and notebooks)
 from followme_core.runtime.export import export_model  # noqa: F401 (followme export)
+from followme_core.scoring.displacement import best_of_k_ade
 from followme_core.scoring.evaluation import predict_checked
 from followme_core.scoring.reports import Evaluation, error_analysis, evaluation, fusion_analysis, predictions, score_file
 from followme_core.scoring.selection import select_windows, window_id
@@ -193,7 +194,15 @@ def set_torch_threads(threads: int) -> None:
 
 def train_in_workers(num_workers: int, predictor_name: str, dataset_name: str, dataset_options: dict[str, Any], config: TrainConfig,
                      trainer_name: str | None = None, command: str = "", predictor_options: dict[str, Any] | None = None) -> None:
-    """``train_predictor`` in ``num_workers`` local data-parallel workers (DDP); rank 0 saves the run."""
+    """``train_predictor`` in ``num_workers`` local data-parallel workers (DDP); rank 0 saves the run.
+
+    The windows are made (and cached) here first, so the workers memory-map one cached copy
+    instead of each building its own.
+    """
+    dataset = open_dataset(dataset_name, **dataset_options)
+    for split in ("train", "val"):
+        dataset.windows(split, config.horizon)
+    del dataset
     run_workers(num_workers, _train_worker, predictor_name, dataset_name, dataset_options, config, trainer_name, command, predictor_options)
 
 
@@ -291,7 +300,7 @@ def analyze_fusion(checkpoint: str | Path, split: str = "test", num_samples: int
     block, on the data set it was trained on; ``write_fusion_analysis`` draws it."""
     run = read_run(checkpoint)
     predictor = create_predictor(run["predictor"], checkpoint)
-    if not hasattr(predictor, "fusion_breakdown"):
+    if not isinstance(predictor, AnalysablePredictor):
         raise OptionError(f"predictor {run['predictor']!r} has no fusion block to analyse")
     dataset = open_dataset(run["dataset"], **dataset_options)
     return {"checkpoint": str(checkpoint), **fusion_analysis(predictor, dataset, split, run["config"]["horizon"], num_samples, seed)}
@@ -312,7 +321,6 @@ def plot_predictions(predictors: Mapping[str, Predictor], out: str | Path, datas
     windows (named ``FILE:FRAME``, ``random`` ones, or the ``worst`` by the first predictor's ADE), drawn to ``out``.
     Returns the windows' names."""
     from followme_core.scoring.plotting import plot_windows
-    from followme_plugins.metrics.ade_fde import best_of_k_ade
 
     batch = _dataset(dataset).windows(split, horizon).batch
     first = next(iter(predictors.values()))

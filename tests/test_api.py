@@ -15,9 +15,9 @@ from followme_core import api
 
 ROOT = Path(__file__).resolve().parents[1]
 CLI_FILES = sorted((ROOT / "cli").glob("*.py"))
-#: What the CLI may import from the core besides the API: the error classes it translates, strict
-#: JSON, and the FollowMe downloader (until it moves into the FollowMe plugin).
-CLI_MAY_IMPORT = {"followme_core", "followme_core.api", "followme_core.errors", "followme_core.paths", "followme_core.data"}
+#: What the CLI may import besides the API: the error classes it translates, strict JSON, and the
+#: FollowMe downloader behind the FollowMe-only `data download`.
+CLI_MAY_IMPORT = {"followme_core", "followme_core.api", "followme_core.errors", "followme_core.paths", "followme_plugins.datasets.followme"}
 
 
 def imported_modules(path: Path) -> set[str]:

@@ -6,12 +6,14 @@ import json
 
 import numpy as np
 import pytest
+from click.testing import CliRunner
 
 from followme_core import Batch, LeadPlan, LeadRoute, Predictor, Scene, load_plan_file
 from followme_core.api import check_plan_support, open_dataset
 from followme_core.errors import DataError, OptionError, ShapeError, ValueCheckError
 from followme_core.scoring.evaluation import evaluate
 from followme_core.lead_plan import plan_to_dict
+from followme_cli.main import cli
 
 PRED_LEN = 5
 FIRST = -4
@@ -158,6 +160,14 @@ def test_a_plan_using_predictor_is_refused_on_a_data_set_without_plans(tmp_path)
         evaluate(PlanUser(), batch, {})
 
 
+@pytest.mark.parametrize(("command", "predictor", "form"), [("eval", "route-follow", "route"), ("train", "idm", "space-time")])
+def test_the_cli_refuses_a_plan_using_predictor_on_eth_ucy_in_one_line(tmp_path, command, predictor, form):
+    result = CliRunner().invoke(cli, [command, "--predictor", predictor, "--dataset", "eth_ucy", "--data", str(tmp_path), "--out", str(tmp_path / "run")]
+                                if command == "train" else [command, "--predictor", predictor, "--dataset", "eth_ucy", "--data", str(tmp_path)])
+    assert result.exit_code != 0
+    assert result.output.strip().splitlines()[-1] == f"Error: predictor '{predictor}' needs the lead's plan ({form}), which data set 'eth_ucy' does not provide"
+
+
 def test_synthetic_windows_carry_plans_that_start_where_the_lead_passed_the_ego():
     batch = open_dataset("synthetic", num_recordings=(1, 1, 1), duration_s=40.0).windows("test", "3s").batch
     plan = batch.lead_plan
@@ -166,3 +176,14 @@ def test_synthetic_windows_carry_plans_that_start_where_the_lead_passed_the_ego(
     first = plan.positions[np.arange(len(plan)), plan.valid.argmax(1)]
     gap = np.linalg.norm(first - batch.last_ego_position, axis=1)
     assert np.median(gap) < 5.0
+
+
+def test_the_window_cache_carries_plans_and_lead_futures(tmp_path):
+    from followme_core.data.cache import load_windows, save_windows
+
+    windows = open_dataset("synthetic", num_recordings=(1, 1, 1), duration_s=40.0).windows("test", "3s")
+    save_windows(tmp_path / "w.npz", windows)
+    loaded = load_windows(tmp_path / "w.npz").batch
+    assert np.array_equal(loaded.lead_plan.positions, windows.batch.lead_plan.positions)
+    assert np.array_equal(loaded.lead_plan.valid, windows.batch.lead_plan.valid) and loaded.lead_plan.first_frame == -120
+    assert np.array_equal(loaded.lead_future, windows.batch.lead_future)

@@ -153,22 +153,17 @@ def predictions(predictor: Predictor, batch: Batch, num_samples: int, seed: int,
 
 def error_analysis(predictors: Mapping[str, Predictor], dataset: Dataset, split: str = "test", horizon: str = "3s",
                    num_samples: int = 20, seed: int = 0, progress: Callable[[str, int], None] | None = None) -> dict[str, Any]:
-    """Best-of-K ADE/FDE by manoeuvre, traffic and lead speed, and the best sample's longitudinal and
-    lateral error: label -> grouping -> group -> numbers (what ``followme analyze errors --json`` prints under ``errors``)."""
-    from followme_core.scoring.analysis import conditions_from_name, error_breakdown, manoeuvres
+    """Best-of-K ADE/FDE per group of windows (the labels the data set attaches as ``Batch.metadata``,
+    FollowMe's manoeuvre, traffic and lead speed), and the best sample's longitudinal and lateral
+    error: label -> grouping -> group -> numbers (what ``followme analyze errors --json`` prints under ``errors``)."""
+    from followme_core.scoring.analysis import error_breakdown
 
     batch = dataset.windows(split, horizon).batch
-    conditions = [conditions_from_name(s) for s in batch.sources]
-    groups = {
-        "manoeuvre": manoeuvres(batch, dataset.recordings(split)),
-        "traffic": np.array([c["traffic"] for c in conditions]),
-        "lead speed": np.array([c["lead speed"] for c in conditions]),
-    }
     numbers = {}
     for label, predictor in predictors.items():
         if progress is not None:
             progress(label, len(batch))
-        breakdown = error_breakdown(predictions(predictor, batch, num_samples, seed), batch, groups)
+        breakdown = error_breakdown(predictions(predictor, batch, num_samples, seed), batch)
         numbers[label] = {grouping: {value: asdict(e) for value, e in values.items()} for grouping, values in breakdown.items()}
     return numbers
 
