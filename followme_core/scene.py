@@ -6,6 +6,7 @@ ego vehicle, the one whose future is predicted.
 
 from __future__ import annotations
 
+import copy
 import zlib
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -25,6 +26,13 @@ def _check_plan(plan: object, windows: int, pred_len: int | None) -> None:
         raise ShapeError(f"lead_plan: holds {len(plan)} windows, expected {windows}")
     if pred_len is not None and plan.pred_len != pred_len:
         raise ShapeError(f"lead_plan: reaches frame {plan.pred_len}, the horizon is {pred_len} frames (first_frame {plan.first_frame})")
+
+
+def _checked_metadata(metadata: Mapping[str, Sequence[str] | np.ndarray], size: int) -> dict[str, np.ndarray]:
+    labels = {name: np.asarray(values) for name, values in metadata.items()}
+    for name, values in labels.items():
+        check_shape(f"metadata[{name!r}]", values, (size,))
+    return labels
 
 
 class VehicleClass(IntEnum):
@@ -166,10 +174,7 @@ class Batch:
         object.__setattr__(self, "mask", mask)
         object.__setattr__(self, "sources", sources)
         object.__setattr__(self, "start_frames", start_frames)
-        metadata = {name: np.asarray(labels) for name, labels in self.metadata.items()}
-        for name, labels in metadata.items():
-            check_shape(f"metadata[{name!r}]", labels, ("B",), sizes)
-        object.__setattr__(self, "metadata", metadata)
+        object.__setattr__(self, "metadata", _checked_metadata(self.metadata, batch_size))
 
     @classmethod
     def from_scenes(cls, scenes: Sequence[Scene], pred_len: int | None = None) -> Batch:
@@ -213,8 +218,16 @@ class Batch:
             raise ShapeError(f"trusted batch: inconsistent shapes obs {obs.shape}, classes {classes.shape}, mask {mask.shape}")
         batch = object.__new__(cls)
         for name, value in (("obs", obs), ("classes", classes), ("mask", mask), ("pred_len", pred_len), ("future", future),
-                            ("sources", sources), ("start_frames", start_frames), ("lead_plan", lead_plan), ("lead_future", lead_future)):
+                            ("sources", sources), ("start_frames", start_frames), ("lead_plan", lead_plan), ("lead_future", lead_future),
+                            ("metadata", {})):
             object.__setattr__(batch, name, value)
+        return batch
+
+    def with_metadata(self, metadata: Mapping[str, Sequence[str] | np.ndarray]) -> Batch:
+        """This batch with the per-window labels ``metadata`` (name -> ``[B]``), sharing its arrays
+        unchecked (a memory-mapped batch stays mapped)."""
+        batch = copy.copy(self)
+        object.__setattr__(batch, "metadata", _checked_metadata(metadata, len(self)))
         return batch
 
     def __len__(self) -> int:

@@ -138,7 +138,7 @@ class SyntheticDataset(Dataset):
             "traffic": np.array(["YES" if conditions[name][1] else "NO" for name in batch.sources]),
             "lead speed": np.array([f"{conditions[name][0]} mph" for name in batch.sources]),
         }
-        return replace(windows, batch=replace(batch, metadata=metadata))
+        return replace(windows, batch=batch.with_metadata(metadata))
 
     def info(self) -> dict[str, Any]:
         splits: dict[str, Any] = {}

@@ -138,7 +138,7 @@ class FollowMeDataset(Dataset):
             windows = cached_windows(cache_dir(self._cache_dir), f"followme-{split}-{horizon}-{self.window_mode}", settings, files, build)
         else:
             windows = build()
-        return replace(windows, batch=replace(windows.batch, metadata=window_metadata(windows.batch)))
+        return replace(windows, batch=windows.batch.with_metadata(window_metadata(windows.batch)))
 
     def plan_group(self, source: str) -> str:
         """Lead speed and route: every driver of a condition had the same lead plan (../shared/data/README.md)."""
