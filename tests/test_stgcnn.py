@@ -15,12 +15,13 @@ from followme_core import Batch, CheckpointError, OptionError, Scene, TrainConfi
 from followme_core.train import loop as training  # noqa: E402
 from followme_core.api import open_dataset  # noqa: E402
 from followme_core.errors import OutputError  # noqa: E402
-from followme_plugins.predictors.stgcnn import VARIANTS, NetworkSettings, StgcnnPredictor  # noqa: E402
+from followme_plugins.predictors.stgcnn import NetworkSettings, StgcnnPredictor  # noqa: E402
 from followme_plugins.trainers.imle import ImleTrainer, imle_loss  # noqa: E402
 
 from .helpers import straight_recording  # noqa: E402
 
 PRED_LEN = 6
+VARIANTS = list(StgcnnPredictor.variants)
 
 
 def built(variant: str, pred_len: int = PRED_LEN, seed: int = 0) -> StgcnnPredictor:
@@ -243,9 +244,11 @@ def test_each_variant_is_a_module_with_its_network():
 
     from followme_plugins.predictors.stgcnn_network import StgcnnNetwork
 
-    for variant in VARIANTS:
-        network = importlib.import_module(f"followme_plugins.predictors.stgcnn_variants.{variant}").Network
+    for variant, module in StgcnnPredictor.variants.items():
+        network = importlib.import_module(module).Network
         assert issubclass(network, StgcnnNetwork) and built(variant).network.__class__ is network
+    with pytest.raises(OptionError, match="variant: 'wide' is not one of paper, ours"):
+        built("wide")
 
 
 def test_checkpoints_from_before_named_variants_load_as_their_variant():

@@ -7,8 +7,9 @@ Importing this module is cheap: torch is imported only when a network is built, 
 from __future__ import annotations
 
 import importlib
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
@@ -26,18 +27,12 @@ if TYPE_CHECKING:
 FORMAT = "followme-stgcnn/1"
 
 
-#: The named architectures of FollowMe-STGCNN, each a module of ``stgcnn_variants`` whose ``Network``
-#: class (torch, imported when a network is built or loaded) is the whole architecture: ``paper``
-#: (the paper's model.py) and ``ours``. A new variant is a new module and name here.
-VARIANTS: tuple[str, ...] = ("paper", "ours")
-
-
 @dataclass(frozen=True)
 class NetworkSettings:
     """Which network to build (JSON-ready): the variant and the data's lengths.
 
     Attributes:
-        variant: one of VARIANTS.
+        variant: the name of one of the predictor's ``variants``.
         pred_len: T_pred, predicted frames.
         obs_len: T_obs, observed frames.
     """
@@ -47,8 +42,6 @@ class NetworkSettings:
     obs_len: int = 10
 
     def __post_init__(self) -> None:
-        if self.variant not in VARIANTS:
-            raise OptionError(f"variant: {self.variant!r} is not one of {', '.join(VARIANTS)}")
         if min(self.pred_len, self.obs_len - 1) < 1:
             raise OptionError(f"network settings: pred_len must be >= 1 and obs_len >= 2, got {self}")
 
@@ -75,7 +68,7 @@ def settings_from_flags(network: dict[str, Any]) -> NetworkSettings:
     for variant, known in _FLAGS_OF_VARIANT.items():
         if flags == known:
             return NetworkSettings(variant, **lengths)
-    raise OptionError(f"network flags {flags} are none of the variants {', '.join(VARIANTS)}")
+    raise OptionError(f"network flags {flags} are none of the variants {', '.join(_FLAGS_OF_VARIANT)}")
 
 
 def network_inputs(batch: Batch) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -122,12 +115,21 @@ class StgcnnPredictor(NetworkPredictor, ExportablePredictor, AnalysablePredictor
     needs_lead_row = True
     default_trainer = "imle"
     checkpoint_stem = "stgcnn"
+    #: Its named architectures, as timm names its models: variant -> the module whose ``Network``
+    #: class (torch, imported when a network is built or loaded) is the whole architecture. A new
+    #: variant is a new module and a new name here (or in a subclass's ``variants``), not new flags.
+    variants: ClassVar[Mapping[str, str]] = {
+        "paper": "followme_plugins.predictors.stgcnn_variants.paper",  # the paper's model.py and dataset.py
+        "ours": "followme_plugins.predictors.stgcnn_variants.ours",
+    }
     checkpoint_format = FORMAT
     settings_type = NetworkSettings
     step_name = "frames"
 
     def network_type(self, settings: NetworkSettings) -> type[StgcnnNetwork]:
-        return importlib.import_module(f"followme_plugins.predictors.stgcnn_variants.{settings.variant}").Network
+        if settings.variant not in self.variants:
+            raise OptionError(f"variant: {settings.variant!r} is not one of {', '.join(self.variants)} (predictor {self.name})")
+        return importlib.import_module(self.variants[settings.variant]).Network
 
     @classmethod
     def settings_from_record(cls, network: dict[str, Any]) -> NetworkSettings:

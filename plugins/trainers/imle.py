@@ -26,7 +26,7 @@ class ImleRecipe(Recipe):
     """A named way to build and train the network: the loop and selection, and
 
     Attributes:
-        variant: the stgcnn variant it builds (``followme_plugins.predictors.stgcnn.VARIANTS``).
+        variant: the name of the stgcnn variant it builds (``StgcnnPredictor.variants``).
         samples: K, noise draws per window in training.
         loss_on: ``displacements`` (per-frame, the paper's) or ``positions`` (what ADE/FDE measure).
         triplet_weight: weight of the triplet term.
