@@ -37,15 +37,20 @@ def _object_array(exc: Exception) -> bool:
     return isinstance(exc, ValueError) and "allow_pickle" in str(exc)
 
 
-def read_npy(path: Path, error: type[FollowMeError] = DataError) -> np.ndarray:
-    """The array in the ``.npy`` file ``path``; ``error`` says what is wrong (missing, not .npy, objects, truncated)."""
-    path = Path(path)
+def _readable_kind(path: Path, error: type[FollowMeError]) -> str:
+    """``file_kind(path)``; ``error`` where the file is missing or unreadable."""
     try:
-        kind = file_kind(path)
+        return file_kind(path)
     except FileNotFoundError:
         raise error(f"{path}: no such file") from None
     except OSError as exc:
         raise error(f"{path}: cannot read ({exc.strerror or exc})") from None
+
+
+def read_npy(path: Path, error: type[FollowMeError] = DataError) -> np.ndarray:
+    """The array in the ``.npy`` file ``path``; ``error`` says what is wrong (missing, not .npy, objects, truncated)."""
+    path = Path(path)
+    kind = _readable_kind(path, error)
     if kind != "a NumPy array (.npy)":
         raise error(f"{path}: {kind}, not a NumPy .npy array (np.save writes one)")
     try:
@@ -59,12 +64,7 @@ def read_npy(path: Path, error: type[FollowMeError] = DataError) -> np.ndarray:
 def read_npz(path: Path, keys: Sequence[str], error: type[FollowMeError] = FollowMeError) -> dict[str, np.ndarray]:
     """The arrays ``keys`` of the ``.npz`` archive ``path`` (other arrays ignored); ``error`` says what is wrong."""
     path = Path(path)
-    try:
-        kind = file_kind(path)
-    except FileNotFoundError:
-        raise error(f"{path}: no such file") from None
-    except OSError as exc:
-        raise error(f"{path}: cannot read ({exc.strerror or exc})") from None
+    kind = _readable_kind(path, error)
     if kind == "a NumPy array (.npy)":
         raise error(f"{path}: a single array, not an .npz archive of named arrays ({', '.join(keys)})")
     if kind != "a zip archive":
