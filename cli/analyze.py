@@ -10,11 +10,12 @@ from pathlib import Path
 import click
 import numpy as np
 
-from followme_core.scoring.analysis import conditions_from_name, error_breakdown, fusion_ablation, fusion_summary, manoeuvres
+from followme_core.scoring.analysis import error_breakdown, fusion_ablation, fusion_summary
 from followme_core.scoring.evaluation import predict_checked
 from followme_core.paths import atomic_write_bytes, check_writable
 from followme_core.api import create_predictor, read_run
 from followme_core.errors import OptionError
+from followme_core.interfaces import AnalysablePredictor
 from followme_core.scoring.lead_plan_check import lead_reaction_check
 from followme_core.scoring.plotting import plot_error_breakdown, plot_fusion
 
@@ -44,17 +45,11 @@ def errors(predictor_specs, checkpoint, model_path, option_values, horizon, spli
     dataset = open_dataset_from_options(**data_options)
     predictors = build_predictors(predictor_specs, checkpoint, model_path, option_values, dataset)
     batch = dataset.windows(split, horizon).batch
-    conditions = [conditions_from_name(s) for s in batch.sources]
-    groups = {
-        "manoeuvre": manoeuvres(batch, dataset.recordings(split)),
-        "traffic": np.array([c["traffic"] for c in conditions]),
-        "lead speed": np.array([c["lead speed"] for c in conditions]),
-    }
     breakdowns = {}
     for label, predictor in predictors.items():
         click.echo(f"followme: predicting {label} on {len(batch)} windows", err=True)
         samples = np.concatenate([predict_checked(predictor, b, num_samples, seed) for b in batch.batches(512)])
-        breakdowns[label] = error_breakdown(samples, batch, groups)
+        breakdowns[label] = error_breakdown(samples, batch)
     numbers = {label: {g: {v: asdict(e) for v, e in values.items()} for g, values in b.items()} for label, b in breakdowns.items()}
     if as_json:
         echo_json({"dataset": dataset.name, "split": split, "horizon": horizon, "num_samples": num_samples, "seed": seed, "errors": numbers})
@@ -109,7 +104,7 @@ def fusion(checkpoint, split, seed, num_samples, out, as_json, **data_options) -
     check_writable(out, "--out")
     run = read_run(checkpoint)
     predictor = create_predictor(run["predictor"], checkpoint)
-    if not hasattr(predictor, "fusion_breakdown"):
+    if not isinstance(predictor, AnalysablePredictor):
         raise OptionError(f"predictor {run['predictor']!r} has no fusion block to analyse")
     data_options["dataset_name"] = run["dataset"]
     dataset = open_dataset_from_options(**data_options)
