@@ -64,7 +64,7 @@ def test_lateral_deviation_from_the_lead_path():
     np.testing.assert_allclose(lateral_deviation(samples, truth, plan)["crps"], 1.0)
     metric = LateralDeviation()
     metric(samples, truth, MetricContext(lead_plan=plan))
-    assert metric.compute() == pytest.approx({"value": 1.0, "predicted_mean_abs": 3.0, "true_mean_abs": 2.0})
+    assert metric.compute() == pytest.approx({"value": 1.0, "predicted_mean_abs": 3.0, "true_mean_abs": 2.0, "no_lead_path": 0.0})
 
 
 def test_time_gap_behind_the_lead_by_hand():
@@ -75,15 +75,31 @@ def test_time_gap_behind_the_lead_by_hand():
     np.testing.assert_allclose(time_gap_error(samples, truth, plan), 0.1)
     metric = TimeGapError()
     metric(samples, truth, MetricContext(lead_plan=plan))
-    assert metric.compute() == pytest.approx(0.1)
+    assert metric.compute() == pytest.approx({"value": 0.1, "no_lead_path": 0.0})
 
 
-def test_time_gap_counts_the_first_arrival_of_a_stopped_lead_and_clamps_at_the_path_start():
+def test_time_gap_counts_the_first_arrival_of_a_stopped_lead_and_extrapolates_behind_the_path_start():
     # Frames -5..3; the lead waits at x = 40 during frames -1..1; frames -5 and -4 are padding (copies of x = 20).
     plan = lead_plan_along_x([20, 20, 20, 30, 40, 40, 40, 50, 60], first_frame=-5, valid=[False, False] + [True] * 7)
-    at = np.array([[[40.0, 0.0], [45.0, 0.0], [10.0, 0.0]]])  # frames 1, 2, 3
-    # x = 40 first reached at frame -1; x = 45 half-way from frame 1 to 2; x = 10 is behind the path's start (frame -3).
-    np.testing.assert_allclose(time_gap(at, plan), [[0.1 + 0.1, 0.2 - 0.15, 0.3 + 0.3]])
+    at = np.array([[[40.0, 0.0], [45.0, 0.0], [10.0, 3.0]]])  # frames 1, 2, 3
+    # x = 40 first reached at frame -1; x = 45 half-way from frame 1 to 2; x = 10 is 10 ft behind the path's
+    # start (frame -3), which the plan's mean speed (40 ft in 0.6 s) covers in 0.15 s.
+    np.testing.assert_allclose(time_gap(at, plan), [[0.1 + 0.1, 0.2 - 0.15, 0.3 + 0.3 + 0.15]])
+    # Behind the start, the offset is measured from the path's first segment extended: 3 ft left.
+    np.testing.assert_allclose(project_onto_path(at, plan.positions)[1], [[0.0, 0.0, 3.0]])
+
+
+def test_windows_whose_lead_never_moves_are_left_out_and_counted():
+    moving = lead_plan_along_x(np.arange(-5, 4) * 10.0 + 50.0, first_frame=-5)
+    still = lead_plan_along_x(np.full(9, 50.0), first_frame=-5)
+    plan = LeadPlan.concatenate([moving, still])
+    truth = np.array([[[10.0, 0.0], [20.0, 0.0], [30.0, 0.0]]] * 2)
+    samples = (truth - [10.0, 0.0])[:, None]
+    assert np.isnan(time_gap_error(samples, truth, plan)[1]).all()
+    for metric, value in ((TimeGapError(), 0.1), (LateralDeviation(), 0.0)):
+        metric(samples, truth, MetricContext(lead_plan=plan))
+        result = metric.compute()
+        assert result["value"] == pytest.approx(value) and result["no_lead_path"] == 0.5, metric.name
 
 
 def test_within_a_car_length_of_the_lead():
@@ -150,9 +166,12 @@ def test_the_following_metrics_are_near_zero_for_the_truth_itself():
     batch = following_batch()
     samples = np.repeat(batch.future[:, None], 3, axis=1)
     context = MetricContext.from_batch(batch, 10.0)
-    for metric in (AlongTrackError(), CrossTrackError(), TimeGapError(), MissRate()):
+    for metric in (AlongTrackError(), CrossTrackError(), MissRate()):
         metric(samples, batch.future, context)
         assert metric.compute() == pytest.approx(0.0, abs=1e-9), metric.name
+    time_gap_metric = TimeGapError()
+    time_gap_metric(samples, batch.future, context)
+    assert time_gap_metric.compute()["value"] == pytest.approx(0.0, abs=1e-9)
     lateral = LateralDeviation()
     lateral(samples, batch.future, context)
     result = lateral.compute()
@@ -201,7 +220,9 @@ def test_path_projection_matches_a_search_over_every_segment():
     start, step, length = start[moving], step[moving], length[moving]
     before = np.concatenate([[0.0], np.cumsum(length)[:-1]])
     rel = points[0, :, None] - start  # [M, S, 2]
-    along = np.clip((rel * step).sum(-1) / length**2, 0, 1)
+    # The first and last segments extend beyond the path's ends.
+    lower, upper = np.where(np.arange(len(step)) == 0, -np.inf, 0.0), np.where(np.arange(len(step)) == len(step) - 1, np.inf, 1.0)
+    along = np.clip((rel * step).sum(-1) / length**2, lower, upper)
     gap = rel - along[..., None] * step
     best = (gap**2).sum(-1).argmin(1)
     rows = np.arange(len(best))

@@ -10,7 +10,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from followme_core import LeadPlan, OptionError, ShapeError
+from collections.abc import Mapping
+from typing import ClassVar
+
+from followme_core import LeadPlan, Metric, OptionError, ShapeError
 from followme_core.scoring.analysis import along_across
 from followme_core.scoring.displacement import best_sample
 
@@ -43,13 +46,15 @@ def project_onto_path(points: np.ndarray, path: np.ndarray) -> tuple[np.ndarray,
     Repeated vertices (a stopped lead, ``LeadPlan``'s padding) are dropped first. The nearest point is
     then searched on the segments next to the vertex nearest each point (``_NEIGHBOUR_SEGMENTS`` on each
     side): exact unless the path passes about as near the point elsewhere, and then off by at most half
-    a segment (half a frame's travel). Points beyond either end project onto that end (arc length 0 or
-    the path's length).
+    a segment (half a frame's travel). The first and last segments extend straight beyond the path's
+    ends, so a point behind its start (an ego the lead has not yet led over that road) has a lateral
+    offset from the path's direction there and a negative arc length; one past its end, an arc length
+    beyond the path's.
     """
     batch, count = points.shape[:2]
     # Centred on the path's start: squared distances of raw map coordinates (thousands of feet) lose digits.
     origin = path[:, :1]
-    path, points = _distinct_vertices(path - origin), points - origin
+    (path, kept), points = _distinct_vertices(path - origin), points - origin
     step = np.diff(path, axis=1)  # [B, S, 2]
     length = np.linalg.norm(step, axis=-1)  # [B, S]
     arc_at_start = np.concatenate([np.zeros((batch, 1)), np.cumsum(length, axis=1)[:, :-1]], axis=1)
@@ -65,8 +70,10 @@ def project_onto_path(points: np.ndarray, path: np.ndarray) -> tuple[np.ndarray,
     window = np.arange(batch)[:, None, None]
     seg_step, seg_length = step[window, segment], length[window, segment]
     rel = points[:, :, None] - path[window, segment]  # [B, M, C, 2]
+    lower = np.where(segment == 0, -np.inf, 0.0)
+    upper = np.where(segment == kept[:, None, None] - 2, np.inf, 1.0)
     with np.errstate(invalid="ignore", divide="ignore"):
-        along = np.nan_to_num(np.clip((rel * seg_step).sum(-1) / seg_length**2, 0.0, 1.0))  # zero-length segments: their start
+        along = np.nan_to_num(np.clip((rel * seg_step).sum(-1) / seg_length**2, lower, upper))  # zero-length segments: their start
     gap = rel - along[..., None] * seg_step
     squared = (gap**2).sum(-1)
     best = squared.argmin(-1)[..., None]  # [B, M, 1]
@@ -80,23 +87,26 @@ def project_onto_path(points: np.ndarray, path: np.ndarray) -> tuple[np.ndarray,
     return arc, offset
 
 
-def _distinct_vertices(path: np.ndarray) -> np.ndarray:
+def _distinct_vertices(path: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``path [B, P, 2]`` without vertices that repeat the one before, as ``[B, P', 2]`` with each row padded
-    at its end with copies of its last vertex; the arc length to every kept vertex is unchanged."""
+    at its end with copies of its last vertex (the arc length to every kept vertex is unchanged), and the
+    number of distinct vertices ``[B]`` of each row."""
     keep = np.concatenate([np.ones((len(path), 1), bool), (np.diff(path, axis=1) != 0).any(-1)], axis=1)  # [B, P]
     order = np.argsort(~keep, axis=1, kind="stable")  # kept vertices first, in their order
     last = keep.sum(1, keepdims=True) - 1
     columns = np.take_along_axis(order, np.minimum(np.arange(max(int(last.max()) + 1, 2)), last), axis=1)
-    return np.take_along_axis(path, columns[..., None], axis=1)
+    return np.take_along_axis(path, columns[..., None], axis=1), last[:, 0] + 1
 
 
 def lead_arrival_time(plan: LeadPlan, arc: np.ndarray) -> np.ndarray:
     """``[B, M]`` time in seconds (relative to the ego's last observed frame) at which the lead's plan first
-    reached arc length ``arc [B, M]`` along its path, interpolated between frames; clamped to the plan's span."""
+    reached arc length ``arc [B, M]`` along its path, interpolated between frames; before the path's start
+    and past its end (``project_onto_path``'s extensions) extrapolated at the plan's mean speed."""
     path = plan.positions
     travelled = np.concatenate([np.zeros((len(path), 1)), np.cumsum(np.linalg.norm(np.diff(path, axis=1), axis=-1), axis=1)], axis=1)
     seconds = (plan.first_frame + np.arange(path.shape[1])) / plan.frame_rate  # [P]
-    arc = np.clip(arc, 0.0, travelled[:, -1:])
+    beyond = arc - np.clip(arc, 0.0, travelled[:, -1:])
+    arc = arc - beyond
     # The first valid frame at or past ``arc``; the one before it is valid and strictly short of it, so a stop never divides by zero.
     first_valid = plan.valid.argmax(axis=1)[:, None]
     after = np.clip((travelled[:, None, :] < arc[..., None]).sum(-1), first_valid + 1, path.shape[1] - 1)  # [B, M]
@@ -104,7 +114,47 @@ def lead_arrival_time(plan: LeadPlan, arc: np.ndarray) -> np.ndarray:
     after_arc = np.take_along_axis(travelled, after, axis=1)
     with np.errstate(invalid="ignore", divide="ignore"):
         fraction = np.nan_to_num(np.clip((arc - before_arc) / (after_arc - before_arc), 0.0, 1.0))
-    return seconds[after - 1] + fraction / plan.frame_rate
+    mean_speed = travelled[:, -1:] * plan.frame_rate / (path.shape[1] - 1 - first_valid)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        extrapolated = np.where(mean_speed > 0, beyond / mean_speed, 0.0)
+    return seconds[after - 1] + fraction / plan.frame_rate + extrapolated
+
+
+def plan_moves(plan: LeadPlan) -> np.ndarray:
+    """``[B]`` False for windows whose lead stands still throughout its plan: no path to measure against
+    (at the very start of some FollowMe recordings)."""
+    return (np.diff(plan.positions, axis=1) != 0).any(axis=(1, 2))
+
+
+class LeadPathMetric(Metric):
+    """Means over the (window, step) points of windows whose lead's plan has a path (``plan_moves``).
+
+    Subclasses set ``outputs`` (score name -> key in ``compute()``, the main one ``"value"``) and call
+    ``accumulate``; ``compute()`` adds ``no_lead_path``, the fraction of windows left out.
+    """
+
+    outputs: ClassVar[Mapping[str, str]]
+    context_fields = ("lead_plan",)
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.add_state("totals", dict.fromkeys(self.outputs, 0.0))
+        self.add_state("points", 0)
+        self.add_state("windows", 0)
+        self.add_state("without_path", 0)
+
+    def accumulate(self, scores: Mapping[str, np.ndarray], has_path: np.ndarray) -> None:
+        """Add ``scores`` (name -> ``[B, T]``) of the windows where ``has_path [B]``."""
+        for name in self.outputs:
+            self.totals[name] += float(scores[name][has_path].sum())
+        self.points += int(has_path.sum()) * next(iter(scores.values())).shape[1]
+        self.windows += len(has_path)
+        self.without_path += int((~has_path).sum())
+
+    def compute(self) -> dict[str, float]:
+        result = {key: self.totals[name] / self.points if self.points else float("nan") for name, key in self.outputs.items()}
+        result["no_lead_path"] = self.without_path / self.windows if self.windows else float("nan")
+        return result
 
 
 def check_plan(plan: LeadPlan, samples: np.ndarray) -> None:

@@ -5,9 +5,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from followme_core import LeadPlan, Metric, MetricContext, check_samples, hookimpl
+from followme_core import LeadPlan, MetricContext, check_samples, hookimpl
 
-from .following import check_plan, project_onto_path
+from .following import LeadPathMetric, check_plan, plan_moves, project_onto_path
 
 
 def lateral_offsets(samples: np.ndarray, truth: np.ndarray, plan: LeadPlan) -> tuple[np.ndarray, np.ndarray]:
@@ -35,37 +35,30 @@ def crps(samples: np.ndarray, truth: np.ndarray) -> np.ndarray:
 
 def lateral_deviation(samples: np.ndarray, truth: np.ndarray, plan: LeadPlan) -> dict[str, np.ndarray]:
     """Per (window, step) ``[B, T]``: ``crps`` of the samples' lateral offset from the lead's path against the
-    true one, the samples' mean absolute offset ``predicted_abs`` and the truth's ``true_abs``; feet."""
+    true one, the samples' mean absolute offset ``predicted_abs`` and the truth's ``true_abs``; feet. NaN for
+    windows whose lead never moves (``plan_moves``)."""
     predicted, true = lateral_offsets(samples, truth, plan)
-    return {"crps": crps(predicted, true), "predicted_abs": np.abs(predicted).mean(1), "true_abs": np.abs(true)}
+    moves = plan_moves(plan)[:, None]
+    scores = {"crps": crps(predicted, true), "predicted_abs": np.abs(predicted).mean(1), "true_abs": np.abs(true)}
+    return {name: np.where(moves, values, np.nan) for name, values in scores.items()}
 
 
-class LateralDeviation(Metric):
+class LateralDeviation(LeadPathMetric):
     """How well the predicted distribution of the ego's lateral offset from the lead's path matches the true offset.
 
     ``compute()`` returns ``value`` (the mean CRPS over windows and steps, feet: 0 when every sample
     keeps the true offset), ``predicted_mean_abs`` and ``true_mean_abs`` (the mean absolute offset
     of the samples and of the truth, feet: how closely the predicted and the real driver keep to
-    the lead's path).
+    the lead's path), and ``no_lead_path`` (the fraction of windows left out because the lead
+    stands still throughout its plan).
     """
 
     name = "lateral-deviation"
-    context_fields = ("lead_plan",)
-
-    def __init__(self) -> None:
-        super().__init__()
-        self.add_state("totals", {"crps": 0.0, "predicted_abs": 0.0, "true_abs": 0.0})
-        self.add_state("count", 0)
+    outputs = {"crps": "value", "predicted_abs": "predicted_mean_abs", "true_abs": "true_mean_abs"}
 
     def update(self, samples: np.ndarray, truth: np.ndarray, context: MetricContext) -> None:
-        scores = lateral_deviation(samples, truth, context.lead_plan)
-        for key, values in scores.items():
-            self.totals[key] += float(values.sum())
-        self.count += scores["crps"].size
-
-    def compute(self) -> dict[str, float]:
-        means = {key: total / self.count if self.count else float("nan") for key, total in self.totals.items()}
-        return {"value": means["crps"], "predicted_mean_abs": means["predicted_abs"], "true_mean_abs": means["true_abs"]}
+        plan = context.lead_plan
+        self.accumulate(lateral_deviation(samples, truth, plan), plan_moves(plan))
 
 
 @hookimpl

@@ -7,8 +7,7 @@ import numpy as np
 from followme_core import LeadPlan, MetricContext, check_samples, hookimpl
 from followme_core.scoring.displacement import best_sample
 
-from .following import check_plan, lead_arrival_time, project_onto_path
-from .mean import MeanMetric
+from .following import LeadPathMetric, check_plan, lead_arrival_time, plan_moves, project_onto_path
 
 
 def time_gap(positions: np.ndarray, plan: LeadPlan) -> np.ndarray:
@@ -21,25 +20,30 @@ def time_gap(positions: np.ndarray, plan: LeadPlan) -> np.ndarray:
 
 def time_gap_error(samples: np.ndarray, truth: np.ndarray, plan: LeadPlan) -> np.ndarray:
     """``[B, T]`` absolute difference (seconds) between the time gap behind the lead of the best-of-K sample
-    (lowest ADE) of ``samples [B, K, T, 2]`` and that of ``truth [B, T, 2]``, both measured on ``plan``."""
+    (lowest ADE) of ``samples [B, K, T, 2]`` and that of ``truth [B, T, 2]``, both measured on ``plan``;
+    NaN for windows whose lead never moves (``plan_moves``)."""
     check_samples(samples, truth)
     check_plan(plan, samples)
-    return np.abs(time_gap(best_sample(samples, truth), plan) - time_gap(truth, plan))
+    error = np.abs(time_gap(best_sample(samples, truth), plan) - time_gap(truth, plan))
+    return np.where(plan_moves(plan)[:, None], error, np.nan)
 
 
-class TimeGapError(MeanMetric):
+class TimeGapError(LeadPathMetric):
     """Mean absolute time-gap error of the best-of-K sample over windows and steps (seconds).
 
     The time gap of an ego position is how long ago the lead passed it (the point of the lead's
-    planned path nearest it); positions beside the path's ends count at the ends.
+    planned path nearest it, the path's ends extended straight, at the plan's mean speed there).
+    ``compute()`` returns ``value`` and ``no_lead_path``: the fraction of windows left out because
+    the lead stands still throughout its plan.
     """
 
     name = "time-gap-error"
     unit = "s"
-    context_fields = ("lead_plan",)
+    outputs = {"error": "value"}
 
     def update(self, samples: np.ndarray, truth: np.ndarray, context: MetricContext) -> None:
-        self.accumulate(time_gap_error(samples, truth, context.lead_plan))
+        plan = context.lead_plan
+        self.accumulate({"error": time_gap_error(samples, truth, plan)}, plan_moves(plan))
 
 
 @hookimpl
