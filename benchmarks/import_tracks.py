@@ -72,18 +72,19 @@ def main() -> None:
     write_ngsim(src, args.rows)
     print(f"NGSIM-format CSV: {args.rows} rows, {src.stat().st_size / 1e6:.0f} MB (machine shared and loaded: compare within this run)")
     results = []
-    started = time.perf_counter()
+    started, cpu = time.perf_counter(), time.process_time()
     count = csv_read(src)
-    results.append(("csv.reader only (baseline)", count, time.perf_counter() - started))
+    results.append(("csv.reader only (baseline)", count, time.perf_counter() - started, time.process_time() - cpu))
     for label, rate in (("import --format ngsim", None), ("import --format ngsim --frame-rate 5", 5.0)):
         out = args.dir / f"out-{rate}"
-        started = time.perf_counter()
+        started, cpu = time.perf_counter(), time.process_time()
         report = import_tracks("ngsim", src, out, frame_rate=rate)
-        results.append((label, report.rows_read, time.perf_counter() - started))
+        results.append((label, report.rows_read, time.perf_counter() - started, time.process_time() - cpu))
     baseline = results[0][1] / results[0][2]
-    print(f"{'step':40s} {'rows':>10s} {'seconds':>8s} {'rows/s':>10s} {'vs baseline':>11s}")
-    for label, rows, seconds in results:
-        print(f"{label:40s} {rows:10d} {seconds:8.2f} {rows / seconds:10,.0f} {rows / seconds / baseline:10.2f}x")
+    print(f"{'step':40s} {'rows':>10s} {'seconds':>8s} {'rows/s':>10s} {'vs baseline':>11s} {'CPU s':>6s} {'rows/CPU s':>11s}")
+    for label, rows, seconds, cpu_seconds in results:
+        print(f"{label:40s} {rows:10d} {seconds:8.2f} {rows / seconds:10,.0f} {rows / seconds / baseline:10.2f}x "
+              f"{cpu_seconds:6.2f} {rows / cpu_seconds:11,.0f}")
     rate = results[1][1] / results[1][2]
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(f"target >= {TARGET_ROWS_PER_S:,} rows/s (1 M rows per 10 s): {'met' if rate >= TARGET_ROWS_PER_S else 'NOT met'} "

@@ -11,6 +11,10 @@ train windows at 3 s, then runs two fresh processes, each measured with ``getrus
   (``followme_core.scoring.evaluation.evaluate``, batches of 4096), the access pattern of an evaluation
   or a training epoch.
 
+RssAnon and RssFile are the process's private and file-backed resident memory at the end of a
+phase: the pass's file pages are the cache's, shared by every process that maps it and dropped
+by the kernel under memory pressure.
+
 The baseline, in the same run, is the size of the windows' arrays: what a cache that loads
 everything into memory would hold. The target is a peak RSS under 2 GB for the build.
 
@@ -49,7 +53,9 @@ def memory_status() -> dict[str, float]:
         key, _, value = line.partition(":")
         if key in ("VmRSS", "RssAnon", "RssFile"):
             status[key] = int(value.split()[0]) / 1024
-    status["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    status["peak_rss_mb"] = usage.ru_maxrss / 1024
+    status["cpu_seconds"] = usage.ru_utime + usage.ru_stime
     return status
 
 
@@ -99,9 +105,9 @@ def main() -> None:
     windows = results["build"]["windows"]
     print(f"{windows} windows of up to {results['build']['vehicles']} vehicles (max_others {args.max_others}); "
           f"arrays {on_disk / 1e9:.2f} GB ({on_disk / windows:.0f} bytes per window) = the in-memory baseline")
-    print(f"{'phase':8s} {'seconds':>8s} {'peak RSS MB':>12s} {'RssAnon MB':>11s} {'RssFile MB':>11s} {'peak / baseline':>16s}")
+    print(f"{'phase':8s} {'seconds':>8s} {'CPU s':>7s} {'peak RSS MB':>12s} {'RssAnon MB':>11s} {'RssFile MB':>11s} {'peak / baseline':>16s}")
     for name, r in results.items():
-        print(f"{name:8s} {r['seconds']:8.1f} {r['peak_rss_mb']:12.0f} {r['RssAnon']:11.0f} {r['RssFile']:11.0f} "
+        print(f"{name:8s} {r['seconds']:8.1f} {r['cpu_seconds']:7.1f} {r['peak_rss_mb']:12.0f} {r['RssAnon']:11.0f} {r['RssFile']:11.0f} "
               f"{r['peak_rss_mb'] * 2**20 / on_disk:15.2f}x")
     print(f"pass scores (constant velocity, ft): {results['pass']['scores_ft']}")
     peak = results["build"]["peak_rss_mb"] * 2**20

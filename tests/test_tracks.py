@@ -278,3 +278,14 @@ def test_cli_imports_reports_and_trains(tmp_path):
     result = runner.invoke(cli, ["eval", "--predictor", "constant-velocity", "--dataset", "tracks", "--data", str(root), "--json"])
     assert result.exit_code == 0, result.output
     assert json.loads(result.stdout)["n_windows"] == 32
+
+
+def test_large_recordings_cut_the_same_windows_without_a_dense_grid(tmp_path, monkeypatch):
+    import followme_plugins.datasets.tracks as tracks_module
+
+    root = write_highway_tracks(tmp_path / "highway", recordings=(1, 1, 1), duration_s=30.0, lanes=2, vehicles_per_lane=4)
+    dense = TracksDataset(root, use_cache=False).windows("test", "3s").batch
+    monkeypatch.setattr(tracks_module, "DENSE_CELLS", 0)
+    rows = TracksDataset(root, use_cache=False).windows("test", "3s").batch
+    assert_same_windows(rows, dense)
+    assert rows.sources == dense.sources

@@ -289,11 +289,7 @@ def recording_windows(name: str, tracks: Tracks, protocol: WindowProtocol, extra
     """
     if not len(tracks):
         return
-    by_frame = np.lexsort((tracks.track_id, tracks.frame))
-    frame_of, track_of = tracks.frame[by_frame], tracks.track_id[by_frame]
-    xy_of = np.stack([tracks.x, tracks.y], axis=-1)[by_frame]
-    first = int(frame_of[0])
-    offsets = np.searchsorted(frame_of, np.arange(first, int(frame_of[-1]) + 2))
+    index = RecordingIndex.build(tracks)
     by_track = np.lexsort((tracks.frame, tracks.track_id))
     ids, starts = np.unique(tracks.track_id[by_track], return_index=True)
     bounds = np.append(starts, len(by_track))
@@ -310,14 +306,71 @@ def recording_windows(name: str, tracks: Tracks, protocol: WindowProtocol, extra
             if not rel.size:
                 continue
             report.candidates += rel.size
-            part = _run_windows(int(ids[k]), rows[run], rel, tracks, frame_of, track_of, xy_of, offsets, first, protocol, extra, report)
+            part = _run_windows(int(ids[k]), rows[run], rel, tracks, index, protocol, extra, report)
             if part is not None:
                 yield Batch(*part[:4], future=part[4], sources=(f"{name}:{ids[k]}",) * len(part[5]), start_frames=part[5], lead_future=part[6])
 
 
-def _run_windows(ego: int, rows: np.ndarray, rel: np.ndarray, tracks: Tracks, frame_of: np.ndarray, track_of: np.ndarray,
-                 xy_of: np.ndarray, offsets: np.ndarray, first: int, protocol: WindowProtocol, extra: TrackWindowSettings,
-                 report: FilterReport):
+#: Recordings with at most this many (frame, track) cells are indexed as one dense grid.
+DENSE_CELLS = 4_000_000
+
+
+@dataclass
+class RecordingIndex:
+    """Where each vehicle is in each frame of a recording, for cutting many egos' windows from it.
+
+    A small recording (frames x tracks <= ``DENSE_CELLS``) is one grid ``[F, V, 2]`` (NaN where a
+    track is absent); a large one (NGSIM's thousands of vehicles) keeps its rows sorted by frame
+    and builds each ego's neighbourhood from the rows of its frames.
+    """
+
+    first: int
+    track_ids: np.ndarray
+    grid: np.ndarray | None
+    frame_of: np.ndarray
+    track_of: np.ndarray
+    xy_of: np.ndarray
+    offsets: np.ndarray
+
+    @classmethod
+    def build(cls, tracks: Tracks) -> RecordingIndex:
+        by_frame = np.lexsort((tracks.track_id, tracks.frame))
+        frame_of, track_of = tracks.frame[by_frame], tracks.track_id[by_frame]
+        xy_of = np.stack([tracks.x, tracks.y], axis=-1)[by_frame]
+        first, span = int(frame_of[0]), int(frame_of[-1] - frame_of[0]) + 1
+        track_ids = np.unique(track_of)
+        grid = None
+        if span * len(track_ids) <= DENSE_CELLS:
+            grid = np.full((span, len(track_ids), 2), np.nan)
+            grid[frame_of - first, np.searchsorted(track_ids, track_of)] = xy_of
+        offsets = np.searchsorted(frame_of, np.arange(first, first + span + 1))
+        return cls(first, track_ids, grid, frame_of, track_of, xy_of, offsets)
+
+    def near(self, ego: int, f0: int, ego_xy: np.ndarray, leads: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
+        """Track ids ``[n]`` (sorted) of the leads and of every vehicle other than ``ego`` within ``radius`` of it in some
+        frame of ``f0 .. f0 + len(ego_xy) - 1``, and their positions ``[len(ego_xy), n, 2]`` there (NaN where absent)."""
+        if self.grid is not None:
+            window = self.grid[f0 - self.first : f0 - self.first + len(ego_xy)]
+            with np.errstate(invalid="ignore"):
+                close = (np.linalg.norm(window - ego_xy[:, None], axis=-1) < radius).any(axis=0)
+            close |= np.isin(self.track_ids, leads)
+            close[self.track_ids == ego] = False
+            return self.track_ids[close], window[:, close]
+        lo, hi = self.offsets[f0 - self.first], self.offsets[f0 - self.first + len(ego_xy)]
+        near_track, near_frame, near_xy = self.track_of[lo:hi], self.frame_of[lo:hi] - f0, self.xy_of[lo:hi]
+        distance = np.linalg.norm(near_xy - ego_xy[near_frame], axis=-1)
+        columns = np.union1d(near_track[distance < radius], leads)
+        columns = columns[columns != ego]
+        place = np.searchsorted(columns, near_track)
+        known = place < len(columns)
+        known[known] = columns[place[known]] == near_track[known]
+        dense = np.full((len(ego_xy), len(columns), 2), np.nan)
+        dense[near_frame[known], place[known]] = near_xy[known]
+        return columns, dense
+
+
+def _run_windows(ego: int, rows: np.ndarray, rel: np.ndarray, tracks: Tracks, index: RecordingIndex, protocol: WindowProtocol,
+                 extra: TrackWindowSettings, report: FilterReport):
     """obs, classes, mask, pred_len, future, start frames and (with ``lead_through_future``) the lead's
     future of one ego's windows at run offsets ``rel``, or None when none has a steady lead."""
     obs_len, pred_len = protocol.obs_len, protocol.pred_len
@@ -326,18 +379,7 @@ def _run_windows(ego: int, rows: np.ndarray, rel: np.ndarray, tracks: Tracks, fr
     need = obs_len + (pred_len if extra.lead_through_future else 0)
     lead_windows = np.lib.stride_tricks.sliding_window_view(leads, need)[rel]
     steady = (lead_windows == lead_windows[:, :1]).all(axis=1) & (lead_windows[:, 0] != NO_LEAD)
-    f0, f1 = int(tracks.frame[rows[0]]), int(tracks.frame[rows[-1]])
-    lo, hi = offsets[f0 - first], offsets[f1 - first + 1]
-    near_track, near_frame, near_xy = track_of[lo:hi], frame_of[lo:hi] - f0, xy_of[lo:hi]
-    distance = np.linalg.norm(near_xy - ego_xy[near_frame], axis=-1)
-    lead_ids = lead_windows[steady, 0]
-    columns = np.union1d(near_track[distance < protocol.neighbour_radius], lead_ids)
-    columns = columns[columns != ego]
-    place = np.searchsorted(columns, near_track)
-    known = place < len(columns)
-    known[known] = columns[place[known]] == near_track[known]
-    dense = np.full((len(rows), len(columns), 2), np.nan)
-    dense[near_frame[known], place[known]] = near_xy[known]
+    columns, dense = index.near(ego, int(tracks.frame[rows[0]]), ego_xy, lead_windows[steady, 0], protocol.neighbour_radius)
     frames = rel[:, None] + np.arange(obs_len)  # [W, T_obs]
     lead_column = np.searchsorted(columns, lead_windows[:, 0])
     lead_column = np.minimum(lead_column, max(len(columns) - 1, 0))
