@@ -113,7 +113,7 @@ def test_every_json_output_is_strict_json(tmp_path):
     commands = [
         ("plugins", "--json"),
         ("data", "info", *SYNTHETIC, "--json"),
-        ("eval", "--predictor", "constant-velocity", *SYNTHETIC, "--horizon", "8s", "--json", "--save-samples", samples_file),
+        ("eval", "--predictor", "constant-velocity", *SYNTHETIC, "--json", "--save-samples", samples_file),
         ("score", samples_file, "--json"),
         ("train", "--predictor", "kalman", *SYNTHETIC, "--out", tmp_path / "run", "--json"),
         ("analyze", "errors", "--predictor", "constant-velocity", *SYNTHETIC, "--json"),
