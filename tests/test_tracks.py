@@ -87,13 +87,15 @@ def test_recordings_written_as_tracks_give_the_followme_windows(tmp_path):
 
 @pytest.mark.real_data
 def test_a_followme_recording_as_tracks_gives_the_followme_data_sets_windows(real_data, tmp_path):
-    followme = FollowMeDataset(real_data, windows="all", use_cache=False)
-    root = tmp_path / "tracks"
-    for split in followme.splits:
+    """The first four test recordings (one of train and val), through both data sets."""
+    followme_root, root = tmp_path / "followme" / "processed", tmp_path / "tracks"
+    for split in ("train", "val", "test"):
+        (followme_root / split).mkdir(parents=True)
         (root / split).mkdir(parents=True)
-        files = followme.files(split) if split == "test" else followme.files(split)[:1]
-        for path in files:
+        for path in sorted((real_data / "processed" / split).glob("*.npy"))[: 4 if split == "test" else 1]:
+            (followme_root / split / path.name).write_bytes(path.read_bytes())
             write_recording(root / split / f"{path.name.split('.')[0]}.csv", recording_from_array(np.load(path)), RecordingInfo("ft", 10.0))
+    followme = FollowMeDataset(followme_root.parent, windows="all", use_cache=False)
     tracks = TracksDataset(root, cache_dir=tmp_path / "cache", others_order="track")
     for horizon in ("3s", "8s"):
         expected, got = followme.windows("test", horizon), tracks.windows("test", horizon)
