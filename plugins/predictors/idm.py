@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -41,10 +41,10 @@ class IDMParameters:
     lateral_std: float = 1.0
 
     def __post_init__(self) -> None:
-        bad = {k: v for k, v in asdict(self).items() if not (np.isfinite(v) and v >= 0)} or {
-            k: v for k, v in asdict(self).items() if k in ("accel", "brake", "desired_ratio") and v <= 0}
+        values = asdict(self)
+        bad = {k: v for k, v in values.items() if not np.isfinite(v) or v < 0 or (v == 0 and k in ("accel", "brake", "desired_ratio"))}
         if bad:
-            raise OptionError(f"idm: parameters must be finite and positive (noise at least 0), got {bad}")
+            raise OptionError(f"idm: parameters must be finite, at least 0, and accel, brake, desired_ratio above 0; got {bad}")
 
 
 @dataclass(frozen=True)
@@ -131,9 +131,6 @@ class IDMPredictor(TrainablePredictor):
 
     def set_parameters(self, parameters: IDMParameters) -> None:
         self.parameters = parameters
-
-    def with_noise(self, **noise: float) -> IDMParameters:
-        return replace(self.parameters, **noise)
 
     def describe(self) -> dict[str, Any]:
         return {"name": self.name, "plan_form": self.plan_form, "frame_rate": self.frame_rate, "spacing_ft": self.spacing_ft,
