@@ -8,9 +8,10 @@ its loss (best-of-20 MSE plus the w_trip-weighted triplet term, three ``.item()`
 the window losses summed into one graph and one SGD step (lr 1e-3) every 128 windows.
 Its validation every 2000 windows is not timed, like ours. Both engines run with ``--threads``
 torch threads (default 1, as the paper's loop was timed), printed with the table.
+The engines take turns, ``--rounds`` times, so that on a loaded machine both see the same load.
 Prints windows per second of each, their ratio, and the process's peak memory.
 
-    python benchmarks/train.py [--recipe default|paper] [--horizon 3s] [--windows 512] [--loop-windows 256] [--threads 1]
+    python benchmarks/train.py [--recipe default|paper] [--horizon 3s] [--windows 512] [--loop-windows 129] [--rounds 3] [--threads 1]
 
 With ``--nproc 1,2`` it measures data-parallel scaling instead: one epoch of the real training loop
 (``followme train --nproc N``) per worker count, windows per second and scaling efficiency.
@@ -59,8 +60,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--recipe", default="default", choices=["default", "paper"])
     parser.add_argument("--horizon", default="3s")
     parser.add_argument("--dataset", default="followme")
-    parser.add_argument("--windows", type=int, default=512, help="windows timed for our trainer")
-    parser.add_argument("--loop-windows", type=int, default=257, help="windows timed for the paper's loop (two of its SGD steps)")
+    parser.add_argument("--windows", type=int, default=512, help="windows timed for our trainer per round")
+    parser.add_argument("--loop-windows", type=int, default=129, help="windows timed for the paper's loop per round (one of its SGD steps)")
+    parser.add_argument("--rounds", type=int, default=3, help="rounds, each timing both engines in turn, so that both see the same load")
     parser.add_argument("--threads", type=int, default=1, help="torch threads of both engines")
     parser.add_argument("--nproc", default=None, help="instead: data-parallel scaling, e.g. 1,2 (one epoch of the real loop each)")
     args = parser.parse_args(argv)
@@ -78,12 +80,14 @@ def main(argv: list[str] | None = None) -> None:
 
     train_windows(trainer, predictor, train[order[:16]])  # warm-up
     time_paper_loop(train[order[:8]])
-    rows = []
-    for label, count, timer in (("ours (vectorised)", args.windows, lambda w: train_windows(trainer, predictor, w)),
-                                ("paper's loop", args.loop_windows, time_paper_loop)):
-        windows = train[order[:count]]
-        seconds = timer(windows)
-        rows.append((label, len(windows), torch.get_num_threads(), seconds, len(windows) / seconds))
+    engines = (("ours (vectorised)", args.windows, lambda w: train_windows(trainer, predictor, w)),
+               ("paper's loop", args.loop_windows, time_paper_loop))
+    seconds = {label: 0.0 for label, _, _ in engines}
+    for round_ in range(args.rounds):
+        for label, count, timer in engines:
+            seconds[label] += timer(train[order[round_ * count : (round_ + 1) * count]])
+    rows = [(label, count * args.rounds, torch.get_num_threads(), seconds[label], count * args.rounds / seconds[label])
+            for label, count, _ in engines]
     peak_mib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
     print(f"training throughput, {args.dataset} train {args.horizon}, recipe {args.recipe}, K={trainer.recipe.samples}, "

@@ -6,10 +6,11 @@ from pathlib import Path
 
 import click
 
+from followme_core import api
 from followme_plugins.datasets.followme import download as dl
 from followme_core.errors import FollowMeError
 
-from .options import dataset_options, echo_json, expected_errors, format_table, open_dataset_from_options
+from .options import dataset_options, echo_json, expected_errors, format_table, json_option, open_dataset_from_options
 
 
 @click.group()
@@ -18,7 +19,7 @@ def data() -> None:
 
 
 @data.command("info")
-@click.option("--json", "as_json", is_flag=True, help="One JSON object instead of a table.")
+@json_option
 @dataset_options
 @expected_errors
 def info(as_json: bool, **data_options) -> None:
@@ -47,18 +48,16 @@ def info(as_json: bool, **data_options) -> None:
               help="New folder for the track tables; written only once the whole import succeeded.")
 @click.option("--frame-rate", type=click.FloatRange(min=0, min_open=True), default=None, help="Resample every track to this many frames per second.")
 @click.option("--unit", type=click.Choice(["ft", "m"]), default=None, help="Convert positions to this unit (default: keep the source's).")
-@click.option("--json", "as_json", is_flag=True, help="One JSON object instead of a table.")
+@json_option
 @expected_errors
 def import_(source_format: str, src: Path, out: Path, frame_rate: float | None, unit: str | None, as_json: bool) -> None:
     """Import NGSIM, highD or track tables from SRC (a file or folder) into the track format (docs/tracks.md)."""
-    from followme_core.data.track_import import import_tracks
-
     def progress(recording) -> None:
         rate = recording.rows_read / recording.seconds if recording.seconds else float("nan")
         click.echo(f"{recording.name}: {recording.rows_read} rows read, {recording.rows_written} written, {recording.tracks} tracks "
                    f"({rate:,.0f} rows/s)", err=True)
 
-    report = import_tracks(source_format, src, out, frame_rate, unit, progress=progress).to_dict()
+    report = api.import_tracks(source_format, src, out, frame_rate, unit, progress=progress)
     if as_json:
         echo_json(report)
         return

@@ -13,7 +13,8 @@ from followme_core.errors import DataError, FollowMeError
 
 _NPY_MAGIC = b"\x93NUMPY"
 _ZIP_MAGIC = b"PK\x03\x04"
-_READ_ERRORS = (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile, zlib.error)
+#: What numpy raises on a damaged file.
+READ_ERRORS = (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile, zlib.error)
 
 
 def file_kind(path: Path) -> str:
@@ -37,20 +38,25 @@ def _object_array(exc: Exception) -> bool:
     return isinstance(exc, ValueError) and "allow_pickle" in str(exc)
 
 
-def read_npy(path: Path, error: type[FollowMeError] = DataError) -> np.ndarray:
-    """The array in the ``.npy`` file ``path``; ``error`` says what is wrong (missing, not .npy, objects, truncated)."""
-    path = Path(path)
+def _readable_kind(path: Path, error: type[FollowMeError]) -> str:
+    """``file_kind(path)``; ``error`` where the file is missing or unreadable."""
     try:
-        kind = file_kind(path)
+        return file_kind(path)
     except FileNotFoundError:
         raise error(f"{path}: no such file") from None
     except OSError as exc:
         raise error(f"{path}: cannot read ({exc.strerror or exc})") from None
+
+
+def read_npy(path: Path, error: type[FollowMeError] = DataError) -> np.ndarray:
+    """The array in the ``.npy`` file ``path``; ``error`` says what is wrong (missing, not .npy, objects, truncated)."""
+    path = Path(path)
+    kind = _readable_kind(path, error)
     if kind != "a NumPy array (.npy)":
         raise error(f"{path}: {kind}, not a NumPy .npy array (np.save writes one)")
     try:
         return np.load(path, allow_pickle=False)
-    except _READ_ERRORS as exc:
+    except READ_ERRORS as exc:
         if _object_array(exc):
             raise error(f"{path}: holds Python objects (dtype object); expected a numeric array, which loads without pickle") from None
         raise error(f"{path}: truncated or corrupt .npy array ({type(exc).__name__}: {exc})") from None
@@ -59,19 +65,14 @@ def read_npy(path: Path, error: type[FollowMeError] = DataError) -> np.ndarray:
 def read_npz(path: Path, keys: Sequence[str], error: type[FollowMeError] = FollowMeError) -> dict[str, np.ndarray]:
     """The arrays ``keys`` of the ``.npz`` archive ``path`` (other arrays ignored); ``error`` says what is wrong."""
     path = Path(path)
-    try:
-        kind = file_kind(path)
-    except FileNotFoundError:
-        raise error(f"{path}: no such file") from None
-    except OSError as exc:
-        raise error(f"{path}: cannot read ({exc.strerror or exc})") from None
+    kind = _readable_kind(path, error)
     if kind == "a NumPy array (.npy)":
         raise error(f"{path}: a single array, not an .npz archive of named arrays ({', '.join(keys)})")
     if kind != "a zip archive":
         raise error(f"{path}: {kind}, not a NumPy .npz archive (np.savez writes one, holding {', '.join(keys)})")
     try:
         archive = np.load(path, allow_pickle=False)
-    except _READ_ERRORS as exc:
+    except READ_ERRORS as exc:
         raise error(f"{path}: truncated or corrupt .npz archive ({type(exc).__name__}: {exc})") from None
     if not isinstance(archive, Mapping):
         raise error(f"{path}: not an .npz archive of named arrays ({', '.join(keys)})")
@@ -83,7 +84,7 @@ def read_npz(path: Path, keys: Sequence[str], error: type[FollowMeError] = Follo
         for key in keys:
             try:
                 arrays[key] = archive[key]
-            except _READ_ERRORS as exc:
+            except READ_ERRORS as exc:
                 if _object_array(exc):
                     raise error(f"{path}: array {key!r} holds Python objects (dtype object); expected a float array, "
                                 "which loads without pickle") from None
