@@ -27,7 +27,7 @@ from followme_core.train.distributed import is_main_process, run_workers
 from followme_core.errors import CheckpointError, OptionError, PluginError
 from followme_core.scene import Batch, Scene
 from followme_core.interfaces import AnalysablePredictor, Dataset, Metric, Predictor, TrainablePredictor, TrainConfig, TrainReport
-from followme_core.lead_plan import require_plan_form
+from followme_core.lead_plan import LeadPlan, require_plan_form
 from followme_core.paths import atomic_write_bytes, check_writable, write_json  # noqa: F401 (check_writable: for the CLI)
 from followme_core.plugin_system.manager import KINDS, get_plugin_manager
 from followme_core.runtime import card_path, read_scene  # noqa: F401 (for the CLI and notebooks)
@@ -36,6 +36,8 @@ from followme_core.scoring.displacement import best_of_k_ade
 from followme_core.scoring.evaluation import predict_checked
 from followme_core.scoring.reports import Evaluation, error_analysis, evaluation, fusion_analysis, predictions, score_file
 from followme_core.scoring.selection import select_windows, window_id
+from followme_core.whatif import LANE_WIDTH_FT, Candidate, OptimiseResult, WhatIfResult, optimise
+from followme_core.whatif import whatif as run_whatif
 
 RUN_FILE = "run.json"
 
@@ -388,3 +390,48 @@ def plugin_report() -> dict[str, Any]:
         "failed": [f.__dict__ for f in manager.failures],
         "warnings": list(manager.warnings),
     }
+
+
+def scene_from_recording(path: str | Path, start_frame: int, pred_len: int, frame_rate: float = 10.0) -> Scene:
+    """The window of recording ``path`` (``[T, N, 5]`` ``.npy``, row 1 the lead) whose first observed
+    frame is ``start_frame``, with the lead's recorded plan and both true futures; cut as the data
+    sets cut theirs (FollowMe's protocol: 10 observed frames, neighbours within 1000 ft)."""
+    from followme_core.data.recordings import load_recording
+    from followme_core.data.windows import WindowProtocol, windows_from_recordings
+    from followme_core.lead_plan import plan_first_frame
+
+    path = Path(path)
+    recording = load_recording(path)
+    protocol = WindowProtocol(pred_len=pred_len, stride=1, lead_plan_from=plan_first_frame(frame_rate), frame_rate=frame_rate)
+    last_start = len(recording) - protocol.obs_len - pred_len - 1
+    if not 0 <= start_frame <= last_start:
+        raise OptionError(f"frame: {path.name} has windows of {protocol.obs_len} + {pred_len} frames starting at 0 .. {last_start}, not {start_frame}")
+    windows = windows_from_recordings([(path.name, recording)], protocol, lambda name, rec, starts: starts == start_frame)
+    return windows.batch.scene(0)
+
+
+def _plan_model(model: Predictor | str | Path, threads: int) -> Predictor:
+    if isinstance(model, Predictor):
+        return model
+    from followme_core.runtime import OnnxPredictor
+
+    return OnnxPredictor(model, threads)
+
+
+def whatif(model: Predictor | str | Path, scene: Scene, plans: Sequence[Candidate | LeadPlan] | LeadPlan, num_samples: int = 20, seed: int = 0,
+           lane_width_ft: float = LANE_WIDTH_FT, threads: int = 1) -> list[WhatIfResult]:
+    """The ego of ``scene`` predicted on each candidate lead plan, with its following measures.
+
+    ``model`` is a plan-using predictor (route-follow, idm, a plan STGCNN) or the path of an exported
+    ``.onnx`` model that takes the plan (run by onnxruntime with ``threads``, no torch). All
+    candidates go through the model in one batched call; see ``followme_core.whatif``.
+    """
+    return run_whatif(_plan_model(model, threads), scene, plans, num_samples, seed, lane_width_ft)
+
+
+def optimise_plan(model: Predictor | str | Path, scene: Scene, base: LeadPlan, grid: Mapping[str, Sequence[float]],
+                  objective: str = "lateral-deviation", min_time_gap_s: float | None = None, num_samples: int = 20, seed: int = 0,
+                  lane_width_ft: float = LANE_WIDTH_FT, threads: int = 1) -> OptimiseResult:
+    """Grid search over edits of ``base`` (edit name -> values, e.g. ``{"shift_lateral": [-2, 0, 2]}``) for the
+    candidate with the lowest ``objective`` whose expected smallest time gap is at least ``min_time_gap_s``."""
+    return optimise(_plan_model(model, threads), scene, base, grid, objective, min_time_gap_s, num_samples, seed, lane_width_ft)

@@ -179,3 +179,35 @@ def plot_fusion(summary: Mapping[str, Any], out: Path) -> Figure:
     fig.tight_layout()
     save(fig, out)
     return fig
+
+
+def plot_whatif(scene: Any, plans: Sequence[Any], results: Sequence[Any], out: Path, title: str = "", margin_ft: float = 40.0) -> Figure:
+    """The map of one scene with each candidate's lead path (dashed) and predicted ego samples, overlaid
+    in one colour per candidate; ``plans`` are the candidates' one-window ``LeadPlan`` s and ``results``
+    their ``followme_core.whatif.WhatIfResult`` s; framed on the ego with ``margin_ft``. Feet."""
+    fig = new_figure((6.4, 5.6))
+    ax = fig.subplots()
+    colours = [f"C{i % 10}" for i in range(len(results))]
+    for plan, result, colour in zip(plans, results, colours):
+        path = plan.positions[0, plan.valid[0]]
+        ax.plot(path[:, 0], path[:, 1], ls="--", lw=1.2, color=colour, gid=f"plan-{result.label}")
+        for k, sample in enumerate(result.samples):
+            label = f"{result.label}: {result.measures['lateral_deviation_ft']:.2f} ft off, gap {result.measures['time_gap_s']:.2f} s" if k == 0 else None
+            ax.plot(sample[:, 0], sample[:, 1], lw=0.7, alpha=0.45, color=colour, label=label, gid=f"samples-{result.label}-{k}")
+    for row in range(scene.num_vehicles - 1, -1, -1):
+        cls = VehicleClass(int(scene.classes[row])).name.lower()
+        ax.plot(scene.obs[:, row, 0], scene.obs[:, row, 1], color=COLOURS[cls], lw=2.5 if row < 2 else 1, label=f"observed {cls}" if row < 2 else None)
+    # Frame the ego: its observation and every candidate's samples, with a margin.
+    ego = np.concatenate([scene.obs[:, 0], *(r.samples.reshape(-1, 2) for r in results)])
+    low, high = ego.min(axis=0) - margin_ft, ego.max(axis=0) + margin_ft
+    centre, half = (low + high) / 2, (high - low).max() / 2
+    ax.set_xlim(centre[0] - half, centre[0] + half)
+    ax.set_ylim(centre[1] - half, centre[1] + half)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (ft)")
+    ax.set_ylabel("y (ft)")
+    ax.set_title(title or "lead plans (dashed) and predicted ego samples", fontsize=8)
+    ax.legend(fontsize=6, loc="best")
+    fig.tight_layout()
+    save(fig, out)
+    return fig

@@ -1,0 +1,196 @@
+"""``followme whatif``: what the driver of one scene will do on each candidate lead plan (route design)."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import click
+
+from followme_core.errors import DataError, OptionError
+
+from .options import echo_json, expected_errors, format_table
+
+EDIT_OPTIONS = {"shift_lateral": "--shift-lateral", "speed_scale": "--speed-scale", "turn_radius_scale": "--turn-radius-scale"}
+TABLE = [("lateral ft", "lateral_deviation_ft"), ("spread ft", "lateral_spread_ft"), ("gap s", "time_gap_s"), ("min gap s", "time_gap_min_s"),
+         ("closest ft", "closest_approach_ft"), ("lane exits", "lane_exit_fraction")]
+#: Rows of the candidate table under --optimise (best first).
+OPTIMISE_ROWS = 10
+
+
+def parse_grid(specs: tuple[str, ...]) -> dict[str, list[float]]:
+    """``("shift-lateral=-6:6:13", ...)`` -> ``{"shift_lateral": [-6, -5, ..., 6]}``: NAME=LOW:HIGH:COUNT, evenly spaced."""
+    grid: dict[str, list[float]] = {}
+    for spec in specs:
+        name, _, values = spec.partition("=")
+        name = name.strip().replace("-", "_")
+        parts = values.split(":")
+        try:
+            low, high, count = float(parts[0]), float(parts[1]), int(parts[2])
+        except (ValueError, IndexError):
+            raise OptionError(f"--grid {spec!r}: expected NAME=LOW:HIGH:COUNT, e.g. shift-lateral=-6:6:13") from None
+        if name not in EDIT_OPTIONS:
+            raise OptionError(f"--grid {spec!r}: {name.replace('_', '-')!r} is not one of {', '.join(o.lstrip('-') for o in EDIT_OPTIONS.values())}")
+        if count < 1 or (count > 1 and not high > low) or not (math.isfinite(low) and math.isfinite(high)):
+            raise OptionError(f"--grid {spec!r}: needs LOW < HIGH and COUNT >= 1 (COUNT 1 takes LOW)")
+        grid[name] = [low + (high - low) * i / (count - 1) for i in range(count)] if count > 1 else [low]
+    return grid
+
+
+def _rows(results: list[Any]) -> list[list[Any]]:
+    return [[r.label, *(r.measures[key] for _, key in TABLE)] for r in results]
+
+
+def _load_model(model_path: str | None, predictor_spec: str | None, threads: int) -> Any:
+    from followme_core.api import create_predictor
+    from followme_core.runtime import OnnxPredictor
+
+    if (model_path is None) == (predictor_spec is None):
+        raise click.UsageError("give the model: --model FILE.onnx or --predictor NAME[@RUN_DIR] (one of them)")
+    if model_path is not None:
+        return OnnxPredictor(model_path, threads)
+    name, _, run = predictor_spec.partition("@")
+    return create_predictor(name, run or None, frame_rate=10.0)
+
+
+def _horizon_frames(predictor: Any, horizon: str | None, frame_rate: float) -> int | None:
+    """Frames the prediction covers: the model's, else ``--horizon`` (e.g. 8s); None when neither says."""
+    model_frames = getattr(predictor, "pred_len", None)
+    if horizon is None:
+        return model_frames
+    try:
+        frames = int(round(float(horizon.removesuffix("s")) * frame_rate))
+    except ValueError:
+        raise OptionError(f"--horizon {horizon!r}: expected seconds such as 3s, 5s or 8s") from None
+    if model_frames is not None and frames != model_frames:
+        raise OptionError(f"--horizon {horizon}: the model predicts {model_frames} frames ({model_frames / frame_rate:g}s)")
+    return frames
+
+
+@click.command("whatif")
+@click.option("--model", "model_path", type=click.Path(dir_okay=False), default=None, help="An exported .onnx model that reads the lead's plan.")
+@click.option("--predictor", "predictor_spec", default=None, help="Or a registered plan-using predictor, NAME[@RUN_DIR] (route-follow, idm, stgcnn-plan@runs/x).")
+@click.option("--input", "input_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Observed scene: scene.npy ([T_obs, N, 5], the data set's layout) or scene.json; needs --plan.")
+@click.option("--recording", "recording_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Or a recording ([T, N, 5] .npy): its window starting at --frame, with its recorded lead plan.")
+@click.option("--frame", "start_frame", type=click.IntRange(min=0), default=None, help="First observed frame of the --recording window.")
+@click.option("--horizon", default=None, help="Seconds predicted (3s, 5s, 8s); default the model's.")
+@click.option("--plan", "plan_paths", type=click.Path(dir_okay=False, path_type=Path), multiple=True,
+              help="A candidate plan file (space-time JSON form); repeat for more. With --input the first is the plan edits apply to.")
+@click.option("--shift-lateral", "shifts", type=float, multiple=True, help="Edit: move the lead's path FT feet sideways (left positive); repeatable.")
+@click.option("--speed-scale", "speeds", type=float, multiple=True, help="Edit: the lead drives X times as fast from now on; repeatable.")
+@click.option("--turn-radius-scale", "radii", type=float, multiple=True, help="Edit: the lead takes its turns with X times their radius; repeatable.")
+@click.option("--optimise", is_flag=True, help="Grid search over --grid for the best candidate (exhaustive, deterministic).")
+@click.option("--grid", "grid_specs", multiple=True, help="With --optimise: NAME=LOW:HIGH:COUNT, e.g. shift-lateral=-6:6:13; repeat per edit.")
+@click.option("--objective", type=click.Choice(["lateral-deviation", "lateral-spread", "lane-exit"]), default="lateral-deviation", show_default=True,
+              help="What --optimise minimises.")
+@click.option("--min-time-gap", type=float, default=None, help="With --optimise: keep candidates whose expected smallest time gap is at least this (s).")
+@click.option("--samples", "num_samples", type=click.IntRange(min=1), default=20, show_default=True)
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--threads", type=click.IntRange(min=1), default=1, show_default=True, help="onnxruntime intra-op threads.")
+@click.option("--lane-width", "lane_width_ft", type=click.FloatRange(min=0, min_open=True), default=12.0, show_default=True,
+              help="Lane width (ft) for lane exits; the lead's path is taken as the lane's centre.")
+@click.option("--json", "as_json", is_flag=True, help="Print the results as JSON (strict: no NaN).")
+@click.option("--plot", "plot_path", type=click.Path(dir_okay=False), default=None, help="Draw the lead paths and ego samples per candidate (.png).")
+@expected_errors
+def whatif(model_path, predictor_spec, input_path, recording_path, start_frame, horizon, plan_paths, shifts, speeds, radii, optimise, grid_specs,
+           objective, min_time_gap, num_samples, seed, threads, lane_width_ft, as_json, plot_path) -> None:
+    """Predict the ego of one scene on candidate lead plans and compare how it follows (feet, seconds).
+
+    Candidates: the recorded plan (--recording) or the first --plan, every further --plan, and the
+    recorded plan edited by every combination of the --shift-lateral, --speed-scale and
+    --turn-radius-scale values. All run through the model in one batched call. The measures are the
+    model's prediction, not a measurement of drivers.
+    """
+    from followme_core.api import optimise_plan, read_scene, scene_from_recording
+    from followme_core.api import whatif as run_whatif
+    from followme_core.lead_plan import LeadPlan, load_plan_file
+    from followme_core.whatif import Candidate, edited_candidates
+
+    predictor = _load_model(model_path, predictor_spec, threads)
+    if getattr(predictor, "plan_form", None) is None:
+        raise OptionError(f"{model_path or predictor_spec} takes no lead plan, so candidate plans cannot change its prediction; use a plan-using model")
+    frame_rate = getattr(predictor, "frame_rate", None) or 10.0
+    pred_len = _horizon_frames(predictor, horizon, frame_rate)
+    if (input_path is None) == (recording_path is None):
+        raise click.UsageError("give the scene: --input scene.npy (with --plan) or --recording FILE --frame F")
+    plans = []
+    for path in plan_paths:
+        plan = load_plan_file(path, pred_len, frame_rate)
+        if not isinstance(plan, LeadPlan):
+            raise DataError(f"{path}: whatif needs the space-time form (\"positions\" per frame) for time gaps; this file holds the route form")
+        plans.append(Candidate(path.stem, plan))
+    if recording_path is not None:
+        if start_frame is None:
+            raise click.UsageError("--recording needs --frame F (the window's first observed frame)")
+        if pred_len is None:
+            raise click.UsageError("--recording with this predictor needs --horizon (e.g. 8s)")
+        scene = scene_from_recording(recording_path, start_frame, pred_len, frame_rate)
+        base = Candidate("recorded", scene.lead_plan)
+    else:
+        if not plans:
+            raise click.UsageError("--input needs at least one --plan FILE (the scene file holds no lead plan)")
+        scene = read_scene(input_path)
+        base, plans = plans[0], plans[1:]
+    edits = {name: list(values) for name, values in zip(EDIT_OPTIONS, (shifts, speeds, radii)) if values}
+    if optimise:
+        if edits:
+            raise click.UsageError("--optimise searches --grid; give edit values there (NAME=LOW:HIGH:COUNT), not as --shift-lateral etc.")
+        grid = parse_grid(grid_specs)
+        if not grid:
+            raise click.UsageError("--optimise needs at least one --grid NAME=LOW:HIGH:COUNT")
+        click.echo(f"followme: searching {math.prod(len(v) for v in grid.values())} candidates (exhaustive grid)", err=True)
+        result = optimise_plan(predictor, scene, base.plan, grid, objective, min_time_gap, num_samples, seed, lane_width_ft)
+        _report_optimise(result, grid, as_json)
+        shown = [result.recorded] + ([result.best] if result.best is not None else [])
+        plotted = [base.plan] + ([_plan_of(result.best, base.plan)] if result.best is not None else [])
+    else:
+        if grid_specs:
+            raise click.UsageError("--grid applies with --optimise")
+        candidates = [Candidate(base.label, base.plan), *plans]
+        if edits:
+            candidates += edited_candidates(base.plan, edits, include_base=False)
+        shown = run_whatif(predictor, scene, candidates, num_samples, seed, lane_width_ft)
+        plotted = [c.plan for c in candidates]
+        if as_json:
+            echo_json({"units": {"length": "ft", "time": "s"}, "samples_per_candidate": num_samples, "seed": seed,
+                               "lane_width_ft": lane_width_ft, "candidates": [r.to_dict(with_samples=True) for r in shown]})
+        else:
+            click.echo(format_table(["candidate", *(h for h, _ in TABLE)], _rows(shown)))
+    if plot_path is not None:
+        from followme_core.scoring.plotting import plot_whatif
+
+        plot_whatif(scene, plotted, shown, Path(plot_path))
+        click.echo(f"followme: wrote {plot_path}", err=True)
+
+
+def _plan_of(result: Any, base: Any) -> Any:
+    from followme_core.plan_edits import apply_edits
+
+    return apply_edits(base, dict(result.edits))
+
+
+def _report_optimise(result: Any, grid: dict[str, list[float]], as_json: bool) -> None:
+    from followme_core.whatif import OBJECTIVES
+
+    measure = OBJECTIVES[result.objective]
+    improvement = result.improvement
+    if as_json:
+        echo_json({
+            "search": "exhaustive grid", "grid": grid, "objective": result.objective, "measure": measure, "min_time_gap_s": result.min_time_gap_s,
+            "evaluated": len(result.results), "feasible": len(result.feasible), "recorded": result.recorded.to_dict(),
+            "best": None if result.best is None else result.best.to_dict(), "improvement": improvement,
+            "candidates": [r.to_dict() for r in result.results],
+        })
+        return
+    floor = "" if result.min_time_gap_s is None else f", expected smallest time gap >= {result.min_time_gap_s:g} s"
+    click.echo(f"exhaustive grid search: {len(result.results)} candidates, {len(result.feasible)} feasible{floor}; minimising {measure}")
+    ranked = sorted(result.feasible, key=lambda r: r.measures[measure])[:OPTIMISE_ROWS]
+    click.echo(format_table(["candidate", *(h for h, _ in TABLE)], _rows([result.recorded, *ranked])))
+    if result.best is None:
+        click.echo("no candidate meets the time-gap floor")
+        return
+    click.echo(f"best: {result.best.label}: {measure} {result.best.measures[measure]:.3f} against {result.recorded.measures[measure]:.3f} "
+               f"on the recorded plan (improvement {improvement:.3f})")

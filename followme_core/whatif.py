@@ -1,0 +1,339 @@
+"""Route design: what a driver will do on each candidate lead plan (``followme whatif``).
+
+Given one observed scene and candidate lead plans, a plan-using predictor predicts the ego on each
+(all candidates in one batched ``predict`` call), and the predicted samples are summarised by how
+they follow the lead: lateral deviation from its path, time gap, closest approach, lane exits.
+These are the model's predictions, not measurements of drivers. Numpy only (no torch).
+
+All candidates of a scene are one window repeated, so they share the window's noise draws (common
+random numbers): differences between candidates come from the plans, not from the sampling.
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from followme_core.errors import OptionError, ShapeError
+from followme_core.interfaces import Predictor
+from followme_core.lead_plan import LeadPlan
+from followme_core.plan_edits import EDIT_ORDER, EDITS, edit_variants
+from followme_core.scene import Batch, Scene
+from followme_core.validation import check_shape
+
+#: Lane width assumed for lane exits: 12 ft (the US standard lane, and the synthetic scenes'), with the
+#: lead's path as the lane's centre line; a sample leaves the lane when its centre is more than half a
+#: lane from that path.
+LANE_WIDTH_FT = 12.0
+
+#: The per-candidate summaries, name -> description (unit in the name).
+MEASURES = {
+    "lateral_deviation_ft": "expected |lateral offset| of the ego from the lead's path, over samples and steps",
+    "lateral_spread_ft": "spread (std over samples) of the lateral offset, averaged over steps",
+    "lateral_offset_ft": "expected signed lateral offset (positive: left of the lead's path)",
+    "time_gap_s": "expected time since the lead was where the ego is, over samples and steps",
+    "time_gap_min_s": "expected smallest time gap of a sample over the horizon",
+    "closest_approach_ft": "expected smallest distance of a sample to the lead's planned position (centre to centre)",
+    "closest_approach_min_ft": "smallest distance of any sample to the lead's planned position",
+    "lane_exit_fraction": "fraction of samples whose centre leaves the lane (|offset| > lane width / 2) at some step",
+    "speed_ft_s": "expected mean speed of the ego over the horizon (distance travelled / time)",
+}
+
+#: Objectives ``optimise`` minimises: CLI name -> measure.
+OBJECTIVES = {"lateral-deviation": "lateral_deviation_ft", "lateral-spread": "lateral_spread_ft", "lane-exit": "lane_exit_fraction"}
+
+#: Segment jumps the samples' centre makes from its first guess, and a sample point from its centre's
+#: segment, and the most segments per jump (a plan segment is one frame of the lead's travel, 4-6 ft at 30-40 mph).
+_CENTRE_JUMPS, _JUMPS, _MAX_JUMP = 3, 2, 8
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """One candidate lead plan (one window) with a label and the edits that made it, if any."""
+
+    label: str
+    plan: LeadPlan
+    edits: Mapping[str, float] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class WhatIfResult:
+    """The prediction on one candidate: ``samples [K, T_pred, 2]`` feet (map frame) and ``measures``."""
+
+    label: str
+    edits: Mapping[str, float]
+    samples: np.ndarray
+    measures: Mapping[str, float]
+
+    def to_dict(self, with_samples: bool = False) -> dict[str, Any]:
+        out: dict[str, Any] = {"label": self.label, "edits": dict(self.edits), "measures": dict(self.measures)}
+        if with_samples:
+            out["samples"] = self.samples.round(4).tolist()
+        return out
+
+
+def _moving_segments(plan: LeadPlan) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The plan's path as segments between consecutive frames where the lead moves: starts ``[C, S, 2]``,
+    vectors ``[C, S, 2]`` and the plan column each starts at ``[C, S]``; rows padded with their last
+    moving segment. Dropping the standing-still segments makes a point at a stop belong to the frame
+    the lead got there."""
+    d = np.diff(plan.positions, axis=1)
+    moving = (d**2).sum(-1) > 1e-12
+    if not moving.any(axis=1).all():
+        raise OptionError(f"plan: the lead does not move in window {int(np.argmin(moving.any(axis=1)))}, so it has no path to follow")
+    order = np.argsort(~moving, axis=1, kind="stable")
+    count = moving.sum(axis=1)
+    order = np.take_along_axis(order, np.minimum(np.arange(d.shape[1]), count[:, None] - 1), axis=1)
+    return np.take_along_axis(plan.positions[:, :-1], order[..., None], 1), np.take_along_axis(d, order[..., None], 1), order
+
+
+class _Segments:
+    """Segments of C paths as flat coordinate arrays, for fast gathers: start ``(ax, ay)`` and vector
+    ``(dx, dy)``, each ``[C * S]``; segment ``i`` of path ``c`` is entry ``c * S + i``."""
+
+    def __init__(self, a: np.ndarray, d: np.ndarray) -> None:
+        self.count = a.shape[1]
+        self.ax, self.ay = a[..., 0].ravel(), a[..., 1].ravel()
+        self.dx, self.dy = d[..., 0].ravel(), d[..., 1].ravel()
+        self.length2 = self.dx**2 + self.dy**2
+
+    def fraction(self, flat_index: np.ndarray, qx: np.ndarray, qy: np.ndarray) -> np.ndarray:
+        """The unclipped fraction along each segment ``flat_index`` of the projection of ``(qx, qy)``."""
+        return ((qx - self.ax.take(flat_index)) * self.dx.take(flat_index) + (qy - self.ay.take(flat_index)) * self.dy.take(flat_index)) / \
+            self.length2.take(flat_index)
+
+    def project(self, flat_index: np.ndarray, qx: np.ndarray, qy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The unclipped fraction along each segment ``flat_index`` of the projection of ``(qx, qy)``,
+        and the point's signed offset from the segment's line (left positive)."""
+        rx, ry = qx - self.ax.take(flat_index), qy - self.ay.take(flat_index)
+        dx, dy, length2 = self.dx.take(flat_index), self.dy.take(flat_index), self.length2.take(flat_index)
+        return (rx * dx + ry * dy) / length2, (dx * ry - dy * rx) / np.sqrt(length2)
+
+    def nearest(self, q: np.ndarray, index: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Of segments ``index [C, M, W]`` the nearest to each point ``q [C, M, 2]``: its fraction along
+        the segment, the point's signed offset (left positive) and its index, each ``[C, M]``."""
+        flat = index + self.count * np.arange(len(index))[:, None, None]
+        qx, qy = q[..., 0, None], q[..., 1, None]
+        dx, dy = self.dx.take(flat), self.dy.take(flat)
+        rx, ry = qx - self.ax.take(flat), qy - self.ay.take(flat)
+        length2 = self.length2.take(flat)
+        u = np.clip((rx * dx + ry * dy) / length2, 0.0, 1.0)
+        best = ((rx - u * dx) ** 2 + (ry - u * dy) ** 2).argmin(-1)[..., None]
+
+        def pick(v: np.ndarray) -> np.ndarray:
+            return np.take_along_axis(v, best, -1)[..., 0]
+
+        length = np.sqrt(pick(length2))
+        return pick(u), (pick(dx) * pick(ry) - pick(dy) * pick(rx)) / length, pick(index)
+
+
+def project_onto_plan(points: np.ndarray, plan: LeadPlan, start: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Nearest points of each window's planned path to ``points [C, K, T, 2]`` (feet, one trajectory per ``[c, k]``).
+
+    The search is local, so a path that comes back near itself is not confused: the centre of each
+    window's samples at step t is first placed on the path as far along it from the point nearest
+    ``start [C, 2]`` (the ego's last observed position) as the centre has travelled by then; each
+    sample point starts from its step's centre segment; both then jump whole segments along the
+    path until their projection falls inside one (``_CENTRE_JUMPS`` and ``_JUMPS`` times, at most
+    ``_MAX_JUMP`` segments a jump). Near a vertex at a bend the segment found may be the neighbour of the nearest one; the
+    offset then differs by a fraction of the bend's sagitta over one frame's travel (hundredths of a foot).
+
+    Returns:
+        frame ``[C, K, T]``: the (fractional) plan frame of the nearest point, i.e. when the lead is
+        planned to be there, relative to the ego's last observed frame; lateral ``[C, K, T]``: the
+        signed distance in feet, positive to the left of the lead's direction of travel.
+    """
+    num, samples, steps, _ = points.shape
+    check_shape("plan", plan.positions, (num, None, 2))
+    a, d, column = _moving_segments(plan)
+    path = _Segments(a, d)
+    segments = path.count
+    offset = segments * np.arange(num)[:, None]
+    everything = np.broadcast_to(np.arange(segments), (num, 1, segments))
+    u0, _, first = path.nearest(start[:, None], everything)  # [C, 1]
+    length = np.sqrt(path.length2).reshape(num, segments)
+    arc = np.concatenate([np.zeros((num, 1)), np.cumsum(length, axis=1)], axis=1)  # [C, S + 1] at segment starts
+    centre = points.mean(axis=1)  # [C, T, 2]
+    travelled = np.cumsum(np.linalg.norm(np.diff(centre, axis=1, prepend=start[:, None]), axis=-1), axis=1)  # [C, T]
+    reached = np.take_along_axis(arc, first, 1) + u0 * np.take_along_axis(length, first, 1) + travelled
+    centre_index = np.clip((arc[:, None, 1:-1] <= reached[..., None]).sum(-1), 0, segments - 1)  # [C, T]
+    cx, cy = centre[..., 0], centre[..., 1]
+    centre_index = _jump(path, centre_index, offset, cx, cy, _CENTRE_JUMPS)
+    flat = points.reshape(num, samples * steps, 2)
+    qx, qy = flat[..., 0], flat[..., 1]
+    index = _jump(path, np.broadcast_to(centre_index[:, None], (num, samples, steps)).reshape(num, -1), offset, qx, qy, _JUMPS)
+    u, lateral = path.project(index + offset, qx, qy)
+    frame = plan.first_frame + np.take_along_axis(column, index, 1) + np.clip(u, 0.0, 1.0)
+    return frame.reshape(num, samples, steps), lateral.reshape(num, samples, steps)
+
+
+def _jump(path: _Segments, index: np.ndarray, offset: np.ndarray, qx: np.ndarray, qy: np.ndarray, jumps: int) -> np.ndarray:
+    """``index [C, M]`` moved along the path, whole segments at a time, towards the segment each point ``(qx, qy)`` projects into."""
+    for _ in range(jumps):
+        u = path.fraction(index + offset, qx, qy)
+        index = np.clip(index + np.clip(np.floor(u), -_MAX_JUMP, _MAX_JUMP).astype(np.int64), 0, path.count - 1)
+    return index
+
+
+def following_measures(samples: np.ndarray, plan: LeadPlan, start: np.ndarray, lane_width_ft: float = LANE_WIDTH_FT) -> dict[str, np.ndarray]:
+    """``MEASURES`` of ``samples [C, K, T, 2]`` (feet) against each window's plan (C windows); each ``[C]``.
+
+    ``start [C, 2]`` is the ego's last observed position. Time gaps are in seconds at the plan's
+    frame rate; a sample ahead of the lead's planned position has a negative time gap.
+    """
+    num, _, steps, _ = samples.shape
+    frame, lateral = project_onto_plan(samples, plan, start)
+    gap = (np.arange(1, steps + 1) - frame) / plan.frame_rate  # [C, K, T]
+    distance = np.linalg.norm(samples - plan.future[:, None, :steps], axis=-1)  # [C, K, T]
+    closest = distance.min(axis=-1)
+    origin = np.broadcast_to(start[:, None, None], (num, samples.shape[1], 1, 2))
+    travelled = np.linalg.norm(np.diff(samples, axis=2, prepend=origin), axis=-1).sum(axis=-1)  # [C, K] ft
+    return {
+        "lateral_deviation_ft": np.abs(lateral).mean(axis=(1, 2)),
+        "lateral_spread_ft": lateral.std(axis=1).mean(axis=-1),
+        "lateral_offset_ft": lateral.mean(axis=(1, 2)),
+        "time_gap_s": gap.mean(axis=(1, 2)),
+        "time_gap_min_s": gap.min(axis=-1).mean(axis=-1),
+        "closest_approach_ft": closest.mean(axis=-1),
+        "closest_approach_min_ft": closest.min(axis=-1),
+        "lane_exit_fraction": (np.abs(lateral) > lane_width_ft / 2).any(axis=-1).mean(axis=-1),
+        "speed_ft_s": travelled.mean(axis=-1) * plan.frame_rate / steps,
+    }
+
+
+def _as_candidates(plans: Sequence[Candidate | LeadPlan] | LeadPlan) -> list[Candidate]:
+    if isinstance(plans, LeadPlan):
+        return [Candidate(f"plan {i}", plans.select(np.array([i]))) for i in range(len(plans))]
+    candidates = []
+    for i, plan in enumerate(plans):
+        if isinstance(plan, Candidate):
+            candidates.append(plan)
+        elif isinstance(plan, LeadPlan):
+            candidates.append(Candidate(f"plan {i}", plan))
+        else:
+            raise OptionError(f"plans: candidate {i} is a {type(plan).__name__}, not a space-time LeadPlan (whatif needs the plan's clock for time gaps)")
+    if not candidates:
+        raise OptionError("plans: give at least one candidate plan")
+    for candidate in candidates:
+        if len(candidate.plan) != 1:
+            raise ShapeError(f"plans: candidate {candidate.label!r} holds {len(candidate.plan)} windows; give one plan per candidate")
+    return candidates
+
+
+def whatif(predictor: Predictor, scene: Scene, plans: Sequence[Candidate | LeadPlan] | LeadPlan, num_samples: int = 20, seed: int = 0,
+           lane_width_ft: float = LANE_WIDTH_FT) -> list[WhatIfResult]:
+    """The ego of ``scene`` predicted on each candidate plan, with its following ``MEASURES``.
+
+    ``predictor`` must use the lead's plan (``plan_form`` not None): route-follow, idm, a plan
+    STGCNN, eager or exported (``OnnxPredictor``). Every candidate must reach the predictor's horizon
+    (``plan.pred_len``) and share one ``first_frame``; all run in one ``predict`` call.
+    """
+    if getattr(predictor, "plan_form", None) is None:
+        raise OptionError(f"predictor {predictor.name!r} takes no lead plan, so candidate plans cannot change its prediction; use a plan-using predictor")
+    candidates = _as_candidates(plans)
+    pred_len = getattr(predictor, "pred_len", None)
+    for candidate in candidates:
+        if pred_len is not None and candidate.plan.pred_len != pred_len:
+            raise ShapeError(f"plan {candidate.label!r}: reaches frame {candidate.plan.pred_len}; the model predicts {pred_len} frames")
+        if scene.future is not None and candidate.plan.pred_len != len(scene.future):
+            raise ShapeError(f"plan {candidate.label!r}: reaches frame {candidate.plan.pred_len}; the scene's future has {len(scene.future)} frames")
+    plan = LeadPlan.concatenate([c.plan for c in candidates])
+    count = len(candidates)
+    batch = Batch(np.repeat(scene.obs[None], count, 0), np.repeat(scene.classes[None], count, 0), np.ones((count, scene.num_vehicles), bool),
+                  plan.pred_len, None, (scene.source,) * count, np.full(count, scene.start_frame), plan)
+    samples = predictor.predict(batch, num_samples, seed)  # [C, K, T, 2]
+    measures = following_measures(samples, plan, batch.last_ego_position, lane_width_ft)
+    return [WhatIfResult(c.label, dict(c.edits), samples[i], {name: float(values[i]) for name, values in measures.items()})
+            for i, c in enumerate(candidates)]
+
+
+def edit_label(edits: Mapping[str, float]) -> str:
+    """``{"shift_lateral": 2.0, "speed_scale": 1.2}`` -> ``"shift_lateral=2 speed_scale=1.2"``; ``"recorded"`` for none."""
+    return " ".join(f"{name}={value:g}" for name, value in edits.items()) or "recorded"
+
+
+def edit_grid(grid: Mapping[str, Sequence[float]]) -> list[dict[str, float]]:
+    """Every combination of the ``grid``'s values (edit name -> values), in the grid's order."""
+    unknown = sorted(set(grid) - set(EDITS))
+    if unknown:
+        raise OptionError(f"plan edit {unknown[0]!r} is not one of {', '.join(EDITS)}")
+    names = list(grid)
+    return [dict(zip(names, values)) for values in itertools.product(*(grid[name] for name in names))]
+
+
+def edited_candidates(base: LeadPlan, grid: Mapping[str, Sequence[float]], include_base: bool = True) -> list[Candidate]:
+    """The recorded plan (first, when ``include_base``) and ``base`` edited by every combination of ``grid``
+    (in the grid's order), each combination applied in ``EDIT_ORDER``.
+
+    Work is shared level by level: each turn-radius value is applied once, each set of shifts once per
+    turn-radius value, each set of speed scales once per (turn radius, shift) plan.
+    """
+    combos = edit_grid(grid)
+    levels = [name for name in EDIT_ORDER if name in grid]
+    plans: dict[tuple[float, ...], LeadPlan] = {(): base}
+    for name in levels:
+        values = list(dict.fromkeys(float(v) for v in grid[name]))
+        plans = {key + (value,): plan for key, parent in plans.items() for value, plan in zip(values, edit_variants(parent, name, values))}
+    candidates = [Candidate("recorded", base)] if include_base else []
+    return candidates + [Candidate(edit_label(edits), plans[tuple(float(edits[name]) for name in levels)], edits) for edits in combos]
+
+
+@dataclass(frozen=True)
+class OptimiseResult:
+    """What ``optimise`` found: the ``best`` feasible candidate, the ``recorded`` plan's result, all edited
+    candidates' ``results`` and the ``feasible`` ones (meeting the time-gap floor), in grid order."""
+
+    objective: str
+    min_time_gap_s: float | None
+    best: WhatIfResult | None
+    recorded: WhatIfResult
+    results: list[WhatIfResult]
+    feasible: list[WhatIfResult]
+
+    @property
+    def improvement(self) -> float | None:
+        """How much lower the objective is on the best candidate than on the recorded plan."""
+        measure = OBJECTIVES[self.objective]
+        return None if self.best is None else self.recorded.measures[measure] - self.best.measures[measure]
+
+
+def optimise(predictor: Predictor, scene: Scene, base: LeadPlan, grid: Mapping[str, Sequence[float]], objective: str = "lateral-deviation",
+             min_time_gap_s: float | None = None, num_samples: int = 20, seed: int = 0, lane_width_ft: float = LANE_WIDTH_FT) -> OptimiseResult:
+    """Exhaustive grid search: every combination of ``grid`` (edit name -> values) applied to ``base``,
+    predicted in one batched call; the best is the feasible candidate (expected smallest time gap
+    ``time_gap_min_s`` at least ``min_time_gap_s``, where given) with the lowest ``objective``
+    (a key of ``OBJECTIVES``); ties go to the first in grid order. Deterministic for a seed.
+    """
+    if objective not in OBJECTIVES:
+        raise OptionError(f"objective {objective!r} is not one of {', '.join(OBJECTIVES)}")
+    results = whatif(predictor, scene, edited_candidates(base, grid), num_samples, seed, lane_width_ft)
+    recorded, edited = results[0], results[1:]
+    feasible = [r for r in edited if min_time_gap_s is None or r.measures["time_gap_min_s"] >= min_time_gap_s]
+    measure = OBJECTIVES[objective]
+    best = min(feasible, key=lambda r: r.measures[measure]) if feasible else None
+    return OptimiseResult(objective, min_time_gap_s, best, recorded, edited, feasible)
+
+
+def spearman(a: np.ndarray, b: np.ndarray) -> float:
+    """Spearman's rank correlation of ``a [N]`` and ``b [N]`` (ties get their average rank); NaN when either is constant."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    if a.shape != b.shape or a.ndim != 1:
+        raise ShapeError(f"spearman: expected two [N] arrays, got shapes {a.shape} and {b.shape}")
+    ra, rb = _average_ranks(a), _average_ranks(b)
+    ra, rb = ra - ra.mean(), rb - rb.mean()
+    denominator = np.sqrt((ra**2).sum() * (rb**2).sum())
+    return float((ra * rb).sum() / denominator) if denominator > 0 else float("nan")
+
+
+def _average_ranks(values: np.ndarray) -> np.ndarray:
+    order = np.argsort(values, kind="stable")
+    ranks = np.empty(len(values))
+    ranks[order] = np.arange(len(values), dtype=float)
+    _, inverse, counts = np.unique(values, return_inverse=True, return_counts=True)
+    # Average the ranks within each group of ties.
+    sums = np.bincount(inverse, weights=ranks)
+    return sums[inverse] / counts[inverse]
