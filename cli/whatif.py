@@ -8,9 +8,10 @@ from typing import Any
 
 import click
 
-from followme_core.errors import DataError, OptionError
+from followme_core import api
+from followme_core.errors import OptionError
 
-from .options import echo_json, expected_errors, format_table
+from .options import echo_json, expected_errors, format_table, horizon_option, json_option, model_option, samples_option, seed_option
 
 EDIT_OPTIONS = {"shift_lateral": "--shift-lateral", "speed_scale": "--speed-scale", "turn_radius_scale": "--turn-radius-scale"}
 TABLE = [("lateral ft", "lateral_deviation_ft"), ("spread ft", "lateral_spread_ft"), ("gap s", "time_gap_s"), ("min gap s", "time_gap_min_s"),
@@ -43,15 +44,12 @@ def _rows(results: list[Any]) -> list[list[Any]]:
 
 
 def _load_model(model_path: str | None, predictor_spec: str | None, threads: int) -> Any:
-    from followme_core.api import create_predictor
-    from followme_core.runtime import OnnxPredictor
-
     if (model_path is None) == (predictor_spec is None):
         raise click.UsageError("give the model: --model FILE.onnx or --predictor NAME[@RUN_DIR] (one of them)")
     if model_path is not None:
-        return OnnxPredictor(model_path, threads)
+        return api.load_model(model_path, threads)
     name, _, run = predictor_spec.partition("@")
-    return create_predictor(name, run or None, frame_rate=10.0)
+    return api.create_predictor(name, run or None, frame_rate=10.0)
 
 
 def _horizon_frames(predictor: Any, horizon: str | None, frame_rate: float) -> int | None:
@@ -69,14 +67,14 @@ def _horizon_frames(predictor: Any, horizon: str | None, frame_rate: float) -> i
 
 
 @click.command("whatif")
-@click.option("--model", "model_path", type=click.Path(dir_okay=False), default=None, help="An exported .onnx model that reads the lead's plan.")
+@model_option(help="An exported .onnx model that reads the lead's plan (its card beside it).")
 @click.option("--predictor", "predictor_spec", default=None, help="Or a registered plan-using predictor, NAME[@RUN_DIR] (route-follow, idm, stgcnn-plan@runs/x).")
 @click.option("--input", "input_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Observed scene: scene.npy ([T_obs, N, 5], the data set's layout) or scene.json; needs --plan.")
 @click.option("--recording", "recording_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Or a recording ([T, N, 5] .npy): its window starting at --frame, with its recorded lead plan.")
 @click.option("--frame", "start_frame", type=click.IntRange(min=0), default=None, help="First observed frame of the --recording window.")
-@click.option("--horizon", default=None, help="Seconds predicted (3s, 5s, 8s); default the model's.")
+@horizon_option(default=None, help="Seconds predicted (3s, 5s, 8s); default the model's.")
 @click.option("--plan", "plan_paths", type=click.Path(dir_okay=False, path_type=Path), multiple=True,
               help="A candidate plan file (space-time JSON form); repeat for more. With --input the first is the plan edits apply to.")
 @click.option("--shift-lateral", "shifts", type=float, multiple=True, help="Edit: move the lead's path FT feet sideways (left positive); repeatable.")
@@ -87,12 +85,12 @@ def _horizon_frames(predictor: Any, horizon: str | None, frame_rate: float) -> i
 @click.option("--objective", type=click.Choice(["lateral-deviation", "lateral-spread", "lane-exit"]), default="lateral-deviation", show_default=True,
               help="What --optimise minimises.")
 @click.option("--min-time-gap", type=float, default=None, help="With --optimise: keep candidates whose expected smallest time gap is at least this (s).")
-@click.option("--samples", "num_samples", type=click.IntRange(min=1), default=20, show_default=True)
-@click.option("--seed", type=int, default=0, show_default=True)
+@samples_option
+@seed_option
 @click.option("--threads", type=click.IntRange(min=1), default=1, show_default=True, help="onnxruntime intra-op threads.")
 @click.option("--lane-width", "lane_width_ft", type=click.FloatRange(min=0, min_open=True), default=12.0, show_default=True,
               help="Lane width (ft) for lane exits; the lead's path is taken as the lane's centre.")
-@click.option("--json", "as_json", is_flag=True, help="Print the results as JSON (strict: no NaN).")
+@json_option
 @click.option("--plot", "plot_path", type=click.Path(dir_okay=False), default=None, help="Draw the lead paths and ego samples per candidate (.png).")
 @expected_errors
 def whatif(model_path, predictor_spec, input_path, recording_path, start_frame, horizon, plan_paths, shifts, speeds, radii, optimise, grid_specs,
@@ -104,11 +102,6 @@ def whatif(model_path, predictor_spec, input_path, recording_path, start_frame, 
     --turn-radius-scale values. All run through the model in one batched call. The measures are the
     model's prediction, not a measurement of drivers.
     """
-    from followme_core.api import optimise_plan, read_scene, scene_from_recording
-    from followme_core.api import whatif as run_whatif
-    from followme_core.lead_plan import LeadPlan, load_plan_file
-    from followme_core.whatif import Candidate, edited_candidates
-
     predictor = _load_model(model_path, predictor_spec, threads)
     if getattr(predictor, "plan_form", None) is None:
         raise OptionError(f"{model_path or predictor_spec} takes no lead plan, so candidate plans cannot change its prediction; use a plan-using model")
@@ -116,23 +109,18 @@ def whatif(model_path, predictor_spec, input_path, recording_path, start_frame, 
     pred_len = _horizon_frames(predictor, horizon, frame_rate)
     if (input_path is None) == (recording_path is None):
         raise click.UsageError("give the scene: --input scene.npy (with --plan) or --recording FILE --frame F")
-    plans = []
-    for path in plan_paths:
-        plan = load_plan_file(path, pred_len, frame_rate)
-        if not isinstance(plan, LeadPlan):
-            raise DataError(f"{path}: whatif needs the space-time form (\"positions\" per frame) for time gaps; this file holds the route form")
-        plans.append(Candidate(path.stem, plan))
+    plans = [api.Candidate(path.stem, api.read_space_time_plan(path, pred_len, frame_rate)) for path in plan_paths]
     if recording_path is not None:
         if start_frame is None:
             raise click.UsageError("--recording needs --frame F (the window's first observed frame)")
         if pred_len is None:
             raise click.UsageError("--recording with this predictor needs --horizon (e.g. 8s)")
-        scene = scene_from_recording(recording_path, start_frame, pred_len, frame_rate)
-        base = Candidate("recorded", scene.lead_plan)
+        scene = api.scene_from_recording(recording_path, start_frame, pred_len, frame_rate)
+        base = api.Candidate("recorded", scene.lead_plan)
     else:
         if not plans:
             raise click.UsageError("--input needs at least one --plan FILE (the scene file holds no lead plan)")
-        scene = read_scene(input_path)
+        scene = api.read_scene(input_path)
         base, plans = plans[0], plans[1:]
     edits = {name: list(values) for name, values in zip(EDIT_OPTIONS, (shifts, speeds, radii)) if values}
     if optimise:
@@ -142,40 +130,28 @@ def whatif(model_path, predictor_spec, input_path, recording_path, start_frame, 
         if not grid:
             raise click.UsageError("--optimise needs at least one --grid NAME=LOW:HIGH:COUNT")
         click.echo(f"followme: searching {math.prod(len(v) for v in grid.values())} candidates (exhaustive grid)", err=True)
-        result = optimise_plan(predictor, scene, base.plan, grid, objective, min_time_gap, num_samples, seed, lane_width_ft)
+        result = api.optimise_plan(predictor, scene, base.plan, grid, objective, min_time_gap, num_samples, seed, lane_width_ft)
         _report_optimise(result, grid, as_json)
         shown = [result.recorded] + ([result.best] if result.best is not None else [])
-        plotted = [base.plan] + ([_plan_of(result.best, base.plan)] if result.best is not None else [])
+        plotted = [base.plan] + ([result.best_plan] if result.best is not None else [])
     else:
         if grid_specs:
             raise click.UsageError("--grid applies with --optimise")
-        candidates = [Candidate(base.label, base.plan), *plans]
-        if edits:
-            candidates += edited_candidates(base.plan, edits, include_base=False)
-        shown = run_whatif(predictor, scene, candidates, num_samples, seed, lane_width_ft)
+        candidates = api.whatif_candidates(base, plans, edits)
+        shown = api.whatif(predictor, scene, candidates, num_samples, seed, lane_width_ft)
         plotted = [c.plan for c in candidates]
         if as_json:
             echo_json({"units": {"length": "ft", "time": "s"}, "samples_per_candidate": num_samples, "seed": seed,
-                               "lane_width_ft": lane_width_ft, "candidates": [r.to_dict(with_samples=True) for r in shown]})
+                       "lane_width_ft": lane_width_ft, "candidates": [r.to_dict(with_samples=True) for r in shown]})
         else:
             click.echo(format_table(["candidate", *(h for h, _ in TABLE)], _rows(shown)))
     if plot_path is not None:
-        from followme_core.scoring.plotting import plot_whatif
-
-        plot_whatif(scene, plotted, shown, Path(plot_path))
+        api.plot_whatif(scene, plotted, shown, plot_path)
         click.echo(f"followme: wrote {plot_path}", err=True)
 
 
-def _plan_of(result: Any, base: Any) -> Any:
-    from followme_core.plan_edits import apply_edits
-
-    return apply_edits(base, dict(result.edits))
-
-
 def _report_optimise(result: Any, grid: dict[str, list[float]], as_json: bool) -> None:
-    from followme_core.whatif import OBJECTIVES
-
-    measure = OBJECTIVES[result.objective]
+    measure = result.measure
     improvement = result.improvement
     if as_json:
         echo_json({

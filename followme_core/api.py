@@ -24,7 +24,7 @@ import numpy as np
 
 from followme_core import __version__
 from followme_core.train.distributed import is_main_process, run_workers
-from followme_core.errors import CheckpointError, OptionError, PluginError
+from followme_core.errors import CheckpointError, DataError, OptionError, PluginError
 from followme_core.scene import Batch, Scene
 from followme_core.interfaces import AnalysablePredictor, Dataset, Metric, Predictor, TrainablePredictor, TrainConfig, TrainReport
 from followme_core.lead_plan import LeadPlan, require_plan_form
@@ -408,6 +408,31 @@ def scene_from_recording(path: str | Path, start_frame: int, pred_len: int, fram
         raise OptionError(f"frame: {path.name} has windows of {protocol.obs_len} + {pred_len} frames starting at 0 .. {last_start}, not {start_frame}")
     windows = windows_from_recordings([(path.name, recording)], protocol, lambda name, rec, starts: starts == start_frame)
     return windows.batch.scene(0)
+
+
+def read_space_time_plan(path: str | Path, pred_len: int | None = None, frame_rate: float | None = None) -> LeadPlan:
+    """A plan file's space-time plan (``followme whatif --plan``); the route form, which has no clock for time gaps, is a one-line error."""
+    from followme_core.lead_plan import load_plan_file
+
+    plan = load_plan_file(path, pred_len, frame_rate)
+    if not isinstance(plan, LeadPlan):
+        raise DataError(f"{path}: whatif needs the space-time form (\"positions\" per frame) for time gaps; this file holds the route form")
+    return plan
+
+
+def whatif_candidates(base: Candidate, others: Sequence[Candidate] = (), edits: Mapping[str, Sequence[float]] | None = None) -> list[Candidate]:
+    """``followme whatif``'s candidates: ``base`` (the recorded plan), ``others``, and ``base`` edited by every
+    combination of ``edits`` (edit name -> values; see ``followme_core.plan_edits``)."""
+    from followme_core.whatif import edited_candidates
+
+    return [base, *others, *(edited_candidates(base.plan, edits, include_base=False) if edits else [])]
+
+
+def plot_whatif(scene: Scene, plans: Sequence[LeadPlan], results: Sequence[WhatIfResult], out: str | Path, title: str = "") -> None:
+    """Each candidate's lead path and predicted ego samples on the map of ``scene`` (``followme whatif --plot``)."""
+    from followme_core.scoring.plotting import plot_whatif as draw
+
+    draw(scene, plans, results, Path(out), title)
 
 
 def _plan_model(model: Predictor | str | Path, threads: int) -> Predictor:

@@ -293,12 +293,18 @@ class OptimiseResult:
     recorded: WhatIfResult
     results: list[WhatIfResult]
     feasible: list[WhatIfResult]
+    #: The best candidate's plan (one window), None when no candidate is feasible.
+    best_plan: LeadPlan | None = None
+
+    @property
+    def measure(self) -> str:
+        """The measure the objective minimises (a key of ``MEASURES``)."""
+        return OBJECTIVES[self.objective]
 
     @property
     def improvement(self) -> float | None:
         """How much lower the objective is on the best candidate than on the recorded plan."""
-        measure = OBJECTIVES[self.objective]
-        return None if self.best is None else self.recorded.measures[measure] - self.best.measures[measure]
+        return None if self.best is None else self.recorded.measures[self.measure] - self.best.measures[self.measure]
 
 
 def optimise(predictor: Predictor, scene: Scene, base: LeadPlan, grid: Mapping[str, Sequence[float]], objective: str = "lateral-deviation",
@@ -310,12 +316,14 @@ def optimise(predictor: Predictor, scene: Scene, base: LeadPlan, grid: Mapping[s
     """
     if objective not in OBJECTIVES:
         raise OptionError(f"objective {objective!r} is not one of {', '.join(OBJECTIVES)}")
-    results = whatif(predictor, scene, edited_candidates(base, grid), num_samples, seed, lane_width_ft)
+    candidates = edited_candidates(base, grid)
+    results = whatif(predictor, scene, candidates, num_samples, seed, lane_width_ft)
     recorded, edited = results[0], results[1:]
-    feasible = [r for r in edited if min_time_gap_s is None or r.measures["time_gap_min_s"] >= min_time_gap_s]
+    feasible = [i for i, r in enumerate(edited) if min_time_gap_s is None or r.measures["time_gap_min_s"] >= min_time_gap_s]
     measure = OBJECTIVES[objective]
-    best = min(feasible, key=lambda r: r.measures[measure]) if feasible else None
-    return OptimiseResult(objective, min_time_gap_s, best, recorded, edited, feasible)
+    best = min(feasible, key=lambda i: edited[i].measures[measure]) if feasible else None
+    return OptimiseResult(objective, min_time_gap_s, None if best is None else edited[best], recorded, edited, [edited[i] for i in feasible],
+                          None if best is None else candidates[best + 1].plan)
 
 
 def spearman(a: np.ndarray, b: np.ndarray) -> float:
