@@ -117,9 +117,9 @@ def main() -> None:
     print(f"milliseconds, wall / CPU; optimise: the {grid_size}-candidate grid, edits, prediction and measures")
     print(f"{'model':50s} {'batched':>15s} {'loop':>17s} {'loop/batched':>13s} {'optimise':>17s}")
     for name, model in models.items():
-        batched = median_ms(lambda: whatif(model, scene, candidates, args.samples), args.repeat)
-        loop = median_ms(lambda: [whatif(model, scene, [c], args.samples) for c in candidates], max(1, args.repeat // 3))
-        optimised = median_ms(lambda: optimise(model, scene, scene.lead_plan, OPTIMISE_GRID, min_time_gap_s=1.0, num_samples=args.samples),
+        batched = median_ms(lambda model=model: whatif(model, scene, candidates, args.samples), args.repeat)
+        loop = median_ms(lambda model=model: [whatif(model, scene, [c], args.samples) for c in candidates], max(1, args.repeat // 3))
+        optimised = median_ms(lambda model=model: optimise(model, scene, scene.lead_plan, OPTIMISE_GRID, min_time_gap_s=1.0, num_samples=args.samples),
                               max(1, args.repeat // 3))
         print(f"{name:50s} {batched[0]:7.1f} / {batched[1]:6.1f} {loop[0]:8.1f} / {loop[1]:6.1f} {loop[1] / batched[1]:13.1f} "
               f"{optimised[0]:8.1f} / {optimised[1]:6.1f}")
