@@ -206,7 +206,7 @@ def plot_whatif(scene: Any, plans: Sequence[Any], results: Sequence[Any], out: P
     ax.set_aspect("equal")
     ax.set_xlabel("x (ft)")
     ax.set_ylabel("y (ft)")
-    ax.set_title(title or "lead plans (dashed) and predicted ego samples", fontsize=8)
+    ax.set_title(title or "lead plans (dashed) and the ego samples a model predicts on each (not a measurement)", fontsize=8)
     ax.legend(fontsize=6, loc="best")
     fig.tight_layout()
     save(fig, out)
