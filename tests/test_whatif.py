@@ -160,3 +160,13 @@ def test_measures_agree_with_the_following_metrics_projection():
     np.testing.assert_allclose(lateral, expected, atol=1e-3)
     gap = (np.arange(1, batch.pred_len + 1) - frame[:, 0]) / batch.lead_plan.frame_rate
     np.testing.assert_allclose(gap, time_gap(samples[:, 0], batch.lead_plan), atol=1e-3)
+
+
+def test_expected_speed_is_distance_travelled_over_time():
+    plan = east_plan()
+    start = np.array([[0.0, 0.0]])
+    steps = np.arange(1, PRED_LEN + 1)
+    samples = np.zeros((1, 2, PRED_LEN, 2))
+    samples[0, 0, :, 0] = 4.0 * steps  # 40 ft/s at 10 Hz
+    samples[0, 1, :, 0] = 5.0 * steps  # 50 ft/s
+    assert following_measures(samples, plan, start)["speed_ft_s"][0] == pytest.approx(45.0)
