@@ -37,7 +37,7 @@ def main() -> None:
         trainer = ImleTrainer(TrainConfig(out_dir=Path("unused"), horizon=args.horizon, recipe=recipe))
         predictor = create_predictor(name)
         torch.manual_seed(0)
-        network = predictor.build(predictor.network_settings(train, trainer.recipe.network), recipe)
+        network = predictor.build(predictor.network_settings(trainer.recipe.variant, train), recipe)
         runs[recipe] = (trainer, network, make_optimizer(network, trainer.loop_settings()), [])
     batch_size = runs["default"][0].loop_settings().batch_size
     for step in range(args.steps + 1):

@@ -1,78 +1,50 @@
-"""``followme predict``: K sampled futures of one scene from an exported model (no torch)."""
+"""``followme predict``: K sampled futures of one scene from an exported model (no torch; ``followme_core.api.load_model``)."""
 
 from __future__ import annotations
 
-import json
-from dataclasses import replace
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import click
-import numpy as np
 
+from followme_core import api
 from followme_core.errors import DataError
-from followme_core.runtime import OnnxPredictor, scene_from_positions
-from followme_core.scene import Batch, Scene
+from followme_core.lead_plan import LeadPlan, load_plan_file
 
-from .options import echo_json, expected_errors
-
-if TYPE_CHECKING:
-    from followme_core.lead_plan import LeadPlan
-
-
-def read_scene(path: Path) -> Scene:
-    """A scene from ``.npy`` (the data set's ``[T_obs, N, 5]`` layout) or ``.json``
-    (``{"positions": [T_obs][N][2] feet, "classes": [N]}`` or ``{"scene": [T_obs][N][5]}``)."""
-    try:
-        data = np.load(path, allow_pickle=False) if path.suffix == ".npy" else json.loads(path.read_text())
-    except (ValueError, OSError) as exc:
-        raise DataError(f"{path}: cannot read a scene ({exc})") from None
-    if isinstance(data, np.ndarray):
-        return Scene.from_array(data)
-    if not isinstance(data, dict) or not ({"positions", "classes"} <= data.keys() or "scene" in data):
-        raise DataError(f'{path}: expected {{"positions": [T][N][2], "classes": [N]}} or {{"scene": [T][N][5]}}')
-    return Scene.from_array(np.asarray(data["scene"], float)) if "scene" in data else scene_from_positions(data["positions"], data["classes"])
-
-
-def read_space_time_plan(path: Path, predictor: OnnxPredictor) -> LeadPlan:
-    """The space-time plan in ``path`` for ``predictor``'s horizon and frame rate; one-line errors otherwise."""
-    from followme_core.lead_plan import LeadPlan, load_plan_file
-
-    plan = load_plan_file(path, predictor.pred_len, predictor.frame_rate)
-    if not isinstance(plan, LeadPlan):
-        raise DataError(f"{path}: the model reads the space-time plan (\"positions\" per frame), this file holds the route form")
-    return plan
+from .options import echo_json, expected_errors, horizon_option, json_option, model_option, samples_option, seed_option
 
 
 @click.command()
-@click.option("--model", "model_path", type=click.Path(dir_okay=False), required=True, help="An exported .onnx model (its card beside it).")
+@model_option(required=True, help="An exported .onnx model (its card beside it).")
 @click.option("--input", "input_path", type=click.Path(dir_okay=False, path_type=Path), required=True, help="scene.npy or scene.json.")
-@click.option("--horizon", default=None, help="Refuse the model unless it predicts this horizon (e.g. 3s).")
-@click.option("--samples", "num_samples", type=click.IntRange(min=1), default=20, show_default=True)
-@click.option("--seed", type=int, default=0, show_default=True)
+@horizon_option(None, "Refuse the model unless it predicts this horizon (e.g. 3s).")
+@samples_option
+@seed_option
 @click.option("--threads", type=click.IntRange(min=1), default=1, show_default=True, help="onnxruntime intra-op threads.")
 @click.option("--lead-plan", "plan_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="The lead's plan (plan.json, space-time form), for models that read it.")
-@click.option("--json", "as_json", is_flag=True, help="Print the samples as JSON.")
+@json_option
 @click.option("--plot", "plot_path", type=click.Path(dir_okay=False), default=None, help="Also draw the scene and samples here (.png).")
 @expected_errors
 def predict(model_path, input_path, horizon, num_samples, seed, threads, plan_path, as_json, plot_path) -> None:
     """Predict K futures of the ego (row 0) of one observed scene; positions in feet."""
-    predictor = OnnxPredictor(model_path, threads)
+    if plot_path is not None:
+        api.check_writable(plot_path, "--plot")
+    predictor = api.load_model(model_path, threads)
     if horizon is not None and horizon != predictor.horizon:
         raise click.ClickException(f"{model_path} predicts {predictor.horizon}, not {horizon}")
-    scene = read_scene(input_path)
     if plan_path is not None and predictor.plan_form is None:
         raise click.ClickException(f"{model_path} does not read the lead's plan; leave out --lead-plan")
-    if plan_path is not None:
-        scene = replace(scene, lead_plan=read_space_time_plan(plan_path, predictor))
-    elif predictor.plan_form is not None:
+    if plan_path is None and predictor.plan_form is not None:
         raise click.ClickException(f"{model_path} reads the lead's plan: pass --lead-plan plan.json")
-    samples = predictor.predict_scene(scene, num_samples, seed)  # [K, T_pred, 2]
+    scene = api.read_scene(input_path)
+    plan = None
+    if plan_path is not None:
+        plan = load_plan_file(plan_path, predictor.pred_len, predictor.frame_rate)
+        if not isinstance(plan, LeadPlan):
+            raise DataError(f"{plan_path}: the model reads the space-time plan (\"positions\" per frame), this file holds the route form")
+    samples = predictor.predict_scene(scene, num_samples, seed, lead_plan=plan)  # [K, T_pred, 2]
     if plot_path is not None:
-        from followme_core.scoring.plotting import plot_windows
-
-        plot_windows(Batch.from_scenes([scene], pred_len=predictor.pred_len), {predictor.card["predictor"]: samples[None]}, Path(plot_path))
+        api.plot_scene(scene, {predictor.card["predictor"]: samples}, plot_path)
         click.echo(f"followme: wrote {plot_path}", err=True)
     if as_json:
         echo_json({"model": str(model_path), "horizon": predictor.horizon, "units": "ft", "seed": seed, "samples": samples.round(4).tolist()})

@@ -10,13 +10,13 @@ from abc import ABC, abstractmethod
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Protocol, runtime_checkable
 
 import numpy as np
 
-from followme_core.errors import OptionError
+from followme_core.errors import OptionError, PluginError, ValueCheckError
 from followme_core.metric_context import MetricContext
-from followme_core.scene import Batch
+from followme_core.scene import Batch, VehicleClass
 from followme_core.validation import check_finite, check_shape
 
 
@@ -24,10 +24,13 @@ class Sampler(ABC):
     """Draws K futures from a predictor's distribution; the same seed gives the same samples."""
 
     name: ClassVar[str]
+    #: The class of the distributions it draws from (what a ``SamplingPredictor``'s ``forecast`` returns).
+    distribution_type: ClassVar[type] = object
 
     @abstractmethod
     def sample(self, distribution: Any, batch: Batch, num_samples: int, seed: int) -> np.ndarray:
-        """Return ``[B, K, T_pred, 2]`` absolute positions in feet drawn from ``distribution``."""
+        """Return ``[B, K, T_pred, 2]`` absolute positions in feet drawn from ``distribution``
+        (a ``distribution_type``)."""
 
 
 class Predictor(ABC):
@@ -39,6 +42,9 @@ class Predictor(ABC):
     #: The lead-plan form it needs: "space-time" (``batch.lead_plan``), "route" (``batch.lead_route()``,
     #: derived from the plan) or None (plan-free). See docs/lead-plan.md.
     plan_form: ClassVar[str | None] = None
+    #: Whether every window must hold the lead vehicle (class 1) in row 1, as models conditioned
+    #: on the lead do; exported models carry it in their card, and the runtime checks it too.
+    needs_lead_row: ClassVar[bool] = False
 
     @abstractmethod
     def predict(self, batch: Batch, num_samples: int = 20, seed: int = 0) -> np.ndarray:
@@ -47,6 +53,16 @@ class Predictor(ABC):
     def describe(self) -> dict[str, Any]:
         """JSON-ready settings that identify this predictor in reports."""
         return {"name": self.name}
+
+
+def check_lead_row(predictor_name: str, batch: Batch) -> None:
+    """ValueCheckError naming the first window without the lead vehicle (class 1) in row 1."""
+    has_lead = batch.mask[:, 1] & (batch.classes[:, 1] == VehicleClass.LEAD) if batch.obs.shape[2] > 1 else np.zeros(len(batch), bool)
+    if not has_lead.all():
+        i = int(np.flatnonzero(~has_lead)[0])
+        where = f"{batch.sources[i]}:{batch.start_frames[i]}" if batch.sources[i] else f"window {i}"
+        raise ValueCheckError(f"{predictor_name} needs the lead vehicle (class 1) in row 1 of every window; {where} has "
+                              f"{int(batch.mask[i].sum())} vehicle row(s) and none is the lead")
 
 
 class TrainablePredictor(Predictor):
@@ -90,6 +106,8 @@ class TrainConfig:
     epochs: int | None = None
     resume: bool = False
     recipe: str | None = None
+    #: torch threads per training process; None leaves torch's own choice.
+    threads: int | None = None
 
 
 class Trainer(ABC):
@@ -136,15 +154,15 @@ class Metric(ABC):
     @abstractmethod
     def update(self, samples: np.ndarray, truth: np.ndarray, context: MetricContext | None = None) -> None:
         """Accumulate ``samples [B, K, T, 2]`` against ``truth [B, T, 2]`` (feet); ``context`` holds at
-        least ``context_fields`` for the same B windows."""
+        least ``context_fields`` for the same B windows. Checks its inputs (``check_samples``, usually
+        through its functional twin; the conformance suite requires it), so callers need not."""
 
     @abstractmethod
     def compute(self) -> float | Mapping[str, float]:
         """The score so far: a float, or named floats (e.g. a value and its fit success rate)."""
 
     def __call__(self, samples: np.ndarray, truth: np.ndarray, context: MetricContext | None = None) -> None:
-        """Check the inputs, then ``update``: with ``context`` when the metric declares ``context_fields``."""
-        check_samples(samples, truth)
+        """``update``, with ``context`` when the metric declares ``context_fields``."""
         if not self.context_fields:
             self.update(samples, truth)
             return
@@ -153,6 +171,78 @@ class Metric(ABC):
         context.require(self.context_fields, self.name)
         context.check_windows(samples)
         self.update(samples, truth, context)
+
+
+class SamplingPredictor(Predictor):
+    """A predictor whose K samples a registered ``Sampler`` draws from the distribution ``forecast(batch)``.
+
+    The sampler is the one registered as ``sampler_name``, looked up once; ``use_sampler(name)``
+    swaps in another registered sampler of the same ``distribution_type``. An exported model
+    (``ExportablePredictor``) draws inside its graph as its predictor's sampler did at export, so
+    it keeps that sampler: another sampler needs another export.
+    """
+
+    sampler_name: ClassVar[str]
+
+    @abstractmethod
+    def forecast(self, batch: Batch) -> Any:
+        """The distribution of each window's future, an instance of the sampler's ``distribution_type``."""
+
+    def use_sampler(self, name: str) -> None:
+        """Draw with the registered sampler ``name`` from now on; PluginError names the registered ones."""
+        from followme_core.plugin_system.manager import get_plugin_manager
+
+        self._sampler: Sampler = get_plugin_manager().create("sampler", name)
+
+    @property
+    def sampler(self) -> Sampler:
+        if getattr(self, "_sampler", None) is None:
+            self.use_sampler(self.sampler_name)
+        return self._sampler
+
+    def predict(self, batch: Batch, num_samples: int = 20, seed: int = 0) -> np.ndarray:
+        distribution = self.forecast(batch)
+        if not isinstance(distribution, self.sampler.distribution_type):
+            raise PluginError(f"sampler {self.sampler.name!r} draws from {self.sampler.distribution_type.__name__}, "
+                              f"but predictor {self.name!r} forecasts {type(distribution).__name__}")
+        return self.sampler.sample(distribution, batch, num_samples, seed)
+
+
+@runtime_checkable
+class ExportablePredictor(Protocol):
+    """A predictor ``followme export`` writes to ONNX (``followme_core.runtime.export``).
+
+    ``export_module(obs_len, pred_len)`` is a torch module ``forward(obs[, classes, mask][, plan, plan_valid], noise) ->
+    future`` that follows ``followme_core.runtime``'s contract and equals ``predict`` given the same
+    noise; its ``output_kind`` attribute ("positions", the default, or "displacements") says what
+    ``future`` holds; a module that reads the lead's plan has a ``plan_frames`` attribute (P).
+    ``noise_dims(pred_len)`` is the shape of one sample's standard normal noise.
+    """
+
+    name: str
+
+    def export_module(self, obs_len: int, pred_len: int) -> Any: ...
+
+    def noise_dims(self, pred_len: int) -> tuple[int, ...]: ...
+
+
+@runtime_checkable
+class AnalysablePredictor(Protocol):
+    """A predictor with a fusion block, which ``followme analyze fusion`` takes apart (``followme_core.scoring.analysis``).
+
+    ``fusion_breakdown(batch, seed)`` returns, on one sample per window, ``weights [B, N]`` (the fusion
+    weight of each vehicle; NaN for the ego and padding) and ``own``, ``fusion``, ``lead``, ``others``
+    ``[B, T_pred]`` (norms of the ego's own embedding, of all fusion adds, and of the lead's and the
+    others' parts of it). ``predict_with_contributors(batch, contributors [B, N] bool or None,
+    num_samples, seed)`` is ``predict`` counting only the fusion contributions of the vehicles marked.
+    """
+
+    name: str
+
+    def fusion_breakdown(self, batch: Batch, seed: int = 0) -> dict[str, np.ndarray]: ...
+
+    def predict_with_contributors(self, batch: Batch, contributors: np.ndarray | None, num_samples: int = 20,
+                                  seed: int = 0) -> np.ndarray: ...
 
 
 def metric_unit(metric: Metric, length_unit: str = "ft") -> str:
@@ -224,6 +314,11 @@ class Dataset(ABC):
         """``(name, recording [T, N, 5])`` of every recording in ``split``, for analyses that need
         more than the windows (e.g. the lead's whole track); optional."""
         raise OptionError(f"data set {self.name!r} does not expose its recordings")
+
+    def plan_group(self, source: str) -> str:
+        """Key of the recordings whose leads drive the same plan as recording ``source`` (for the
+        lead-plan check); by default every recording is its own group."""
+        return source
 
     def pred_len(self, horizon: str) -> int:
         if horizon not in self.horizons:

@@ -38,13 +38,28 @@ def windows() -> Batch:
 def built(batch: Batch, seed: int = 0) -> StgcnnPlanPredictor:
     torch.manual_seed(seed)
     predictor = StgcnnPlanPredictor()
-    predictor.build(predictor.network_settings(batch, RECIPES["plan"].network), "plan")
+    predictor.build(predictor.network_settings(RECIPES["plan"].variant, batch), "plan")
     # Untrained weights leave the plan encoder's share of the output tiny; scale it up so that the
     # tests below see the plan's effect (and parity is checked where it matters).
     with torch.no_grad():
         for parameter in predictor.network.plan_encoder.parameters():
             parameter.mul_(4.0)
     return predictor
+
+
+def built_settings():
+    return StgcnnPlanPredictor.settings_type("plan", 30, 10, -120)
+
+
+def test_warm_start_from_the_default_model_predicts_what_it_predicts(windows):
+    default = StgcnnPredictor()
+    torch.manual_seed(1)
+    default.build(default.network_settings("ours", windows), "default")
+    predictor = built(windows)
+    predictor.network.warm_start(default.network)
+    np.testing.assert_allclose(predictor.predict(windows, 5, seed=1), default.predict(windows, 5, seed=1), atol=1e-6)
+    with pytest.raises(OptionError, match="warm start"):
+        predictor.network.warm_start(built(windows).network)
 
 
 def shifted(batch: Batch, offset_ft: float) -> Batch:
@@ -104,11 +119,13 @@ def test_recipes_belong_to_their_predictor(tmp_path):
         ImleTrainer(replace(config, recipe="plan")).use_recipe_for("stgcnn")
     with pytest.raises(OptionError, match="recipe 'default' builds predictor 'stgcnn', not 'stgcnn-plan'"):
         ImleTrainer(replace(config, recipe="default")).use_recipe_for("stgcnn-plan")
-    # `plan` is `default` plus the plan encoder, trained the same way.
+    # `plan` is trained as `default` is; its variant is `ours` plus the plan encoder.
     plan, default = RECIPES["plan"], RECIPES["default"]
-    assert plan.loop == default.loop and {k: v for k, v in plan.network.items() if not k.startswith("plan_")} == default.network
-    assert (plan.samples, plan.loss_on, plan.triplet_weight, plan.all_samples_weight) == (
-        default.samples, default.loss_on, default.triplet_weight, default.all_samples_weight)
+    assert (plan.loop, plan.selection, plan.samples, plan.loss_on, plan.triplet_weight, plan.all_samples_weight) == (
+        default.loop, default.selection, default.samples, default.loss_on, default.triplet_weight, default.all_samples_weight)
+    assert (plan.variant, default.variant) == ("plan", "ours")
+    with pytest.raises(OptionError, match="variant: 'ours' is not one of plan"):
+        StgcnnPlanPredictor().network_type(replace(built_settings(), variant="ours"))
 
 
 def test_save_load_round_trip(windows, tmp_path):

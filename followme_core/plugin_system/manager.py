@@ -19,7 +19,6 @@ import os
 import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from types import ModuleType
 from typing import Any, Protocol
 
 import pluggy
@@ -57,6 +56,7 @@ BUILTIN_PLUGINS: tuple[str, ...] = (
     "followme_plugins.datasets.followme",
     "followme_plugins.datasets.synthetic",
     "followme_plugins.datasets.synthetic_plans",
+    "followme_plugins.datasets.tracks",
     "followme_plugins.datasets.eth_ucy",
 )
 
@@ -188,10 +188,11 @@ class FollowMePlugins:
                 continue
             self.register(plugin, ep.name, dist_name, dist_version)
 
-    def _fail(self, plugin: str, distribution: str, version: str, exc: BaseException) -> None:
+    def _fail(self, plugin: str, distribution: str, version: str, exc: BaseException, hook: str | None = None) -> None:
+        """Record (or, when strict, raise) a plugin's failure; ``hook`` names the hook that raised, if one did."""
         if self.strict:
             raise exc
-        failure = PluginFailure(plugin, distribution, version, f"{type(exc).__name__}: {exc}")
+        failure = PluginFailure(plugin, distribution, version, f"{hook + ': ' if hook else ''}{type(exc).__name__}: {exc}")
         self.failures.append(failure)
         print(failure.message(), file=sys.stderr)
 
@@ -213,7 +214,7 @@ class FollowMePlugins:
                 if origin.builtin:
                     self._builtin_error = exc
                     raise
-                self._fail(plugin_name, origin.distribution, origin.version, exc)
+                self._fail(plugin_name, origin.distribution, origin.version, exc, function.__name__)
                 return None
 
         impl.function = guarded
@@ -234,7 +235,7 @@ class FollowMePlugins:
                 for impl in wrappers:
                     origin = self._origins[impl.plugin_name]
                     self.pm.unregister(name=impl.plugin_name)
-                    self._fail(impl.plugin_name, origin.distribution, origin.version, exc)
+                    self._fail(impl.plugin_name, origin.distribution, origin.version, exc, hook_name)
                 if "register" in kwargs:
                     kwargs["register"].clear()
 
@@ -340,8 +341,3 @@ def set_plugin_manager(manager: FollowMePlugins | None) -> None:
     """Replace the process-wide manager (tests use this); None rebuilds it on next use."""
     global _manager
     _manager = manager
-
-
-def plugin_module(name: str) -> ModuleType:
-    """Import a built-in plugin module by its short name, e.g. ``"predictors.kalman"``."""
-    return importlib.import_module(f"followme_plugins.{name}")

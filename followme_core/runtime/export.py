@@ -1,9 +1,7 @@
 """``followme export``: a predictor to an ONNX graph plus the model card the runtime checks.
 
-Needs the ``train`` extra (torch, onnx). A predictor is exportable when it has
-``export_module(obs_len, pred_len)`` returning a torch module ``(obs[, classes, mask][, plan, plan_valid], noise) -> future``
-that follows followme_core.runtime's contract (a module reading the plan has a ``plan_frames`` attribute) (its ``output_kind`` attribute, "positions" by
-default, says whether ``future`` holds positions or per-frame displacements), and ``noise_dims(pred_len)``.
+Needs the ``train`` extra (torch, onnx). What an exportable predictor has is
+``followme_core.interfaces.ExportablePredictor``.
 """
 
 from __future__ import annotations
@@ -11,6 +9,7 @@ from __future__ import annotations
 import inspect
 import io
 import json
+import shlex
 import subprocess
 from datetime import datetime, timezone
 from pathlib import Path
@@ -19,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from followme_core.errors import OptionError
-from followme_core.interfaces import Predictor
+from followme_core.interfaces import ExportablePredictor, Predictor
 from followme_core.paths import CHECKOUT_ROOT, atomic_write_bytes
 from followme_core.runtime import CARD_FORMAT, INPUTS, OUTPUT, OUTPUT_KINDS, card_path
 
@@ -57,16 +56,16 @@ def git_commit() -> str | None:
 
 
 def export_onnx(predictor: Predictor, out: Path, horizon: str, obs_len: int, pred_len: int, frame_rate: float,
-                extra_card: dict[str, Any] | None = None, dtype: str = "float32") -> dict[str, Any]:
-    """Write ``out`` (.onnx) and its card (.json); returns the card. The graph is checked with onnx's checker.
+                extra_card: dict[str, Any] | None = None, dtype: str = "float32", card_file: bool = True) -> dict[str, Any]:
+    """Write ``out`` (.onnx) and, with ``card_file``, its card (.json); returns the card. The graph is checked with onnx's checker.
 
     ``dtype`` (float32 or float64) is the precision of the graph's floating inputs and output.
     """
     import onnx
     import torch
 
-    if not hasattr(predictor, "export_module"):
-        raise OptionError(f"predictor {predictor.name!r} cannot be exported to ONNX")
+    if not isinstance(predictor, ExportablePredictor):
+        raise OptionError(f"predictor {predictor.name!r} cannot be exported to ONNX (it has no export_module and noise_dims)")
     if dtype not in ("float32", "float64"):
         raise OptionError(f"dtype: {dtype!r} is not one of float32, float64")
     float_type = getattr(torch, dtype)
@@ -106,6 +105,7 @@ def export_onnx(predictor: Predictor, out: Path, horizon: str, obs_len: int, pre
         "obs_len": obs_len,
         "pred_len": pred_len,
         "frame_rate": frame_rate,
+        "needs_lead_row": predictor.needs_lead_row,
         "units": "feet, map frame; outputs relative to the last observed ego position",
         "inputs": {name: shapes[name] for name in used},
         "outputs": {OUTPUT: {**shapes[OUTPUT], "kind": output_kind}},
@@ -123,7 +123,8 @@ def export_onnx(predictor: Predictor, out: Path, horizon: str, obs_len: int, pre
     }
     out = Path(out)
     atomic_write_bytes(out, model.SerializeToString())
-    write_card(out, card)
+    if card_file:
+        write_card(out, card)
     return card
 
 
@@ -135,3 +136,43 @@ def _jsonable(value: Any) -> Any:
     if isinstance(value, np.generic):
         return value.item()
     raise TypeError(f"{type(value).__name__} is not JSON serialisable")
+
+
+def export_model(out: str | Path, checkpoint: str | Path | None = None, predictor: str | None = None, horizon: str | None = None,
+                 dataset_options: dict[str, Any] | None = None, dtype: str = "float32", score: bool = True, num_samples: int = 20,
+                 seed: int = 0, command: str = "", predictor_options: dict[str, Any] | None = None) -> dict[str, Any]:
+    """``followme export``: a trained run (``checkpoint``) or an untrained ``predictor`` at ``horizon``
+    to the ONNX graph ``out``, scored on the test split when ``score``, and its card written once beside it. Returns the card."""
+    from followme_core.api import create_metrics, create_predictor, open_dataset, read_run
+    from followme_core.runtime import OnnxPredictor
+    from followme_core.scoring.reports import evaluation
+
+    if (checkpoint is None) == (predictor is None):
+        raise OptionError("export: give exactly one of a checkpoint (a run folder) or a predictor name")
+    options = dict(dataset_options or {})
+    extra: dict[str, Any] = {}
+    if checkpoint is not None:
+        run = read_run(checkpoint)
+        predictor, horizon = run["predictor"], run["config"]["horizon"]
+        options["name"] = run["dataset"]
+        extra = {"source_checkpoint": str(checkpoint), "training_command": run.get("command"), "training_summary": run.get("summary")}
+    elif horizon is None:
+        raise OptionError("export: a horizon is needed with a predictor name")
+    dataset = open_dataset(options.pop("name", "followme"), **options)
+    model = create_predictor(predictor, checkpoint, dataset.frame_rate, dataset.length_unit, **(predictor_options or {}))
+    out = Path(out)
+    windows = dataset.windows("test", horizon)
+    card = export_onnx(model, out, horizon, windows.protocol["obs_len"], dataset.pred_len(horizon), dataset.frame_rate,
+                       {"dataset": dataset.name, **extra}, dtype, card_file=False)
+    if score:
+        metrics = create_metrics()
+        result = evaluation(OnnxPredictor(out, card=card), dataset, metrics, "test", horizon, num_samples, seed).report
+        card["test_metrics"] = {
+            "split": "test", "n_windows": result["n_windows"], "num_samples": num_samples, "seed": seed, "protocol": result["protocol"],
+            "metrics": result["metrics"], "units": result["units"],
+            "measured_with": shlex.join(["followme", "eval", "--predictor", "onnx", "--model", str(out), "--horizon", horizon,
+                                         "--dataset", dataset.name, "--samples", str(num_samples), "--seed", str(seed), "--json"]),
+        }
+    card["export_command"] = command
+    write_card(out, card)  # once, complete
+    return card

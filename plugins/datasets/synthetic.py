@@ -10,7 +10,9 @@ lead plan (``simulate_window``).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
+from dataclasses import replace
 from functools import partial
 from pathlib import Path
 from typing import Any, ClassVar
@@ -20,10 +22,12 @@ import numpy as np
 from followme_core import LeadPlan, hookimpl
 from followme_core.data.windows import WindowProtocol, cut_lead_plans, windows_from_recordings
 from followme_core.errors import OptionError
+from followme_core.data.tracks import NO_LEAD, RecordingInfo, Tracks, write_recording
 from followme_core.interfaces import Dataset, Windows
 from followme_core.lead_plan import ROUTE, SPACE_TIME, plan_first_frame
-from followme_plugins.datasets.simulator.drive import Drive, simulate_drive
-from followme_plugins.datasets.simulator.driving import FRAME_RATE
+from followme_core.scoring.analysis import lead_manoeuvres
+from followme_plugins.datasets.simulator.drive import Drive, Seed, simulate_drive
+from followme_plugins.datasets.simulator.driving import CAR_FT, FRAME_RATE, FT_PER_S_PER_MPH
 from followme_plugins.datasets.simulator.roads import BLOCK_FT, near_intersection
 
 #: (lead speed in mph, other traffic) of recordings 0, 1, 2, ...: the first two differ in both, four cover all.
@@ -91,11 +95,15 @@ class SyntheticDataset(Dataset):
             self._drives[split] = dict(self._simulate(split, i) for i in range(self.num_recordings[split]))
         return self._drives[split]
 
-    def _simulate(self, split: str, index: int) -> tuple[str, Drive]:
+    def _conditions(self, split: str, index: int) -> tuple[str, int, bool]:
+        """Recording ``index`` of ``split``: its name, lead speed (mph) and whether it has traffic."""
         speed, traffic = CONDITIONS[index % len(CONDITIONS)]
         traffic = traffic and self.traffic
+        return f"SYN{self.seed}_{split}{index:02d}_{'YES' if traffic else 'NO'}{speed}.npy", speed, traffic
+
+    def _simulate(self, split: str, index: int) -> tuple[str, Drive]:
+        name, speed, traffic = self._conditions(split, index)
         seed = (self.seed, self.splits.index(split), index)
-        name = f"SYN{self.seed}_{split}{index:02d}_{'YES' if traffic else 'NO'}{speed}.npy"
         return name, simulate_drive(seed, self.duration_s, speed, traffic, self.block_ft, plans=self.plans)
 
     def simulate_window(self, source: str, start_frame: int, pred_len: int, lead_plan: LeadPlan | None = None) -> np.ndarray:
@@ -122,7 +130,15 @@ class SyntheticDataset(Dataset):
     def windows(self, split: str, horizon: str) -> Windows:
         protocol = self.protocol(horizon)
         window_filter = partial(intersection_filter, obs_len=protocol.obs_len, block_ft=self.block_ft) if self.window_mode == "intersections" else None
-        return windows_from_recordings(self.recordings(split), protocol, window_filter, self.skip_bad_files)
+        windows = windows_from_recordings(self.recordings(split), protocol, window_filter, self.skip_bad_files)
+        batch = windows.batch
+        conditions = {name: (speed, traffic) for name, speed, traffic in (self._conditions(split, i) for i in range(self.num_recordings[split]))}
+        metadata = {
+            "manoeuvre": lead_manoeuvres(batch),
+            "traffic": np.array(["YES" if conditions[name][1] else "NO" for name in batch.sources]),
+            "lead speed": np.array([f"{conditions[name][0]} mph" for name in batch.sources]),
+        }
+        return replace(windows, batch=batch.with_metadata(metadata))
 
     def info(self) -> dict[str, Any]:
         splits: dict[str, Any] = {}
@@ -137,3 +153,60 @@ class SyntheticDataset(Dataset):
 @hookimpl
 def register_datasets(register):
     register("synthetic", SyntheticDataset, description="Seeded synthetic lead-following scenes on a road grid, no download (feet, 10 Hz)")
+#: Lane width of the synthetic highway, feet.
+HIGHWAY_LANE_FT = 12.0
+
+
+def highway_tracks(seed: Seed, duration_s: float = 120.0, lanes: int = 3, vehicles_per_lane: int = 8) -> Tracks:
+    """One seeded synthetic highway recording as tracks (feet, 10 Hz): platoons on a straight multi-lane road.
+
+    The first vehicle of each lane cruises at 55-70 mph with slow speed waves; every other one
+    follows the vehicle ahead in its lane (its ``lead_id``) with a per-driver IDM, and sways a
+    little within its lane. Nobody changes lanes. x runs along the road, y across it.
+    """
+    rng = np.random.default_rng(seed)
+    frames = int(round(duration_s * FRAME_RATE))
+    dt = 1 / FRAME_RATE
+    n = lanes * vehicles_per_lane
+    lane = np.repeat(np.arange(lanes), vehicles_per_lane)
+    rank = np.tile(np.arange(vehicles_per_lane), lanes)
+    cruise = np.repeat(rng.uniform(55, 70, lanes) * FT_PER_S_PER_MPH, vehicles_per_lane)
+    desired = cruise * rng.uniform(1.05, 1.25, n)
+    headway, accel, brake = rng.uniform(1.0, 2.0, n), rng.uniform(2.5, 4.0, n), rng.uniform(4.0, 6.0, n)
+    ahead = np.where(rank > 0, np.arange(n) - 1, -1)
+    speed = cruise.copy()
+    s = -rank * (CAR_FT + 20.0 + cruise * headway) + rng.uniform(-20, 20, n)
+    wave_period, wave_phase = rng.uniform(20, 60, lanes), rng.uniform(0, 2 * math.pi, lanes)
+    x = np.empty((frames, n))
+    for t in range(frames):
+        x[t] = s
+        wave = 1 + 0.15 * np.sin(2 * math.pi * t * dt / wave_period + wave_phase)
+        target = np.repeat(cruise[::vehicles_per_lane] * wave, vehicles_per_lane)
+        free = accel * (1 - (speed / desired) ** 4)
+        gap = np.where(ahead >= 0, s[ahead] - s - CAR_FT, np.inf)
+        closing = speed - np.where(ahead >= 0, speed[ahead], speed)
+        wanted = 20.0 + speed * headway + speed * closing / (2 * np.sqrt(accel * brake))
+        acc = np.where(ahead >= 0, free - accel * (np.maximum(wanted, 0) / np.maximum(gap, 1.0)) ** 2, (target - speed) / 2.0)
+        new_speed = np.maximum(speed + (acc + 0.2 * rng.standard_normal(n)) * dt, 0.0)
+        s = s + (speed + new_speed) / 2 * dt
+        speed = new_speed
+    times = np.arange(frames)[:, None] * dt
+    sway = 0.5 * np.sin(2 * math.pi * times / rng.uniform(8, 20, n) + rng.uniform(0, 2 * math.pi, n))
+    y = (lane + 0.5) * HIGHWAY_LANE_FT + sway
+    track = np.tile(np.arange(n), frames)
+    lead = np.tile(np.where(ahead >= 0, ahead, NO_LEAD), frames)
+    return Tracks(track, np.repeat(np.arange(frames), n), x.ravel(), y.ravel(), lead)
+
+
+def write_highway_tracks(out: str | Path, seed: int = 0, recordings: Sequence[int] = (6, 2, 2), **scene: Any) -> Path:
+    """Write synthetic highway recordings in the track format: ``out/{train,val,test}/highway-SEED-SPLIT-NN.csv`` + sidecars.
+
+    ``scene`` goes to ``highway_tracks`` (duration_s, lanes, vehicles_per_lane). Returns ``out``.
+    """
+    out = Path(out)
+    for index, (split, count) in enumerate(zip(("train", "val", "test"), recordings)):
+        (out / split).mkdir(parents=True, exist_ok=True)
+        for k in range(count):
+            table = out / split / f"highway-{seed}-{split}-{k:02d}.csv"
+            write_recording(table, highway_tracks((seed, index, k), **scene), RecordingInfo("ft", FRAME_RATE))
+    return out

@@ -10,13 +10,19 @@ from __future__ import annotations
 
 import numpy as np
 
-from followme_core import LeadPlan, OptionError, ShapeError
-from followme_core.scoring.analysis import along_across, best_sample
+from collections.abc import Mapping
+from typing import ClassVar
+
+from followme_core import LeadPlan, Metric, OptionError, ShapeError
+from followme_core.scoring.analysis import along_across
+from followme_core.scoring.displacement import best_sample
 
 #: How many feet one length unit is.
 FEET_PER_UNIT = {"ft": 1.0, "m": 1 / 0.3048}
-#: Points x path segments handled at once by ``project_onto_path`` (bounds its memory to ~100 MB).
+#: Points x path vertices handled at once by ``project_onto_path`` (bounds its memory to ~50 MB).
 _PROJECTION_CHUNK = 2_000_000
+#: Path segments searched on each side of a point's nearest vertex.
+_NEIGHBOUR_SEGMENTS = 2
 
 
 def feet_in_unit(feet: float, unit: str) -> float:
@@ -37,37 +43,70 @@ def project_onto_path(points: np.ndarray, path: np.ndarray) -> tuple[np.ndarray,
     """Arc length ``[B, M]`` along ``path [B, P, 2]`` of each point's nearest path point, and the point's
     signed distance ``[B, M]`` from it (positive left of the direction of travel), for ``points [B, M, 2]``.
 
-    The nearest point is searched over the whole polyline; points beyond either end project onto
-    that end (arc length 0 or the path's length).
+    Repeated vertices (a stopped lead, ``LeadPlan``'s padding) are dropped first. The nearest point is
+    then searched on the segments next to the vertex nearest each point (``_NEIGHBOUR_SEGMENTS`` on each
+    side): exact unless the path passes about as near the point elsewhere, and then off by at most half
+    a segment (half a frame's travel). The first and last segments extend straight beyond the path's
+    ends, so a point behind its start (an ego the lead has not yet led over that road) has a lateral
+    offset from the path's direction there and a negative arc length; one past its end, an arc length
+    beyond the path's.
     """
-    start, step = path[:, :-1], np.diff(path, axis=1)  # [B, S, 2]
+    batch, count = points.shape[:2]
+    # Centred on the path's start: squared distances of raw map coordinates (thousands of feet) lose digits.
+    origin = path[:, :1]
+    (path, kept), points = _distinct_vertices(path - origin), points - origin
+    step = np.diff(path, axis=1)  # [B, S, 2]
     length = np.linalg.norm(step, axis=-1)  # [B, S]
-    arc_at_start = np.concatenate([np.zeros((len(path), 1)), np.cumsum(length, axis=1)[:, :-1]], axis=1)
-    arc, offset = np.empty(points.shape[:2]), np.empty(points.shape[:2])
-    rows = max(1, _PROJECTION_CHUNK // max(points.shape[1] * step.shape[1], 1))
-    for lo in range(0, len(points), rows):
+    arc_at_start = np.concatenate([np.zeros((batch, 1)), np.cumsum(length, axis=1)[:, :-1]], axis=1)
+    nearest = np.empty((batch, count), np.int64)
+    rows = max(1, _PROJECTION_CHUNK // max(count * path.shape[1], 1))
+    for lo in range(0, batch, rows):
         w = slice(lo, lo + rows)
-        rel = points[w, :, None] - start[w, None]  # [b, M, S, 2]
-        with np.errstate(invalid="ignore", divide="ignore"):
-            along = np.clip((rel * step[w, None]).sum(-1) / (length[w, None] ** 2), 0.0, 1.0)
-        along = np.nan_to_num(along)  # zero-length segments project onto their start
-        gap = rel - along[..., None] * step[w, None]
-        nearest = np.argmin((gap**2).sum(-1), axis=-1)[..., None]  # [b, M, 1]
-        pick = lambda a: np.take_along_axis(a, nearest, axis=2)[..., 0]  # noqa: E731
-        seg_len = np.broadcast_to(length[w, None], along.shape)
-        arc[w] = pick(np.broadcast_to(arc_at_start[w, None], along.shape)) + pick(along) * pick(seg_len)
-        cross = step[w, None, :, 0] * gap[..., 1] - step[w, None, :, 1] * gap[..., 0]
-        offset[w] = np.sign(pick(cross)) * np.sqrt(pick((gap**2).sum(-1)))
+        # |p - v|^2 - |p|^2 = |v|^2 - 2 p.v: one matrix product per chunk of windows.
+        squared = (path[w] ** 2).sum(-1)[:, None, :] - 2 * points[w] @ path[w].transpose(0, 2, 1)
+        nearest[w] = squared.argmin(-1)
+    # Segment i joins vertices i and i + 1.
+    segment = np.clip(nearest[..., None] + np.arange(-_NEIGHBOUR_SEGMENTS, _NEIGHBOUR_SEGMENTS), 0, step.shape[1] - 1)  # [B, M, C]
+    window = np.arange(batch)[:, None, None]
+    seg_step, seg_length = step[window, segment], length[window, segment]
+    rel = points[:, :, None] - path[window, segment]  # [B, M, C, 2]
+    lower = np.where(segment == 0, -np.inf, 0.0)
+    upper = np.where(segment == kept[:, None, None] - 2, np.inf, 1.0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        along = np.nan_to_num(np.clip((rel * seg_step).sum(-1) / seg_length**2, lower, upper))  # zero-length segments: their start
+    gap = rel - along[..., None] * seg_step
+    squared = (gap**2).sum(-1)
+    best = squared.argmin(-1)[..., None]  # [B, M, 1]
+
+    def pick(values: np.ndarray) -> np.ndarray:
+        return np.take_along_axis(values, best, axis=2)[..., 0]
+
+    arc = pick(arc_at_start[window, segment] + along * seg_length)
+    cross = seg_step[..., 0] * gap[..., 1] - seg_step[..., 1] * gap[..., 0]
+    offset = np.sign(pick(cross)) * np.sqrt(pick(squared))
     return arc, offset
+
+
+def _distinct_vertices(path: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``path [B, P, 2]`` without vertices that repeat the one before, as ``[B, P', 2]`` with each row padded
+    at its end with copies of its last vertex (the arc length to every kept vertex is unchanged), and the
+    number of distinct vertices ``[B]`` of each row."""
+    keep = np.concatenate([np.ones((len(path), 1), bool), (np.diff(path, axis=1) != 0).any(-1)], axis=1)  # [B, P]
+    order = np.argsort(~keep, axis=1, kind="stable")  # kept vertices first, in their order
+    last = keep.sum(1, keepdims=True) - 1
+    columns = np.take_along_axis(order, np.minimum(np.arange(max(int(last.max()) + 1, 2)), last), axis=1)
+    return np.take_along_axis(path, columns[..., None], axis=1), last[:, 0] + 1
 
 
 def lead_arrival_time(plan: LeadPlan, arc: np.ndarray) -> np.ndarray:
     """``[B, M]`` time in seconds (relative to the ego's last observed frame) at which the lead's plan first
-    reached arc length ``arc [B, M]`` along its path, interpolated between frames; clamped to the plan's span."""
+    reached arc length ``arc [B, M]`` along its path, interpolated between frames; before the path's start
+    and past its end (``project_onto_path``'s extensions) extrapolated at the plan's mean speed."""
     path = plan.positions
     travelled = np.concatenate([np.zeros((len(path), 1)), np.cumsum(np.linalg.norm(np.diff(path, axis=1), axis=-1), axis=1)], axis=1)
     seconds = (plan.first_frame + np.arange(path.shape[1])) / plan.frame_rate  # [P]
-    arc = np.clip(arc, 0.0, travelled[:, -1:])
+    beyond = arc - np.clip(arc, 0.0, travelled[:, -1:])
+    arc = arc - beyond
     # The first valid frame at or past ``arc``; the one before it is valid and strictly short of it, so a stop never divides by zero.
     first_valid = plan.valid.argmax(axis=1)[:, None]
     after = np.clip((travelled[:, None, :] < arc[..., None]).sum(-1), first_valid + 1, path.shape[1] - 1)  # [B, M]
@@ -75,7 +114,47 @@ def lead_arrival_time(plan: LeadPlan, arc: np.ndarray) -> np.ndarray:
     after_arc = np.take_along_axis(travelled, after, axis=1)
     with np.errstate(invalid="ignore", divide="ignore"):
         fraction = np.nan_to_num(np.clip((arc - before_arc) / (after_arc - before_arc), 0.0, 1.0))
-    return seconds[after - 1] + fraction / plan.frame_rate
+    mean_speed = travelled[:, -1:] * plan.frame_rate / (path.shape[1] - 1 - first_valid)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        extrapolated = np.where(mean_speed > 0, beyond / mean_speed, 0.0)
+    return seconds[after - 1] + fraction / plan.frame_rate + extrapolated
+
+
+def plan_moves(plan: LeadPlan) -> np.ndarray:
+    """``[B]`` False for windows whose lead stands still throughout its plan: no path to measure against
+    (at the very start of some FollowMe recordings)."""
+    return (np.diff(plan.positions, axis=1) != 0).any(axis=(1, 2))
+
+
+class LeadPathMetric(Metric):
+    """Means over the (window, step) points of windows whose lead's plan has a path (``plan_moves``).
+
+    Subclasses set ``outputs`` (score name -> key in ``compute()``, the main one ``"value"``) and call
+    ``accumulate``; ``compute()`` adds ``no_lead_path``, the fraction of windows left out.
+    """
+
+    outputs: ClassVar[Mapping[str, str]]
+    context_fields = ("lead_plan",)
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.add_state("totals", dict.fromkeys(self.outputs, 0.0))
+        self.add_state("points", 0)
+        self.add_state("windows", 0)
+        self.add_state("without_path", 0)
+
+    def accumulate(self, scores: Mapping[str, np.ndarray], has_path: np.ndarray) -> None:
+        """Add ``scores`` (name -> ``[B, T]``) of the windows where ``has_path [B]``."""
+        for name in self.outputs:
+            self.totals[name] += float(scores[name][has_path].sum())
+        self.points += int(has_path.sum()) * next(iter(scores.values())).shape[1]
+        self.windows += len(has_path)
+        self.without_path += int((~has_path).sum())
+
+    def compute(self) -> dict[str, float]:
+        result = {key: self.totals[name] / self.points if self.points else float("nan") for name, key in self.outputs.items()}
+        result["no_lead_path"] = self.without_path / self.windows if self.windows else float("nan")
+        return result
 
 
 def check_plan(plan: LeadPlan, samples: np.ndarray) -> None:
