@@ -1,6 +1,6 @@
 """Training cost of the plan model: one IMLE optimiser step of recipe ``plan`` (stgcnn-plan) against
-``default`` (stgcnn) on the same FollowMe train windows, alternating in one run. Prints a table, the
-ratio, and a 120-epoch estimate from the measured epoch of ``default``.
+``default`` (stgcnn) on the same FollowMe train windows, alternating in one run. Prints a table and
+the ratio.
 
     python benchmarks/plan_train.py [--horizon 3s] [--steps 10] [--threads 2]
 """
@@ -44,7 +44,7 @@ def main() -> None:
         batch = train[order[(step * batch_size) % len(train):][:batch_size]]
         for trainer, network, optimizer, seconds in runs.values():
             started = time.perf_counter()
-            noise = window_noise(batch, trainer.recipe.samples, network.settings.input_channels, 0, TRAIN_STREAM)
+            noise = window_noise(batch, trainer.recipe.samples, network.input_channels, 0, TRAIN_STREAM)
             loss, _ = trainer.batch_loss(network, batch, noise)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
