@@ -69,37 +69,14 @@ def example_batch(num_windows: int = 6, pred_len: int = 12, obs_len: int = 10, s
     return Batch.from_scenes(scenes)
 
 
-def example_plan_batch(num_windows: int = 6, pred_len: int = 12, obs_len: int = 10, seed: int = 0, ahead: int = 30) -> Batch:
-    """Windows whose lead drives the ego's own smooth curve ``ahead`` frames in front, with its plan
-    (``first_frame = -ahead - 10``, valid from where it passed the ego) and true future; feet, 10 Hz.
-    For predictors whose ``plan_form`` is set."""
-    rng = np.random.default_rng(seed)
-    first_frame = -ahead - 10
-    scenes = []
-    for i in range(num_windows):
-        # Curve times from the plan's first frame to the lead's last, relative to the ego's first observed frame.
-        t = np.arange(obs_len - 1 + first_frame + ahead, obs_len + pred_len + ahead)[:, None] * 0.1
-        heading = rng.uniform(-np.pi, np.pi) + rng.uniform(-0.2, 0.2) * t
-        step = 0.1 * rng.uniform(30, 60) * np.concatenate([np.cos(heading), np.sin(heading)], axis=-1)
-        curve = rng.uniform(-500, 500, 2) + np.cumsum(step, axis=0)
-        ego_at = -(obs_len - 1 + first_frame + ahead)  # index of the ego's first observed frame
-        ego = curve[ego_at : ego_at + obs_len + pred_len]
-        lead = curve[ego_at + ahead : ego_at + ahead + obs_len + pred_len]
-        plan_positions = curve[:, None].transpose(1, 0, 2)  # [1, P, 2], frames first_frame .. pred_len
-        valid = np.arange(plan_positions.shape[1])[None] >= -first_frame - ahead
-        plan = LeadPlan(plan_positions, valid, first_frame)
-        obs = np.stack([ego[:obs_len], lead[:obs_len]], axis=1)
-        classes = np.array([VehicleClass.EGO, VehicleClass.LEAD])
-        scenes.append(Scene(obs, classes, ego[obs_len:], f"example-plan-{i}", 10 * i, plan, lead[obs_len:]))
-    return Batch.from_scenes(scenes)
-
-
-def following_batch(num_windows: int = 6, pred_len: int = 12, obs_len: int = 10, seed: int = 0, frame_rate: float = 10.0) -> Batch:
+def following_batch(num_windows: int = 6, pred_len: int = 12, obs_len: int = 10, seed: int = 0, frame_rate: float = 10.0,
+                    first_frame: int | None = None) -> Batch:
     """Windows of an ego following its lead along one arc (curvature up to 1/250 ft) at 30-60 ft/s, 40-120 ft
     behind, 0-3 ft off the lead's path, with 0-2 parked vehicles; with the lead's true future and plan
-    (from 4 s back). Feet, ``frame_rate`` Hz. Every ``MetricContext`` field is there, so context metrics can be checked."""
+    (from ``first_frame``, by default 4 s back). Feet, ``frame_rate`` Hz. Every ``MetricContext`` field is
+    there, so context metrics can be checked, and predictors whose ``plan_form`` is set get their plan."""
     rng = np.random.default_rng(seed)
-    first_frame = -round(4 * frame_rate)
+    first_frame = -round(4 * frame_rate) if first_frame is None else first_frame
     frames = np.arange(first_frame, pred_len + 1)  # relative to the ego's last observed frame
     scenes = []
     for i in range(num_windows):

@@ -7,7 +7,7 @@ import pytest
 
 from followme_core import CheckpointError, Metric, TrainablePredictor, TrainConfig, check_samples
 from followme_core.plugin_system.manager import FollowMePlugins
-from followme_core.testing import check_metric, check_predictor, check_sampler, example_batch, example_plan_batch
+from followme_core.testing import check_metric, check_predictor, check_sampler, example_batch, following_batch
 from followme_plugins.predictors.kalman import KalmanPredictor
 
 BUILTINS = FollowMePlugins(load_entrypoints=False)
@@ -20,7 +20,7 @@ def usable_predictor(name, tmp_path):
     if name == "onnx":
         return BUILTINS.create("predictor", name, model=SHIPPED_KALMAN_3S), example_batch(pred_len=30)
     predictor = BUILTINS.create("predictor", name)
-    windows = example_plan_batch if predictor.plan_form else example_batch
+    windows = following_batch if predictor.plan_form else example_batch
     batch = windows()
     try:
         predictor.predict(batch, 1)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from followme_core import Batch, CheckpointError, LeadPlan, Scene, TrainConfig
-from followme_core.testing import check_predictor, example_plan_batch
+from followme_core.testing import check_predictor, following_batch
 from followme_plugins.predictors.idm import IDMPredictor
 
 OBS, PRED, FIRST = 10, 80, -100
@@ -60,7 +60,7 @@ def test_it_stops_behind_a_lead_that_stops_and_never_passes_it():
 
 def test_conforms_and_saves_its_parameters(tmp_path):
     predictor = IDMPredictor(headway_s=2.5)
-    check_predictor(predictor, example_plan_batch())
+    check_predictor(predictor, following_batch())
     predictor.save(tmp_path)
     assert IDMPredictor.load(tmp_path).describe() == predictor.describe()
     with pytest.raises(CheckpointError, match="no IDM parameters"):
@@ -69,6 +69,6 @@ def test_conforms_and_saves_its_parameters(tmp_path):
 
 def test_trainer_fits_the_law_on_train_and_reports_it(tmp_path):
     predictor = IDMPredictor()
-    report = predictor.fit(example_plan_batch(12, seed=1), example_plan_batch(4, seed=2), config=TrainConfig(tmp_path, "1s"))
+    report = predictor.fit(following_batch(12, seed=1), following_batch(4, seed=2), config=TrainConfig(tmp_path, "1s"))
     assert report.trainer == "idm-fit"
     assert predictor.parameters.headway_s == report.summary["headway_s"] and np.isfinite(report.summary["val_nominal_ade"])

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from followme_core import Batch, LeadPlan, OptionError, Scene
-from followme_core.testing import check_predictor, example_plan_batch
+from followme_core.testing import check_predictor, following_batch
 from followme_plugins.predictors.route_follow import RouteFollowPredictor
 
 OBS, PRED, FIRST = 10, 30, -80
@@ -79,7 +79,7 @@ def test_ego_behind_the_routes_start_drives_up_to_it():
 
 
 def test_conforms_and_refuses_windows_without_a_plan():
-    check_predictor(RouteFollowPredictor(), example_plan_batch())
+    check_predictor(RouteFollowPredictor(), following_batch())
     batch = window(-900.0, 30.0)
     with pytest.raises(OptionError, match="needs the lead's plan"):
         RouteFollowPredictor().predict(Batch(batch.obs, batch.classes, batch.mask, PRED), 2)
