@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from followme_core.errors import DataError, OptionError, ShapeError, ValueCheckError
+from followme_core.geometry import arc_lengths, nearest_arc_length
 from followme_core.validation import as_float_array, check_shape
 
 #: The plan forms a predictor can need and a data set can provide.
@@ -145,8 +146,8 @@ class LeadPlan:
         point nearest ``start [B, 2]`` (usually the ego's last observed position); negative before it.
         Differences between frames give the planned speed; padding frames repeat the first valid value."""
         start = as_float_array("start", start, (len(self), 2))
-        arc = np.concatenate([np.zeros((len(self), 1)), np.cumsum(np.linalg.norm(np.diff(self.positions, axis=1), axis=-1), axis=1)], axis=1)
-        origin = np.array([project_onto(self.positions[b], arc[b], start[b]) for b in range(len(self))])
+        arc = arc_lengths(self.positions)
+        origin = np.array([nearest_arc_length(self.positions[b], arc[b], start[b]) for b in range(len(self))])
         return arc - origin[:, None]
 
     def route(self, spacing_ft: float = DEFAULT_SPACING_FT, points: int = DEFAULT_ROUTE_POINTS, start: np.ndarray | None = None) -> LeadRoute:
@@ -175,9 +176,9 @@ class LeadPlan:
 def _resample(xy: np.ndarray, frame_rate: float, spacing: float, points: int, start: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One window's route from frame positions ``xy [F, 2]``: path ``[S, 2]``, speed ``[S]``, valid ``[S]``."""
     step = np.linalg.norm(np.diff(xy, axis=0), axis=1)
-    arc = np.concatenate([[0.0], np.cumsum(step)])
+    arc = arc_lengths(xy)
     frame_speed = np.concatenate([step[:1], (step[1:] + step[:-1]) / 2, step[-1:]]) * frame_rate if len(step) else np.zeros(1)
-    origin = 0.0 if start is None else project_onto(xy, arc, start)
+    origin = 0.0 if start is None else nearest_arc_length(xy, arc, start)
     wanted = origin + spacing * np.arange(points)
     valid = wanted <= arc[-1] + 1e-9
     wanted = np.minimum(wanted, arc[-1])
@@ -190,18 +191,6 @@ def _resample(xy: np.ndarray, frame_rate: float, spacing: float, points: int, st
     path = xy[segment] + fraction[:, None] * (xy[segment + 1] - xy[segment])
     speed = frame_speed[segment] + fraction * (frame_speed[segment + 1] - frame_speed[segment])
     return path, speed, valid
-
-
-def project_onto(xy: np.ndarray, arc: np.ndarray, point: np.ndarray) -> float:
-    """Arc length (ft) of the point of the polyline ``xy [F, 2]`` (arc lengths ``arc [F]``) nearest ``point [2]``."""
-    if len(xy) < 2:
-        return 0.0
-    a, d = xy[:-1], np.diff(xy, axis=0)
-    length2 = np.maximum((d**2).sum(1), 1e-12)
-    t = np.clip(((point - a) * d).sum(1) / length2, 0.0, 1.0)
-    distance = np.linalg.norm(a + t[:, None] * d - point, axis=1)
-    i = int(distance.argmin())
-    return float(arc[i] + t[i] * (arc[i + 1] - arc[i]))
 
 
 @dataclass(frozen=True)

@@ -17,6 +17,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from followme_core.errors import OptionError, ValueCheckError
+from followme_core.geometry import arc_lengths
 from followme_core.lead_plan import LeadPlan
 
 #: Bounds of each edit's parameter: (low, high), inclusive.
@@ -66,14 +67,9 @@ class _Path:
         return chord / np.linalg.norm(chord, axis=-1, keepdims=True)
 
 
-def _frame_arcs(xy: np.ndarray) -> np.ndarray:
-    """Arc length ``[F]`` (feet) of each of the frame positions ``xy [F, 2]`` along their polyline."""
-    return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xy, axis=0), axis=1))])
-
-
 def _path_of(xy: np.ndarray) -> _Path:
     """The extended path through frame positions ``xy [F, 2]`` (stops, i.e. repeated points, dropped)."""
-    arc = _frame_arcs(xy)
+    arc = arc_lengths(xy)
     moving = np.concatenate([[True], np.diff(arc) > 1e-9])
     xy, arc = xy[moving], arc[moving]
     if len(xy) < 2:
@@ -110,7 +106,7 @@ def shift_lateral(plan: LeadPlan, ft: float) -> LeadPlan:
 
 def _shifted(xy: np.ndarray, now: int, feet: np.ndarray) -> np.ndarray:
     path = _path_of(xy)
-    s = np.clip(_frame_arcs(xy), 0.0, path.length)
+    s = np.clip(arc_lengths(xy), 0.0, path.length)
     # The chord over a short symmetric arc is the tangent (exactly so on a circle).
     half = min(RESAMPLE_FT, path.length / 2)
     tangent = path.direction(s - half, s + half)
@@ -131,7 +127,7 @@ def scale_speed(plan: LeadPlan, x: float) -> LeadPlan:
 
 def _retimed(xy: np.ndarray, now: int, scales: np.ndarray) -> np.ndarray:
     path = _path_of(xy)
-    s = _frame_arcs(xy)
+    s = arc_lengths(xy)
     now = max(now, 0)
     last = len(s) - 1
     warped = now + scales[:, None] * (np.arange(now + 1, len(s)) - now)  # [V, F - now - 1] frames
@@ -219,7 +215,7 @@ def _turns_scaled(xy: np.ndarray, now: int, scales: np.ndarray) -> np.ndarray:
         for (lo, hi, _), (next_lo, _, _) in zip(sections, sections[1:]):
             if hi > next_lo:
                 raise OptionError(f"turn_radius_scale: {x:g} makes the turns at {lo:.0f} ft and {next_lo:.0f} ft along the plan overlap")
-        out[v] = _reroute(path, sections, _frame_arcs(xy)) if sections else xy
+        out[v] = _reroute(path, sections, arc_lengths(xy)) if sections else xy
     return out
 
 
@@ -269,7 +265,7 @@ def _reroute(path: _Path, sections: list[tuple[float, float, np.ndarray]], frame
     old_knots.append(path.arc[-1])
     new_knots.append(path.arc[-1] + offset)
     xy = np.concatenate(pieces)
-    arc = path.arc[0] + _frame_arcs(xy)
+    arc = path.arc[0] + arc_lengths(xy)
     moving = np.concatenate([[True], np.diff(arc) > 1e-9])
     rerouted = _Path(xy[moving], arc[moving], path.length + offset)
     return rerouted.at(np.interp(frame_arc, old_knots, new_knots))

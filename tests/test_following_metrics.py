@@ -8,11 +8,11 @@ from click.testing import CliRunner
 
 from followme_cli.main import cli
 from followme_core import Batch, LeadPlan, MetricContext, OptionError, ShapeError, VehicleClass
+from followme_core.geometry import project_onto_path
 from followme_core.scoring.evaluation import evaluate
 from followme_core.testing import following_batch
 from followme_plugins.metrics.along_track import AlongTrackError, along_track_error
 from followme_plugins.metrics.cross_track import CrossTrackError, cross_track_error
-from followme_plugins.metrics.following import project_onto_path
 from followme_plugins.metrics.lateral_deviation import LateralDeviation, crps, lateral_deviation, lateral_offsets
 from followme_plugins.metrics.miss_rate import MissRate, miss_rate
 from followme_plugins.metrics.time_gap import TimeGapError, time_gap, time_gap_error

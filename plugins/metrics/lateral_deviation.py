@@ -6,8 +6,9 @@ from __future__ import annotations
 import numpy as np
 
 from followme_core import LeadPlan, MetricContext, check_samples, hookimpl
+from followme_core.geometry import project_onto_path
 
-from .following import LeadPathMetric, check_plan, plan_moves, project_onto_path
+from .following import LeadPathMetric, check_plan, plan_moves
 
 
 def lateral_offsets(samples: np.ndarray, truth: np.ndarray, plan: LeadPlan) -> tuple[np.ndarray, np.ndarray]:

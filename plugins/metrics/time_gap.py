@@ -5,9 +5,10 @@ from __future__ import annotations
 import numpy as np
 
 from followme_core import LeadPlan, MetricContext, check_samples, hookimpl
+from followme_core.geometry import project_onto_path
 from followme_core.scoring.displacement import best_sample
 
-from .following import LeadPathMetric, check_plan, lead_arrival_time, plan_moves, project_onto_path
+from .following import LeadPathMetric, check_plan, lead_arrival_time, plan_moves
 
 
 def time_gap(positions: np.ndarray, plan: LeadPlan) -> np.ndarray:

@@ -11,6 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from followme_core.geometry import arc_lengths
+
 BLOCK_FT = 2000.0
 LANE_FT = 6.0
 CURB_FT = 17.0
@@ -112,7 +114,7 @@ def build_route(rng: np.random.Generator, length_ft: float, block_ft: float = BL
     centre, heading, curvature, steps = _integrate(pieces, start, start_heading)
     offset = LANE_FT * np.stack([np.sin(heading), -np.cos(heading)], axis=-1)
     xy = centre + offset
-    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xy, axis=0), axis=1))])
+    s = arc_lengths(xy)
     # The right lane is outside a left turn and inside a right one.
     with np.errstate(divide="ignore"):
         lane_radius = np.where(curvature == 0, np.inf, 1 / np.abs(curvature) + LANE_FT * np.sign(curvature))
