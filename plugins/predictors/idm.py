@@ -2,16 +2,15 @@
 
 from __future__ import annotations
 
-import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from followme_core import Batch, CheckpointError, LeadRoute, OptionError, TrainablePredictor, hookimpl
+from followme_core import Batch, LeadRoute, OptionError, TrainablePredictor, hookimpl
 from followme_core.lead_plan import DEFAULT_ROUTE_POINTS, DEFAULT_SPACING_FT, SPACE_TIME
-from followme_core.paths import atomic_write_bytes
+from followme_core.paths import read_parameter_file, write_json
 from followme_core.seeding import standard_normal
 from followme_plugins.predictors.route_geometry import along_route, ego_step, route_coordinates, route_speed_at
 
@@ -137,19 +136,16 @@ class IDMPredictor(TrainablePredictor):
                 "points": self.points, **asdict(self.parameters)}
 
     def save(self, path: Path) -> None:
-        atomic_write_bytes(Path(path) / PARAMS_FILE, json.dumps(self.describe(), indent=2).encode())
+        write_json(Path(path) / PARAMS_FILE, self.describe())
 
     @classmethod
     def load(cls, path: Path) -> IDMPredictor:
-        file = Path(path) / PARAMS_FILE
-        try:
-            params = json.loads(file.read_text())
+        def build(params: dict[str, Any]) -> IDMPredictor:
             fields = {k: params[k] for k in IDMParameters.__dataclass_fields__}
             return cls(float(params["frame_rate"]), float(params["spacing_ft"]), int(params["points"]), **fields)
-        except FileNotFoundError:
-            raise CheckpointError(f"{file}: no IDM parameters here (fit them with `followme train --predictor idm`)") from None
-        except (ValueError, KeyError, TypeError, OptionError) as exc:
-            raise CheckpointError(f"{file}: not a valid IDM parameter file ({type(exc).__name__}: {exc})") from None
+
+        return read_parameter_file(Path(path) / PARAMS_FILE, build, "IDM", "fit them with `followme train --predictor idm`",
+                                   invalid=(ValueError, KeyError, TypeError, OptionError))
 
 
 @hookimpl

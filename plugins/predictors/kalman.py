@@ -7,16 +7,15 @@ the acceleration is instead absorbed by the process noise (white-noise accelerat
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from followme_core import Batch, CheckpointError, TrainablePredictor, hookimpl
+from followme_core import Batch, TrainablePredictor, hookimpl
 from followme_core.interfaces import ExportablePredictor, SamplingPredictor
-from followme_core.paths import atomic_write_bytes
+from followme_core.paths import read_parameter_file, write_json
 from followme_plugins.samplers.linear_gaussian import LinearGaussianForecast, cholesky
 
 PARAMS_FILE = "kalman.json"
@@ -136,18 +135,14 @@ class KalmanPredictor(TrainablePredictor, SamplingPredictor, ExportablePredictor
         return {"name": self.name, "accel_psd": self.model.accel_psd, "position_std": self.model.position_std, "frame_rate": self.frame_rate}
 
     def save(self, path: Path) -> None:
-        atomic_write_bytes(Path(path) / PARAMS_FILE, json.dumps(self.describe(), indent=2).encode())
+        write_json(Path(path) / PARAMS_FILE, self.describe())
 
     @classmethod
     def load(cls, path: Path) -> KalmanPredictor:
-        file = Path(path) / PARAMS_FILE
-        try:
-            params = json.loads(file.read_text())
+        def build(params: dict[str, Any]) -> KalmanPredictor:
             return cls(float(params["accel_psd"]), float(params["position_std"]), float(params["frame_rate"]))
-        except FileNotFoundError:
-            raise CheckpointError(f"{file}: no Kalman parameters here (train them with `followme train --predictor kalman`)") from None
-        except (ValueError, KeyError, TypeError) as exc:
-            raise CheckpointError(f"{file}: not a valid Kalman parameter file ({type(exc).__name__}: {exc})") from None
+
+        return read_parameter_file(Path(path) / PARAMS_FILE, build, "Kalman", "train them with `followme train --predictor kalman`")
 
 
 @hookimpl
