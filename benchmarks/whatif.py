@@ -1,21 +1,20 @@
 """Route design throughput: ``whatif`` on 100 candidate plans of one scene, one batched call against the
 per-candidate loop it replaces, and ``--optimise`` over a 3-parameter grid; one onnxruntime thread.
 
-    python benchmarks/whatif.py --model models_onnx/stgcnn-plan-8s.onnx
-    python benchmarks/whatif.py                 # no plan model given: an untrained stgcnn-plan export (needs torch)
+    python benchmarks/whatif.py                                                     # models_onnx/stgcnn-plan-8s.onnx
+    python benchmarks/whatif.py --model models_onnx/stgcnn-plan-3s.onnx --horizon-frames 30
 
 Targets (issue 18): 100 candidates with K = 20 through the ONNX model under 50 ms in total; an
 optimise over >= 500 candidates under 1 s. The scene is a FollowMe test window whose ego turns
 within the horizon (a synthetic one where the recordings are absent). Each row is the median of
 ``--repeat`` runs after one warm-up; route-follow and idm (numpy) run the same workload for
-comparison. An untrained export has the trained model's graph and so its cost, not its predictions.
+comparison.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
-import tempfile
 import time
 from pathlib import Path
 
@@ -25,6 +24,7 @@ from inference import percentiles
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "followme" / "processed" / "test"
+MODELS = Path(__file__).resolve().parents[1] / "models_onnx"
 CANDIDATE_GRID = {"shift_lateral": [-4.0, -2.0, 0.0, 2.0, 4.0], "speed_scale": [0.8, 0.9, 1.0, 1.1, 1.2], "turn_radius_scale": [0.8, 1.0, 1.2, 1.4]}
 OPTIMISE_GRID = {"shift_lateral": list(np.linspace(-6, 6, 11)), "speed_scale": list(np.linspace(0.8, 1.2, 7)),
                  "turn_radius_scale": list(np.linspace(0.7, 1.4, 9))}
@@ -50,23 +50,6 @@ def turning_scene(pred_len: int):
     return f"synthetic test window {turning[0]}", batch.scene(turning[0])
 
 
-def untrained_plan_model(scene, pred_len: int, out: Path) -> Path:
-    """An untrained stgcnn-plan exported for ``pred_len`` frames: the trained model's graph and cost."""
-    import torch
-
-    from followme_core import Batch
-    from followme_core.runtime.export import export_onnx
-    from followme_plugins.predictors.stgcnn_plan import StgcnnPlanPredictor
-    from followme_plugins.trainers.imle import RECIPES
-
-    torch.manual_seed(0)
-    batch = Batch.from_scenes([scene])
-    predictor = StgcnnPlanPredictor()
-    predictor.build(predictor.network_settings(RECIPES["plan"].variant, batch), "plan")
-    export_onnx(predictor, out, f"{pred_len // 10}s", scene.obs_len, pred_len, 10.0)
-    return out
-
-
 def median_ms(call, repeat: int) -> tuple[float, float]:
     """Median wall-clock and process CPU milliseconds of ``call`` over ``repeat`` runs after a warm-up. With one
     thread, the CPU time is what the call costs a core of its own; on a shared, loaded machine the wall time
@@ -83,7 +66,7 @@ def median_ms(call, repeat: int) -> tuple[float, float]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--model", type=Path, default=None, help="An exported plan model (.onnx); default an untrained stgcnn-plan export.")
+    parser.add_argument("--model", type=Path, default=MODELS / "stgcnn-plan-8s.onnx", help="An exported plan model (.onnx).")
     parser.add_argument("--horizon-frames", type=int, default=80)
     parser.add_argument("--samples", type=int, default=20)
     parser.add_argument("--repeat", type=int, default=7)
@@ -98,15 +81,12 @@ def main() -> None:
     scene = type(scene)(scene.obs, scene.classes, None, scene.source, scene.start_frame, scene.lead_plan)
     models = {}
     try:
-        model_path, model_label = args.model, f"onnx {args.model}"
-        if model_path is None:
-            model_path = untrained_plan_model(scene, args.horizon_frames, Path(tempfile.mkdtemp()) / "stgcnn-plan-untrained.onnx")
-            model_label = "onnx stgcnn-plan (untrained export, same graph)"
-        onnx = OnnxPredictor(model_path, threads=1)
+        model_label = f"onnx {args.model.name}"
+        onnx = OnnxPredictor(args.model, threads=1)
         if onnx.plan_form is None:
-            raise FollowMeError(f"{model_path} takes no lead plan")
+            raise FollowMeError(f"{args.model} takes no lead plan")
         models[model_label] = onnx
-    except (ImportError, FollowMeError) as exc:
+    except FollowMeError as exc:
         model_label = None
         print(f"no plan ONNX model here ({exc}); timing the numpy plan predictors only")
     models.update({"route-follow (numpy)": create_predictor("route-follow"), "idm (numpy)": create_predictor("idm")})
