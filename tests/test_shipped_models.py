@@ -97,11 +97,11 @@ def test_onnx_matches_torch_within_1e4_ft(model, test_windows):
 @pytest.mark.parametrize("model", MODELS, ids=model_id)
 def test_embed_example_predicts_with_a_shipped_model(model, tmp_path):
     from followme_core.lead_plan import plan_to_dict
-    from followme_core.testing import example_batch, example_plan_batch
+    from followme_core.testing import example_batch, following_batch
 
     card = read_card(model)
     plan_model = "plan" in card["inputs"]
-    scene = example_plan_batch(pred_len=card["pred_len"], ahead=-card["plan"]["first_frame"] - 10).scene(3) if plan_model else example_batch().scene(3)
+    scene = following_batch(pred_len=card["pred_len"], first_frame=card["plan"]["first_frame"]).scene(3) if plan_model else example_batch().scene(3)
     array = np.zeros((scene.obs_len, scene.num_vehicles, 5))
     array[..., :2] = scene.obs
     array[np.arange(scene.obs_len)[:, None], np.arange(scene.num_vehicles), 2 + scene.classes] = 1
