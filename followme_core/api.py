@@ -411,12 +411,13 @@ def scene_from_recording(path: str | Path, start_frame: int, pred_len: int, fram
 
 
 def read_space_time_plan(path: str | Path, pred_len: int | None = None, frame_rate: float | None = None) -> LeadPlan:
-    """A plan file's space-time plan (``followme whatif --plan``); the route form, which has no clock for time gaps, is a one-line error."""
+    """A plan file's space-time plan (``followme whatif --plan``, ``followme predict --lead-plan``); the route form, which
+    has no clock, is a one-line error."""
     from followme_core.lead_plan import load_plan_file
 
     plan = load_plan_file(path, pred_len, frame_rate)
     if not isinstance(plan, LeadPlan):
-        raise DataError(f"{path}: whatif needs the space-time form (\"positions\" per frame) for time gaps; this file holds the route form")
+        raise DataError(f"{path}: the space-time form (\"positions\" per frame) is needed here; this file holds the route form")
     return plan
 
 
