@@ -76,13 +76,12 @@ def matches(batch, rows_from: np.ndarray, rows_to: np.ndarray, match_ft: float) 
 def followme_study(args) -> None:
     from followme_core.api import open_dataset
     from followme_core.plan_edits import edit_variants
-    from followme_core.scoring.analysis import conditions_from_name
 
     predictor = load_model(args)
     batch = open_dataset("followme").windows(args.split, args.horizon).batch
     # Windows where the lead stands still (before its start or after its route's end) have no path to edit.
     batch = batch[np.linalg.norm(np.diff(batch.lead_plan.positions, axis=1), axis=-1).sum(axis=1) > MIN_PATH_FT]
-    speed = np.array([conditions_from_name(s)["lead speed"] for s in batch.sources])
+    speed = batch.metadata["lead speed"]  # "30 mph" / "40 mph", from each window's recording
     truth = true_measures(batch)
     recorded = measures_of(predictor, batch, batch.lead_plan, args.samples, args.seed)
     print(f"followme {args.split} {args.horizon}, {len(batch)} windows whose lead drives over {MIN_PATH_FT:g} ft of plan, predictor {args.model or args.predictor}, K = {args.samples}")
