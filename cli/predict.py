@@ -7,8 +7,6 @@ from pathlib import Path
 import click
 
 from followme_core import api
-from followme_core.errors import DataError
-from followme_core.lead_plan import LeadPlan, load_plan_file
 
 from .options import echo_json, expected_errors, horizon_option, json_option, model_option, samples_option, seed_option
 
@@ -37,11 +35,7 @@ def predict(model_path, input_path, horizon, num_samples, seed, threads, plan_pa
     if plan_path is None and predictor.plan_form is not None:
         raise click.ClickException(f"{model_path} reads the lead's plan: pass --lead-plan plan.json")
     scene = api.read_scene(input_path)
-    plan = None
-    if plan_path is not None:
-        plan = load_plan_file(plan_path, predictor.pred_len, predictor.frame_rate)
-        if not isinstance(plan, LeadPlan):
-            raise DataError(f"{plan_path}: the model reads the space-time plan (\"positions\" per frame), this file holds the route form")
+    plan = None if plan_path is None else api.read_space_time_plan(plan_path, predictor.pred_len, predictor.frame_rate)
     samples = predictor.predict_scene(scene, num_samples, seed, lead_plan=plan)  # [K, T_pred, 2]
     if plot_path is not None:
         api.plot_scene(scene, {predictor.card["predictor"]: samples}, plot_path)
