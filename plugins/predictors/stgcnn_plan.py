@@ -47,10 +47,9 @@ class PlanNetworkSettings(NetworkSettings):
 
 def required_plan(predictor_name: str, batch: Batch) -> LeadPlan:
     """``batch.lead_plan``, or a one-line OptionError when the windows carry none."""
-    plan = getattr(batch, "lead_plan", None)
-    if plan is None:
+    if batch.lead_plan is None:
         raise OptionError(f"predictor {predictor_name!r} needs the lead's plan (space-time), which these windows do not carry")
-    return plan
+    return batch.lead_plan
 
 
 def plan_inputs(batch: Batch, settings: PlanNetworkSettings) -> tuple[torch.Tensor, torch.Tensor]:
