@@ -235,3 +235,9 @@ def test_cli_trains_and_evaluates_stgcnn(tmp_path):
     result = CliRunner().invoke(cli, ["eval", "--predictor", "stgcnn", "--checkpoint", str(run), "--metrics", "ade,fde", "--json", *data])
     assert result.exit_code == 0, result.output
     assert '"ade"' in result.output
+
+
+def test_paper_recipe_takes_the_published_per_horizon_triplet_weight(tmp_path):
+    """The published runs' args.pkl: w_trip 1e-4 at 3 s and 8 s, 1e-5 at 5 s."""
+    weights = {h: ImleTrainer(TrainConfig(out_dir=tmp_path, horizon=h, recipe="paper")).recipe.triplet_weight for h in ("3s", "5s", "8s")}
+    assert weights == {"3s": 1e-4, "5s": 1e-5, "8s": 1e-4}

@@ -7,10 +7,10 @@ dimension. Importing this module does not import torch.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field, replace
 from typing import TYPE_CHECKING, Any
 
-from followme_core import Batch, OptionError, TrainReport, hookimpl
+from followme_core import Batch, OptionError, TrainConfig, TrainReport, hookimpl
 from followme_core.networks import RecipeTrainer
 from followme_plugins.predictors.stgcnn import NetworkSettings, StgcnnPredictor, centred, network_inputs, window_noise
 
@@ -32,6 +32,7 @@ class Recipe:
         triplet_weight: weight of the triplet term.
         all_samples_weight: weight of the MSE averaged over all K samples, which pulls every
             sample towards the truth and so bounds the spread (0 in the paper).
+        per_horizon: fields above replaced at a horizon (e.g. ``{"5s": {"triplet_weight": 1e-5}}``).
     """
 
     network: dict[str, Any]
@@ -40,17 +41,24 @@ class Recipe:
     loss_on: str = "displacements"
     triplet_weight: float = 1e-4
     all_samples_weight: float = 0.0
+    per_horizon: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+    def at_horizon(self, horizon: str) -> Recipe:
+        """The recipe as it trains at ``horizon`` (``per_horizon``'s replacements applied)."""
+        return replace(self, **self.per_horizon.get(horizon, {}))
 
 
 RECIPES: dict[str, Recipe] = {
     # The paper's train.py: SGD, lr 0.001 x 0.1 every 40 epochs, 120 epochs of 128 windows, K = 20;
     # it keeps the model whose one-sample validation loss is 3% below the kept one's, checked
     # every 2000 training windows from the fourth epoch on. Its network as in its model.py and
-    # dataset.py: a 3x3 noise kernel, no classes at the (zeroed) first frame.
+    # dataset.py: a 3x3 noise kernel, no classes at the (zeroed) first frame. The published runs'
+    # args.pkl: w_trip 1e-4 at 3 s and 8 s but 1e-5 at 5 s, every other argument the same.
     "paper": Recipe(
         network={"noise_kernel_rows": 3, "classes_on_first_frame": False},
         loop={"epochs": 120, "batch_size": 128, "optimizer": "sgd", "lr": 1e-3, "schedule": "step", "step_epochs": 40, "gamma": 0.1,
               "select_on": "loss", "select_every_windows": 2000, "select_from_epoch": 3, "select_min_gain": 0.03},
+        per_horizon={"5s": {"triplet_weight": 1e-5}},
     ),
     # Ours: an ego-centred frame rotated to the ego's heading, normalised inputs with positions
     # relative to the ego, residuals over constant velocity, order-free over the other vehicles, the
@@ -113,6 +121,10 @@ class ImleTrainer(RecipeTrainer):
 
     name = "imle"
     recipes = RECIPES
+
+    def __init__(self, config: TrainConfig, recipe: str = "default") -> None:
+        super().__init__(config, recipe)
+        self.recipe = self.recipe.at_horizon(config.horizon)
 
     def batch_loss(self, network: StgcnnNetwork, batch: Batch, noise: torch.Tensor) -> tuple[torch.Tensor, dict[str, float]]:
         """The recipe's IMLE loss of ``batch`` with ``noise [B, K, C]``: the K samples in one forward pass."""
