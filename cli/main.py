@@ -39,10 +39,10 @@ def cli() -> None:
 
 
 def _add_builtin_commands() -> None:
-    from . import analyze, data, evaluate, export, plot, plugins, predict, score, train
+    from . import analyze, data, evaluate, export, imports, plot, plugins, predict, score, train
 
     commands = (plugins.plugins, data.data, evaluate.eval_command, train.train, score.score, export.export, predict.predict,
-                plot.plot, analyze.analyze)
+                plot.plot, analyze.analyze, imports.import_command)
     for command in commands:
         cli.add_command(command)
 

@@ -101,6 +101,35 @@ def _train_worker(predictor_name: str, dataset_name: str, dataset_options: dict[
     train_predictor(predictor_name, open_dataset(dataset_name, **dataset_options), config, trainer_name, command)
 
 
+def import_sources() -> dict[str, tuple[str, str]]:
+    """The foreign checkpoint formats that ``import_checkpoint`` reads: name -> (predictor, what it is)."""
+    manager = get_plugin_manager()
+    return {source: (name, description) for name in manager.names("predictor")
+            for source, description in getattr(manager.get("predictor", name).factory, "import_sources", {}).items()}
+
+
+def import_checkpoint(source: str, file: str | Path, dataset: Dataset, horizon: str, out: str | Path, command: str = "") -> dict[str, Any]:
+    """Turn ``file``, a checkpoint in the foreign format ``source``, into a run folder ``out`` that
+    ``followme eval --checkpoint`` reads, for ``dataset`` at ``horizon``; returns its ``run.json``."""
+    sources = import_sources()
+    if source not in sources:
+        raise OptionError(f"--from: {source!r} is not one of {', '.join(sources) or 'none'} (formats the predictors import)")
+    predictor_name = sources[source][0]
+    predictor = create_predictor(predictor_name, frame_rate=dataset.frame_rate)
+    provenance = predictor.import_checkpoint(source, Path(file), dataset.pred_len(horizon))
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    predictor.save(out)
+    run = {
+        "predictor": predictor_name, "trainer": None, "dataset": dataset.name,
+        "config": {"out_dir": str(out), "horizon": horizon, "seed": None},
+        "summary": {"imported_from": source, "file": provenance.get("file"), "file_sha256": provenance.get("file_sha256")},
+        "imported": provenance, "predictor_settings": predictor.describe(), "followme_version": __version__, "command": command,
+    }
+    atomic_write_bytes(out / RUN_FILE, json.dumps(run, indent=2).encode())
+    return run
+
+
 def read_run(path: str | Path) -> dict[str, Any]:
     """The ``run.json`` of a training run folder."""
     file = Path(path) / RUN_FILE

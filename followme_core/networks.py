@@ -31,6 +31,8 @@ class NetworkPredictor(TrainablePredictor):
     settings_type: ClassVar[type]
     #: What the network's time steps are called in messages.
     step_name: ClassVar[str] = "steps"
+    #: Foreign checkpoint formats ``import_checkpoint`` reads: name -> what it is.
+    import_sources: ClassVar[Mapping[str, str]] = {}
 
     def __init__(self) -> None:
         self._network: Any = None
@@ -45,6 +47,11 @@ class NetworkPredictor(TrainablePredictor):
         self._network = self.network_type()(settings)
         self.recipe = recipe
         return self._network
+
+    def import_checkpoint(self, source: str, file: Path, pred_len: int) -> dict[str, Any]:
+        """Build the network from ``file``, a checkpoint in the foreign format ``source`` predicting
+        ``pred_len`` steps; returns its provenance (JSON-ready)."""
+        raise OptionError(f"{self.name}: reads no {source!r} checkpoints")
 
     @property
     def network(self) -> Any:

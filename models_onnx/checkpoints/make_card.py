@@ -2,7 +2,8 @@
 
     python models_onnx/checkpoints/make_card.py RUN_DIR EVAL.json models_onnx/checkpoints/NAME [MORE_EVAL.json ...]
 
-RUN_DIR is a `followme train` output folder, EVAL.json what `followme eval --checkpoint RUN_DIR
+RUN_DIR is a `followme train` output folder (or a `followme import-checkpoint` one, shipped in
+place: then RUN_DIR is NAME and the card carries the import's provenance), EVAL.json what `followme eval --checkpoint RUN_DIR
 --json` printed for its test split (MORE_EVAL.json: the same with other options, e.g. --samples 2,
 the paper's own K). Copies the model, its log and config (not the resumable
 train_state.pt), and writes model_card.json: recipe, seed, training command, epochs, the data
@@ -53,16 +54,21 @@ def evaluation_entry(run: Path, eval_json: Path, dest: Path, horizon: str) -> di
 def main(run: Path, eval_json: Path, dest: Path, *more_evals: Path) -> None:
     run_info = json.loads((run / "run.json").read_text())
     dest.mkdir(parents=True, exist_ok=True)
-    for pattern in SHIPPED:
-        for file in run.glob(pattern):
-            if file.name not in NOT_SHIPPED:
-                shutil.copy2(file, dest / file.name)
+    if run.resolve() != dest.resolve():
+        for pattern in SHIPPED:
+            for file in run.glob(pattern):
+                if file.name not in NOT_SHIPPED:
+                    shutil.copy2(file, dest / file.name)
     summary, config = run_info["summary"], run_info["config"]
     commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True).stdout.strip()
+    if "imported" in run_info:
+        origin = {"recipe": run_info["predictor_settings"].get("recipe"), "imported": run_info["imported"], "import_command": run_info["command"]}
+    else:
+        origin = {"recipe": summary.get("recipe"), "seed": config["seed"], "epochs_trained": summary.get("epochs"),
+                  "best_epoch": summary.get("best_epoch"), "training_command": run_info["command"], "val_best": summary.get("val_best")}
     card = {
-        "model": run_info["predictor"], "recipe": summary.get("recipe"), "horizon": config["horizon"], "seed": config["seed"],
-        "epochs_trained": summary.get("epochs"), "best_epoch": summary.get("best_epoch"), "training_command": run_info["command"],
-        "commit": commit, "data_fingerprint": data_fingerprint(run_info["dataset"]), "val_best": summary.get("val_best"),
+        "model": run_info["predictor"], "horizon": config["horizon"], **origin,
+        "commit": commit, "data_fingerprint": data_fingerprint(run_info["dataset"]),
         "test_metrics": evaluation_entry(run, eval_json, dest, config["horizon"]),
         **({"also_measured": [evaluation_entry(run, e, dest, config["horizon"]) for e in more_evals]} if more_evals else {}),
     }

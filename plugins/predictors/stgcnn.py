@@ -7,6 +7,7 @@ Importing this module is cheap: torch is imported only when a network is built, 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -126,11 +127,23 @@ class StgcnnPredictor(NetworkPredictor):
     checkpoint_format = FORMAT
     settings_type = NetworkSettings
     step_name = "frames"
+    import_sources = {"followme-paper": "the FollowMe paper's model.py state dict as .npz (upstream parameter names)"}
 
     def network_type(self) -> type[StgcnnNetwork]:
         from followme_plugins.predictors.stgcnn_network import StgcnnNetwork
 
         return StgcnnNetwork
+
+    def import_checkpoint(self, source: str, file: Path, pred_len: int) -> dict[str, Any]:
+        """The paper's published weights as the ``paper`` network (see ``stgcnn_import``)."""
+        if source not in self.import_sources:
+            return super().import_checkpoint(source, file, pred_len)
+        from followme_plugins.predictors.stgcnn_import import import_followme_paper
+        from followme_plugins.trainers.imle import RECIPES
+
+        self._network, provenance = import_followme_paper(file, pred_len, RECIPES["paper"].network)
+        self.recipe = "paper"
+        return provenance
 
     def _run(
         self, batch: Batch, num_samples: int, seed: int, contributors: np.ndarray | None = None

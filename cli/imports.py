@@ -1,0 +1,39 @@
+"""``followme import-checkpoint``: a checkpoint of another code base (e.g. the paper's own) as a followme run folder."""
+
+from __future__ import annotations
+
+import shlex
+import sys
+
+import click
+
+from followme_core.api import import_checkpoint, import_sources
+
+from .options import dataset_options, echo_json, expected_errors, open_dataset_from_options
+
+
+@click.command("import-checkpoint")
+@click.argument("file", type=click.Path(dir_okay=False))
+@click.option("--from", "source", required=True, help="Its format, e.g. followme-paper (the paper's published .npz state dicts).")
+@click.option("--horizon", required=True, help="The horizon it predicts, e.g. 3s, 5s, 8s.")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False), required=True, help="The run folder to write.")
+@click.option("--json", "as_json", is_flag=True, help="Print the run record.")
+@dataset_options
+@expected_errors
+def import_command(file, source, horizon, out_dir, as_json, **data_options) -> None:
+    """Convert FILE into a run folder that `followme eval --checkpoint` and `followme export` read.
+
+    Every tensor of FILE must map to one parameter of the predictor's network with its shape;
+    nothing is unpickled.
+    """
+    if source not in import_sources():
+        formats = ", ".join(f"{name} ({description})" for name, (_, description) in import_sources().items())
+        raise click.ClickException(f"--from: {source!r} is not a known format; available: {formats or 'none'}")
+    run = import_checkpoint(source, file, open_dataset_from_options(**data_options), horizon, out_dir,
+                            shlex.join(["followme", *sys.argv[1:]]))
+    click.echo(f"followme: imported {file} as {run['predictor']} into {out_dir}", err=True)
+    if as_json:
+        echo_json(run)
+    else:
+        for key, value in run["summary"].items():
+            click.echo(f"{key}: {value}")
