@@ -125,7 +125,7 @@ def test_shipped_published_model_is_the_upstream_file(tmp_path, horizon):
 def test_shipped_published_model_reproduces_the_published_row(real_data, horizon):
     """Best-of-20 ADE and FDE of the authors' own weights within 0.5% of their table."""
     from followme_core.api import create_metrics, open_dataset
-    from followme_core.evaluation import evaluate
+    from followme_core.scoring.evaluation import evaluate
 
     windows = open_dataset("followme", data_dir=real_data).windows("test", horizon).batch
     predictor = create_predictor("stgcnn", ROOT / "models_onnx" / "checkpoints" / f"stgcnn-published-{horizon}")

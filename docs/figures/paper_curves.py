@@ -15,7 +15,7 @@ import json
 import sys
 from pathlib import Path
 
-from followme_core.plotting import new_figure, save
+from followme_core.scoring.plotting import new_figure, save
 
 HORIZONS = {"3s": 30, "5s": 50, "8s": 80}
 CHECK_EVERY, FIRST_CHECKED_EPOCH = 2000, 3
