@@ -87,3 +87,19 @@ def test_a_nan_loss_stops_training_with_the_last_good_epoch_kept(tmp_path):
     with pytest.raises(TrainingDivergedError, match=r"loss nan at epoch 2, step 1; .*train_state.pt holds epoch 1"):
         run(tmp_path, LoopSettings(epochs=3, batch_size=8), lambda: {"ade": 1.0}, epoch_factor=lambda epoch: float("nan") if epoch == 1 else 1.0)
     assert len(json.loads(read_torch_file(tmp_path / STATE_FILE)["history"])) == 1
+
+
+@pytest.mark.parametrize("drop_last, sizes", [(False, [8, 8, 8, 8, 4]), (True, [8, 8, 8, 8])])
+def test_drop_last_skips_the_short_minibatch_as_the_papers_loop_does(tmp_path, drop_last, sizes):
+    torch.manual_seed(0)
+    model = torch.nn.Linear(2, 2)
+    seen = []
+
+    def loss(batch, epoch):
+        seen.append(len(batch))
+        return model(last_step(batch)).pow(2).mean(), {}
+
+    fit(model, loss, TRAIN, lambda: {"ade": 1.0}, LoopSettings(epochs=1, batch_size=8, drop_last=drop_last), 0, tmp_path)
+    assert seen == sizes
+    with pytest.raises(OptionError, match="leaves no full minibatch of the 36"):
+        fit(model, loss, TRAIN, lambda: {"ade": 1.0}, LoopSettings(epochs=1, batch_size=64, drop_last=True), 0, tmp_path / "big")

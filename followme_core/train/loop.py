@@ -72,6 +72,8 @@ class LoopSettings:
             is selected the latest epoch's model stands in.
         select_min_gain: the relative improvement over the selected model's score that a new
             score needs (the paper's train.py: 0.03, i.e. 3% lower).
+        drop_last: skip each epoch's last minibatch when it is smaller than ``batch_size`` (the
+            paper's train.py never steps on it; at 8 s it would be a full-lr step on 5 windows).
     """
 
     epochs: int
@@ -88,6 +90,7 @@ class LoopSettings:
     select_every_windows: int | None = None
     select_from_epoch: int = 0
     select_min_gain: float = 0.0
+    drop_last: bool = False
 
     def __post_init__(self) -> None:
         if self.epochs < 1 or self.batch_size < 1:
@@ -269,8 +272,11 @@ def fit(
     else:
         step_loss = loss
 
-    starts = [s for s in range(0, len(train), settings.batch_size) if min(settings.batch_size, len(train) - s) >= world_size]
+    smallest = settings.batch_size if settings.drop_last else world_size
+    starts = [s for s in range(0, len(train), settings.batch_size) if min(settings.batch_size, len(train) - s) >= smallest]
     steps = len(starts)
+    if not steps:
+        raise OptionError(f"batch_size: {settings.batch_size} leaves no full minibatch of the {len(train)} training windows (drop_last)")
     progress = _Progress(settings.epochs, steps) if main else None
     for epoch in range(len(history), settings.epochs):
         model.train()

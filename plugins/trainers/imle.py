@@ -53,11 +53,12 @@ RECIPES: dict[str, Recipe] = {
     # it keeps the model whose one-sample validation loss is 3% below the kept one's, checked
     # every 2000 training windows from the fourth epoch on. Its network as in its model.py and
     # dataset.py: a 3x3 noise kernel, no classes at the (zeroed) first frame. The published runs'
-    # args.pkl: w_trip 1e-4 at 3 s and 8 s but 1e-5 at 5 s, every other argument the same.
+    # args.pkl: w_trip 1e-4 at 3 s and 8 s but 1e-5 at 5 s, every other argument the same. Its
+    # loop steps every 128 windows and never on the remainder of an epoch (drop_last).
     "paper": Recipe(
         network={"noise_kernel_rows": 3, "classes_on_first_frame": False},
         loop={"epochs": 120, "batch_size": 128, "optimizer": "sgd", "lr": 1e-3, "schedule": "step", "step_epochs": 40, "gamma": 0.1,
-              "select_on": "loss", "select_every_windows": 2000, "select_from_epoch": 3, "select_min_gain": 0.03},
+              "select_on": "loss", "select_every_windows": 2000, "select_from_epoch": 3, "select_min_gain": 0.03, "drop_last": True},
         per_horizon={"5s": {"triplet_weight": 1e-5}},
     ),
     # Ours: an ego-centred frame rotated to the ego's heading, normalised inputs with positions
