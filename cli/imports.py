@@ -7,7 +7,7 @@ import sys
 
 import click
 
-from followme_core.api import import_checkpoint, import_sources
+from followme_core.api import import_checkpoint
 
 from .options import dataset_options, echo_json, expected_errors, open_dataset_from_options
 
@@ -26,9 +26,6 @@ def import_command(file, source, horizon, out_dir, as_json, **data_options) -> N
     Every tensor of FILE must map to one parameter of the predictor's network with its shape;
     nothing is unpickled.
     """
-    if source not in import_sources():
-        formats = ", ".join(f"{name} ({description})" for name, (_, description) in import_sources().items())
-        raise click.ClickException(f"--from: {source!r} is not a known format; available: {formats or 'none'}")
     run = import_checkpoint(source, file, open_dataset_from_options(**data_options), horizon, out_dir,
                             shlex.join(["followme", *sys.argv[1:]]))
     click.echo(f"followme: imported {file} as {run['predictor']} into {out_dir}", err=True)

@@ -113,7 +113,8 @@ def import_checkpoint(source: str, file: str | Path, dataset: Dataset, horizon: 
     ``followme eval --checkpoint`` reads, for ``dataset`` at ``horizon``; returns its ``run.json``."""
     sources = import_sources()
     if source not in sources:
-        raise OptionError(f"--from: {source!r} is not one of {', '.join(sources) or 'none'} (formats the predictors import)")
+        formats = ", ".join(f"{name} ({description})" for name, (_, description) in sources.items())
+        raise OptionError(f"--from: {source!r} is not a known checkpoint format; available: {formats or 'none'}")
     predictor_name = sources[source][0]
     predictor = create_predictor(predictor_name, frame_rate=dataset.frame_rate)
     provenance = predictor.import_checkpoint(source, Path(file), dataset.pred_len(horizon))
