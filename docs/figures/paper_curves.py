@@ -3,8 +3,8 @@
     python docs/figures/paper_curves.py PUBLISHED_DIR OUT.png RUN_DIR [RUN_DIR ...]
 
 PUBLISHED_DIR holds the paper's ``FMSTGCNN_{30,50,80}_curves.json`` (../shared/data/followme/published);
-each RUN_DIR is a `followme train --recipe paper` folder (its horizon and seed from its run.json
-or train_config.json). Top row: mean training loss per epoch; bottom row: the one-sample
+each RUN_DIR is a `followme train --recipe paper` folder, finished or not (its horizon, seed and
+triplet weight from its train_config.json). Top row: mean training loss per epoch; bottom row: the one-sample
 validation loss at each check (every 2000 training windows from the fourth epoch), against the
 epoch (fractional within an epoch). Log scale: the first epochs are 100 times the last.
 """
@@ -30,13 +30,15 @@ def published_curves(folder: Path, horizon: str, train_windows: int) -> tuple[li
     return curves["train_loss_per_epoch"], at, val
 
 
-def run_curves(run: Path) -> tuple[str, int, int, list[float], list[float], list[float]]:
-    """(horizon, seed, train windows, train loss per epoch, check positions, val loss per check) of our run."""
+def run_curves(run: Path) -> tuple[str, str, int, list[float], list[float], list[float]]:
+    """(horizon, label, train windows, train loss per epoch, check positions, val loss per check) of our run."""
     config = json.loads((run / "train_config.json").read_text())
     log = [json.loads(line) for line in (run / "train_log.jsonl").read_text().splitlines()]
     n = config["train_windows"]
     checks = [(r["epoch"] + c["windows"] / n, c["loss"]) for r in log for c in r.get("checks", [])]
-    return config["horizon"], config["seed"], n, [r["loss"] for r in log], [c[0] for c in checks], [c[1] for c in checks]
+    drop_last = ", drop_last" if config["loop"].get("drop_last") else ""
+    label = f"ours, seed {config['seed']}, w_trip {config['recipe_settings']['triplet_weight']:g}{drop_last}"
+    return config["horizon"], label, n, [r["loss"] for r in log], [c[0] for c in checks], [c[1] for c in checks]
 
 
 def main(published: Path, out: Path, *runs: Path) -> None:
@@ -50,9 +52,9 @@ def main(published: Path, out: Path, *runs: Path) -> None:
         top, bottom = axes[0, column], axes[1, column]
         top.plot(range(1, len(train) + 1), train, color="black", lw=2, label="published")
         bottom.plot(at, val, color="black", lw=2, label="published")
-        for _, seed, _, loss, check_at, check_val in sorted(mine, key=lambda r: r[1]):
-            top.plot(range(1, len(loss) + 1), loss, lw=1, label=f"ours, seed {seed}")
-            bottom.plot(check_at, check_val, lw=1, label=f"ours, seed {seed}")
+        for _, label, _, loss, check_at, check_val in mine:
+            top.plot(range(1, len(loss) + 1), loss, lw=1, label=label)
+            bottom.plot(check_at, check_val, lw=1, label=label)
         top.set_title(f"{horizon}: train loss per epoch")
         bottom.set_title(f"{horizon}: one-sample val loss per check")
         for ax in (top, bottom):
