@@ -30,10 +30,11 @@ class EvalResult:
 
 #: How far a sample's first predicted step may lie from the last observed position: this many
 #: times the ego's largest observed step (at least the batch's median of it, as learnt models move
-#: a stopped ego a few feet), plus ``FIRST_STEP_SLACK`` length units. On every FollowMe test
-#: window the shipped models' farthest first step uses at most 0.70 of it (stgcnn-paper-5s; Kalman
-#: 0.16); displacements instead of positions, or K and T swapped, land far outside it.
-FIRST_STEP_STEPS = 5.0
+#: a stopped ego a few feet), plus ``FIRST_STEP_SLACK`` length units. On every FollowMe val and
+#: test window (K = 20, seed 0) the shipped models' farthest first step uses at most 0.48 of it
+#: (stgcnn-published-5s, the paper's own weights: 66.5 ft after 5.9; stgcnn-paper-8s 0.17);
+#: displacements instead of positions, or K and T swapped, land far outside it.
+FIRST_STEP_STEPS = 20.0
 FIRST_STEP_SLACK = 10.0
 
 
