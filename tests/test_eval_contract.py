@@ -134,3 +134,22 @@ def test_a_hooks_import_error_names_the_hook(capsys):
     (failure,) = manager.failures
     assert failure.error.startswith("register_metrics: ModuleNotFoundError: No module named 'followme_no_such_module'")
     assert "register_metrics" in capsys.readouterr().err
+
+
+def test_a_trainer_scores_a_model_in_training_without_the_contract_check():
+    """An untrained `paper` network's first steps lie 100-250 ft out at 8 s: validation must not stop its training."""
+    from followme_core.api import create_metrics
+    from followme_core.scoring.evaluation import evaluate
+
+    class FarFirstStep(Predictor):
+        name = "far-first-step"
+
+        def predict(self, batch, num_samples=20, seed=0):
+            samples = positions(batch, num_samples)
+            samples[:, :, 0] += 1e4
+            return samples
+
+    batch = example_batch()
+    with pytest.raises(ValueError, match="a sample's first step lies"):
+        evaluate(FarFirstStep(), batch, create_metrics(["ade"]), 4)
+    assert evaluate(FarFirstStep(), batch, create_metrics(["ade"]), 4, check_outputs=False).metrics["ade"] > 0

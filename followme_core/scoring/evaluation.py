@@ -107,8 +107,12 @@ def evaluate(
     frame_rate: float | None = None,
     length_unit: str = "ft",
     source: str = "these windows",
+    check_outputs: bool = True,
 ) -> EvalResult:
     """Score ``predictor`` on ``windows`` (which must carry futures) with every metric.
+
+    ``check_outputs``: hold each batch's samples to the predictor contract (``check_predictions``);
+    a trainer validating a model in training turns it off, as early samples may lie anywhere.
 
     Metrics with ``context_fields`` get each batch's ``MetricContext`` (windows recorded at
     ``frame_rate`` Hz in ``length_unit``; ``source`` names them in errors); one that needs what the
@@ -129,7 +133,8 @@ def evaluate(
         metric.reset()
     kept = []
     for batch in windows.batches(batch_size):
-        samples = predict_checked(predictor, batch, num_samples, seed)
+        samples = (predict_checked(predictor, batch, num_samples, seed) if check_outputs
+                   else predictor.predict(batch, num_samples=num_samples, seed=seed))
         context = MetricContext.from_batch(batch, frame_rate, length_unit, source)
         for metric in metrics.values():
             metric(samples, batch.future, context)

@@ -173,7 +173,7 @@ class ImleTrainer(RecipeTrainer):
             return {"loss": total / len(val)}
 
         def validate() -> dict[str, float]:
-            return {**evaluate(predictor, val, metrics, num_samples=20, seed=seed, batch_size=256).metrics, **one_sample_loss()}
+            return {**evaluate(predictor, val, metrics, num_samples=20, seed=seed, batch_size=256, check_outputs=False).metrics, **one_sample_loss()}
 
         result = fit(network, loss, train, validate, self.loop_settings(), seed, self.config.out_dir, self.config.resume, {
             "trainer": self.name, "recipe": self.recipe_name, "recipe_settings": asdict(recipe), "horizon": self.config.horizon,
