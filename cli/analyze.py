@@ -10,11 +10,13 @@ from pathlib import Path
 import click
 import numpy as np
 
-from followme_core.scoring.analysis import conditions_from_name, error_breakdown, fusion_ablation, fusion_summary, manoeuvres
+from followme_core.scoring.analysis import error_breakdown, fusion_ablation, fusion_summary
 from followme_core.scoring.evaluation import predict_checked
 from followme_core.paths import atomic_write_bytes, check_writable
 from followme_core.api import create_predictor, read_run
 from followme_core.errors import OptionError
+from followme_core.interfaces import AnalysablePredictor
+from followme_core.scoring.lead_plan_check import lead_reaction_check
 from followme_core.scoring.plotting import plot_error_breakdown, plot_fusion
 
 from .options import build_predictors, dataset_options, echo_json, expected_errors, format_table, open_dataset_from_options, predictor_options
@@ -43,17 +45,11 @@ def errors(predictor_specs, checkpoint, model_path, option_values, horizon, spli
     dataset = open_dataset_from_options(**data_options)
     predictors = build_predictors(predictor_specs, checkpoint, model_path, option_values, dataset)
     batch = dataset.windows(split, horizon).batch
-    conditions = [conditions_from_name(s) for s in batch.sources]
-    groups = {
-        "manoeuvre": manoeuvres(batch, dataset.recordings(split)),
-        "traffic": np.array([c["traffic"] for c in conditions]),
-        "lead speed": np.array([c["lead speed"] for c in conditions]),
-    }
     breakdowns = {}
     for label, predictor in predictors.items():
         click.echo(f"followme: predicting {label} on {len(batch)} windows", err=True)
         samples = np.concatenate([predict_checked(predictor, b, num_samples, seed) for b in batch.batches(512)])
-        breakdowns[label] = error_breakdown(samples, batch, groups)
+        breakdowns[label] = error_breakdown(samples, batch)
     numbers = {label: {g: {v: asdict(e) for v, e in values.items()} for g, values in b.items()} for label, b in breakdowns.items()}
     if as_json:
         echo_json({"dataset": dataset.name, "split": split, "horizon": horizon, "num_samples": num_samples, "seed": seed, "errors": numbers})
@@ -67,6 +63,29 @@ def errors(predictor_specs, checkpoint, model_path, option_values, horizon, spli
         click.echo(f"followme: wrote {out} and {Path(out).with_suffix('.json')}", err=True)
 
 
+
+
+@analyze.command("lead-plan")
+@click.option("--horizon", default="8s", show_default=True)
+@click.option("--split", "split_names_", default="train,val,test", show_default=True, help="Comma-separated splits, one row each.")
+@click.option("--json", "as_json", is_flag=True)
+@dataset_options
+@expected_errors
+def lead_plan(horizon, split_names_, as_json, **data_options) -> None:
+    """Per-window check that the lead drives a plan: its future speed residual (against the mean speed of
+    other recordings' leads of the same condition at the same place) regressed on the ego's gap to it."""
+    dataset = open_dataset_from_options(**data_options)
+    recordings = [r for split in dataset.splits for r in dataset.recordings(split)]
+    results = {}
+    for split in split_names_.split(","):
+        windows = dataset.windows(split, horizon)
+        results[split] = lead_reaction_check(windows.batch, recordings, dataset.plan_group, dataset.frame_rate, windows.protocol["obs_len"]).to_dict()
+    if as_json:
+        echo_json({"dataset": dataset.name, "horizon": horizon, "checks": results})
+        return
+    rows = [[split, r["windows"], r["slope_per_100ft"], r["correlation"], f"{r['correlation_95'][0]:.3f}..{r['correlation_95'][1]:.3f}",
+             r["time_gap_correlation"], r["residual_std"], r["lead_speed_std"], r["mean_gap_ft"]] for split, r in results.items()]
+    click.echo(format_table(["split", "windows", "slope ft/s per 100 ft", "corr", "corr 95%", "corr (time gap)", "resid std ft/s", "lead speed std", "mean gap ft"], rows))
 
 
 @analyze.command("fusion")
@@ -85,7 +104,7 @@ def fusion(checkpoint, split, seed, num_samples, out, as_json, **data_options) -
     check_writable(out, "--out")
     run = read_run(checkpoint)
     predictor = create_predictor(run["predictor"], checkpoint)
-    if not hasattr(predictor, "fusion_breakdown"):
+    if not isinstance(predictor, AnalysablePredictor):
         raise OptionError(f"predictor {run['predictor']!r} has no fusion block to analyse")
     data_options["dataset_name"] = run["dataset"]
     dataset = open_dataset_from_options(**data_options)

@@ -12,7 +12,7 @@ from followme_core.errors import FollowMeError, PluginError
 from followme_core.scoring.evaluation import split_by_context
 from followme_core.interfaces import Metric, metric_unit
 from followme_core.metric_context import CONTEXT_ARRAYS, MetricContext
-from followme_core.data.numpy_files import read_npz
+from followme_core.data.numpy_files import _READ_ERRORS, read_npz
 from followme_core.validation import as_float_array
 
 from .options import echo_json, expected_errors, format_table, split_names

@@ -7,8 +7,8 @@ ego vehicle, the one whose future is predicted.
 from __future__ import annotations
 
 import zlib
-from collections.abc import Iterator, Sequence
-from dataclasses import dataclass
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
 from enum import IntEnum
 
 import numpy as np
@@ -119,6 +119,8 @@ class Batch:
         lead_plan: the lead's planned trajectory (``LeadPlan``, B windows, reaching frame
             ``pred_len``), or None where the data set has none (see docs/lead-plan.md).
         lead_future: the lead's true positions ``[B, T_pred, 2]`` feet over the predicted frames, or None.
+        metadata: per-window labels the data set attaches, name -> ``[B]`` array of strings (FollowMe:
+            ``traffic``, ``lead speed``, ``manoeuvre``), which the analyses group errors by; empty where none.
     """
 
     obs: np.ndarray
@@ -130,6 +132,7 @@ class Batch:
     start_frames: np.ndarray | None = None
     lead_plan: LeadPlan | None = None
     lead_future: np.ndarray | None = None
+    metadata: Mapping[str, np.ndarray] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         sizes: dict[str, int] = {}
@@ -163,6 +166,10 @@ class Batch:
         object.__setattr__(self, "mask", mask)
         object.__setattr__(self, "sources", sources)
         object.__setattr__(self, "start_frames", start_frames)
+        metadata = {name: np.asarray(labels) for name, labels in self.metadata.items()}
+        for name, labels in metadata.items():
+            check_shape(f"metadata[{name!r}]", labels, ("B",), sizes)
+        object.__setattr__(self, "metadata", metadata)
 
     @classmethod
     def from_scenes(cls, scenes: Sequence[Scene], pred_len: int | None = None) -> Batch:
@@ -193,6 +200,24 @@ class Batch:
         return cls(obs, classes, mask, pred_len, future, tuple(s.source for s in scenes), np.array([s.start_frame for s in scenes]),
                    lead_plan, lead_future)
 
+    @classmethod
+    def trusted(cls, obs: np.ndarray, classes: np.ndarray, mask: np.ndarray, pred_len: int, future: np.ndarray | None,
+                sources: tuple[str, ...], start_frames: np.ndarray, lead_plan: LeadPlan | None = None,
+                lead_future: np.ndarray | None = None, metadata: Mapping[str, np.ndarray] | None = None) -> Batch:
+        """A Batch of arrays that were checked when they were written (the memory-mapped window cache),
+        without reading them all again; only their shapes are checked. Selections of it are checked as usual."""
+        size = len(obs)
+        if (obs.ndim != 4 or classes.shape != obs.shape[:1] + obs.shape[2:3] or mask.shape != classes.shape or len(sources) != size
+                or start_frames.shape != (size,) or any(a is not None and a.shape != (size, pred_len, 2) for a in (future, lead_future))
+                or (lead_plan is not None and len(lead_plan) != size)):
+            raise ShapeError(f"trusted batch: inconsistent shapes obs {obs.shape}, classes {classes.shape}, mask {mask.shape}")
+        batch = object.__new__(cls)
+        for name, value in (("obs", obs), ("classes", classes), ("mask", mask), ("pred_len", pred_len), ("future", future),
+                            ("sources", sources), ("start_frames", start_frames), ("lead_plan", lead_plan), ("lead_future", lead_future),
+                            ("metadata", dict(metadata or {}))):
+            object.__setattr__(batch, name, value)
+        return batch
+
     def __len__(self) -> int:
         return self.obs.shape[0]
 
@@ -216,6 +241,7 @@ class Batch:
             self.start_frames[rows],
             None if self.lead_plan is None else self.lead_plan.select(rows),
             None if self.lead_future is None else self.lead_future[rows],
+            {name: labels[rows] for name, labels in self.metadata.items()},
         )
 
     def batches(self, size: int) -> Iterator[Batch]:

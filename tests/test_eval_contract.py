@@ -111,9 +111,17 @@ def test_nan_names_the_window(plugins):
 def test_the_window_named_is_the_bad_one():
     batch = example_batch()
     samples = positions(batch, 4)
-    samples[2, 0, 0] += 1e4
+    samples[2] -= batch.last_ego_position[2]  # only window 2 holds displacements
     with pytest.raises(ValueError, match=f"in window {batch.sources[2]}:{batch.start_frames[2]} a sample's first step"):
         check_predictions("p", samples, batch, 4)
+
+
+def test_a_poor_but_well_formed_prediction_passes():
+    # An untrained model may start far from the ego; that is a bad prediction, not a broken contract.
+    batch = example_batch()
+    samples = positions(batch, 4)
+    samples[2, 0] += 1e3
+    check_predictions("p", samples, batch, 4)
 
 
 def test_a_split_with_no_windows_is_an_error(plugins):
@@ -134,22 +142,3 @@ def test_a_hooks_import_error_names_the_hook(capsys):
     (failure,) = manager.failures
     assert failure.error.startswith("register_metrics: ModuleNotFoundError: No module named 'followme_no_such_module'")
     assert "register_metrics" in capsys.readouterr().err
-
-
-def test_a_trainer_scores_a_model_in_training_without_the_contract_check():
-    """An untrained `paper` network's first steps lie 100-250 ft out at 8 s: validation must not stop its training."""
-    from followme_core.api import create_metrics
-    from followme_core.scoring.evaluation import evaluate
-
-    class FarFirstStep(Predictor):
-        name = "far-first-step"
-
-        def predict(self, batch, num_samples=20, seed=0):
-            samples = positions(batch, num_samples)
-            samples[:, :, 0] += 1e4
-            return samples
-
-    batch = example_batch()
-    with pytest.raises(ValueError, match="a sample's first step lies"):
-        evaluate(FarFirstStep(), batch, create_metrics(["ade"]), 4)
-    assert evaluate(FarFirstStep(), batch, create_metrics(["ade"]), 4, check_outputs=False).metrics["ade"] > 0

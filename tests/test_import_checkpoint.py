@@ -18,8 +18,7 @@ from followme_cli.main import cli  # noqa: E402
 from followme_core.api import create_predictor  # noqa: E402
 from followme_plugins.predictors.stgcnn import NetworkSettings  # noqa: E402
 from followme_plugins.predictors.stgcnn_import import UPSTREAM_NAMES  # noqa: E402
-from followme_plugins.predictors.stgcnn_network import StgcnnNetwork  # noqa: E402
-from followme_plugins.trainers.imle import RECIPES  # noqa: E402
+from followme_plugins.predictors.stgcnn_variants.paper import Network as PaperNetwork  # noqa: E402
 
 from .conftest import SHARED_FOLLOWME  # noqa: E402
 
@@ -29,12 +28,12 @@ PUBLISHED = SHARED_FOLLOWME / "published"
 PUBLISHED_ROW = {"3s": (4.57, 10.01), "5s": (7.67, 16.05), "8s": (37.89, 76.16)}
 
 
-def paper_network(pred_len: int, seed: int = 0) -> StgcnnNetwork:
+def paper_network(pred_len: int, seed: int = 0) -> PaperNetwork:
     torch.manual_seed(seed)
-    return StgcnnNetwork(NetworkSettings(pred_len=pred_len, **RECIPES["paper"].network))
+    return PaperNetwork(NetworkSettings("paper", pred_len=pred_len))
 
 
-def upstream_file(tmp_path: Path, network: StgcnnNetwork, **change: np.ndarray | None) -> Path:
+def upstream_file(tmp_path: Path, network: PaperNetwork, **change: np.ndarray | None) -> Path:
     """``network``'s weights as an upstream .npz; ``change`` replaces (None: drops) tensors by upstream name."""
     ours = network.state_dict()
     arrays = {upstream: ours[name].numpy() for upstream, name in UPSTREAM_NAMES.items()}

@@ -30,11 +30,11 @@ class EvalResult:
 
 #: How far a sample's first predicted step may lie from the last observed position: this many
 #: times the ego's largest observed step (at least the batch's median of it, as learnt models move
-#: a stopped ego a few feet), plus ``FIRST_STEP_SLACK`` length units. On every FollowMe val and
-#: test window (K = 20, seed 0) the shipped models' farthest first step uses at most 0.48 of it
-#: (stgcnn-published-5s, the paper's own weights: 66.5 ft after 5.9; stgcnn-paper-8s 0.17);
-#: displacements instead of positions, or K and T swapped, land far outside it.
-FIRST_STEP_STEPS = 20.0
+#: a stopped ego a few feet), plus ``FIRST_STEP_SLACK`` length units. Generous, so that a model
+#: early in training (seen 7x its largest step) is scored, not refused; displacements or relative
+#: positions instead of positions (thousands of feet off in map coordinates), or K and T swapped
+#: (a sample's first step then lies K - 1 steps along the trajectory), land far outside it.
+FIRST_STEP_STEPS = 15.0
 FIRST_STEP_SLACK = 10.0
 
 
@@ -64,13 +64,20 @@ def check_predictions(name: str, samples: object, batch: Batch, num_samples: int
     largest_step = np.linalg.norm(np.diff(ego, axis=1), axis=-1).max(axis=1) if ego.shape[1] > 1 else np.zeros(len(batch))
     largest_step = np.maximum(largest_step, np.median(largest_step))
     first_step = np.linalg.norm(samples[:, :, 0] - last[:, None], axis=-1).max(axis=1)  # [B], the farthest sample
-    far = first_step > FIRST_STEP_STEPS * largest_step + FIRST_STEP_SLACK
-    if far.any():
-        b = int(np.flatnonzero(far)[0])
-        raise ValueCheckError(
-            f"{broke}: in window {_window_name(batch, b)} a sample's first step lies {first_step[b]:.4g} from the last observed "
-            f"position (the ego's largest observed step is {largest_step[b]:.3g}); samples must be absolute positions "
-            f"[B, K, T, 2], not displacements, relative positions or [B, T, K, 2]")
+    limit = FIRST_STEP_STEPS * largest_step + FIRST_STEP_SLACK
+    # A far first step alone may be a poor model (an untrained one, say); it is a broken contract when
+    # the samples read as displacements or as [B, T, K, 2] do start near the last observed position.
+    readings = {
+        "displacements or positions relative to the last observed one": np.linalg.norm(samples[:, :, 0], axis=-1).max(axis=1),
+        "[B, T, K, 2] (K and T swapped)": np.linalg.norm(samples[:, 0] - last[:, None], axis=-1).max(axis=1),
+    }
+    for b in np.flatnonzero(first_step > limit):
+        for reading, distance in readings.items():
+            if distance[b] <= limit[b]:
+                raise ValueCheckError(
+                    f"{broke}: in window {_window_name(batch, int(b))} a sample's first step lies {first_step[b]:.4g} from the last "
+                    f"observed position (the ego's largest observed step is {largest_step[b]:.3g}) but they read as {reading}; "
+                    f"samples must be absolute positions [B, K, T, 2]")
     return samples
 
 
@@ -107,12 +114,8 @@ def evaluate(
     frame_rate: float | None = None,
     length_unit: str = "ft",
     source: str = "these windows",
-    check_outputs: bool = True,
 ) -> EvalResult:
     """Score ``predictor`` on ``windows`` (which must carry futures) with every metric.
-
-    ``check_outputs``: hold each batch's samples to the predictor contract (``check_predictions``);
-    a trainer validating a model in training turns it off, as early samples may lie anywhere.
 
     Metrics with ``context_fields`` get each batch's ``MetricContext`` (windows recorded at
     ``frame_rate`` Hz in ``length_unit``; ``source`` names them in errors); one that needs what the
@@ -133,8 +136,7 @@ def evaluate(
         metric.reset()
     kept = []
     for batch in windows.batches(batch_size):
-        samples = (predict_checked(predictor, batch, num_samples, seed) if check_outputs
-                   else predictor.predict(batch, num_samples=num_samples, seed=seed))
+        samples = predict_checked(predictor, batch, num_samples, seed)
         context = MetricContext.from_batch(batch, frame_rate, length_unit, source)
         for metric in metrics.values():
             metric(samples, batch.future, context)

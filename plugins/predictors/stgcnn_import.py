@@ -2,7 +2,7 @@
 
 The source ``followme-paper`` is the state dict of the authors' ``model.py`` (FollowMeSTGCNN), saved
 without pickle as ``.npz`` float arrays under the upstream parameter names. Their network is the
-``paper`` recipe's; the names map one to one (``UPSTREAM_NAMES``), and the check refuses a file
+``paper`` variant's; the names map one to one (``UPSTREAM_NAMES``), and the check refuses a file
 unless every upstream tensor is used exactly once with the shape ours has. Imports torch.
 """
 
@@ -20,6 +20,7 @@ from followme_core.errors import CheckpointError
 from followme_core.paths import file_sha256
 from followme_plugins.predictors.stgcnn import NetworkSettings
 from followme_plugins.predictors.stgcnn_network import StgcnnNetwork
+from followme_plugins.predictors.stgcnn_variants.paper import Network as PaperNetwork
 
 SOURCE = "followme-paper"
 UPSTREAM = {
@@ -80,18 +81,15 @@ def mapped_state_dict(arrays: dict[str, np.ndarray], network: StgcnnNetwork, fil
     return {name: torch.from_numpy(arrays[upstream].astype(np.float32)) for upstream, name in UPSTREAM_NAMES.items()}
 
 
-def import_followme_paper(file: Path, pred_len: int, network_options: dict[str, Any]) -> tuple[StgcnnNetwork, dict[str, Any]]:
-    """The network of the upstream checkpoint ``file`` predicting ``pred_len`` frames, and its provenance.
-
-    ``network_options``: the ``paper`` recipe's NetworkSettings fields. The observed length is
-    the file's (its noise CNN's output channels).
-    """
+def import_followme_paper(file: Path, pred_len: int) -> tuple[StgcnnNetwork, dict[str, Any]]:
+    """The ``paper`` network of the upstream checkpoint ``file`` predicting ``pred_len`` frames, and
+    its provenance. The observed length is the file's (its noise CNN's output channels)."""
     file = Path(file)
     arrays = read_arrays(file)
     noise_cnn = arrays.get("local.noise_cnn.weight")
     if noise_cnn is None or noise_cnn.ndim != 4:
         raise CheckpointError(f"{file}: no 4-d tensor 'local.noise_cnn.weight'; not a FollowMe paper checkpoint")
-    network = StgcnnNetwork(NetworkSettings(pred_len=pred_len, obs_len=int(noise_cnn.shape[0]), **network_options))
+    network = PaperNetwork(NetworkSettings("paper", pred_len=pred_len, obs_len=int(noise_cnn.shape[0])))
     network.load_state_dict(mapped_state_dict(arrays, network, file))
     provenance: dict[str, Any] = {
         "source": SOURCE, **UPSTREAM, "file": file.name, "file_sha256": file_sha256(file),

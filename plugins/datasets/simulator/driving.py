@@ -48,7 +48,7 @@ def drive_profile(path: Path2D, limit: np.ndarray, start_s: float, times: np.nda
     time_at -= np.interp(start_s, arcs, time_at)
     s = np.interp(times, time_at, arcs)
     speed = np.interp(s, path.s, limit)
-    for arc, seconds in stops:
+    for arc, _seconds in stops:
         at = int(np.searchsorted(arcs, arc))
         speed = np.where((times >= time_at[at]) & (times <= time_at[at + 1]), 0.0, speed)
     return s, speed
