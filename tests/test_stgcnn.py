@@ -262,3 +262,9 @@ def test_checkpoints_from_before_named_variants_load_as_their_variant():
         assert "variant" not in network and settings_from_flags(network).variant == variant
     with pytest.raises(OptionError, match="none of the variants"):
         settings_from_flags({"pred_len": 30, "hidden": 3})
+
+
+def test_paper_recipe_takes_the_published_per_horizon_triplet_weight(tmp_path):
+    """The published runs' args.pkl: w_trip 1e-4 at 3 s and 8 s, 1e-5 at 5 s."""
+    weights = {h: ImleTrainer(TrainConfig(out_dir=tmp_path, horizon=h, recipe="paper")).recipe.triplet_weight for h in ("3s", "5s", "8s")}
+    assert weights == {"3s": 1e-4, "5s": 1e-5, "8s": 1e-4}

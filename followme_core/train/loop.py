@@ -265,7 +265,10 @@ class _Epochs:
         else:
             self.loss = loss
         size = settings.batch_size
-        self.starts = [s for s in range(0, len(train), size) if min(size, len(train) - s) >= self.world_size]
+        smallest = size if settings.drop_last else self.world_size
+        self.starts = [s for s in range(0, len(train), size) if min(size, len(train) - s) >= smallest]
+        if not self.starts:
+            raise OptionError(f"batch_size: {size} leaves no full minibatch of the {len(train)} training windows (drop_last)")
 
     def train(self, epoch: int, optimizer: torch.optim.Optimizer, kept: _Kept, progress: _Progress | None,
               saved: int) -> tuple[dict[str, Any], _Kept]:

@@ -24,6 +24,8 @@ class LoopSettings:
         schedule: ``step`` (lr x ``gamma`` every ``step_epochs``), ``cosine`` (to 0 at the last epoch) or ``constant``.
         weight_decay, momentum: optimiser settings (momentum for sgd only).
         grad_clip: clip the gradient's global norm to this, or None.
+        drop_last: skip each epoch's last minibatch when it is smaller than ``batch_size`` (the
+            paper's train.py never steps on it; at 8 s it would be a full-lr step on 5 windows).
     """
 
     epochs: int
@@ -36,6 +38,7 @@ class LoopSettings:
     weight_decay: float = 0.0
     momentum: float = 0.0
     grad_clip: float | None = None
+    drop_last: bool = False
 
     def __post_init__(self) -> None:
         if self.epochs < 1 or self.batch_size < 1:

@@ -9,6 +9,7 @@ from __future__ import annotations
 import importlib
 from collections.abc import Mapping
 from dataclasses import dataclass
+from pathlib import Path
 from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
@@ -125,6 +126,7 @@ class StgcnnPredictor(NetworkPredictor, ExportablePredictor, AnalysablePredictor
     checkpoint_format = FORMAT
     settings_type = NetworkSettings
     step_name = "frames"
+    import_sources = {"followme-paper": "the FollowMe paper's model.py state dict as .npz (upstream parameter names)"}
 
     def network_type(self, settings: NetworkSettings) -> type[StgcnnNetwork]:
         if settings.variant not in self.variants:
@@ -138,6 +140,16 @@ class StgcnnPredictor(NetworkPredictor, ExportablePredictor, AnalysablePredictor
     def network_settings(self, variant: str, batch: Batch) -> NetworkSettings:
         """The settings of a ``variant`` network for ``batch``'s windows (their horizon and observation length)."""
         return NetworkSettings(variant, pred_len=batch.pred_len, obs_len=batch.obs_len)
+
+    def import_checkpoint(self, source: str, file: Path, pred_len: int) -> dict[str, Any]:
+        """The paper's published weights as the ``paper`` network (see ``stgcnn_import``)."""
+        if source not in self.import_sources:
+            return super().import_checkpoint(source, file, pred_len)
+        from followme_plugins.predictors.stgcnn_import import import_followme_paper
+
+        self._network, provenance = import_followme_paper(file, pred_len)
+        self.recipe = "paper"
+        return provenance
 
     def _run(
         self, batch: Batch, num_samples: int, seed: int, contributors: np.ndarray | None = None

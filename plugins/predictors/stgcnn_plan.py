@@ -76,6 +76,8 @@ class StgcnnPlanPredictor(StgcnnPredictor):
     checkpoint_format = FORMAT
     settings_type = PlanNetworkSettings
     variants: ClassVar[Mapping[str, str]] = {"plan": "followme_plugins.predictors.stgcnn_variants.plan"}
+    #: The paper's published checkpoints are plan-free: they import as ``stgcnn``, not as this.
+    import_sources: ClassVar[Mapping[str, str]] = {}
 
     @classmethod
     def settings_from_record(cls, network: dict[str, Any]) -> PlanNetworkSettings:

@@ -7,10 +7,10 @@ dimension. Importing this module does not import torch.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
-from typing import TYPE_CHECKING
+from dataclasses import asdict, dataclass, field, replace
+from typing import TYPE_CHECKING, Any
 
-from followme_core import Batch, OptionError, TrainReport, hookimpl
+from followme_core import Batch, OptionError, TrainConfig, TrainReport, hookimpl
 from followme_core.train.network_predictor import RecipeTrainer
 from followme_core.train.recipe import BestOnValidation, EveryWindows, LoopSettings, Recipe
 from followme_core.paths import CHECKOUT_ROOT
@@ -36,6 +36,7 @@ class ImleRecipe(Recipe):
         predictor: the predictor whose variant it builds.
         init_from: a shipped ``stgcnn`` run folder (relative to the checkout, ``{horizon}`` filled
             in) whose weights start the network (its ``warm_start``), instead of a random start.
+        per_horizon: fields above replaced at a horizon (e.g. ``{"5s": {"triplet_weight": 1e-5}}``).
     """
 
     variant: str = "ours"
@@ -45,16 +46,24 @@ class ImleRecipe(Recipe):
     all_samples_weight: float = 0.0
     predictor: str = "stgcnn"
     init_from: str | None = None
+    per_horizon: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+    def at_horizon(self, horizon: str) -> ImleRecipe:
+        """The recipe as it trains at ``horizon`` (``per_horizon``'s replacements applied)."""
+        return replace(self, **self.per_horizon.get(horizon, {}))
 
 
 RECIPES: dict[str, ImleRecipe] = {
     # The paper's train.py: SGD, lr 0.001 x 0.1 every 40 epochs, 120 epochs of 128 windows, K = 20;
     # it keeps the model whose one-sample validation loss is 3% below the kept one's, checked
-    # every 2000 training windows from the fourth epoch on; the loss on displacements.
+    # every 2000 training windows from the fourth epoch on; the loss on displacements. It never
+    # steps on an epoch's short last minibatch (drop_last). The published runs' args.pkl: w_trip
+    # 1e-4 at 3 s and 8 s but 1e-5 at 5 s, every other argument the same.
     "paper": ImleRecipe(
-        LoopSettings(epochs=120, batch_size=128, optimizer="sgd", lr=1e-3, schedule="step", step_epochs=40, gamma=0.1),
+        LoopSettings(epochs=120, batch_size=128, optimizer="sgd", lr=1e-3, schedule="step", step_epochs=40, gamma=0.1, drop_last=True),
         EveryWindows(on="loss", min_gain=0.03, every_windows=2000, from_epoch=3),
         variant="paper",
+        per_horizon={"5s": {"triplet_weight": 1e-5}},
     ),
     # Ours: the ``ours`` network, AdamW with a cosine schedule, the loss on positions, the model
     # with the best validation best-of-20 ADE. No triplet term: it has no lower bound, and past
@@ -128,6 +137,10 @@ class ImleTrainer(RecipeTrainer):
     name = "imle"
     recipes = RECIPES
 
+    def __init__(self, config: TrainConfig, recipe: str = "default") -> None:
+        super().__init__(config, recipe)
+        self.recipe = self.recipe.at_horizon(config.horizon)
+
     def use_recipe_for(self, predictor_name: str) -> None:
         """Without an explicit recipe, take the first one made for ``predictor_name``; refuse one made for another predictor."""
         if self.recipe.predictor == predictor_name:
@@ -136,7 +149,7 @@ class ImleTrainer(RecipeTrainer):
         if self.config.recipe is not None or not own:
             raise OptionError(f"recipe {self.recipe_name!r} builds predictor {self.recipe.predictor!r}, not {predictor_name!r}"
                               f" (its recipes: {', '.join(own) or 'none'})")
-        self.recipe_name, self.recipe = own[0], self.recipes[own[0]]
+        self.recipe_name, self.recipe = own[0], self.recipes[own[0]].at_horizon(self.config.horizon)
 
     def batch_loss(self, network: StgcnnNetwork, batch: Batch, noise: torch.Tensor) -> tuple[torch.Tensor, dict[str, float]]:
         """The recipe's IMLE loss of ``batch`` with ``noise [B, K, C]``: the K samples in one forward pass."""
