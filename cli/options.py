@@ -42,8 +42,8 @@ def model_option(required: bool = False, help: str = "Model file, for predictors
     return click.option("--model", "model_path", type=click.Path(dir_okay=False), required=required, default=None, help=help)
 
 
-def horizon_option(default: str | None = "3s", help: str = "Prediction horizon, e.g. 3s, 5s, 8s.") -> Decorator:
-    return click.option("--horizon", default=default, show_default=default is not None, help=help)
+def horizon_option(default: str | None = "3s", help: str = "Prediction horizon, e.g. 3s, 5s, 8s.", required: bool = False) -> Decorator:
+    return click.option("--horizon", default=default, show_default=default is not None, required=required, help=help)
 
 
 dataset_options = stacked(
