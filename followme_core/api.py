@@ -1,4 +1,12 @@
-"""The small core API the CLI is a thin layer over; usable from Python the same way."""
+"""The small core API the CLI is a thin layer over; usable from Python (a notebook) the same way.
+
+Every ``followme`` command is a call here: ``train``, ``evaluate``, ``score``, ``export_model``,
+``plot_predictions``, ``analyze_errors`` (+ ``write_error_analysis``), ``analyze_fusion`` (+
+``write_fusion_analysis``), ``lead_plan_check`` (``analyze lead-plan``), ``load_model`` +
+``read_scene`` (``predict``), ``import_tracks`` (``data import``), ``open_dataset(...).info()``
+(``data info``), ``plugin_report`` and ``register_plugin_commands`` (``plugins``, plugin commands).
+Importing it imports no torch.
+"""
 
 from __future__ import annotations
 
@@ -7,17 +15,29 @@ import inspect
 import json
 import os
 import sys
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from followme_core import __version__
 from followme_core.train.distributed import is_main_process, run_workers
-from followme_core.errors import CheckpointError, OptionError
-from followme_core.interfaces import Dataset, Metric, Predictor, TrainablePredictor, TrainConfig, TrainReport
-from followme_core.lead_plan import require_plan_form
-from followme_core.paths import atomic_write_bytes
-from followme_core.plugin_system.manager import get_plugin_manager
+from followme_core.errors import CheckpointError, DataError, OptionError, PluginError
+from followme_core.scene import Batch, Scene
+from followme_core.interfaces import AnalysablePredictor, Dataset, Metric, Predictor, TrainablePredictor, TrainConfig, TrainReport
+from followme_core.lead_plan import LeadPlan, require_plan_form
+from followme_core.paths import atomic_write_bytes, check_writable, write_json  # noqa: F401 (check_writable: for the CLI)
+from followme_core.plugin_system.manager import KINDS, get_plugin_manager
+from followme_core.runtime import card_path, read_scene  # noqa: F401 (for the CLI and notebooks)
+from followme_core.runtime.export import export_model  # noqa: F401 (followme export)
+from followme_core.scoring.displacement import best_of_k_ade
+from followme_core.scoring.evaluation import predict_checked
+from followme_core.scoring.reports import Evaluation, error_analysis, evaluation, fusion_analysis, predictions, score_file
+from followme_core.scoring.selection import select_windows, window_id
+from followme_core.whatif import LANE_WIDTH_FT, Candidate, OptimiseResult, WhatIfResult, optimise
+from followme_core.whatif import whatif as run_whatif
 
 RUN_FILE = "run.json"
 
@@ -90,10 +110,23 @@ def _coerce_option(name: str, factory: Any, key: str, value: Any) -> Any:
     raise OptionError(f"predictor {name!r} option {key}: expected {type(default).__name__} (like its default {default!r}), got {value!r}")
 
 
-def create_metrics(names: list[str] | None = None) -> dict[str, Metric]:
-    """Metrics by name; every registered metric when ``names`` is None."""
+def create_metrics(names: Sequence[str] | None = None) -> dict[str, Metric]:
+    """Metrics by name (or alias); every registered metric when ``names`` is None. PluginError names
+    every unknown one and lists the available ones."""
     manager = get_plugin_manager()
-    return {name: manager.create("metric", name) for name in (names if names is not None else manager.names("metric"))}
+    available = manager.names("metric")
+    unknown = [name for name in names or () if not _registered(manager, name)]
+    if unknown:
+        raise PluginError(f"unknown metric(s) {', '.join(unknown)}; available: {', '.join(available)}")
+    return {name: manager.create("metric", name) for name in (names if names is not None else available)}
+
+
+def _registered(manager: Any, name: str) -> bool:
+    try:
+        manager.get("metric", name)
+    except PluginError:
+        return False
+    return True
 
 
 def train_predictor(
@@ -139,13 +172,15 @@ def train_predictor(
     return report
 
 
-def default_threads(workers: int = 1) -> int:
-    """Torch threads per training process: half this process's usable cores, shared among ``workers``.
+def default_threads(workers: int | None = None) -> int:
+    """Torch threads per training process: half this process's usable cores, shared among ``workers``
+    (default: torchrun's ``LOCAL_WORLD_SIZE`` workers on this machine, else 1).
 
     Leaving cores free keeps an epoch from collapsing when another process competes for them
     (STGCNN epochs went from 2.3 s to 54-61 s with all of two cores taken and one busy).
     """
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    workers = workers or int(os.environ.get("LOCAL_WORLD_SIZE", "1"))
     return max(1, cores // (2 * workers))
 
 
@@ -217,3 +252,242 @@ def read_run(path: str | Path) -> dict[str, Any]:
         raise CheckpointError(f"{file}: not a training run (no {RUN_FILE})") from None
     except json.JSONDecodeError as exc:
         raise CheckpointError(f"{file}: damaged ({exc})") from None
+
+
+# The commands' work, callable from Python (a notebook) as the CLI calls it.
+
+def train(predictor_name: str, config: TrainConfig, dataset_name: str = "followme", dataset_options: dict[str, Any] | None = None,
+          trainer_name: str | None = None, command: str = "", predictor_options: dict[str, Any] | None = None,
+          workers: int = 1) -> dict[str, Any] | None:
+    """``followme train``: fit and save to ``config.out_dir``, in ``workers`` local DDP workers or, under
+    torchrun, as one of its workers. Returns the run's ``run.json``; None on workers other than rank 0."""
+    from followme_core.train import distributed
+
+    dataset_options = dataset_options or {}
+    if workers > 1:
+        train_in_workers(workers, predictor_name, dataset_name, dataset_options, config, trainer_name, command, predictor_options)
+    elif distributed.launched_by_torchrun():
+        distributed.init_process_group()
+        try:
+            train_predictor(predictor_name, open_dataset(dataset_name, **dataset_options), config, trainer_name, command, predictor_options)
+            main = is_main_process()
+        finally:
+            distributed.destroy_process_group()
+        if not main:
+            return None
+    else:
+        train_predictor(predictor_name, open_dataset(dataset_name, **dataset_options), config, trainer_name, command, predictor_options)
+    return read_run(config.out_dir)
+
+
+def _dataset(dataset: Dataset | str) -> Dataset:
+    return open_dataset(dataset) if isinstance(dataset, str) else dataset
+
+
+def _predictor(predictor: Predictor | str, dataset: Dataset) -> Predictor:
+    return create_predictor(predictor, frame_rate=dataset.frame_rate, length_unit=dataset.length_unit) if isinstance(predictor, str) else predictor
+
+
+def evaluate(predictor: Predictor | str, dataset: Dataset | str = "followme", split: str = "test", horizon: str = "3s",
+             metrics: list[str] | None = None, num_samples: int = 20, seed: int = 0, batch_size: int = 512, keep_samples: bool = False,
+             progress: Callable[[int, int], None] | None = None, checkpoint: str | None = None,
+             warn: Callable[[str], None] | None = None) -> Evaluation:
+    """``followme eval``: ``metrics`` (default: every registered metric the data has the context for;
+    ``warn`` hears of the others) of ``predictor`` on ``split`` at ``horizon``; ``.report`` is the
+    ``--json`` output, ``.save_samples(path)`` the ``--save-samples`` file.
+
+    >>> api.evaluate("kalman", "synthetic", horizon="3s").report["metrics"]["ade"]  # feet
+    """
+    data = _dataset(dataset)
+    return evaluation(_predictor(predictor, data), data, create_metrics(metrics), split, horizon, num_samples, seed, batch_size,
+                      keep_samples, progress, checkpoint, every_metric=metrics is None, warn=warn)
+
+
+def score(file: str | Path, metrics: list[str] | None = None, length_unit: str | None = None,
+          warn: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """``followme score``: ``metrics`` (default every registered metric the file has the context for) of the
+    ``gt``/``samples`` arrays saved in ``file`` (.npz), in ``length_unit`` (default the file's, else ft)."""
+    return score_file(file, create_metrics(metrics), length_unit, every_metric=metrics is None, warn=warn)
+
+
+def analyze_errors(predictors: Mapping[str, Predictor], dataset: Dataset | str = "followme", split: str = "test", horizon: str = "3s",
+                   num_samples: int = 20, seed: int = 0, progress: Callable[[str, int], None] | None = None) -> dict[str, Any]:
+    """``followme analyze errors``: best-of-K errors by manoeuvre, traffic and lead speed per predictor
+    (label -> predictor), in the data's unit; ``write_error_analysis`` draws them."""
+    data = _dataset(dataset)
+    numbers = error_analysis(predictors, data, split, horizon, num_samples, seed, progress)
+    return {"dataset": data.name, "split": split, "horizon": horizon, "num_samples": num_samples, "seed": seed, "errors": numbers}
+
+
+def write_error_analysis(report: Mapping[str, Any], out: str | Path) -> None:
+    """``analyze_errors``' bar chart to ``out`` (.png, .pdf, .svg) and its numbers beside it (.json)."""
+    from followme_core.scoring.plotting import plot_error_breakdown
+
+    write_json(Path(out).with_suffix(".json"), report["errors"])
+    plot_error_breakdown(report["errors"], Path(out))
+
+
+def analyze_fusion(checkpoint: str | Path, split: str = "test", num_samples: int = 20, seed: int = 0, **dataset_options: Any) -> dict[str, Any]:
+    """``followme analyze fusion``: the paper's behaviour analysis of a trained model with a fusion
+    block, on the data set it was trained on; ``write_fusion_analysis`` draws it."""
+    run = read_run(checkpoint)
+    predictor = create_predictor(run["predictor"], checkpoint)
+    if not isinstance(predictor, AnalysablePredictor):
+        raise OptionError(f"predictor {run['predictor']!r} has no fusion block to analyse")
+    dataset = open_dataset(run["dataset"], **dataset_options)
+    return {"checkpoint": str(checkpoint), **fusion_analysis(predictor, dataset, split, run["config"]["horizon"], num_samples, seed)}
+
+
+def write_fusion_analysis(summary: Mapping[str, Any], out: str | Path) -> None:
+    """``analyze_fusion``'s figure to ``out`` and its numbers beside it (.json)."""
+    from followme_core.scoring.plotting import plot_fusion
+
+    write_json(Path(out).with_suffix(".json"), summary)
+    plot_fusion(summary, Path(out))
+
+
+def plot_predictions(predictors: Mapping[str, Predictor], out: str | Path, dataset: Dataset | str = "followme", split: str = "test",
+                     horizon: str = "3s", window_ids: Sequence[str] = (), random: int | None = None, worst: int | None = None,
+                     num_samples: int = 20, seed: int = 0) -> list[str]:
+    """``followme plot``: observed vehicles, the truth and K samples per predictor on the chosen
+    windows (named ``FILE:FRAME``, ``random`` ones, or the ``worst`` by the first predictor's ADE), drawn to ``out``.
+    Returns the windows' names."""
+    from followme_core.scoring.plotting import plot_windows
+
+    batch = _dataset(dataset).windows(split, horizon).batch
+    first = next(iter(predictors.values()))
+    chosen = batch[select_windows(batch, window_ids, random, worst, seed,
+                                  lambda: best_of_k_ade(predictions(first, batch, num_samples, seed), batch.future))]
+    drawn = {label: predict_checked(p, chosen, num_samples, seed) for label, p in predictors.items()}
+    plot_windows(chosen, drawn, Path(out), {label: best_of_k_ade(s, chosen.future) for label, s in drawn.items()})
+    return [window_id(chosen, i) for i in range(len(chosen))]
+
+
+def lead_plan_check(dataset: Dataset | str, horizon: str = "8s", splits: Sequence[str] = ("train", "val", "test")) -> dict[str, Any]:
+    """``followme analyze lead-plan``: per split, whether the lead drives a plan (its speed residual against the ego's gap)."""
+    from followme_core.scoring.lead_plan_check import lead_reaction_check
+
+    data = _dataset(dataset)
+    recordings = [r for split in data.splits for r in data.recordings(split)]
+    checks = {}
+    for split in splits:
+        windows = data.windows(split, horizon)
+        checks[split] = lead_reaction_check(windows.batch, recordings, data.plan_group, data.frame_rate, windows.protocol["obs_len"]).to_dict()
+    return {"dataset": data.name, "horizon": horizon, "checks": checks}
+
+
+def import_tracks(source_format: str, src: str | Path, out: str | Path, frame_rate: float | None = None, unit: str | None = None,
+                  progress: Callable[[Any], None] | None = None) -> dict[str, Any]:
+    """``followme data import``: NGSIM, highD or track tables from ``src`` into the track format in ``out`` (docs/tracks.md)."""
+    from followme_core.data.track_import import import_tracks as run_import
+
+    return run_import(source_format, Path(src), Path(out), frame_rate, unit, progress=progress).to_dict()
+
+
+def load_model(path: str | Path, threads: int = 1) -> Predictor:
+    """An exported ``.onnx`` model with its card, run by onnxruntime (no torch): ``followme predict``'s model."""
+    from followme_core.runtime import OnnxPredictor
+
+    return OnnxPredictor(path, threads)
+
+
+def plot_scene(scene: Scene, samples: Mapping[str, np.ndarray], out: str | Path) -> None:
+    """One observed ``scene`` and each label's samples ``[K, T_pred, 2]`` drawn to ``out`` (``followme predict --plot``)."""
+    from followme_core.scoring.plotting import plot_windows
+
+    pred_len = next(iter(samples.values())).shape[1]
+    plot_windows(Batch.from_scenes([scene], pred_len=pred_len), {label: s[None] for label, s in samples.items()}, Path(out))
+
+
+def register_plugin_commands(group: Any) -> None:
+    """Let every plugin add its commands to the click ``group`` (its ``register_commands`` hook)."""
+    get_plugin_manager().call_each("register_commands", cli=group)
+
+
+def plugin_report() -> dict[str, Any]:
+    """``followme plugins --json``: every registered thing per kind (predictors with their options), every plugin, the failures."""
+    manager = get_plugin_manager()
+
+    def describe(kind: str, entry: Any) -> dict[str, Any]:
+        return {**entry.to_dict(), **({"options": predictor_option_names(entry.name)} if kind == "predictor" else {})}
+
+    return {
+        "kinds": {kind: [describe(kind, e) for e in manager.entries(kind)] for kind in KINDS},
+        "plugins": [
+            {"name": name, "distribution": dist, "version": version, "builtin": builtin, "hooks": manager.plugin_hooks(name)}
+            for name, (dist, version, builtin) in manager.plugin_origins().items()
+        ],
+        "failed": [f.__dict__ for f in manager.failures],
+        "warnings": list(manager.warnings),
+    }
+
+
+def scene_from_recording(path: str | Path, start_frame: int, pred_len: int, frame_rate: float = 10.0) -> Scene:
+    """The window of recording ``path`` (``[T, N, 5]`` ``.npy``, row 1 the lead) whose first observed
+    frame is ``start_frame``, with the lead's recorded plan and both true futures; cut as the data
+    sets cut theirs (FollowMe's protocol: 10 observed frames, neighbours within 1000 ft)."""
+    from followme_core.data.recordings import load_recording
+    from followme_core.data.windows import WindowProtocol, windows_from_recordings
+    from followme_core.lead_plan import plan_first_frame
+
+    path = Path(path)
+    recording = load_recording(path)
+    protocol = WindowProtocol(pred_len=pred_len, stride=1, lead_plan_from=plan_first_frame(frame_rate), frame_rate=frame_rate)
+    last_start = len(recording) - protocol.obs_len - pred_len - 1
+    if not 0 <= start_frame <= last_start:
+        raise OptionError(f"frame: {path.name} has windows of {protocol.obs_len} + {pred_len} frames starting at 0 .. {last_start}, not {start_frame}")
+    windows = windows_from_recordings([(path.name, recording)], protocol, lambda name, rec, starts: starts == start_frame)
+    return windows.batch.scene(0)
+
+
+def read_space_time_plan(path: str | Path, pred_len: int | None = None, frame_rate: float | None = None) -> LeadPlan:
+    """A plan file's space-time plan (``followme whatif --plan``, ``followme predict --lead-plan``); the route form, which
+    has no clock, is a one-line error."""
+    from followme_core.lead_plan import load_plan_file
+
+    plan = load_plan_file(path, pred_len, frame_rate)
+    if not isinstance(plan, LeadPlan):
+        raise DataError(f"{path}: the space-time form (\"positions\" per frame) is needed here; this file holds the route form")
+    return plan
+
+
+def whatif_candidates(base: Candidate, others: Sequence[Candidate] = (), edits: Mapping[str, Sequence[float]] | None = None) -> list[Candidate]:
+    """``followme whatif``'s candidates: ``base`` (the recorded plan), ``others``, and ``base`` edited by every
+    combination of ``edits`` (edit name -> values; see ``followme_core.plan_edits``)."""
+    from followme_core.whatif import edited_candidates
+
+    return [base, *others, *(edited_candidates(base.plan, edits, include_base=False) if edits else [])]
+
+
+def plot_whatif(scene: Scene, plans: Sequence[LeadPlan], results: Sequence[WhatIfResult], out: str | Path, title: str = "") -> None:
+    """Each candidate's lead path and predicted ego samples on the map of ``scene`` (``followme whatif --plot``)."""
+    from followme_core.scoring.plotting import plot_whatif as draw
+
+    draw(scene, plans, results, Path(out), title)
+
+
+def _plan_model(model: Predictor | str | Path, threads: int) -> Predictor:
+    if isinstance(model, Predictor):
+        return model
+    from followme_core.runtime import OnnxPredictor
+
+    return OnnxPredictor(model, threads)
+
+
+def whatif(model: Predictor | str | Path, scene: Scene, plans: Sequence[Candidate | LeadPlan] | LeadPlan, num_samples: int = 20, seed: int = 0,
+           lane_width_ft: float = LANE_WIDTH_FT, threads: int = 1) -> list[WhatIfResult]:
+    """The ego of ``scene`` predicted on each candidate lead plan, with its following measures.
+
+    ``model`` is a plan-using predictor (route-follow, idm, a plan STGCNN) or the path of an exported
+    ``.onnx`` model that takes the plan (run by onnxruntime with ``threads``, no torch). All
+    candidates go through the model in one batched call; see ``followme_core.whatif``.
+    """
+    return run_whatif(_plan_model(model, threads), scene, plans, num_samples, seed, lane_width_ft)
+
+
+def optimise_plan(model: Predictor | str | Path, scene: Scene, base: LeadPlan, grid: Mapping[str, Sequence[float]],
+                  objective: str = "lateral-deviation", min_time_gap_s: float | None = None, num_samples: int = 20, seed: int = 0,
+                  lane_width_ft: float = LANE_WIDTH_FT, threads: int = 1) -> OptimiseResult:
+    """Grid search over edits of ``base`` (edit name -> values, e.g. ``{"shift_lateral": [-2, 0, 2]}``) for the
+    candidate with the lowest ``objective`` whose expected smallest time gap is at least ``min_time_gap_s``."""
+    return optimise(_plan_model(model, threads), scene, base, grid, objective, min_time_gap_s, num_samples, seed, lane_width_ft)

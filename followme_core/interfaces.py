@@ -212,10 +212,11 @@ class SamplingPredictor(Predictor):
 class ExportablePredictor(Protocol):
     """A predictor ``followme export`` writes to ONNX (``followme_core.runtime.export``).
 
-    ``export_module(obs_len, pred_len)`` is a torch module ``forward(obs[, classes, mask], noise) ->
+    ``export_module(obs_len, pred_len)`` is a torch module ``forward(obs[, classes, mask][, plan, plan_valid], noise) ->
     future`` that follows ``followme_core.runtime``'s contract and equals ``predict`` given the same
     noise; its ``output_kind`` attribute ("positions", the default, or "displacements") says what
-    ``future`` holds. ``noise_dims(pred_len)`` is the shape of one sample's standard normal noise.
+    ``future`` holds; a module that reads the lead's plan has a ``plan_frames`` attribute (P).
+    ``noise_dims(pred_len)`` is the shape of one sample's standard normal noise.
     """
 
     name: str

@@ -9,6 +9,7 @@ from __future__ import annotations
 import inspect
 import io
 import json
+import shlex
 import subprocess
 from datetime import datetime, timezone
 from pathlib import Path
@@ -28,11 +29,19 @@ PREPROCESSING = (
 )
 
 
-def _symbolic_shapes(obs_len: int, pred_len: int, noise_dims: tuple[int, ...], dtype: str) -> dict[str, dict[str, Any]]:
+PLAN_PREPROCESSING = (
+    "plan: the lead's planned positions (LeadPlan.positions, one row per frame from first_frame through pred_len) minus "
+    "each window's last observed ego position, subtracted in float64; plan_valid: LeadPlan.valid as 1/0."
+)
+
+
+def _symbolic_shapes(obs_len: int, pred_len: int, noise_dims: tuple[int, ...], dtype: str, plan_frames: int) -> dict[str, dict[str, Any]]:
     return {
         "obs": {"shape": ["batch", obs_len, "vehicles", 2], "dtype": dtype},
         "classes": {"shape": ["batch", "vehicles"], "dtype": "int64"},
         "mask": {"shape": ["batch", "vehicles"], "dtype": dtype},
+        "plan": {"shape": ["batch", plan_frames, 2], "dtype": dtype},
+        "plan_valid": {"shape": ["batch", plan_frames], "dtype": dtype},
         "noise": {"shape": ["batch", "samples", *noise_dims], "dtype": dtype},
         OUTPUT: {"shape": ["batch", "samples", pred_len, 2], "dtype": dtype},
     }
@@ -47,8 +56,8 @@ def git_commit() -> str | None:
 
 
 def export_onnx(predictor: Predictor, out: Path, horizon: str, obs_len: int, pred_len: int, frame_rate: float,
-                extra_card: dict[str, Any] | None = None, dtype: str = "float32") -> dict[str, Any]:
-    """Write ``out`` (.onnx) and its card (.json); returns the card. The graph is checked with onnx's checker.
+                extra_card: dict[str, Any] | None = None, dtype: str = "float32", card_file: bool = True) -> dict[str, Any]:
+    """Write ``out`` (.onnx) and, with ``card_file``, its card (.json); returns the card. The graph is checked with onnx's checker.
 
     ``dtype`` (float32 or float64) is the precision of the graph's floating inputs and output.
     """
@@ -68,11 +77,17 @@ def export_onnx(predictor: Predictor, out: Path, horizon: str, obs_len: int, pre
     used = [name for name in inspect.signature(module.forward).parameters if name in INPUTS]
     if used[0] != "obs" or used[-1] != "noise":
         raise OptionError(f"predictor {predictor.name!r}: export module inputs {used} must start with obs and end with noise")
-    shapes = _symbolic_shapes(obs_len, pred_len, noise_dims, dtype)
+    # A model reading the lead's plan (inputs plan, plan_valid) names its plan's frame count.
+    plan_frames = int(getattr(module, "plan_frames", 0))
+    if ("plan" in used) != bool(plan_frames):
+        raise OptionError(f"predictor {predictor.name!r}: export module reads a plan but declares no plan_frames, or the reverse")
+    shapes = _symbolic_shapes(obs_len, pred_len, noise_dims, dtype, plan_frames)
     example = {
         "obs": torch.randn(2, obs_len, 3, 2, dtype=float_type),
         "classes": torch.tensor([[0, 1, 2], [0, 1, 2]]),
         "mask": torch.ones(2, 3, dtype=float_type),
+        "plan": torch.randn(2, plan_frames, 2, dtype=float_type) * 100,
+        "plan_valid": torch.ones(2, plan_frames, dtype=float_type),
         "noise": torch.randn(2, 4, *noise_dims, dtype=float_type),
     }
     dynamic = {name: {i: d for i, d in enumerate(shapes[name]["shape"]) if isinstance(d, str)} for name in [*used, OUTPUT]}
@@ -94,7 +109,10 @@ def export_onnx(predictor: Predictor, out: Path, horizon: str, obs_len: int, pre
         "units": "feet, map frame; outputs relative to the last observed ego position",
         "inputs": {name: shapes[name] for name in used},
         "outputs": {OUTPUT: {**shapes[OUTPUT], "kind": output_kind}},
-        "preprocessing": PREPROCESSING,
+        "preprocessing": PREPROCESSING + (" " + PLAN_PREPROCESSING if plan_frames else ""),
+        **({"plan": {"form": "space-time", "first_frame": pred_len + 1 - plan_frames, "frames": plan_frames,
+                     "inputs": ["plan", "plan_valid"], "units": "feet, map axes, relative to the last observed ego position"}}
+           if plan_frames else {}),
         "noise": {"input": "noise", "distribution": "standard normal", "dims": list(noise_dims),
                   "seeding": "followme_core.seeding.standard_normal(seed, batch, (samples, *dims)), keyed per window"},
         "opset": OPSET,
@@ -105,7 +123,8 @@ def export_onnx(predictor: Predictor, out: Path, horizon: str, obs_len: int, pre
     }
     out = Path(out)
     atomic_write_bytes(out, model.SerializeToString())
-    write_card(out, card)
+    if card_file:
+        write_card(out, card)
     return card
 
 
@@ -117,3 +136,43 @@ def _jsonable(value: Any) -> Any:
     if isinstance(value, np.generic):
         return value.item()
     raise TypeError(f"{type(value).__name__} is not JSON serialisable")
+
+
+def export_model(out: str | Path, checkpoint: str | Path | None = None, predictor: str | None = None, horizon: str | None = None,
+                 dataset_options: dict[str, Any] | None = None, dtype: str = "float32", score: bool = True, num_samples: int = 20,
+                 seed: int = 0, command: str = "", predictor_options: dict[str, Any] | None = None) -> dict[str, Any]:
+    """``followme export``: a trained run (``checkpoint``) or an untrained ``predictor`` at ``horizon``
+    to the ONNX graph ``out``, scored on the test split when ``score``, and its card written once beside it. Returns the card."""
+    from followme_core.api import create_metrics, create_predictor, open_dataset, read_run
+    from followme_core.runtime import OnnxPredictor
+    from followme_core.scoring.reports import evaluation
+
+    if (checkpoint is None) == (predictor is None):
+        raise OptionError("export: give exactly one of a checkpoint (a run folder) or a predictor name")
+    options = dict(dataset_options or {})
+    extra: dict[str, Any] = {}
+    if checkpoint is not None:
+        run = read_run(checkpoint)
+        predictor, horizon = run["predictor"], run["config"]["horizon"]
+        options["name"] = run["dataset"]
+        extra = {"source_checkpoint": str(checkpoint), "training_command": run.get("command"), "training_summary": run.get("summary")}
+    elif horizon is None:
+        raise OptionError("export: a horizon is needed with a predictor name")
+    dataset = open_dataset(options.pop("name", "followme"), **options)
+    model = create_predictor(predictor, checkpoint, dataset.frame_rate, dataset.length_unit, **(predictor_options or {}))
+    out = Path(out)
+    windows = dataset.windows("test", horizon)
+    card = export_onnx(model, out, horizon, windows.protocol["obs_len"], dataset.pred_len(horizon), dataset.frame_rate,
+                       {"dataset": dataset.name, **extra}, dtype, card_file=False)
+    if score:
+        metrics = create_metrics()
+        result = evaluation(OnnxPredictor(out, card=card), dataset, metrics, "test", horizon, num_samples, seed).report
+        card["test_metrics"] = {
+            "split": "test", "n_windows": result["n_windows"], "num_samples": num_samples, "seed": seed, "protocol": result["protocol"],
+            "metrics": result["metrics"], "units": result["units"],
+            "measured_with": shlex.join(["followme", "eval", "--predictor", "onnx", "--model", str(out), "--horizon", horizon,
+                                         "--dataset", dataset.name, "--samples", str(num_samples), "--seed", str(seed), "--json"]),
+        }
+    card["export_command"] = command
+    write_card(out, card)  # once, complete
+    return card

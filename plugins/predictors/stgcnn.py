@@ -7,9 +7,10 @@ Importing this module is cheap: torch is imported only when a network is built, 
 from __future__ import annotations
 
 import importlib
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
@@ -27,18 +28,12 @@ if TYPE_CHECKING:
 FORMAT = "followme-stgcnn/1"
 
 
-#: The named architectures of FollowMe-STGCNN, each a module of ``stgcnn_variants`` whose ``Network``
-#: class (torch, imported when a network is built or loaded) is the whole architecture: ``paper``
-#: (the paper's model.py) and ``ours``. A new variant is a new module and name here.
-VARIANTS: tuple[str, ...] = ("paper", "ours")
-
-
 @dataclass(frozen=True)
 class NetworkSettings:
     """Which network to build (JSON-ready): the variant and the data's lengths.
 
     Attributes:
-        variant: one of VARIANTS.
+        variant: the name of one of the predictor's ``variants``.
         pred_len: T_pred, predicted frames.
         obs_len: T_obs, observed frames.
     """
@@ -48,8 +43,6 @@ class NetworkSettings:
     obs_len: int = 10
 
     def __post_init__(self) -> None:
-        if self.variant not in VARIANTS:
-            raise OptionError(f"variant: {self.variant!r} is not one of {', '.join(VARIANTS)}")
         if min(self.pred_len, self.obs_len - 1) < 1:
             raise OptionError(f"network settings: pred_len must be >= 1 and obs_len >= 2, got {self}")
 
@@ -76,7 +69,7 @@ def settings_from_flags(network: dict[str, Any]) -> NetworkSettings:
     for variant, known in _FLAGS_OF_VARIANT.items():
         if flags == known:
             return NetworkSettings(variant, **lengths)
-    raise OptionError(f"network flags {flags} are none of the variants {', '.join(VARIANTS)}")
+    raise OptionError(f"network flags {flags} are none of the variants {', '.join(_FLAGS_OF_VARIANT)}")
 
 
 def network_inputs(batch: Batch) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -123,17 +116,30 @@ class StgcnnPredictor(NetworkPredictor, ExportablePredictor, AnalysablePredictor
     needs_lead_row = True
     default_trainer = "imle"
     checkpoint_stem = "stgcnn"
+    #: Its named architectures, as timm names its models: variant -> the module whose ``Network``
+    #: class (torch, imported when a network is built or loaded) is the whole architecture. A new
+    #: variant is a new module and a new name here (or in a subclass's ``variants``), not new flags.
+    variants: ClassVar[Mapping[str, str]] = {
+        "paper": "followme_plugins.predictors.stgcnn_variants.paper",  # the paper's model.py and dataset.py
+        "ours": "followme_plugins.predictors.stgcnn_variants.ours",
+    }
     checkpoint_format = FORMAT
     settings_type = NetworkSettings
     step_name = "frames"
     import_sources = {"followme-paper": "the FollowMe paper's model.py state dict as .npz (upstream parameter names)"}
 
     def network_type(self, settings: NetworkSettings) -> type[StgcnnNetwork]:
-        return importlib.import_module(f"followme_plugins.predictors.stgcnn_variants.{settings.variant}").Network
+        if settings.variant not in self.variants:
+            raise OptionError(f"variant: {settings.variant!r} is not one of {', '.join(self.variants)} (predictor {self.name})")
+        return importlib.import_module(self.variants[settings.variant]).Network
 
     @classmethod
     def settings_from_record(cls, network: dict[str, Any]) -> NetworkSettings:
         return settings_from_flags(network)
+
+    def network_settings(self, variant: str, batch: Batch) -> NetworkSettings:
+        """The settings of a ``variant`` network for ``batch``'s windows (their horizon and observation length)."""
+        return NetworkSettings(variant, pred_len=batch.pred_len, obs_len=batch.obs_len)
 
     def import_checkpoint(self, source: str, file: Path, pred_len: int) -> dict[str, Any]:
         """The paper's published weights as the ``paper`` network (see ``stgcnn_import``)."""
@@ -156,7 +162,7 @@ class StgcnnPredictor(NetworkPredictor, ExportablePredictor, AnalysablePredictor
         with torch.no_grad():
             noise = window_noise(batch, num_samples, self.network.input_channels, seed)
             keep = None if contributors is None else torch.from_numpy(contributors.astype(np.float32))
-            return network.predict_local(*network_inputs(batch), noise, keep)
+            return network.predict_local(*network.batch_inputs(batch), noise, keep)
 
     def predict(self, batch: Batch, num_samples: int = 20, seed: int = 0) -> np.ndarray:
         return self.predict_with_contributors(batch, None, num_samples, seed)

@@ -13,6 +13,7 @@ from typing import ClassVar
 import torch
 from torch import Tensor, nn
 
+from followme_core import Batch
 from followme_plugins.predictors.stgcnn import NetworkSettings
 
 NUM_CLASSES = 3
@@ -143,6 +144,12 @@ class StgcnnNetwork(nn.Module):
     def displacements(self, ego: Tensor, feats: Tensor) -> Tensor:
         """The ego's per-frame displacements ``[B, K, T_pred, 2]`` (feet, model frame) from its fused
         embedding ``ego [B, K, T_pred, H]`` and the inputs ``feats``."""
+
+    def batch_inputs(self, batch: Batch) -> tuple[Tensor, ...]:
+        """The network's inputs before the noise, from ``batch``: ``obs, classes, mask`` (``stgcnn.network_inputs``)."""
+        from followme_plugins.predictors.stgcnn import network_inputs
+
+        return network_inputs(batch)
 
     def displacement_features(self, local: Tensor) -> Tensor:
         """Per-frame displacements ``[B, T_obs, N, 2]`` of model-frame positions, the first frame 0."""

@@ -13,7 +13,8 @@ from typing import TYPE_CHECKING, Any
 from followme_core import Batch, OptionError, TrainConfig, TrainReport, hookimpl
 from followme_core.train.network_predictor import RecipeTrainer
 from followme_core.train.recipe import BestOnValidation, EveryWindows, LoopSettings, Recipe
-from followme_plugins.predictors.stgcnn import NetworkSettings, StgcnnPredictor, centred, network_inputs, window_noise
+from followme_core.paths import CHECKOUT_ROOT
+from followme_plugins.predictors.stgcnn import StgcnnPredictor, centred, window_noise
 
 if TYPE_CHECKING:
     import torch
@@ -26,12 +27,15 @@ class ImleRecipe(Recipe):
     """A named way to build and train the network: the loop and selection, and
 
     Attributes:
-        variant: the stgcnn variant it builds (``followme_plugins.predictors.stgcnn.VARIANTS``).
+        variant: the name of the stgcnn variant it builds (``StgcnnPredictor.variants``).
         samples: K, noise draws per window in training.
         loss_on: ``displacements`` (per-frame, the paper's) or ``positions`` (what ADE/FDE measure).
         triplet_weight: weight of the triplet term.
         all_samples_weight: weight of the MSE averaged over all K samples, which pulls every
             sample towards the truth and so bounds the spread (0 in the paper).
+        predictor: the predictor whose variant it builds.
+        init_from: a shipped ``stgcnn`` run folder (relative to the checkout, ``{horizon}`` filled
+            in) whose weights start the network (its ``warm_start``), instead of a random start.
         per_horizon: fields above replaced at a horizon (e.g. ``{"5s": {"triplet_weight": 1e-5}}``).
     """
 
@@ -40,6 +44,8 @@ class ImleRecipe(Recipe):
     loss_on: str = "displacements"
     triplet_weight: float = 1e-4
     all_samples_weight: float = 0.0
+    predictor: str = "stgcnn"
+    init_from: str | None = None
     per_horizon: dict[str, dict[str, Any]] = field(default_factory=dict)
 
     def at_horizon(self, horizon: str) -> ImleRecipe:
@@ -71,6 +77,19 @@ RECIPES: dict[str, ImleRecipe] = {
         loss_on="positions",
         triplet_weight=0.0,
         all_samples_weight=0.1,
+    ),
+    # `default`'s training for `stgcnn-plan` (variant `plan`: `ours` plus the plan encoder).
+    "plan": ImleRecipe(
+        LoopSettings(epochs=120, batch_size=128, optimizer="adamw", lr=3e-3, schedule="cosine", weight_decay=1e-4, grad_clip=5.0),
+        BestOnValidation(on="ade"), variant="plan", loss_on="positions", triplet_weight=0.0, all_samples_weight=0.1, predictor="stgcnn-plan",
+    ),
+    # `plan` started from the shipped `default` model of the same horizon (the plan's share of the
+    # head zero, so training starts from `default`'s predictions) and trained 20 epochs at a tenth
+    # of its learning rate: what fitted a shared 2-core machine, where 120 epochs from scratch did not.
+    "plan-finetune": ImleRecipe(
+        LoopSettings(epochs=20, batch_size=128, optimizer="adamw", lr=3e-4, schedule="cosine", weight_decay=1e-4, grad_clip=5.0),
+        BestOnValidation(on="ade"), variant="plan", loss_on="positions", triplet_weight=0.0, all_samples_weight=0.1, predictor="stgcnn-plan",
+        init_from="models_onnx/checkpoints/stgcnn-default-{horizon}",
     ),
 }
 
@@ -108,7 +127,7 @@ def displacements(positions: torch.Tensor) -> torch.Tensor:
 
 
 class ImleTrainer(RecipeTrainer):
-    """Trains an ``stgcnn`` predictor with lead-conditioned IMLE; the recipe's selection picks the model.
+    """Trains an ``stgcnn`` or ``stgcnn-plan`` predictor with lead-conditioned IMLE; the recipe's selection picks the model.
 
     Args:
         config: the run (out folder, horizon, seed, epochs overriding the recipe's, resume, recipe).
@@ -122,9 +141,19 @@ class ImleTrainer(RecipeTrainer):
         super().__init__(config, recipe)
         self.recipe = self.recipe.at_horizon(config.horizon)
 
+    def use_recipe_for(self, predictor_name: str) -> None:
+        """Without an explicit recipe, take the first one made for ``predictor_name``; refuse one made for another predictor."""
+        if self.recipe.predictor == predictor_name:
+            return
+        own = [name for name, recipe in self.recipes.items() if recipe.predictor == predictor_name]
+        if self.config.recipe is not None or not own:
+            raise OptionError(f"recipe {self.recipe_name!r} builds predictor {self.recipe.predictor!r}, not {predictor_name!r}"
+                              f" (its recipes: {', '.join(own) or 'none'})")
+        self.recipe_name, self.recipe = own[0], self.recipes[own[0]].at_horizon(self.config.horizon)
+
     def batch_loss(self, network: StgcnnNetwork, batch: Batch, noise: torch.Tensor) -> tuple[torch.Tensor, dict[str, float]]:
         """The recipe's IMLE loss of ``batch`` with ``noise [B, K, C]``: the K samples in one forward pass."""
-        local, _, frame = network.predict_local(*network_inputs(batch), noise)
+        local, _, frame = network.predict_local(*network.batch_inputs(batch), noise)
         return self.samples_loss(local, frame, batch)
 
     def samples_loss(self, local: torch.Tensor, frame: ModelFrame, batch: Batch) -> tuple[torch.Tensor, dict[str, float]]:
@@ -145,12 +174,15 @@ class ImleTrainer(RecipeTrainer):
 
         if not isinstance(predictor, StgcnnPredictor):
             raise OptionError(f"trainer imle trains stgcnn predictors, not {predictor.name!r}")
+        self.use_recipe_for(predictor.name)
         seed, recipe = self.config.seed, self.recipe
         # Denormal floats (tiny activations of masked or parked vehicles) make CPU convolutions up
         # to ten times slower and carry no signal; flushing them is process-wide and deterministic.
         torch.set_flush_denormal(True)
         torch.manual_seed(seed)
-        network = predictor.build(NetworkSettings(recipe.variant, pred_len=train.pred_len, obs_len=train.obs_len), self.recipe_name)
+        network = predictor.build(predictor.network_settings(recipe.variant, train), self.recipe_name)
+        if recipe.init_from is not None:
+            network.warm_start(StgcnnPredictor.load(CHECKOUT_ROOT / recipe.init_from.format(horizon=self.config.horizon)).network)
         channels = network.input_channels
 
         def loss(batch: Batch, epoch: int) -> tuple[torch.Tensor, dict[str, float]]:
@@ -183,4 +215,4 @@ class ImleTrainer(RecipeTrainer):
 
 @hookimpl
 def register_trainers(register):
-    register("imle", ImleTrainer, description="lead-conditioned IMLE for stgcnn (recipes: paper, default)")
+    register("imle", ImleTrainer, description="lead-conditioned IMLE for stgcnn (recipes: paper, default) and stgcnn-plan (plan, plan-finetune)")

@@ -1,0 +1,101 @@
+"""FollowMe-STGCNN given the lead's plan: the ``default`` variant's inputs plus the lead's planned
+space-time trajectory, encoded in the ego's frame (variant ``plan``, ``stgcnn_variants/plan.py``).
+
+Importing this module is cheap: torch is imported only when a network is built, loaded or run.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, ClassVar
+
+import numpy as np
+
+from followme_core import Batch, OptionError, hookimpl
+from followme_plugins.predictors.stgcnn import NetworkSettings, StgcnnPredictor, centred
+
+if TYPE_CHECKING:
+    import torch
+
+    from followme_core import LeadPlan
+
+FORMAT = "followme-stgcnn-plan/1"
+
+
+@dataclass(frozen=True)
+class PlanNetworkSettings(NetworkSettings):
+    """``NetworkSettings`` of a network that reads the lead's plan (JSON-ready).
+
+    Attributes:
+        plan_first_frame: the plan's first frame relative to the ego's last observed one (<= 0;
+            ``LeadPlan.first_frame`` of the data the model was trained on).
+    """
+
+    plan_first_frame: int = 0
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.plan_first_frame > 0:
+            raise OptionError(f"plan_first_frame: must be 0 or negative (frames before the ego's last observed one), got {self.plan_first_frame}")
+
+    @property
+    def plan_frames(self) -> int:
+        """P: plan frames from ``plan_first_frame`` through ``pred_len``."""
+        return self.pred_len - self.plan_first_frame + 1
+
+
+def required_plan(predictor_name: str, batch: Batch) -> LeadPlan:
+    """``batch.lead_plan``, or a one-line OptionError when the windows carry none."""
+    if batch.lead_plan is None:
+        raise OptionError(f"predictor {predictor_name!r} needs the lead's plan (space-time), which these windows do not carry")
+    return batch.lead_plan
+
+
+def plan_inputs(batch: Batch, settings: PlanNetworkSettings) -> tuple[torch.Tensor, torch.Tensor]:
+    """``plan [B, P, 2]`` float32 feet relative to each window's last observed ego position (map
+    axes, subtracted in float64) and ``plan_valid [B, P]`` float32 of ``batch.lead_plan``."""
+    import torch
+
+    plan = required_plan(StgcnnPlanPredictor.name, batch)
+    if plan.first_frame != settings.plan_first_frame or plan.positions.shape[1] != settings.plan_frames:
+        raise OptionError(f"lead plan: the model reads plans from frame {settings.plan_first_frame} ({settings.plan_frames} frames), "
+                          f"these start at frame {plan.first_frame} ({plan.positions.shape[1]} frames)")
+    return (
+        torch.from_numpy(centred(plan.positions, batch).astype(np.float32)),
+        torch.from_numpy(plan.valid.astype(np.float32)),
+    )
+
+
+class StgcnnPlanPredictor(StgcnnPredictor):
+    """FollowMe-STGCNN that also reads the lead's planned space-time trajectory; trained by IMLE (recipes ``plan``, ``plan-finetune``)."""
+
+    name = "stgcnn-plan"
+    plan_form = "space-time"
+    checkpoint_stem = "stgcnn-plan"
+    checkpoint_format = FORMAT
+    settings_type = PlanNetworkSettings
+    variants: ClassVar[Mapping[str, str]] = {"plan": "followme_plugins.predictors.stgcnn_variants.plan"}
+    #: The paper's published checkpoints are plan-free: they import as ``stgcnn``, not as this.
+    import_sources: ClassVar[Mapping[str, str]] = {}
+
+    @classmethod
+    def settings_from_record(cls, network: dict[str, Any]) -> PlanNetworkSettings:
+        return PlanNetworkSettings(**network)
+
+    def network_settings(self, variant: str, batch: Batch) -> PlanNetworkSettings:
+        """As ``StgcnnPredictor.network_settings``, reading plans from the first frame of ``batch``'s."""
+        return PlanNetworkSettings(variant, batch.pred_len, batch.obs_len, required_plan(self.name, batch).first_frame)
+
+    def export_module(self, obs_len: int, pred_len: int) -> torch.nn.Module:
+        """A torch module ``(obs, classes, mask, plan, plan_valid, noise) -> displacements`` equal to ``predict``."""
+        from followme_plugins.predictors.stgcnn_variants.plan import SampledPlanStgcnn
+
+        self.check_lengths(obs_len, pred_len)
+        return SampledPlanStgcnn(self.network).eval()
+
+
+@hookimpl
+def register_predictors(register):
+    register("stgcnn-plan", StgcnnPlanPredictor,
+             description="FollowMe-STGCNN given the lead's plan (space-time); train with `followme train --predictor stgcnn-plan`")

@@ -1,0 +1,129 @@
+"""``plan``: ``ours`` plus the lead's planned space-time trajectory (the ``stgcnn-plan`` predictor).
+
+Everything ``ours`` sees, and the plan: P frames (``first_frame .. pred_len`` relative to the ego's
+last observed frame), of which every ``PLAN_STRIDE``-th (the last included) is rotated into the
+ego's frame, scaled and zeroed where invalid, with the valid mask as a third channel; a 1-D CNN
+and an MLP make ``PLAN_FEATURES`` features per predicted frame, which the output head reads beside
+the ego's fused embedding. The plan features are computed once per window, not per sample: the
+samples differ only by the noise entering through the ego's input, as in ``ours``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import fields
+from typing import TYPE_CHECKING
+
+import torch
+from torch import Tensor, nn
+
+from followme_core import Batch, OptionError
+from followme_plugins.predictors.stgcnn_network import ModelFrame, StgcnnNetwork
+from followme_plugins.predictors.stgcnn_variants import ours
+
+if TYPE_CHECKING:
+    from followme_plugins.predictors.stgcnn_plan import PlanNetworkSettings
+
+#: The encoder reads every this many plan frames (2 Hz at 10 Hz), counted back from the last.
+PLAN_STRIDE = 5
+#: Channels of its CNN, width of its MLP, and features per predicted frame it hands the head.
+PLAN_CHANNELS = 8
+PLAN_HIDDEN = 64
+PLAN_FEATURES = 8
+#: Feet per unit of the plan's positions.
+PLAN_SCALE_FT = 100.0
+
+
+def kept_frames(plan_frames: int) -> list[int]:
+    """Indices into the P plan frames that the encoder reads: every ``PLAN_STRIDE``-th, the last included."""
+    return list(range(plan_frames - 1, -1, -PLAN_STRIDE))[::-1]
+
+
+class PlanEncoder(nn.Module):
+    """``plan [B, P, 2]`` (feet relative to the ego's last observed position, map axes) and
+    ``valid [B, P]`` to ``[B, T_pred, F]`` features, in the model ``frame``. The MLP sees every kept
+    frame, so each predicted frame's features can draw on any part of the plan (the lead is
+    typically 5-7 s ahead: the road the ego drives next is the plan's past part)."""
+
+    def __init__(self, plan_frames: int, pred_len: int) -> None:
+        super().__init__()
+        self.pred_len = pred_len
+        kept = kept_frames(plan_frames)
+        self.register_buffer("kept", torch.tensor(kept, dtype=torch.int64), persistent=False)
+        self.conv = nn.Conv1d(3, PLAN_CHANNELS, 5, padding=2)
+        self.mlp = nn.Sequential(nn.Linear(PLAN_CHANNELS * len(kept), PLAN_HIDDEN), nn.ReLU(), nn.Linear(PLAN_HIDDEN, pred_len * PLAN_FEATURES))
+
+    def forward(self, plan: Tensor, valid: Tensor, frame: ModelFrame) -> Tensor:
+        plan, valid = plan[:, self.kept], valid[:, self.kept, None]
+        local = torch.einsum("bij,bmj->bmi", frame.rotation, plan) / PLAN_SCALE_FT
+        x = torch.cat([local * valid, valid], -1).transpose(1, 2)  # [B, 3, P']
+        return self.mlp(torch.relu(self.conv(x)).flatten(1)).reshape(plan.shape[0], self.pred_len, PLAN_FEATURES)
+
+
+class Network(ours.Network):
+    settings: PlanNetworkSettings
+
+    def __init__(self, settings: PlanNetworkSettings) -> None:
+        super().__init__(settings)
+        self.plan_encoder = PlanEncoder(settings.plan_frames, settings.pred_len)
+        self.head = nn.Sequential(nn.Linear(self.hidden + PLAN_FEATURES, ours.HEAD_HIDDEN), nn.ReLU(), nn.Linear(ours.HEAD_HIDDEN, 2))
+
+    def warm_start(self, plan_free: StgcnnNetwork) -> None:
+        """Start from a trained ``ours`` network: its weights copied, the head's columns for the plan
+        features zero, so this network predicts what ``plan_free`` predicts until training moves
+        them (the plan encoder keeps its random start and gets gradients from there)."""
+        if type(plan_free) is not ours.Network or {f.name: getattr(plan_free.settings, f.name) for f in fields(plan_free.settings)} != {
+            "variant": "ours", "pred_len": self.settings.pred_len, "obs_len": self.settings.obs_len}:
+            raise OptionError(f"warm start: needs an `ours` network of this horizon, got {plan_free.settings}")
+        state = {k: v for k, v in plan_free.state_dict().items() if not k.startswith("head.0.")}
+        missing, unexpected = self.load_state_dict(state, strict=False)
+        if unexpected or any(not k.startswith(("plan_encoder.", "head.0.")) for k in missing):
+            raise OptionError(f"warm start: parameters do not match (missing {missing}, unexpected {unexpected})")
+        with torch.no_grad():
+            self.head[0].weight.zero_()
+            self.head[0].weight[:, : self.hidden] = plan_free.head[0].weight
+            self.head[0].bias.copy_(plan_free.head[0].bias)
+
+    def batch_inputs(self, batch: Batch) -> tuple[Tensor, ...]:
+        """``obs, classes, mask`` as ``ours``, then ``plan [B, P, 2]`` and ``plan_valid [B, P]`` (float32)."""
+        from followme_plugins.predictors.stgcnn_plan import plan_inputs
+
+        return (*super().batch_inputs(batch), *plan_inputs(batch, self.settings))
+
+    def predict_local(  # type: ignore[override]
+        self, obs: Tensor, classes: Tensor, mask: Tensor, plan: Tensor, plan_valid: Tensor, noise: Tensor, contributors: Tensor | None = None
+    ) -> tuple[Tensor, Tensor, ModelFrame]:
+        """As ``StgcnnNetwork.predict_local``, with the plan (feet relative to the ego's last observed position, map axes)."""
+        steps, weights, frame = self.predict_steps(obs, classes, mask, plan, plan_valid, noise, contributors)
+        return torch.cumsum(steps, 2), weights, frame
+
+    def predict_steps(  # type: ignore[override]
+        self, obs: Tensor, classes: Tensor, mask: Tensor, plan: Tensor, plan_valid: Tensor, noise: Tensor, contributors: Tensor | None = None
+    ) -> tuple[Tensor, Tensor, ModelFrame]:
+        """The ego's per-frame displacements ``[B, K, T_pred, 2]`` (feet, model frame), the fusion weights and the frame."""
+        parts = self.fuse(obs, classes, mask, noise)
+        contributions = parts.contributions if contributors is None else parts.contributions * contributors[:, None, :, None, None]
+        ego = parts.own + contributions.sum(2)  # [B, K, T_pred, H]
+        features = self.plan_encoder(plan, plan_valid, parts.frame)[:, None].expand(*ego.shape[:3], -1)
+        return self.displacements(torch.cat([ego, features], -1), parts.features), parts.weights, parts.frame
+
+    def forward(self, obs: Tensor, classes: Tensor, mask: Tensor, plan: Tensor, plan_valid: Tensor, noise: Tensor) -> Tensor:  # type: ignore[override]
+        """``[B, K, T_pred, 2]`` sampled ego positions, feet, relative to the ego's last observed position, map axes."""
+        local, _, frame = self.predict_local(obs, classes, mask, plan, plan_valid, noise)
+        return frame.to_map(local)
+
+
+class SampledPlanStgcnn(nn.Module):
+    """The plan network as one module for ONNX export: ``forward(obs, classes, mask, plan [B, P, 2],
+    plan_valid [B, P], noise [B, K, C])`` -> the ego's per-frame displacements ``[B, K, T_pred, 2]``
+    (feet, map axes; the runtime sums them in float64)."""
+
+    output_kind = "displacements"
+
+    def __init__(self, network: Network) -> None:
+        super().__init__()
+        self.network = network
+        self.plan_frames = network.settings.plan_frames
+
+    def forward(self, obs: Tensor, classes: Tensor, mask: Tensor, plan: Tensor, plan_valid: Tensor, noise: Tensor) -> Tensor:
+        steps, _, frame = self.network.predict_steps(obs, classes, mask, plan, plan_valid, noise)
+        return frame.vectors_to_map(steps)
