@@ -26,9 +26,11 @@ import numpy as np
 
 from followme_core.data.track_import import import_tracks
 
-COLUMNS = ("Vehicle_ID,Frame_ID,Total_Frames,Global_Time,Local_X,Local_Y,Global_X,Global_Y,v_length,v_Width,v_Class,"
-           "v_Vel,v_Acc,Lane_ID,O_Zone,D_Zone,Int_ID,Section_ID,Direction,Movement,Preceding,Following,"
-           "Space_Headway,Time_Headway,Location")
+COLUMNS = (
+    "Vehicle_ID,Frame_ID,Total_Frames,Global_Time,Local_X,Local_Y,Global_X,Global_Y,v_length,v_Width,v_Class,"
+    "v_Vel,v_Acc,Lane_ID,O_Zone,D_Zone,Int_ID,Section_ID,Direction,Movement,Preceding,Following,"
+    "Space_Headway,Time_Headway,Location"
+)
 TARGET_ROWS_PER_S = 100_000
 
 
@@ -83,12 +85,16 @@ def main() -> None:
     baseline = results[0][1] / results[0][2]
     print(f"{'step':40s} {'rows':>10s} {'seconds':>8s} {'rows/s':>10s} {'vs baseline':>11s} {'CPU s':>6s} {'rows/CPU s':>11s}")
     for label, rows, seconds, cpu_seconds in results:
-        print(f"{label:40s} {rows:10d} {seconds:8.2f} {rows / seconds:10,.0f} {rows / seconds / baseline:10.2f}x "
-              f"{cpu_seconds:6.2f} {rows / cpu_seconds:11,.0f}")
+        print(
+            f"{label:40s} {rows:10d} {seconds:8.2f} {rows / seconds:10,.0f} {rows / seconds / baseline:10.2f}x "
+            f"{cpu_seconds:6.2f} {rows / cpu_seconds:11,.0f}"
+        )
     rate = results[1][1] / results[1][2]
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    print(f"target >= {TARGET_ROWS_PER_S:,} rows/s (1 M rows per 10 s): {'met' if rate >= TARGET_ROWS_PER_S else 'NOT met'} "
-          f"({rate:,.0f} rows/s); peak RSS {peak_mb:.0f} MB")
+    print(
+        f"target >= {TARGET_ROWS_PER_S:,} rows/s (1 M rows per 10 s): {'met' if rate >= TARGET_ROWS_PER_S else 'NOT met'} "
+        f"({rate:,.0f} rows/s); peak RSS {peak_mb:.0f} MB"
+    )
     shutil.rmtree(args.dir, ignore_errors=True)
 
 

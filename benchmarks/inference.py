@@ -43,14 +43,16 @@ def trivial_session_seconds(threads: int, runs: int = 2000) -> list[float]:
     import onnxruntime
     from onnx import TensorProto, helper
 
-    graph = helper.make_graph([helper.make_node("Identity", ["x"], ["y"])], "trivial",
-                              [helper.make_tensor_value_info("x", TensorProto.FLOAT, [1])],
-                              [helper.make_tensor_value_info("y", TensorProto.FLOAT, [1])])
+    graph = helper.make_graph(
+        [helper.make_node("Identity", ["x"], ["y"])],
+        "trivial",
+        [helper.make_tensor_value_info("x", TensorProto.FLOAT, [1])],
+        [helper.make_tensor_value_info("y", TensorProto.FLOAT, [1])],
+    )
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
     options = onnxruntime.SessionOptions()
     options.intra_op_num_threads = threads
-    session = onnxruntime.InferenceSession(model.SerializeToString(), options,
-                                           providers=["CPUExecutionProvider"])
+    session = onnxruntime.InferenceSession(model.SerializeToString(), options, providers=["CPUExecutionProvider"])
     x = {"x": np.zeros(1, np.float32)}
     return time_calls(lambda _: session.run(None, x), list(range(runs)))
 
@@ -119,10 +121,14 @@ def main() -> None:
         print(f"{name:<{width}}{p50:>14.3f}{p99:>14.3f}{rate:>16.0f}")
     print(f"{'trivial graph, 1 thread':<{width}}{floor[0]:>14.3f}{floor[1]:>14.3f}")
     torch_1 = next(r for r in rows if r[0] == "torch eager, 1 thread")
-    print(f"ratio torch eager / onnxruntime (1 thread, p50): {torch_1[1] / rows[0][1]:.1f}x "
-          f"(dynamic session only: {torch_1[1] / rows[2][1]:.1f}x)")
-    print(f"specialised sessions: {runtimes['1 thread'].specialised_session_count} (one per vehicle count); "
-          f"the first call of a vehicle count, which makes one, takes {first_call * 1e3:.0f} ms")
+    print(
+        f"ratio torch eager / onnxruntime (1 thread, p50): {torch_1[1] / rows[0][1]:.1f}x "
+        f"(dynamic session only: {torch_1[1] / rows[2][1]:.1f}x)"
+    )
+    print(
+        f"specialised sessions: {runtimes['1 thread'].specialised_session_count} (one per vehicle count); "
+        f"the first call of a vehicle count, which makes one, takes {first_call * 1e3:.0f} ms"
+    )
     print(f"peak resident memory: {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MiB")
 
 

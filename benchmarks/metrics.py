@@ -175,31 +175,71 @@ def main() -> None:
     print()
     print(row(["metric", "points", "ours s", "CPU s", "ours pts/s", "per-point loop", "loop pts/s", "speed-up", "extra GiB"], widths))
     print(row(["-" * w for w in widths], widths))
-    print(row(["AMD+AMV (GMM fits)", n_points, f"{t_gmm:.2f}", f"{cpu_gmm:.2f}", f"{ours_gmm_rate:,.0f}", f"sklearn {len(chosen)} pts {t_sklearn:.1f}s",
-               f"{ref_gmm_rate:,.0f}", f"{ours_gmm_rate / ref_gmm_rate:,.0f}x", f"{mem_gmm.extra_gib:.2f}"], widths))
-    print(row(["KDE NLL", n_points, f"{t_kde:.2f}", f"{cpu_kde:.2f}", f"{ours_kde_rate:,.0f}", f"scipy {len(chosen)} pts {t_scipy:.1f}s",
-               f"{ref_kde_rate:,.0f}", f"{ours_kde_rate / ref_kde_rate:,.0f}x", f"{mem_kde.extra_gib:.2f}"], widths))
+    print(
+        row(
+            [
+                "AMD+AMV (GMM fits)",
+                n_points,
+                f"{t_gmm:.2f}",
+                f"{cpu_gmm:.2f}",
+                f"{ours_gmm_rate:,.0f}",
+                f"sklearn {len(chosen)} pts {t_sklearn:.1f}s",
+                f"{ref_gmm_rate:,.0f}",
+                f"{ours_gmm_rate / ref_gmm_rate:,.0f}x",
+                f"{mem_gmm.extra_gib:.2f}",
+            ],
+            widths,
+        )
+    )
+    print(
+        row(
+            [
+                "KDE NLL",
+                n_points,
+                f"{t_kde:.2f}",
+                f"{cpu_kde:.2f}",
+                f"{ours_kde_rate:,.0f}",
+                f"scipy {len(chosen)} pts {t_scipy:.1f}s",
+                f"{ref_kde_rate:,.0f}",
+                f"{ours_kde_rate / ref_kde_rate:,.0f}x",
+                f"{mem_kde.extra_gib:.2f}",
+            ],
+            widths,
+        )
+    )
     loop_minutes = n_points / ref_gmm_rate / 60 + n_points / ref_kde_rate / 60
-    print(f"\nwhole split, all three metrics: {t_gmm + t_kde:.2f} s wall, {cpu_gmm + cpu_kde:.2f} s CPU, load average {os.getloadavg()[0]:.1f} (the per-point loops: about {loop_minutes:.0f} min); "
-          f"peak RSS {max(mem_gmm.peak, mem_kde.peak) / 2**30:.2f} GiB")
+    print(
+        f"\nwhole split, all three metrics: {t_gmm + t_kde:.2f} s wall, {cpu_gmm + cpu_kde:.2f} s CPU, load average {os.getloadavg()[0]:.1f} (the per-point loops: about {loop_minutes:.0f} min); "
+        f"peak RSS {max(mem_gmm.peak, mem_kde.peak) / 2**30:.2f} GiB"
+    )
 
     ours_point = np.stack([ours_amd.value.ravel()[chosen], ours_amv.value.ravel()[chosen]], axis=1)
     ours_counts = gaussian_mixture.fit_best_mixture(point_samples).n_components
     single = (ours_counts == 1) & (their_counts == 1)
     print(f"\nagreement with scikit-learn on the {len(chosen)} sampled Kalman points (K = {k}):")
-    print(f"  same component count: ours vs sklearn seed 0 {(ours_counts == their_counts).mean():.1%}, sklearn seed 1 vs seed 0 "
-          f"{(reseeded_counts == their_counts).mean():.1%}; both chose 1 for {single.mean():.1%}, where AMD differs by at most "
-          f"{_max_relative(ours_point[single, 0], reference[single, 0]):.1e} and AMV by {_max_relative(ours_point[single, 1], reference[single, 1]):.1e}")
-    print(f"  mean AMD: ours {ours_point[:, 0].mean():.4f}, sklearn seed 0 {reference[:, 0].mean():.4f}, sklearn seed 1 {reseeded[:, 0].mean():.4f} "
-          f"(ours vs seed 0 {_percent(ours_point[:, 0].mean(), reference[:, 0].mean())}; seed 1 vs seed 0 {_percent(reseeded[:, 0].mean(), reference[:, 0].mean())})")
-    print(f"  mean AMV: ours {ours_point[:, 1].mean():.3f}, sklearn {reference[:, 1].mean():.3f} ({_percent(ours_point[:, 1].mean(), reference[:, 1].mean())})")
+    print(
+        f"  same component count: ours vs sklearn seed 0 {(ours_counts == their_counts).mean():.1%}, sklearn seed 1 vs seed 0 "
+        f"{(reseeded_counts == their_counts).mean():.1%}; both chose 1 for {single.mean():.1%}, where AMD differs by at most "
+        f"{_max_relative(ours_point[single, 0], reference[single, 0]):.1e} and AMV by {_max_relative(ours_point[single, 1], reference[single, 1]):.1e}"
+    )
+    print(
+        f"  mean AMD: ours {ours_point[:, 0].mean():.4f}, sklearn seed 0 {reference[:, 0].mean():.4f}, sklearn seed 1 {reseeded[:, 0].mean():.4f} "
+        f"(ours vs seed 0 {_percent(ours_point[:, 0].mean(), reference[:, 0].mean())}; seed 1 vs seed 0 {_percent(reseeded[:, 0].mean(), reference[:, 0].mean())})"
+    )
+    print(
+        f"  mean AMV: ours {ours_point[:, 1].mean():.3f}, sklearn {reference[:, 1].mean():.3f} ({_percent(ours_point[:, 1].mean(), reference[:, 1].mean())})"
+    )
     print(f"  KDE NLL vs scipy: max abs diff {np.abs(ours_kde.value.ravel()[chosen] - reference_kde).max():.1e}")
-    print(f"unimodal Gaussian draws (200 points, K = 100): mean AMD {100 * unimodal[0]:+.2f}%, mean AMV {100 * unimodal[1]:+.2f}% vs sklearn")
+    print(
+        f"unimodal Gaussian draws (200 points, K = 100): mean AMD {100 * unimodal[0]:+.2f}%, mean AMV {100 * unimodal[1]:+.2f}% vs sklearn"
+    )
     print(f"clearly bimodal points (40, K = 200): same BIC choice for {bimodal:.0%}")
     amd_summary, kde_summary = ours_amd.summary(), ours_kde.summary()
-    print(f"\nwhole split: AMD {amd_summary['value']:.4f} (fit success {amd_summary['fit_success']:.1%}, mean components "
-          f"{amd_summary['mean_components']:.2f}), AMV {ours_amv.summary()['value']:.3f} ft^2, KDE NLL {kde_summary['value']:.4f} "
-          f"(fit success {kde_summary['fit_success']:.1%})")
+    print(
+        f"\nwhole split: AMD {amd_summary['value']:.4f} (fit success {amd_summary['fit_success']:.1%}, mean components "
+        f"{amd_summary['mean_components']:.2f}), AMV {ours_amv.summary()['value']:.3f} ft^2, KDE NLL {kde_summary['value']:.4f} "
+        f"(fit success {kde_summary['fit_success']:.1%})"
+    )
 
 
 def _max_relative(ours: np.ndarray, theirs: np.ndarray) -> float:

@@ -49,9 +49,12 @@ def scores(samples: np.ndarray, batch: Batch) -> dict[str, float]:
     ``along-track-error`` and ``cross-track-error``), feet."""
     error = np.linalg.norm(samples - batch.future[:, None], axis=-1)  # [B, K, T]
     last = batch.last_ego_position
-    return {"ade": float(error.mean(-1).min(-1).mean()), "fde": float(error[..., -1].min(-1).mean()),
-            "along": float(along_track_error(samples, batch.future, last).mean()),
-            "cross": float(cross_track_error(samples, batch.future, last).mean())}
+    return {
+        "ade": float(error.mean(-1).min(-1).mean()),
+        "fde": float(error[..., -1].min(-1).mean()),
+        "along": float(along_track_error(samples, batch.future, last).mean()),
+        "cross": float(cross_track_error(samples, batch.future, last).mean()),
+    }
 
 
 def substituted_plans(batch: Batch, lead_track: dict[str, np.ndarray], route_of: list[str]) -> tuple[LeadPlan, np.ndarray]:
@@ -105,8 +108,10 @@ def substitute(args: argparse.Namespace) -> None:
         s = scores(samples, fast)
         print(f"{label:<28}{s['ade']:>8.2f}{s['fde']:>8.2f}{s['along']:>8.2f}{s['cross']:>8.2f}")
     along = (end_shift * heading).sum(-1)
-    print(f"predicted mean end point moves {np.linalg.norm(end_shift, axis=-1).mean():.2f} ft (mean), "
-          f"{along.mean():+.2f} ft along the true path (median {np.median(along):+.2f})")
+    print(
+        f"predicted mean end point moves {np.linalg.norm(end_shift, axis=-1).mean():.2f} ft (mean), "
+        f"{along.mean():+.2f} ft along the true path (median {np.median(along):+.2f})"
+    )
 
 
 def twins(args: argparse.Namespace) -> None:
@@ -144,20 +149,30 @@ def counterfactual(args: argparse.Namespace) -> None:
     windows = windows[np.linspace(0, len(windows) - 1, min(args.max_windows, len(windows))).astype(int)]
     predictor = create_predictor("stgcnn-plan", args.checkpoint)
     original = predictor.predict(windows, SAMPLES, SEED)
-    print(f"{args.dataset} test at {args.horizon}: {len(windows)} windows, each re-simulated under an edited plan "
-          f"(same driver, seed and past); K = {SAMPLES}, seed {SEED}")
+    print(
+        f"{args.dataset} test at {args.horizon}: {len(windows)} windows, each re-simulated under an edited plan "
+        f"(same driver, seed and past); K = {SAMPLES}, seed {SEED}"
+    )
     print(f"{'edit':<40}{'truth moves':>12}{'ADE edited':>12}{'ADE original':>14}{'closer':>8}")
     for factor in args.factors:
         plans = [retimed(windows.lead_plan.select(np.array([i])), factor) for i in range(len(windows))]
-        truth = np.stack([dataset.simulate_window(windows.sources[i], int(windows.start_frames[i]), windows.pred_len, plan)
-                          for i, plan in enumerate(plans)])
+        truth = np.stack(
+            [
+                dataset.simulate_window(windows.sources[i], int(windows.start_frames[i]), windows.pred_len, plan)
+                for i, plan in enumerate(plans)
+            ]
+        )
         edited = replace(windows, lead_plan=LeadPlan.concatenate(plans), future=truth)
         under_edit = predictor.predict(edited, SAMPLES, SEED)
-        ade = {label: np.linalg.norm(samples - truth[:, None], axis=-1).mean(-1).min(-1)
-               for label, samples in (("edited", under_edit), ("original", original))}
+        ade = {
+            label: np.linalg.norm(samples - truth[:, None], axis=-1).mean(-1).min(-1)
+            for label, samples in (("edited", under_edit), ("original", original))
+        }
         moved = np.linalg.norm(truth - windows.future, axis=-1).mean()
-        print(f"{f'lead at {factor:g} x its pace after frame 0':<40}{moved:>12.2f}{ade['edited'].mean():>12.2f}"
-              f"{ade['original'].mean():>14.2f}{(ade['edited'] < ade['original']).mean():>8.0%}")
+        print(
+            f"{f'lead at {factor:g} x its pace after frame 0':<40}{moved:>12.2f}{ade['edited'].mean():>12.2f}"
+            f"{ade['original'].mean():>14.2f}{(ade['edited'] < ade['original']).mean():>8.0%}"
+        )
 
 
 def table(args: argparse.Namespace) -> None:
@@ -176,8 +191,9 @@ def table(args: argparse.Namespace) -> None:
             predictor = create_predictor(name, (checkpoint.format(horizon=horizon) or None), dataset.frame_rate)
             check_plan_support(predictor, dataset)
             windows = dataset.windows("test", horizon).batch
-            result = evaluate(predictor, windows, create_metrics(names), SAMPLES, SEED, frame_rate=dataset.frame_rate,
-                              length_unit=dataset.length_unit)
+            result = evaluate(
+                predictor, windows, create_metrics(names), SAMPLES, SEED, frame_rate=dataset.frame_rate, length_unit=dataset.length_unit
+            )
             values = {k: (v.get("value") if isinstance(v, dict) else v) for k, v in result.metrics.items()}
             if args.out:
                 with open(args.out, "a") as out:
@@ -209,8 +225,10 @@ def main() -> None:
     tb.add_argument("predictors", nargs="+", help="NAME or NAME@CHECKPOINT ({horizon} is filled in)")
     tb.add_argument("--dataset", default="followme")
     tb.add_argument("--horizons", nargs="+", default=["3s", "5s", "8s"])
-    tb.add_argument("--metrics", default="ade,fde,amd,amv,kde-nll,along-track-error,cross-track-error,lateral-deviation,"
-                                          "time-gap-error,within-car-length,miss-rate")
+    tb.add_argument(
+        "--metrics",
+        default="ade,fde,amd,amv,kde-nll,along-track-error,cross-track-error,lateral-deviation,time-gap-error,within-car-length,miss-rate",
+    )
     tb.add_argument("--out", default=None, help="append one JSON line per row here")
     args = parser.parse_args()
     {"table": table, "substitute": substitute, "twins": twins, "counterfactual": counterfactual}[args.command](args)

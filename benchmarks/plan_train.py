@@ -41,7 +41,7 @@ def main() -> None:
         runs[recipe] = (trainer, network, make_optimizer(network, trainer.loop_settings()), [])
     batch_size = runs["default"][0].loop_settings().batch_size
     for step in range(args.steps + 1):
-        batch = train[order[(step * batch_size) % len(train):][:batch_size]]
+        batch = train[order[(step * batch_size) % len(train) :][:batch_size]]
         for trainer, network, optimizer, seconds in runs.values():
             started = time.perf_counter()
             noise = window_noise(batch, trainer.recipe.samples, network.input_channels, 0, TRAIN_STREAM)

@@ -42,7 +42,7 @@ def main() -> None:
     network = predictor.build(SocialStgcnnSettings(pred_len=windows.pred_len, obs_len=windows.obs_len), "benchmark")
     optimizer = torch.optim.SGD(network.parameters(), lr=0.01)
     order = np.random.default_rng(0).permutation(len(windows))
-    minibatches = [windows[order[(i * args.batch_size) % len(windows):][: args.batch_size]] for i in range(args.steps)]
+    minibatches = [windows[order[(i * args.batch_size) % len(windows) :][: args.batch_size]] for i in range(args.steps)]
     started = time.perf_counter()
     for minibatch in minibatches:
         rows, num = agents.rows(minibatch), minibatch.obs.shape[2]
@@ -59,11 +59,22 @@ def main() -> None:
     for batch in windows.batches(512):
         predictor.predict(batch, 20, 0)
     predict_seconds = time.perf_counter() - started
-    print(json.dumps({
-        "dataset": args.dataset, "scene": args.scene if args.dataset == "eth_ucy" else None, "horizon": horizon, "threads": args.threads,
-        "batch_size": args.batch_size, "mean_agents_per_window": round(float(windows.mask.sum(1).mean()), 1), "padded_agents": windows.obs.shape[2],
-        "train_windows_per_s": round(trained / train_seconds, 1), "predict_windows_per_s_k20": round(len(windows) / predict_seconds, 1),
-    }, indent=2))
+    print(
+        json.dumps(
+            {
+                "dataset": args.dataset,
+                "scene": args.scene if args.dataset == "eth_ucy" else None,
+                "horizon": horizon,
+                "threads": args.threads,
+                "batch_size": args.batch_size,
+                "mean_agents_per_window": round(float(windows.mask.sum(1).mean()), 1),
+                "padded_agents": windows.obs.shape[2],
+                "train_windows_per_s": round(trained / train_seconds, 1),
+                "predict_windows_per_s_k20": round(len(windows) / predict_seconds, 1),
+            },
+            indent=2,
+        )
+    )
 
 
 if __name__ == "__main__":

@@ -80,18 +80,24 @@ def main(argv: list[str] | None = None) -> None:
 
     train_windows(trainer, predictor, train[order[:16]])  # warm-up
     time_paper_loop(train[order[:8]])
-    engines = (("ours (vectorised)", args.windows, lambda w: train_windows(trainer, predictor, w)),
-               ("paper's loop", args.loop_windows, time_paper_loop))
+    engines = (
+        ("ours (vectorised)", args.windows, lambda w: train_windows(trainer, predictor, w)),
+        ("paper's loop", args.loop_windows, time_paper_loop),
+    )
     seconds = {label: 0.0 for label, _, _ in engines}
     for round_ in range(args.rounds):
         for label, count, timer in engines:
             seconds[label] += timer(train[order[round_ * count : (round_ + 1) * count]])
-    rows = [(label, count * args.rounds, torch.get_num_threads(), seconds[label], count * args.rounds / seconds[label])
-            for label, count, _ in engines]
+    rows = [
+        (label, count * args.rounds, torch.get_num_threads(), seconds[label], count * args.rounds / seconds[label])
+        for label, count, _ in engines
+    ]
     peak_mib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
-    print(f"training throughput, {args.dataset} train {args.horizon}, recipe {args.recipe}, K={trainer.recipe.samples}, "
-          f"batch {trainer.loop_settings().batch_size}, torch {torch.__version__}, {os.cpu_count()} cores")
+    print(
+        f"training throughput, {args.dataset} train {args.horizon}, recipe {args.recipe}, K={trainer.recipe.samples}, "
+        f"batch {trainer.loop_settings().batch_size}, torch {torch.__version__}, {os.cpu_count()} cores"
+    )
     print(f"| {'method':<18} | windows | threads | seconds | windows/s |")
     print(f"| {'-' * 18} | ------: | ------: | ------: | --------: |")
     for label, count, threads, seconds, rate in rows:
@@ -122,8 +128,10 @@ def scaling(args: argparse.Namespace, worker_counts: list[int]) -> None:
         windows = len(dataset.windows("train", args.horizon).batch)
         rows.append((workers, windows, record["train_seconds"], windows / record["train_seconds"], record["loss"]))
     base = rows[0][3] / rows[0][0]
-    print(f"data-parallel training, {args.dataset} train {args.horizon}, recipe {args.recipe}, one epoch, gloo on this machine "
-          f"({os.cpu_count()} cores), torch {torch.__version__}")
+    print(
+        f"data-parallel training, {args.dataset} train {args.horizon}, recipe {args.recipe}, one epoch, gloo on this machine "
+        f"({os.cpu_count()} cores), torch {torch.__version__}"
+    )
     print("| workers | windows | seconds | windows/s | efficiency | epoch loss |")
     print("| ------: | ------: | ------: | --------: | ---------: | ---------: |")
     for workers, windows, seconds, rate, loss in rows:

@@ -25,9 +25,16 @@ from inference import percentiles
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "followme" / "processed" / "test"
 MODELS = Path(__file__).resolve().parents[1] / "models_onnx"
-CANDIDATE_GRID = {"shift_lateral": [-4.0, -2.0, 0.0, 2.0, 4.0], "speed_scale": [0.8, 0.9, 1.0, 1.1, 1.2], "turn_radius_scale": [0.8, 1.0, 1.2, 1.4]}
-OPTIMISE_GRID = {"shift_lateral": list(np.linspace(-6, 6, 11)), "speed_scale": list(np.linspace(0.8, 1.2, 7)),
-                 "turn_radius_scale": list(np.linspace(0.7, 1.4, 9))}
+CANDIDATE_GRID = {
+    "shift_lateral": [-4.0, -2.0, 0.0, 2.0, 4.0],
+    "speed_scale": [0.8, 0.9, 1.0, 1.1, 1.2],
+    "turn_radius_scale": [0.8, 1.0, 1.2, 1.4],
+}
+OPTIMISE_GRID = {
+    "shift_lateral": list(np.linspace(-6, 6, 11)),
+    "speed_scale": list(np.linspace(0.8, 1.2, 7)),
+    "turn_radius_scale": list(np.linspace(0.7, 1.4, 9)),
+}
 
 
 def turning_scene(pred_len: int):
@@ -91,7 +98,9 @@ def main() -> None:
         print(f"no plan ONNX model here ({exc}); timing the numpy plan predictors only")
     models.update({"route-follow (numpy)": create_predictor("route-follow"), "idm (numpy)": create_predictor("idm")})
     candidates = edited_candidates(scene.lead_plan, CANDIDATE_GRID, include_base=False)
-    print(f"scene {label}; {len(candidates)} candidates, K = {args.samples}, {args.horizon_frames} frames; one thread; median of {args.repeat}")
+    print(
+        f"scene {label}; {len(candidates)} candidates, K = {args.samples}, {args.horizon_frames} frames; one thread; median of {args.repeat}"
+    )
     print("(timed on the machine this ran on; compare rows of one run only)\n")
     grid_size = int(np.prod([len(v) for v in OPTIMISE_GRID.values()]))
     print(f"milliseconds, wall / CPU; optimise: the {grid_size}-candidate grid, edits, prediction and measures")
@@ -99,10 +108,14 @@ def main() -> None:
     for name, model in models.items():
         batched = median_ms(lambda model=model: whatif(model, scene, candidates, args.samples), args.repeat)
         loop = median_ms(lambda model=model: [whatif(model, scene, [c], args.samples) for c in candidates], max(1, args.repeat // 3))
-        optimised = median_ms(lambda model=model: optimise(model, scene, scene.lead_plan, OPTIMISE_GRID, min_time_gap_s=1.0, num_samples=args.samples),
-                              max(1, args.repeat // 3))
-        print(f"{name:50s} {batched[0]:7.1f} / {batched[1]:6.1f} {loop[0]:8.1f} / {loop[1]:6.1f} {loop[1] / batched[1]:13.1f} "
-              f"{optimised[0]:8.1f} / {optimised[1]:6.1f}")
+        optimised = median_ms(
+            lambda model=model: optimise(model, scene, scene.lead_plan, OPTIMISE_GRID, min_time_gap_s=1.0, num_samples=args.samples),
+            max(1, args.repeat // 3),
+        )
+        print(
+            f"{name:50s} {batched[0]:7.1f} / {batched[1]:6.1f} {loop[0]:8.1f} / {loop[1]:6.1f} {loop[1] / batched[1]:13.1f} "
+            f"{optimised[0]:8.1f} / {optimised[1]:6.1f}"
+        )
     edits = median_ms(lambda: edited_candidates(scene.lead_plan, OPTIMISE_GRID), max(1, args.repeat // 3))
     print(f"\nof which: making the {grid_size} edited plans {edits[0]:.1f} / {edits[1]:.1f} ms")
     if model_label is not None:
@@ -114,9 +127,16 @@ def _batch(scene, candidates):
     from followme_core import Batch, LeadPlan
 
     count = len(candidates)
-    return Batch(np.repeat(scene.obs[None], count, 0), np.repeat(scene.classes[None], count, 0), np.ones((count, scene.num_vehicles), bool),
-                 scene.lead_plan.pred_len, None, (scene.source,) * count, np.full(count, scene.start_frame),
-                 LeadPlan.concatenate([c.plan for c in candidates]))
+    return Batch(
+        np.repeat(scene.obs[None], count, 0),
+        np.repeat(scene.classes[None], count, 0),
+        np.ones((count, scene.num_vehicles), bool),
+        scene.lead_plan.pred_len,
+        None,
+        (scene.source,) * count,
+        np.full(count, scene.start_frame),
+        LeadPlan.concatenate([c.plan for c in candidates]),
+    )
 
 
 if __name__ == "__main__":

@@ -84,7 +84,9 @@ def followme_study(args) -> None:
     speed = batch.metadata["lead speed"]  # "30 mph" / "40 mph", from each window's recording
     truth = true_measures(batch)
     recorded = measures_of(predictor, batch, batch.lead_plan, args.samples, args.seed)
-    print(f"followme {args.split} {args.horizon}, {len(batch)} windows whose lead drives over {MIN_PATH_FT:g} ft of plan, predictor {args.model or args.predictor}, K = {args.samples}")
+    print(
+        f"followme {args.split} {args.horizon}, {len(batch)} windows whose lead drives over {MIN_PATH_FT:g} ft of plan, predictor {args.model or args.predictor}, K = {args.samples}"
+    )
     print(f"matching the other condition's drivers within {args.match_ft:g} ft and 30 degrees; means over matched windows\n")
     for source, target, scale in (("30 mph", "40 mph", 40 / 30), ("40 mph", "30 mph", 30 / 40)):
         rows_from, rows_to = np.flatnonzero(speed == source), np.flatnonzero(speed == target)
@@ -94,13 +96,17 @@ def followme_study(args) -> None:
         matched = matches(batch, rows_from, rows_to, args.match_ft)
         keep = np.array([len(m) > 0 for m in matched])
         print(f"{source} windows edited to {target} (speed_scale {scale:.3f}): {keep.sum()} of {len(rows_from)} matched")
-        print(f"  {'measure':22s} {'own drivers':>12s} {'pred recorded':>14s} {'pred edited':>12s} {'other drivers':>14s} "
-              f"{'MAE recorded':>13s} {'MAE edited':>11s} {'MAE own':>8s}")
+        print(
+            f"  {'measure':22s} {'own drivers':>12s} {'pred recorded':>14s} {'pred edited':>12s} {'other drivers':>14s} "
+            f"{'MAE recorded':>13s} {'MAE edited':>11s} {'MAE own':>8s}"
+        )
         for name in COMPARED:
             other = np.array([truth[name][m].mean() for m, k in zip(matched, keep) if k])
             own, before, after = truth[name][rows_from][keep], recorded[name][rows_from][keep], edited[name][keep]
-            print(f"  {name:22s} {own.mean():12.3f} {before.mean():14.3f} {after.mean():12.3f} {other.mean():14.3f} "
-                  f"{np.abs(before - other).mean():13.3f} {np.abs(after - other).mean():11.3f} {np.abs(own - other).mean():8.3f}")
+            print(
+                f"  {name:22s} {own.mean():12.3f} {before.mean():14.3f} {after.mean():12.3f} {other.mean():14.3f} "
+                f"{np.abs(before - other).mean():13.3f} {np.abs(after - other).mean():11.3f} {np.abs(own - other).mean():8.3f}"
+            )
         print()
 
 
@@ -115,7 +121,9 @@ def main() -> None:
     parser.add_argument("--samples", type=int, default=20)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--match-ft", type=float, default=25.0)
-    parser.add_argument("--dataset", default=None, help="synthetic: a data set that re-simulates windows (default synthetic-plans); rule: followme.")
+    parser.add_argument(
+        "--dataset", default=None, help="synthetic: a data set that re-simulates windows (default synthetic-plans); rule: followme."
+    )
     parser.add_argument("--figure", default=None, help="rule: draw the turn where the rule matters most here (.png).")
     parser.add_argument("--scenes", type=int, default=25)
     parser.add_argument("--min-time-gap", type=float, default=1.0)
@@ -140,7 +148,9 @@ def synthetic_study(args) -> None:
     dataset = open_dataset(args.dataset)
     batch = dataset.windows("test", args.horizon).batch
     moving = np.linalg.norm(np.diff(batch.lead_plan.positions, axis=1), axis=-1).sum(axis=1) > MIN_PATH_FT
-    turning = np.array([bool(moving[i]) and bool(find_turns(batch.lead_plan.positions[i, batch.lead_plan.valid[i]])) for i in range(len(batch))])
+    turning = np.array(
+        [bool(moving[i]) and bool(find_turns(batch.lead_plan.positions[i, batch.lead_plan.valid[i]])) for i in range(len(batch))]
+    )
     rows = np.flatnonzero(turning)
     rows = rows[np.linspace(0, len(rows) - 1, min(args.scenes, len(rows))).astype(int)]
     grid = {name: list(np.linspace(low, high, 3)) for name, (low, high) in SYNTHETIC_BOUNDS.items()}
@@ -173,16 +183,24 @@ def synthetic_study(args) -> None:
             regret.append(truth["lateral_deviation_ft"][chosen] - best.min())
             hit.append(chosen == int(best.argmin()))
     total = sum(len(p) for p in predicted["time_gap_s"])
-    print(f"{args.dataset} test {args.horizon}: {len(rows)} scenes with a turn in the lead's plan, {total} edited plans "
-          f"({' x '.join(f'{k} {v[0]:g}..{v[-1]:g}' for k, v in grid.items())}), predictor {args.model or args.predictor}, K = {args.samples}")
-    print(f"  {'measure':22s} {'Spearman pooled':>16s} {'within scenes (mean)':>21s} {'true std within':>16s} {'predicted std within':>21s}")
+    print(
+        f"{args.dataset} test {args.horizon}: {len(rows)} scenes with a turn in the lead's plan, {total} edited plans "
+        f"({' x '.join(f'{k} {v[0]:g}..{v[-1]:g}' for k, v in grid.items())}), predictor {args.model or args.predictor}, K = {args.samples}"
+    )
+    print(
+        f"  {'measure':22s} {'Spearman pooled':>16s} {'within scenes (mean)':>21s} {'true std within':>16s} {'predicted std within':>21s}"
+    )
     for name in predicted:
         pooled = spearman(np.concatenate(predicted[name]), np.concatenate(true[name]))
-        print(f"  {name:22s} {pooled:16.3f} {np.nanmean(within[name]):21.3f} {np.mean([t.std() for t in true[name]]):16.3f} "
-              f"{np.mean([p.std() for p in predicted[name]]):21.3f}")
-    print(f"optimise (lowest predicted lateral deviation, expected smallest time gap >= {args.min_time_gap:g} s) against the truly best "
-          f"of the same grid, over {len(regret)} scenes: the true best in {np.mean(hit):.0%}, true lateral deviation "
-          f"{np.mean(regret):.3f} ft above it on average (max {np.max(regret):.3f})")
+        print(
+            f"  {name:22s} {pooled:16.3f} {np.nanmean(within[name]):21.3f} {np.mean([t.std() for t in true[name]]):16.3f} "
+            f"{np.mean([p.std() for p in predicted[name]]):21.3f}"
+        )
+    print(
+        f"optimise (lowest predicted lateral deviation, expected smallest time gap >= {args.min_time_gap:g} s) against the truly best "
+        f"of the same grid, over {len(regret)} scenes: the true best in {np.mean(hit):.0%}, true lateral deviation "
+        f"{np.mean(regret):.3f} ft above it on average (max {np.max(regret):.3f})"
+    )
 
 
 RULE_GRID = {"shift_lateral": [-2.0, -1.0, 0.0, 1.0, 2.0], "speed_scale": [0.9, 1.0, 1.1], "turn_radius_scale": [0.8, 1.0, 1.25]}
@@ -238,35 +256,54 @@ def rule_study(args) -> None:
 
     val = windows("val")
     val_measures = predicted(val, edited_plans(val)[0])
-    scores = {key: (m["lateral_deviation_ft"].mean() if m["time_gap_min_s"].mean() >= args.min_time_gap else np.inf)
-              for key, m in val_measures.items() if key}
+    scores = {
+        key: (m["lateral_deviation_ft"].mean() if m["time_gap_min_s"].mean() >= args.min_time_gap else np.inf)
+        for key, m in val_measures.items()
+        if key
+    }
     key = min(scores, key=scores.get)
     rule = dict(key)
-    print(f"{args.dataset} {args.horizon}, predictor {args.model or args.predictor}, K = {args.samples}; rule chosen on val "
-          f"({len(val)} windows, {len(scores)} edits of {RULE_GRID}): {rule} (val mean lateral deviation {scores[key]:.3f} ft against "
-          f"{val_measures[()]['lateral_deviation_ft'].mean():.3f} recorded)")
+    print(
+        f"{args.dataset} {args.horizon}, predictor {args.model or args.predictor}, K = {args.samples}; rule chosen on val "
+        f"({len(val)} windows, {len(scores)} edits of {RULE_GRID}): {rule} (val mean lateral deviation {scores[key]:.3f} ft against "
+        f"{val_measures[()]['lateral_deviation_ft'].mean():.3f} recorded)"
+    )
     test = windows("test")
     test_plans, refused = edited_plans(test)
     recorded = measures_of(predictor, test, test_plans[()], args.samples, args.seed)
     ruled = measures_of(predictor, test, test_plans[key], args.samples, args.seed)
     print(f"test: {len(test)} windows (the rule refused, plan kept, in {refused[key]})")
     print(f"  {'measure':24s} {'recorded plan':>14s} {'rule':>10s} {'change':>9s} {'windows better':>15s}")
-    for name in ("lateral_deviation_ft", "lateral_spread_ft", "time_gap_s", "time_gap_min_s", "closest_approach_ft", "lane_exit_fraction",
-                 "speed_ft_s"):
+    for name in (
+        "lateral_deviation_ft",
+        "lateral_spread_ft",
+        "time_gap_s",
+        "time_gap_min_s",
+        "closest_approach_ft",
+        "lane_exit_fraction",
+        "speed_ft_s",
+    ):
         better = (ruled[name] < recorded[name]).mean() if name != "closest_approach_ft" else (ruled[name] > recorded[name]).mean()
-        print(f"  {name:24s} {recorded[name].mean():14.3f} {ruled[name].mean():10.3f} {ruled[name].mean() - recorded[name].mean():+9.3f} "
-              f"{better:15.0%}")
+        print(
+            f"  {name:24s} {recorded[name].mean():14.3f} {ruled[name].mean():10.3f} {ruled[name].mean() - recorded[name].mean():+9.3f} "
+            f"{better:15.0%}"
+        )
     if args.figure:
         change = recorded["lateral_deviation_ft"] - ruled["lateral_deviation_ft"]
         turning = np.array([abs(heading_change_degrees(f)) > 60 for f in test.future])
         i = int(np.argmax(np.where(turning, change, -np.inf)))
         scene = replace(test.scene(i), future=None, lead_future=None)
-        candidates = [Candidate("recorded plan", scene.lead_plan), Candidate("rule: " + edit_label(rule), test_plans[key].select(np.array([i])), rule)]
+        candidates = [
+            Candidate("recorded plan", scene.lead_plan),
+            Candidate("rule: " + edit_label(rule), test_plans[key].select(np.array([i])), rule),
+        ]
         results = whatif(predictor, scene, candidates, args.samples, args.seed)
         title = f"{scene.source.removesuffix('.daq.csv.npy')}, frame {scene.start_frame}\n{args.model or args.predictor}'s prediction, not a measurement"
         plot_whatif(scene, [c.plan for c in candidates], results, Path(args.figure), title)
-        print(f"figure: {args.figure} (test window {scene.source}:{scene.start_frame}, the turn where the rule changes the predicted "
-              f"lateral deviation most: {change[i]:+.3f} ft)")
+        print(
+            f"figure: {args.figure} (test window {scene.source}:{scene.start_frame}, the turn where the rule changes the predicted "
+            f"lateral deviation most: {change[i]:+.3f} ft)"
+        )
 
 
 if __name__ == "__main__":

@@ -70,8 +70,13 @@ def phase(name: str, root: Path, cache: Path, max_others: int | None) -> None:
         from followme_core.api import create_metrics, create_predictor
         from followme_core.scoring.evaluation import evaluate
 
-        scores = evaluate(create_predictor("constant-velocity", frame_rate=10.0), windows.batch, create_metrics(["ade", "fde"]),
-                          num_samples=1, batch_size=4096).metrics
+        scores = evaluate(
+            create_predictor("constant-velocity", frame_rate=10.0),
+            windows.batch,
+            create_metrics(["ade", "fde"]),
+            num_samples=1,
+            batch_size=4096,
+        ).metrics
         result["scores_ft"] = scores
     result["seconds"] = time.perf_counter() - started
     result.update(memory_status())
@@ -93,22 +98,34 @@ def main() -> None:
     started = time.perf_counter()
     recordings = generate(root, args.windows)
     rows = sum(1 for table in (root / "train").glob("*.csv") for _ in open(table)) - recordings
-    print(f"{recordings} synthetic highway recordings, {rows} rows, written in {time.perf_counter() - started:.0f} s "
-          f"(machine shared and loaded: compare within this run)")
+    print(
+        f"{recordings} synthetic highway recordings, {rows} rows, written in {time.perf_counter() - started:.0f} s "
+        f"(machine shared and loaded: compare within this run)"
+    )
     results = {}
     for name in ("build", "pass"):
-        proc = subprocess.run([sys.executable, __file__, "--phase", name, "--dir", str(args.dir), "--max-others", str(args.max_others)],
-                              capture_output=True, text=True, check=True)
+        proc = subprocess.run(
+            [sys.executable, __file__, "--phase", name, "--dir", str(args.dir), "--max-others", str(args.max_others)],
+            capture_output=True,
+            text=True,
+            check=True,
+        )
         results[name] = json.loads(proc.stdout.strip().splitlines()[-1])
     entry = next((cache / "windows").iterdir())
     on_disk = sum(f.stat().st_size for f in entry.iterdir())
     windows = results["build"]["windows"]
-    print(f"{windows} windows of up to {results['build']['vehicles']} vehicles (max_others {args.max_others}); "
-          f"arrays {on_disk / 1e9:.2f} GB ({on_disk / windows:.0f} bytes per window) = the in-memory baseline")
-    print(f"{'phase':8s} {'seconds':>8s} {'CPU s':>7s} {'peak RSS MB':>12s} {'RssAnon MB':>11s} {'RssFile MB':>11s} {'peak / baseline':>16s}")
+    print(
+        f"{windows} windows of up to {results['build']['vehicles']} vehicles (max_others {args.max_others}); "
+        f"arrays {on_disk / 1e9:.2f} GB ({on_disk / windows:.0f} bytes per window) = the in-memory baseline"
+    )
+    print(
+        f"{'phase':8s} {'seconds':>8s} {'CPU s':>7s} {'peak RSS MB':>12s} {'RssAnon MB':>11s} {'RssFile MB':>11s} {'peak / baseline':>16s}"
+    )
     for name, r in results.items():
-        print(f"{name:8s} {r['seconds']:8.1f} {r['cpu_seconds']:7.1f} {r['peak_rss_mb']:12.0f} {r['RssAnon']:11.0f} {r['RssFile']:11.0f} "
-              f"{r['peak_rss_mb'] * 2**20 / on_disk:15.2f}x")
+        print(
+            f"{name:8s} {r['seconds']:8.1f} {r['cpu_seconds']:7.1f} {r['peak_rss_mb']:12.0f} {r['RssAnon']:11.0f} {r['RssFile']:11.0f} "
+            f"{r['peak_rss_mb'] * 2**20 / on_disk:15.2f}x"
+        )
     print(f"pass scores (constant velocity, ft): {results['pass']['scores_ft']}")
     peak = results["build"]["peak_rss_mb"] * 2**20
     print(f"target: build peak RSS < 2 GB: {'met' if peak < TARGET_BYTES else 'NOT met'} ({peak / 2**30:.2f} GiB)")

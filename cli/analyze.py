@@ -8,8 +8,23 @@ import click
 
 from followme_core import api
 
-from .options import (build_predictors, checkpoint_option, dataset_kwargs, dataset_options, echo_json, expected_errors, format_table, horizon_option, json_option,
-                      open_dataset_from_options, predictor_options, samples_option, seed_option, split_names, split_option)
+from .options import (
+    build_predictors,
+    checkpoint_option,
+    dataset_kwargs,
+    dataset_options,
+    echo_json,
+    expected_errors,
+    format_table,
+    horizon_option,
+    json_option,
+    open_dataset_from_options,
+    predictor_options,
+    samples_option,
+    seed_option,
+    split_names,
+    split_option,
+)
 
 
 @click.group()
@@ -23,7 +38,9 @@ def analyze() -> None:
 @split_option
 @samples_option
 @seed_option
-@click.option("--out", type=click.Path(dir_okay=False), default=None, help="Also write a bar chart here (.png) and its numbers beside it (.json).")
+@click.option(
+    "--out", type=click.Path(dir_okay=False), default=None, help="Also write a bar chart here (.png) and its numbers beside it (.json)."
+)
 @json_option
 @dataset_options
 @expected_errors
@@ -34,13 +51,24 @@ def errors(predictor_specs, checkpoint, model_path, option_values, horizon, spli
         api.check_writable(out, "--out")
     dataset = open_dataset_from_options(**data_options)
     predictors = build_predictors(predictor_specs, checkpoint, model_path, option_values, dataset)
-    report = api.analyze_errors(predictors, dataset, split, horizon, num_samples, seed,
-                                progress=lambda label, n: click.echo(f"followme: predicting {label} on {n} windows", err=True))
+    report = api.analyze_errors(
+        predictors,
+        dataset,
+        split,
+        horizon,
+        num_samples,
+        seed,
+        progress=lambda label, n: click.echo(f"followme: predicting {label} on {n} windows", err=True),
+    )
     if as_json:
         echo_json(report)
     else:
-        rows = [[label, grouping, value, e["n_windows"], e["ade"], e["fde"], e["longitudinal"], e["lateral"]]
-                for label, b in report["errors"].items() for grouping, values in b.items() for value, e in values.items()]
+        rows = [
+            [label, grouping, value, e["n_windows"], e["ade"], e["fde"], e["longitudinal"], e["lateral"]]
+            for label, b in report["errors"].items()
+            for grouping, values in b.items()
+            for value, e in values.items()
+        ]
         click.echo(format_table(["predictor", "grouping", "group", "windows", "ADE", "FDE", "|long|", "|lat|"], rows))
     if out is not None:  # after the results are out, so a failed write loses none of them
         api.write_error_analysis(report, out)
@@ -60,10 +88,36 @@ def lead_plan(horizon, split_names_, as_json, **data_options) -> None:
     if as_json:
         echo_json(report)
         return
-    rows = [[split, r["windows"], r["slope_per_100ft"], r["correlation"], f"{r['correlation_95'][0]:.3f}..{r['correlation_95'][1]:.3f}",
-             r["time_gap_correlation"], r["residual_std"], r["lead_speed_std"], r["mean_gap_ft"]] for split, r in report["checks"].items()]
-    click.echo(format_table(["split", "windows", "slope ft/s per 100 ft", "corr", "corr 95%", "corr (time gap)", "resid std ft/s",
-                             "lead speed std", "mean gap ft"], rows))
+    rows = [
+        [
+            split,
+            r["windows"],
+            r["slope_per_100ft"],
+            r["correlation"],
+            f"{r['correlation_95'][0]:.3f}..{r['correlation_95'][1]:.3f}",
+            r["time_gap_correlation"],
+            r["residual_std"],
+            r["lead_speed_std"],
+            r["mean_gap_ft"],
+        ]
+        for split, r in report["checks"].items()
+    ]
+    click.echo(
+        format_table(
+            [
+                "split",
+                "windows",
+                "slope ft/s per 100 ft",
+                "corr",
+                "corr 95%",
+                "corr (time gap)",
+                "resid std ft/s",
+                "lead speed std",
+                "mean gap ft",
+            ],
+            rows,
+        )
+    )
 
 
 @analyze.command("fusion")
@@ -88,10 +142,16 @@ def fusion(checkpoint, split, seed, num_samples, out, as_json, **data_options) -
         echo_json(summary)
     else:
         others = summary["mean_weight"]["others"]
-        click.echo(f"{summary['n_windows']} windows; mean fusion weight: lead {summary['mean_weight']['lead']:.3f}, "
-                   f"others {others if others is None else round(others, 3)}")
+        click.echo(
+            f"{summary['n_windows']} windows; mean fusion weight: lead {summary['mean_weight']['lead']:.3f}, "
+            f"others {others if others is None else round(others, 3)}"
+        )
         click.echo(f"mean |fusion| / mean |own embedding| over the horizon: {summary['fusion_to_own_ratio']:.3f}")
-        click.echo(format_table(["contributions added", f"ADE ({num_samples})", f"FDE ({num_samples})"],
-                                [[name, scores["ade"], scores["fde"]] for name, scores in summary["ablation"].items()]))
+        click.echo(
+            format_table(
+                ["contributions added", f"ADE ({num_samples})", f"FDE ({num_samples})"],
+                [[name, scores["ade"], scores["fde"]] for name, scores in summary["ablation"].items()],
+            )
+        )
     api.write_fusion_analysis(summary, out)
     click.echo(f"followme: wrote {out} and {Path(out).with_suffix('.json')}", err=True)

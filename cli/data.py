@@ -41,21 +41,37 @@ def info(as_json: bool, **data_options) -> None:
 
 
 @data.command("import")
-@click.option("--format", "source_format", type=click.Choice(["ngsim", "highd", "tracks"]), required=True,
-              help="ngsim: trajectory CSV; highd: NN_tracks.csv + NN_recordingMeta.csv; tracks: track tables to check, convert, resample.")
+@click.option(
+    "--format",
+    "source_format",
+    type=click.Choice(["ngsim", "highd", "tracks"]),
+    required=True,
+    help="ngsim: trajectory CSV; highd: NN_tracks.csv + NN_recordingMeta.csv; tracks: track tables to check, convert, resample.",
+)
 @click.argument("src", type=click.Path(exists=True, path_type=Path))
-@click.option("--out", type=click.Path(file_okay=False, path_type=Path), required=True, metavar="DIR",
-              help="New folder for the track tables; written only once the whole import succeeded.")
-@click.option("--frame-rate", type=click.FloatRange(min=0, min_open=True), default=None, help="Resample every track to this many frames per second.")
+@click.option(
+    "--out",
+    type=click.Path(file_okay=False, path_type=Path),
+    required=True,
+    metavar="DIR",
+    help="New folder for the track tables; written only once the whole import succeeded.",
+)
+@click.option(
+    "--frame-rate", type=click.FloatRange(min=0, min_open=True), default=None, help="Resample every track to this many frames per second."
+)
 @click.option("--unit", type=click.Choice(["ft", "m"]), default=None, help="Convert positions to this unit (default: keep the source's).")
 @json_option
 @expected_errors
 def import_(source_format: str, src: Path, out: Path, frame_rate: float | None, unit: str | None, as_json: bool) -> None:
     """Import NGSIM, highD or track tables from SRC (a file or folder) into the track format (docs/tracks.md)."""
+
     def progress(recording) -> None:
         rate = recording.rows_read / recording.seconds if recording.seconds else float("nan")
-        click.echo(f"{recording.name}: {recording.rows_read} rows read, {recording.rows_written} written, {recording.tracks} tracks "
-                   f"({rate:,.0f} rows/s)", err=True)
+        click.echo(
+            f"{recording.name}: {recording.rows_read} rows read, {recording.rows_written} written, {recording.tracks} tracks "
+            f"({rate:,.0f} rows/s)",
+            err=True,
+        )
 
     report = api.import_tracks(source_format, src, out, frame_rate, unit, progress=progress)
     if as_json:
@@ -63,8 +79,10 @@ def import_(source_format: str, src: Path, out: Path, frame_rate: float | None, 
         return
     rows = [[r["name"], r["tracks"], r["rows_read"], r["rows_written"]] for r in report["recordings"]]
     click.echo(format_table(["recording", "tracks", "rows read", "rows written"], rows))
-    click.echo(f"{report['rows_read']} rows at {report['rows_per_second']} rows/s into {out} ({report['unit']}, {report['frame_rate']:g} Hz); "
-               f"use it with --dataset tracks --data {out}")
+    click.echo(
+        f"{report['rows_read']} rows at {report['rows_per_second']} rows/s into {out} ({report['unit']}, {report['frame_rate']:g} Hz); "
+        f"use it with --dataset tracks --data {out}"
+    )
 
 
 @data.command("download")

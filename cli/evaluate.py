@@ -6,8 +6,23 @@ import click
 
 from followme_core import api
 
-from .options import (Progress, build_predictors, dataset_options, echo_json, expected_errors, format_table, horizon_option, json_option,
-                      open_dataset_from_options, predictor_options, samples_option, seed_option, split_names, split_option, warn)
+from .options import (
+    Progress,
+    build_predictors,
+    dataset_options,
+    echo_json,
+    expected_errors,
+    format_table,
+    horizon_option,
+    json_option,
+    open_dataset_from_options,
+    predictor_options,
+    samples_option,
+    seed_option,
+    split_names,
+    split_option,
+    warn,
+)
 
 
 @click.command("eval")
@@ -18,21 +33,50 @@ from .options import (Progress, build_predictors, dataset_options, echo_json, ex
 @seed_option
 @click.option("--metrics", "metric_names", default=None, help="Comma-separated metrics; default every registered metric.")
 @click.option("--batch-size", type=click.IntRange(min=1), default=512, show_default=True, help="Windows per predictor call.")
-@click.option("--save-samples", type=click.Path(dir_okay=False), default=None,
-              help="Write gt [B,T,2], samples [B,K,T,2] and the metric context (obs, classes, mask, lead plan, ...) to this .npz.")
+@click.option(
+    "--save-samples",
+    type=click.Path(dir_okay=False),
+    default=None,
+    help="Write gt [B,T,2], samples [B,K,T,2] and the metric context (obs, classes, mask, lead plan, ...) to this .npz.",
+)
 @json_option
 @dataset_options
 @expected_errors
-def eval_command(predictor_specs, checkpoint, model_path, option_values, horizon, split, num_samples, seed, metric_names, batch_size,
-                 save_samples, as_json, **data_options) -> None:
+def eval_command(
+    predictor_specs,
+    checkpoint,
+    model_path,
+    option_values,
+    horizon,
+    split,
+    num_samples,
+    seed,
+    metric_names,
+    batch_size,
+    save_samples,
+    as_json,
+    **data_options,
+) -> None:
     """Evaluate a predictor: best-of-K ADE/FDE and the other metrics, in feet."""
     if save_samples is not None:
         api.check_writable(save_samples, "--save-samples")
     dataset = open_dataset_from_options(**data_options)
     ((label, predictor),) = build_predictors(predictor_specs, checkpoint, model_path, option_values, dataset).items()
     with Progress(f"{label} on {dataset.name} {split} {horizon}") as progress:
-        result = api.evaluate(predictor, dataset, split, horizon, split_names(metric_names), num_samples, seed, batch_size,
-                              keep_samples=save_samples is not None, progress=progress, checkpoint=checkpoint, warn=warn)
+        result = api.evaluate(
+            predictor,
+            dataset,
+            split,
+            horizon,
+            split_names(metric_names),
+            num_samples,
+            seed,
+            batch_size,
+            keep_samples=save_samples is not None,
+            progress=progress,
+            checkpoint=checkpoint,
+            warn=warn,
+        )
     report = result.report
     if as_json:
         echo_json(report)

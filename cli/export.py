@@ -9,26 +9,51 @@ import click
 
 from followme_core import api
 
-from .options import checkpoint_option, dataset_kwargs, dataset_options, echo_json, expected_errors, horizon_option, json_option, parse_predictor_options, \
-    predictor_option_values, samples_option, seed_option
+from .options import (
+    checkpoint_option,
+    dataset_kwargs,
+    dataset_options,
+    echo_json,
+    expected_errors,
+    horizon_option,
+    json_option,
+    parse_predictor_options,
+    predictor_option_values,
+    samples_option,
+    seed_option,
+)
 
 
 @click.command("export")
 @checkpoint_option(help="Run folder from `followme train`.")
-@click.option("--predictor", "predictor_name", default=None, help="Export an untrained predictor with default settings instead (e.g. kalman).")
+@click.option(
+    "--predictor", "predictor_name", default=None, help="Export an untrained predictor with default settings instead (e.g. kalman)."
+)
 @horizon_option(None, "Horizon, when exporting with --predictor.")
 @click.option("--out", type=click.Path(dir_okay=False), required=True, help="The .onnx file; its card NAME.json is written beside it.")
-@click.option("--evaluate/--no-evaluate", "run_evaluation", default=True, show_default=True,
-              help="Score the exported file on the test split and record the metrics in the card.")
-@click.option("--dtype", type=click.Choice(["float32", "float64"]), default="float32", show_default=True,
-              help="Precision of the graph (float64 keeps ONNX within 1e-4 ft of torch for outputs of hundreds of feet).")
+@click.option(
+    "--evaluate/--no-evaluate",
+    "run_evaluation",
+    default=True,
+    show_default=True,
+    help="Score the exported file on the test split and record the metrics in the card.",
+)
+@click.option(
+    "--dtype",
+    type=click.Choice(["float32", "float64"]),
+    default="float32",
+    show_default=True,
+    help="Precision of the graph (float64 keeps ONNX within 1e-4 ft of torch for outputs of hundreds of feet).",
+)
 @samples_option
 @seed_option
 @predictor_option_values
 @json_option
 @dataset_options
 @expected_errors
-def export(checkpoint, predictor_name, horizon, out, run_evaluation, dtype, num_samples, seed, option_values, as_json, **data_options) -> None:
+def export(
+    checkpoint, predictor_name, horizon, out, run_evaluation, dtype, num_samples, seed, option_values, as_json, **data_options
+) -> None:
     """Export to ONNX (noise as an explicit input, dynamic batch, vehicle and sample axes), check the
     graph with onnx's checker, and write the model card the runtime verifies."""
     if (checkpoint is None) == (predictor_name is None):
@@ -37,8 +62,19 @@ def export(checkpoint, predictor_name, horizon, out, run_evaluation, dtype, num_
         raise click.UsageError("--horizon is needed with --predictor")
     api.check_writable(out, "--out")
     options = parse_predictor_options(option_values, predictor_name) if predictor_name else {}
-    card = api.export_model(out, checkpoint, predictor_name, horizon, dataset_kwargs(**data_options), dtype, run_evaluation, num_samples, seed,
-                            shlex.join(["followme", *sys.argv[1:]]), options)
+    card = api.export_model(
+        out,
+        checkpoint,
+        predictor_name,
+        horizon,
+        dataset_kwargs(**data_options),
+        dtype,
+        run_evaluation,
+        num_samples,
+        seed,
+        shlex.join(["followme", *sys.argv[1:]]),
+        options,
+    )
     click.echo(f"followme: wrote {out} and its card {api.card_path(out)}", err=True)
     if as_json:
         echo_json(card)

@@ -26,8 +26,9 @@ def import_command(file, source, horizon, out_dir, as_json, **data_options) -> N
     Every tensor of FILE must map to one parameter of the predictor's network with its shape;
     nothing is unpickled.
     """
-    run = import_checkpoint(source, file, open_dataset_from_options(**data_options), horizon, out_dir,
-                            shlex.join(["followme", *sys.argv[1:]]))
+    run = import_checkpoint(
+        source, file, open_dataset_from_options(**data_options), horizon, out_dir, shlex.join(["followme", *sys.argv[1:]])
+    )
     click.echo(f"followme: imported {file} as {run['predictor']} into {out_dir}", err=True)
     if as_json:
         echo_json(run)

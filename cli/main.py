@@ -41,8 +41,19 @@ def cli() -> None:
 def _add_builtin_commands() -> None:
     from . import analyze, data, evaluate, export, imports, plot, plugins, predict, score, train, whatif
 
-    commands = (plugins.plugins, data.data, evaluate.eval_command, train.train, score.score, export.export, predict.predict,
-                plot.plot, analyze.analyze, imports.import_command, whatif.whatif)
+    commands = (
+        plugins.plugins,
+        data.data,
+        evaluate.eval_command,
+        train.train,
+        score.score,
+        export.export,
+        predict.predict,
+        plot.plot,
+        analyze.analyze,
+        imports.import_command,
+        whatif.whatif,
+    )
     for command in commands:
         cli.add_command(command)
 

@@ -20,6 +20,7 @@ Decorator = Callable[[Callable[..., Any]], Callable[..., Any]]
 
 def stacked(*decorators: Decorator) -> Decorator:
     """One decorator applying ``decorators`` so that the options appear in ``--help`` in the given order."""
+
     def decorate(function: Callable[..., Any]) -> Callable[..., Any]:
         for decorator in reversed(decorators):
             function = decorator(function)
@@ -29,12 +30,16 @@ def stacked(*decorators: Decorator) -> Decorator:
 
 
 seed_option = click.option("--seed", type=int, default=0, show_default=True, help="Seed: the same seed gives the same samples (or model).")
-samples_option = click.option("--samples", "num_samples", type=click.IntRange(min=1), default=20, show_default=True, help="Samples K per window.")
+samples_option = click.option(
+    "--samples", "num_samples", type=click.IntRange(min=1), default=20, show_default=True, help="Samples K per window."
+)
 split_option = click.option("--split", default="test", show_default=True, help="Which split.")
 json_option = click.option("--json", "as_json", is_flag=True, help="One strict JSON object (null for NaN) instead of a table.")
 
 
-def checkpoint_option(required: bool = False, help: str = "Run folder of the (single) trained predictor (from `followme train`).") -> Decorator:
+def checkpoint_option(
+    required: bool = False, help: str = "Run folder of the (single) trained predictor (from `followme train`)."
+) -> Decorator:
     return click.option("--checkpoint", type=click.Path(file_okay=False), required=required, default=None, help=help)
 
 
@@ -48,11 +53,26 @@ def horizon_option(default: str | None = "3s", help: str = "Prediction horizon, 
 
 dataset_options = stacked(
     click.option("--dataset", "dataset_name", default="followme", show_default=True, help="Registered data set (see `followme plugins`)."),
-    click.option("--data", "data_dir", type=click.Path(file_okay=False), default=None,
-                 help="Data folder; default $FOLLOWME_DATA, then ../shared/data beside the checkout, then the user data folder."),
-    click.option("--cache-dir", type=click.Path(file_okay=False), default=None, help="Window cache; default $FOLLOWME_CACHE or the user cache folder."),
-    click.option("--windows", "window_mode", type=click.Choice(["intersections", "all"]), default=None,
-                 help="The paper's intersection windows, or every start frame; default the data set's (followme: intersections)."),
+    click.option(
+        "--data",
+        "data_dir",
+        type=click.Path(file_okay=False),
+        default=None,
+        help="Data folder; default $FOLLOWME_DATA, then ../shared/data beside the checkout, then the user data folder.",
+    ),
+    click.option(
+        "--cache-dir",
+        type=click.Path(file_okay=False),
+        default=None,
+        help="Window cache; default $FOLLOWME_CACHE or the user cache folder.",
+    ),
+    click.option(
+        "--windows",
+        "window_mode",
+        type=click.Choice(["intersections", "all"]),
+        default=None,
+        help="The paper's intersection windows, or every start frame; default the data set's (followme: intersections).",
+    ),
     click.option("--skip-bad-files", is_flag=True, help="Skip malformed recordings with a warning instead of failing."),
     click.option("--scene", default=None, help="Scene of data sets that have several (eth_ucy: the held-out one, e.g. zara1)."),
 )
@@ -60,8 +80,9 @@ dataset_options = stacked(
 them as keyword arguments, which ``dataset_kwargs`` and ``open_dataset_from_options`` read."""
 
 
-def dataset_kwargs(dataset_name: str, data_dir: str | None, cache_dir: str | None, window_mode: str | None, skip_bad_files: bool,
-                   scene: str | None = None) -> dict[str, Any]:
+def dataset_kwargs(
+    dataset_name: str, data_dir: str | None, cache_dir: str | None, window_mode: str | None, skip_bad_files: bool, scene: str | None = None
+) -> dict[str, Any]:
     """The data set options as ``open_dataset``'s keyword arguments, its name under ``name``."""
     kwargs = {"name": dataset_name, "data_dir": data_dir, "cache_dir": cache_dir, "skip_bad_files": skip_bad_files}
     # Only when given, so each data set keeps its own default and data sets without scenes never see the option.
@@ -79,9 +100,13 @@ def open_dataset_from_options(**options: Any):
 
 #: ``--predictor-option [NAME:]KEY=VALUE`` alone, for commands that name their predictor otherwise (train, export).
 predictor_option_values = click.option(
-    "--predictor-option", "option_values", multiple=True, metavar="[NAME:]KEY=VALUE",
+    "--predictor-option",
+    "option_values",
+    multiple=True,
+    metavar="[NAME:]KEY=VALUE",
     help="An option of the predictor's factory (VALUE as JSON, else a string), e.g. accel_psd=3; NAME: limits it to one "
-         "predictor. Repeatable; `followme plugins --json` lists each predictor's options.")
+    "predictor. Repeatable; `followme plugins --json` lists each predictor's options.",
+)
 
 
 def predictor_options(multiple: bool = False) -> Decorator:
@@ -89,8 +114,14 @@ def predictor_options(multiple: bool = False) -> Decorator:
     and ``--predictor-option [NAME:]KEY=VALUE``; the command receives them as ``predictor_specs``
     (a tuple, or one name), ``checkpoint``, ``model_path`` and ``option_values``, which ``build_predictors`` reads."""
     return stacked(
-        click.option("--predictor", "predictor_specs", multiple=multiple, required=True,
-                     help="Registered predictor (see `followme plugins`)" + ("; repeat to compare. NAME@RUN_DIR loads a trained run." if multiple else ".")),
+        click.option(
+            "--predictor",
+            "predictor_specs",
+            multiple=multiple,
+            required=True,
+            help="Registered predictor (see `followme plugins`)"
+            + ("; repeat to compare. NAME@RUN_DIR loads a trained run." if multiple else "."),
+        ),
         checkpoint_option(),
         model_option(),
         predictor_option_values,
@@ -117,8 +148,9 @@ def parse_predictor_options(option_values: tuple[str, ...], predictor: str) -> d
     return options
 
 
-def build_predictors(predictor_specs: tuple[str, ...] | str, checkpoint: str | None, model_path: str | None, option_values: tuple[str, ...],
-                     dataset: Any) -> dict[str, Any]:
+def build_predictors(
+    predictor_specs: tuple[str, ...] | str, checkpoint: str | None, model_path: str | None, option_values: tuple[str, ...], dataset: Any
+) -> dict[str, Any]:
     """Label -> predictor for each ``NAME[@RUN]`` spec, for ``dataset``'s data (its frame rate and
     length unit); ``--checkpoint``/``--model`` apply to a lone predictor."""
     specs = (predictor_specs,) if isinstance(predictor_specs, str) else predictor_specs

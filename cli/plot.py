@@ -6,8 +6,17 @@ import click
 
 from followme_core import api
 
-from .options import (build_predictors, dataset_options, expected_errors, horizon_option, open_dataset_from_options, predictor_options,
-                      samples_option, seed_option, split_option)
+from .options import (
+    build_predictors,
+    dataset_options,
+    expected_errors,
+    horizon_option,
+    open_dataset_from_options,
+    predictor_options,
+    samples_option,
+    seed_option,
+    split_option,
+)
 
 
 @click.command()
@@ -22,8 +31,21 @@ from .options import (build_predictors, dataset_options, expected_errors, horizo
 @click.option("--out", type=click.Path(dir_okay=False), required=True, help="Figure file (.png, .pdf, .svg).")
 @dataset_options
 @expected_errors
-def plot(predictor_specs, checkpoint, model_path, option_values, horizon, split, window_ids, random, worst, num_samples, seed, out,
-         **data_options) -> None:
+def plot(
+    predictor_specs,
+    checkpoint,
+    model_path,
+    option_values,
+    horizon,
+    split,
+    window_ids,
+    random,
+    worst,
+    num_samples,
+    seed,
+    out,
+    **data_options,
+) -> None:
     """Plot observed vehicles, the true future and K samples per predictor, side by side (feet)."""
     api.check_writable(out, "--out")
     dataset = open_dataset_from_options(**data_options)

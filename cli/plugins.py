@@ -19,13 +19,20 @@ def plugins(as_json: bool) -> None:
         return
     for kind, entries in report["kinds"].items():
         click.echo(f"{kind}s:")
-        rows = [[e["name"] + (f" ({', '.join(e['aliases'])})" if e["aliases"] else ""), f"{e['distribution']} {e['version']}", e["description"]] for e in entries]
+        rows = [
+            [e["name"] + (f" ({', '.join(e['aliases'])})" if e["aliases"] else ""), f"{e['distribution']} {e['version']}", e["description"]]
+            for e in entries
+        ]
         click.echo(format_table(["name", "from", "description"], rows) if rows else "  (none)")
         click.echo()
     click.echo("plugins:")
-    click.echo(format_table(["plugin", "from", "hooks"], [[p["name"], f"{p['distribution']} {p['version']}", ", ".join(p["hooks"])] for p in report["plugins"]]))
+    click.echo(
+        format_table(
+            ["plugin", "from", "hooks"],
+            [[p["name"], f"{p['distribution']} {p['version']}", ", ".join(p["hooks"])] for p in report["plugins"]],
+        )
+    )
     if report["failed"]:
         click.echo("\nfailed to load:")
         for failure in report["failed"]:
             click.echo(f"  {failure['plugin']} ({failure['distribution']} {failure['version']}): {failure['error']}")
-

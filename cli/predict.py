@@ -18,8 +18,13 @@ from .options import echo_json, expected_errors, horizon_option, json_option, mo
 @samples_option
 @seed_option
 @click.option("--threads", type=click.IntRange(min=1), default=1, show_default=True, help="onnxruntime intra-op threads.")
-@click.option("--lead-plan", "plan_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
-              help="The lead's plan (plan.json, space-time form), for models that read it.")
+@click.option(
+    "--lead-plan",
+    "plan_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="The lead's plan (plan.json, space-time form), for models that read it.",
+)
 @json_option
 @click.option("--plot", "plot_path", type=click.Path(dir_okay=False), default=None, help="Also draw the scene and samples here (.png).")
 @expected_errors
@@ -41,7 +46,9 @@ def predict(model_path, input_path, horizon, num_samples, seed, threads, plan_pa
         api.plot_scene(scene, {predictor.card["predictor"]: samples}, plot_path)
         click.echo(f"followme: wrote {plot_path}", err=True)
     if as_json:
-        echo_json({"model": str(model_path), "horizon": predictor.horizon, "units": "ft", "seed": seed, "samples": samples.round(4).tolist()})
+        echo_json(
+            {"model": str(model_path), "horizon": predictor.horizon, "units": "ft", "seed": seed, "samples": samples.round(4).tolist()}
+        )
         return
     click.echo(f"{num_samples} samples of {predictor.pred_len} frames ({predictor.horizon}); last predicted position, ft:")
     for k, sample in enumerate(samples):

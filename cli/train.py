@@ -10,8 +10,17 @@ import click
 
 from followme_core import TrainConfig, api
 
-from .options import dataset_kwargs, dataset_options, echo_json, expected_errors, horizon_option, json_option, parse_predictor_options, \
-    predictor_option_values, seed_option
+from .options import (
+    dataset_kwargs,
+    dataset_options,
+    echo_json,
+    expected_errors,
+    horizon_option,
+    json_option,
+    parse_predictor_options,
+    predictor_option_values,
+    seed_option,
+)
 
 
 @click.command()
@@ -23,16 +32,26 @@ from .options import dataset_kwargs, dataset_options, echo_json, expected_errors
 @seed_option
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), default=None, help="Run folder; default runs/PREDICTOR-HORIZON.")
 @click.option("--resume", is_flag=True, help="Continue the run in --out where it stopped.")
-@click.option("--nproc", type=click.IntRange(min=1), default=1, show_default=True,
-              help="Data-parallel workers on this machine (DDP over gloo); under torchrun, leave it at 1.")
-@click.option("--threads", type=click.IntRange(min=1), default=None,
-              help="torch threads per worker; default half this machine's cores, shared among the workers.")
+@click.option(
+    "--nproc",
+    type=click.IntRange(min=1),
+    default=1,
+    show_default=True,
+    help="Data-parallel workers on this machine (DDP over gloo); under torchrun, leave it at 1.",
+)
+@click.option(
+    "--threads",
+    type=click.IntRange(min=1),
+    default=None,
+    help="torch threads per worker; default half this machine's cores, shared among the workers.",
+)
 @predictor_option_values
 @json_option
 @dataset_options
 @expected_errors
-def train(predictor_name, horizon, trainer_name, recipe, epochs, seed, out_dir, resume, nproc, threads, option_values, as_json,
-          **data_options) -> None:
+def train(
+    predictor_name, horizon, trainer_name, recipe, epochs, seed, out_dir, resume, nproc, threads, option_values, as_json, **data_options
+) -> None:
     """Train a predictor and save it to a run folder that `followme eval --checkpoint` reads.
 
     With --nproc N, or under `torchrun ... -m followme_cli train ...`, the windows are shared among
@@ -42,8 +61,16 @@ def train(predictor_name, horizon, trainer_name, recipe, epochs, seed, out_dir, 
     threads = threads or api.default_threads(nproc if nproc > 1 else None)
     config = TrainConfig(out_dir=out, horizon=horizon, seed=seed, epochs=epochs, resume=resume, recipe=recipe, threads=threads)
     options = dataset_kwargs(**data_options)
-    run = api.train(predictor_name, config, options.pop("name"), options, trainer_name, shlex.join(["followme", *sys.argv[1:]]),
-                    parse_predictor_options(option_values, predictor_name), nproc)
+    run = api.train(
+        predictor_name,
+        config,
+        options.pop("name"),
+        options,
+        trainer_name,
+        shlex.join(["followme", *sys.argv[1:]]),
+        parse_predictor_options(option_values, predictor_name),
+        nproc,
+    )
     if run is None:  # a torchrun worker other than rank 0
         return
     click.echo(f"followme: saved {predictor_name} to {out}", err=True)

@@ -14,8 +14,14 @@ from followme_core.errors import OptionError
 from .options import echo_json, expected_errors, format_table, horizon_option, json_option, model_option, samples_option, seed_option
 
 EDIT_OPTIONS = {"shift_lateral": "--shift-lateral", "speed_scale": "--speed-scale", "turn_radius_scale": "--turn-radius-scale"}
-TABLE = [("lateral ft", "lateral_deviation_ft"), ("spread ft", "lateral_spread_ft"), ("gap s", "time_gap_s"), ("min gap s", "time_gap_min_s"),
-         ("closest ft", "closest_approach_ft"), ("lane exits", "lane_exit_fraction")]
+TABLE = [
+    ("lateral ft", "lateral_deviation_ft"),
+    ("spread ft", "lateral_spread_ft"),
+    ("gap s", "time_gap_s"),
+    ("min gap s", "time_gap_min_s"),
+    ("closest ft", "closest_approach_ft"),
+    ("lane exits", "lane_exit_fraction"),
+]
 #: Rows of the candidate table under --optimise (best first).
 OPTIMISE_ROWS = 10
 
@@ -32,7 +38,9 @@ def parse_grid(specs: tuple[str, ...]) -> dict[str, list[float]]:
         except (ValueError, IndexError):
             raise OptionError(f"--grid {spec!r}: expected NAME=LOW:HIGH:COUNT, e.g. shift-lateral=-6:6:13") from None
         if name not in EDIT_OPTIONS:
-            raise OptionError(f"--grid {spec!r}: {name.replace('_', '-')!r} is not one of {', '.join(o.lstrip('-') for o in EDIT_OPTIONS.values())}")
+            raise OptionError(
+                f"--grid {spec!r}: {name.replace('_', '-')!r} is not one of {', '.join(o.lstrip('-') for o in EDIT_OPTIONS.values())}"
+            )
         if count < 1 or (count > 1 and not high > low) or not (math.isfinite(low) and math.isfinite(high)):
             raise OptionError(f"--grid {spec!r}: needs LOW < HIGH and COUNT >= 1 (COUNT 1 takes LOW)")
         grid[name] = [low + (high - low) * i / (count - 1) for i in range(count)] if count > 1 else [low]
@@ -68,33 +76,97 @@ def _horizon_frames(predictor: Any, horizon: str | None, frame_rate: float) -> i
 
 @click.command("whatif")
 @model_option(help="An exported .onnx model that reads the lead's plan (its card beside it).")
-@click.option("--predictor", "predictor_spec", default=None, help="Or a registered plan-using predictor, NAME[@RUN_DIR] (route-follow, idm, stgcnn-plan@runs/x).")
-@click.option("--input", "input_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
-              help="Observed scene: scene.npy ([T_obs, N, 5], the data set's layout) or scene.json; needs --plan.")
-@click.option("--recording", "recording_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
-              help="Or a recording ([T, N, 5] .npy): its window starting at --frame, with its recorded lead plan.")
+@click.option(
+    "--predictor",
+    "predictor_spec",
+    default=None,
+    help="Or a registered plan-using predictor, NAME[@RUN_DIR] (route-follow, idm, stgcnn-plan@runs/x).",
+)
+@click.option(
+    "--input",
+    "input_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="Observed scene: scene.npy ([T_obs, N, 5], the data set's layout) or scene.json; needs --plan.",
+)
+@click.option(
+    "--recording",
+    "recording_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="Or a recording ([T, N, 5] .npy): its window starting at --frame, with its recorded lead plan.",
+)
 @click.option("--frame", "start_frame", type=click.IntRange(min=0), default=None, help="First observed frame of the --recording window.")
 @horizon_option(default=None, help="Seconds predicted (3s, 5s, 8s); default the model's.")
-@click.option("--plan", "plan_paths", type=click.Path(dir_okay=False, path_type=Path), multiple=True,
-              help="A candidate plan file (space-time JSON form); repeat for more. With --input the first is the plan edits apply to.")
-@click.option("--shift-lateral", "shifts", type=float, multiple=True, help="Edit: move the lead's path FT feet sideways (left positive); repeatable.")
+@click.option(
+    "--plan",
+    "plan_paths",
+    type=click.Path(dir_okay=False, path_type=Path),
+    multiple=True,
+    help="A candidate plan file (space-time JSON form); repeat for more. With --input the first is the plan edits apply to.",
+)
+@click.option(
+    "--shift-lateral", "shifts", type=float, multiple=True, help="Edit: move the lead's path FT feet sideways (left positive); repeatable."
+)
 @click.option("--speed-scale", "speeds", type=float, multiple=True, help="Edit: the lead drives X times as fast from now on; repeatable.")
-@click.option("--turn-radius-scale", "radii", type=float, multiple=True, help="Edit: the lead takes its turns with X times their radius; repeatable.")
+@click.option(
+    "--turn-radius-scale", "radii", type=float, multiple=True, help="Edit: the lead takes its turns with X times their radius; repeatable."
+)
 @click.option("--optimise", is_flag=True, help="Grid search over --grid for the best candidate (exhaustive, deterministic).")
-@click.option("--grid", "grid_specs", multiple=True, help="With --optimise: NAME=LOW:HIGH:COUNT, e.g. shift-lateral=-6:6:13; repeat per edit.")
-@click.option("--objective", type=click.Choice(["lateral-deviation", "lateral-spread", "lane-exit"]), default="lateral-deviation", show_default=True,
-              help="What --optimise minimises.")
-@click.option("--min-time-gap", type=float, default=None, help="With --optimise: keep candidates whose expected smallest time gap is at least this (s).")
+@click.option(
+    "--grid", "grid_specs", multiple=True, help="With --optimise: NAME=LOW:HIGH:COUNT, e.g. shift-lateral=-6:6:13; repeat per edit."
+)
+@click.option(
+    "--objective",
+    type=click.Choice(["lateral-deviation", "lateral-spread", "lane-exit"]),
+    default="lateral-deviation",
+    show_default=True,
+    help="What --optimise minimises.",
+)
+@click.option(
+    "--min-time-gap",
+    type=float,
+    default=None,
+    help="With --optimise: keep candidates whose expected smallest time gap is at least this (s).",
+)
 @samples_option
 @seed_option
 @click.option("--threads", type=click.IntRange(min=1), default=1, show_default=True, help="onnxruntime intra-op threads.")
-@click.option("--lane-width", "lane_width_ft", type=click.FloatRange(min=0, min_open=True), default=12.0, show_default=True,
-              help="Lane width (ft) for lane exits; the lead's path is taken as the lane's centre.")
+@click.option(
+    "--lane-width",
+    "lane_width_ft",
+    type=click.FloatRange(min=0, min_open=True),
+    default=12.0,
+    show_default=True,
+    help="Lane width (ft) for lane exits; the lead's path is taken as the lane's centre.",
+)
 @json_option
-@click.option("--plot", "plot_path", type=click.Path(dir_okay=False), default=None, help="Draw the lead paths and ego samples per candidate (.png).")
+@click.option(
+    "--plot", "plot_path", type=click.Path(dir_okay=False), default=None, help="Draw the lead paths and ego samples per candidate (.png)."
+)
 @expected_errors
-def whatif(model_path, predictor_spec, input_path, recording_path, start_frame, horizon, plan_paths, shifts, speeds, radii, optimise, grid_specs,
-           objective, min_time_gap, num_samples, seed, threads, lane_width_ft, as_json, plot_path) -> None:
+def whatif(
+    model_path,
+    predictor_spec,
+    input_path,
+    recording_path,
+    start_frame,
+    horizon,
+    plan_paths,
+    shifts,
+    speeds,
+    radii,
+    optimise,
+    grid_specs,
+    objective,
+    min_time_gap,
+    num_samples,
+    seed,
+    threads,
+    lane_width_ft,
+    as_json,
+    plot_path,
+) -> None:
     """Predict the ego of one scene on candidate lead plans and compare how it follows (feet, seconds).
 
     Candidates: the recorded plan (--recording) or the first --plan, every further --plan, and the
@@ -104,7 +176,9 @@ def whatif(model_path, predictor_spec, input_path, recording_path, start_frame, 
     """
     predictor = _load_model(model_path, predictor_spec, threads)
     if getattr(predictor, "plan_form", None) is None:
-        raise OptionError(f"{model_path or predictor_spec} takes no lead plan, so candidate plans cannot change its prediction; use a plan-using model")
+        raise OptionError(
+            f"{model_path or predictor_spec} takes no lead plan, so candidate plans cannot change its prediction; use a plan-using model"
+        )
     frame_rate = getattr(predictor, "frame_rate", None) or 10.0
     pred_len = _horizon_frames(predictor, horizon, frame_rate)
     if (input_path is None) == (recording_path is None):
@@ -141,8 +215,15 @@ def whatif(model_path, predictor_spec, input_path, recording_path, start_frame, 
         shown = api.whatif(predictor, scene, candidates, num_samples, seed, lane_width_ft)
         plotted = [c.plan for c in candidates]
         if as_json:
-            echo_json({"units": {"length": "ft", "time": "s"}, "samples_per_candidate": num_samples, "seed": seed,
-                       "lane_width_ft": lane_width_ft, "candidates": [r.to_dict(with_samples=True) for r in shown]})
+            echo_json(
+                {
+                    "units": {"length": "ft", "time": "s"},
+                    "samples_per_candidate": num_samples,
+                    "seed": seed,
+                    "lane_width_ft": lane_width_ft,
+                    "candidates": [r.to_dict(with_samples=True) for r in shown],
+                }
+            )
         else:
             click.echo(format_table(["candidate", *(h for h, _ in TABLE)], _rows(shown)))
     if plot_path is not None:
@@ -154,12 +235,21 @@ def _report_optimise(result: Any, grid: dict[str, list[float]], as_json: bool) -
     measure = result.measure
     improvement = result.improvement
     if as_json:
-        echo_json({
-            "search": "exhaustive grid", "grid": grid, "objective": result.objective, "measure": measure, "min_time_gap_s": result.min_time_gap_s,
-            "evaluated": len(result.results), "feasible": len(result.feasible), "recorded": result.recorded.to_dict(),
-            "best": None if result.best is None else result.best.to_dict(), "improvement": improvement,
-            "candidates": [r.to_dict() for r in result.results],
-        })
+        echo_json(
+            {
+                "search": "exhaustive grid",
+                "grid": grid,
+                "objective": result.objective,
+                "measure": measure,
+                "min_time_gap_s": result.min_time_gap_s,
+                "evaluated": len(result.results),
+                "feasible": len(result.feasible),
+                "recorded": result.recorded.to_dict(),
+                "best": None if result.best is None else result.best.to_dict(),
+                "improvement": improvement,
+                "candidates": [r.to_dict() for r in result.results],
+            }
+        )
         return
     floor = "" if result.min_time_gap_s is None else f", expected smallest time gap >= {result.min_time_gap_s:g} s"
     click.echo(f"exhaustive grid search: {len(result.results)} candidates, {len(result.feasible)} feasible{floor}; minimising {measure}")
@@ -168,5 +258,7 @@ def _report_optimise(result: Any, grid: dict[str, list[float]], as_json: bool) -
     if result.best is None:
         click.echo("no candidate meets the time-gap floor")
         return
-    click.echo(f"best: {result.best.label}: {measure} {result.best.measures[measure]:.3f} against {result.recorded.measures[measure]:.3f} "
-               f"on the recorded plan (improvement {improvement:.3f})")
+    click.echo(
+        f"best: {result.best.label}: {measure} {result.best.measures[measure]:.3f} against {result.recorded.measures[measure]:.3f} "
+        f"on the recorded plan (improvement {improvement:.3f})"
+    )

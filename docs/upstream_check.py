@@ -104,8 +104,11 @@ def main() -> None:
             batch = train[order[start : start + 128]]
             parts.append(trainer.batch_loss(network, batch, window_noise(batch, 20, 2, 0, TRAIN_STREAM))[1])
         val_total = sum(trainer.batch_loss(network, b, window_noise(b, 1, 2, 0, 0))[1]["fit"] * len(b) for b in val.batches(256))
-    out["published_weights"] = {"train_loss": float(np.mean([p["fit"] + trainer.recipe.triplet_weight * p["triplet"] for p in parts])),
-                                "triplet_per_window": float(np.mean([p["triplet"] for p in parts])), "val_loss_one_sample": val_total / len(val)}
+    out["published_weights"] = {
+        "train_loss": float(np.mean([p["fit"] + trainer.recipe.triplet_weight * p["triplet"] for p in parts])),
+        "triplet_per_window": float(np.mean([p["triplet"] for p in parts])),
+        "val_loss_one_sample": val_total / len(val),
+    }
 
     upstream = FollowMeSTGCNN(pred_time=frames)
     upstream.load_state_dict({name: network.state_dict()[ours].clone() for name, ours in UPSTREAM_NAMES.items()})
@@ -119,10 +122,13 @@ def main() -> None:
     ours_out = network.predict_steps(*network_inputs(batch), noise)[0].detach()
     params = dict(network.named_parameters())
     out["same_weights_noise_windows"] = {
-        "windows": args.windows, "max_output_difference_ft": float((theirs_out.detach() - ours_out).abs().max()),
-        "loss_ours": ours_loss.item(), "loss_upstream": theirs_loss.item(),
-        "max_relative_gradient_difference": max(float((params[UPSTREAM_NAMES[name]].grad - p.grad).abs().max() / p.grad.abs().max())
-                                                for name, p in upstream.named_parameters()),
+        "windows": args.windows,
+        "max_output_difference_ft": float((theirs_out.detach() - ours_out).abs().max()),
+        "loss_ours": ours_loss.item(),
+        "loss_upstream": theirs_loss.item(),
+        "max_relative_gradient_difference": max(
+            float((params[UPSTREAM_NAMES[name]].grad - p.grad).abs().max() / p.grad.abs().max()) for name, p in upstream.named_parameters()
+        ),
     }
 
     first = []
@@ -139,7 +145,8 @@ def main() -> None:
             first.append((trainer.batch_loss(ours, batch, noise)[0].item(), trainer.batch_loss(mapped, batch, noise)[0].item()))
     ours_first, theirs_first = np.array(first).T
     out["first_step_loss"] = {
-        "seeds": args.seeds, "ours_median_quartiles": np.percentile(ours_first, [50, 25, 75]).round(1).tolist(),
+        "seeds": args.seeds,
+        "ours_median_quartiles": np.percentile(ours_first, [50, 25, 75]).round(1).tolist(),
         "upstream_median_quartiles": np.percentile(theirs_first, [50, 25, 75]).round(1).tolist(),
         "upstream_lower": int((theirs_first < ours_first).sum()),
     }

@@ -60,8 +60,9 @@ def predictor_option_names(name: str) -> list[str] | None:
     return [p.name for p in parameters if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY) and p.name not in DATA_PARAMETERS]
 
 
-def create_predictor(name: str, checkpoint: str | Path | None = None, frame_rate: float | None = None, length_unit: str | None = None,
-                     **options: Any) -> Predictor:
+def create_predictor(
+    name: str, checkpoint: str | Path | None = None, frame_rate: float | None = None, length_unit: str | None = None, **options: Any
+) -> Predictor:
     """The registered predictor ``name`` built with ``options``; with ``checkpoint``, its trained parameters loaded from there.
 
     The data's ``frame_rate`` (frames per second) and ``length_unit`` ("ft", "m") go to factories
@@ -70,7 +71,9 @@ def create_predictor(name: str, checkpoint: str | Path | None = None, frame_rate
     """
     factory = get_plugin_manager().get("predictor", name).factory
     if checkpoint is not None and options:
-        raise OptionError(f"predictor {name!r}: options ({', '.join(options)}) do not apply to a trained run; its settings come from {checkpoint}")
+        raise OptionError(
+            f"predictor {name!r}: options ({', '.join(options)}) do not apply to a trained run; its settings come from {checkpoint}"
+        )
     accepted = predictor_option_names(name)
     unknown = [key for key in options if accepted is not None and key not in accepted]
     if unknown:
@@ -102,8 +105,12 @@ def _coerce_option(name: str, factory: Any, key: str, value: Any) -> Any:
     """``value`` as the type of the parameter's default (an int is a float where a float is wanted); OptionError otherwise."""
     parameter = inspect.signature(factory).parameters.get(key)
     default = None if parameter is None else parameter.default
-    if default is None or default is inspect.Parameter.empty or isinstance(value, type(default)) and not (
-            isinstance(value, bool) and not isinstance(default, bool)):
+    if (
+        default is None
+        or default is inspect.Parameter.empty
+        or isinstance(value, type(default))
+        and not (isinstance(value, bool) and not isinstance(default, bool))
+    ):
         return value
     if isinstance(default, float) and isinstance(value, int) and not isinstance(value, bool):
         return float(value)
@@ -130,7 +137,11 @@ def _registered(manager: Any, name: str) -> bool:
 
 
 def train_predictor(
-    predictor_name: str, dataset: Dataset, config: TrainConfig, trainer_name: str | None = None, command: str = "",
+    predictor_name: str,
+    dataset: Dataset,
+    config: TrainConfig,
+    trainer_name: str | None = None,
+    command: str = "",
     predictor_options: dict[str, Any] | None = None,
 ) -> TrainReport:
     """Fit ``predictor_name`` (built with ``predictor_options``) on the train split, selecting on
@@ -138,7 +149,9 @@ def train_predictor(
 
     Writes the trained parameters and ``run.json`` (settings, trainer summary, version) there.
     """
-    predictor = create_predictor(predictor_name, frame_rate=dataset.frame_rate, length_unit=dataset.length_unit, **(predictor_options or {}))
+    predictor = create_predictor(
+        predictor_name, frame_rate=dataset.frame_rate, length_unit=dataset.length_unit, **(predictor_options or {})
+    )
     if not isinstance(predictor, TrainablePredictor):
         raise OptionError(f"predictor {predictor_name!r} has nothing to train")
     check_plan_support(predictor, dataset)
@@ -194,8 +207,16 @@ def set_torch_threads(threads: int) -> None:
         torch.set_num_threads(threads)
 
 
-def train_in_workers(num_workers: int, predictor_name: str, dataset_name: str, dataset_options: dict[str, Any], config: TrainConfig,
-                     trainer_name: str | None = None, command: str = "", predictor_options: dict[str, Any] | None = None) -> None:
+def train_in_workers(
+    num_workers: int,
+    predictor_name: str,
+    dataset_name: str,
+    dataset_options: dict[str, Any],
+    config: TrainConfig,
+    trainer_name: str | None = None,
+    command: str = "",
+    predictor_options: dict[str, Any] | None = None,
+) -> None:
     """``train_predictor`` in ``num_workers`` local data-parallel workers (DDP); rank 0 saves the run.
 
     The windows are made (and cached) here first, so the workers memory-map one cached copy
@@ -208,16 +229,26 @@ def train_in_workers(num_workers: int, predictor_name: str, dataset_name: str, d
     run_workers(num_workers, _train_worker, predictor_name, dataset_name, dataset_options, config, trainer_name, command, predictor_options)
 
 
-def _train_worker(predictor_name: str, dataset_name: str, dataset_options: dict[str, Any], config: TrainConfig,
-                  trainer_name: str | None, command: str, predictor_options: dict[str, Any] | None) -> None:
+def _train_worker(
+    predictor_name: str,
+    dataset_name: str,
+    dataset_options: dict[str, Any],
+    config: TrainConfig,
+    trainer_name: str | None,
+    command: str,
+    predictor_options: dict[str, Any] | None,
+) -> None:
     train_predictor(predictor_name, open_dataset(dataset_name, **dataset_options), config, trainer_name, command, predictor_options)
 
 
 def import_sources() -> dict[str, tuple[str, str]]:
     """The foreign checkpoint formats that ``import_checkpoint`` reads: name -> (predictor, what it is)."""
     manager = get_plugin_manager()
-    return {source: (name, description) for name in manager.names("predictor")
-            for source, description in getattr(manager.get("predictor", name).factory, "import_sources", {}).items()}
+    return {
+        source: (name, description)
+        for name in manager.names("predictor")
+        for source, description in getattr(manager.get("predictor", name).factory, "import_sources", {}).items()
+    }
 
 
 def import_checkpoint(source: str, file: str | Path, dataset: Dataset, horizon: str, out: str | Path, command: str = "") -> dict[str, Any]:
@@ -234,10 +265,15 @@ def import_checkpoint(source: str, file: str | Path, dataset: Dataset, horizon: 
     out.mkdir(parents=True, exist_ok=True)
     predictor.save(out)
     run = {
-        "predictor": predictor_name, "trainer": None, "dataset": dataset.name,
+        "predictor": predictor_name,
+        "trainer": None,
+        "dataset": dataset.name,
         "config": {"out_dir": str(out), "horizon": horizon, "seed": None},
         "summary": {"imported_from": source, "file": provenance.get("file"), "file_sha256": provenance.get("file_sha256")},
-        "imported": provenance, "predictor_settings": predictor.describe(), "followme_version": __version__, "command": command,
+        "imported": provenance,
+        "predictor_settings": predictor.describe(),
+        "followme_version": __version__,
+        "command": command,
     }
     atomic_write_bytes(out / RUN_FILE, json.dumps(run, indent=2).encode())
     return run
@@ -256,9 +292,17 @@ def read_run(path: str | Path) -> dict[str, Any]:
 
 # The commands' work, callable from Python (a notebook) as the CLI calls it.
 
-def train(predictor_name: str, config: TrainConfig, dataset_name: str = "followme", dataset_options: dict[str, Any] | None = None,
-          trainer_name: str | None = None, command: str = "", predictor_options: dict[str, Any] | None = None,
-          workers: int = 1) -> dict[str, Any] | None:
+
+def train(
+    predictor_name: str,
+    config: TrainConfig,
+    dataset_name: str = "followme",
+    dataset_options: dict[str, Any] | None = None,
+    trainer_name: str | None = None,
+    command: str = "",
+    predictor_options: dict[str, Any] | None = None,
+    workers: int = 1,
+) -> dict[str, Any] | None:
     """``followme train``: fit and save to ``config.out_dir``, in ``workers`` local DDP workers or, under
     torchrun, as one of its workers. Returns the run's ``run.json``; None on workers other than rank 0."""
     from followme_core.train import distributed
@@ -285,13 +329,27 @@ def _dataset(dataset: Dataset | str) -> Dataset:
 
 
 def _predictor(predictor: Predictor | str, dataset: Dataset) -> Predictor:
-    return create_predictor(predictor, frame_rate=dataset.frame_rate, length_unit=dataset.length_unit) if isinstance(predictor, str) else predictor
+    return (
+        create_predictor(predictor, frame_rate=dataset.frame_rate, length_unit=dataset.length_unit)
+        if isinstance(predictor, str)
+        else predictor
+    )
 
 
-def evaluate(predictor: Predictor | str, dataset: Dataset | str = "followme", split: str = "test", horizon: str = "3s",
-             metrics: list[str] | None = None, num_samples: int = 20, seed: int = 0, batch_size: int = 512, keep_samples: bool = False,
-             progress: Callable[[int, int], None] | None = None, checkpoint: str | None = None,
-             warn: Callable[[str], None] | None = None) -> Evaluation:
+def evaluate(
+    predictor: Predictor | str,
+    dataset: Dataset | str = "followme",
+    split: str = "test",
+    horizon: str = "3s",
+    metrics: list[str] | None = None,
+    num_samples: int = 20,
+    seed: int = 0,
+    batch_size: int = 512,
+    keep_samples: bool = False,
+    progress: Callable[[int, int], None] | None = None,
+    checkpoint: str | None = None,
+    warn: Callable[[str], None] | None = None,
+) -> Evaluation:
     """``followme eval``: ``metrics`` (default: every registered metric the data has the context for;
     ``warn`` hears of the others) of ``predictor`` on ``split`` at ``horizon``; ``.report`` is the
     ``--json`` output, ``.save_samples(path)`` the ``--save-samples`` file.
@@ -299,19 +357,40 @@ def evaluate(predictor: Predictor | str, dataset: Dataset | str = "followme", sp
     >>> api.evaluate("kalman", "synthetic", horizon="3s").report["metrics"]["ade"]  # feet
     """
     data = _dataset(dataset)
-    return evaluation(_predictor(predictor, data), data, create_metrics(metrics), split, horizon, num_samples, seed, batch_size,
-                      keep_samples, progress, checkpoint, every_metric=metrics is None, warn=warn)
+    return evaluation(
+        _predictor(predictor, data),
+        data,
+        create_metrics(metrics),
+        split,
+        horizon,
+        num_samples,
+        seed,
+        batch_size,
+        keep_samples,
+        progress,
+        checkpoint,
+        every_metric=metrics is None,
+        warn=warn,
+    )
 
 
-def score(file: str | Path, metrics: list[str] | None = None, length_unit: str | None = None,
-          warn: Callable[[str], None] | None = None) -> dict[str, Any]:
+def score(
+    file: str | Path, metrics: list[str] | None = None, length_unit: str | None = None, warn: Callable[[str], None] | None = None
+) -> dict[str, Any]:
     """``followme score``: ``metrics`` (default every registered metric the file has the context for) of the
     ``gt``/``samples`` arrays saved in ``file`` (.npz), in ``length_unit`` (default the file's, else ft)."""
     return score_file(file, create_metrics(metrics), length_unit, every_metric=metrics is None, warn=warn)
 
 
-def analyze_errors(predictors: Mapping[str, Predictor], dataset: Dataset | str = "followme", split: str = "test", horizon: str = "3s",
-                   num_samples: int = 20, seed: int = 0, progress: Callable[[str, int], None] | None = None) -> dict[str, Any]:
+def analyze_errors(
+    predictors: Mapping[str, Predictor],
+    dataset: Dataset | str = "followme",
+    split: str = "test",
+    horizon: str = "3s",
+    num_samples: int = 20,
+    seed: int = 0,
+    progress: Callable[[str, int], None] | None = None,
+) -> dict[str, Any]:
     """``followme analyze errors``: best-of-K errors by manoeuvre, traffic and lead speed per predictor
     (label -> predictor), in the data's unit; ``write_error_analysis`` draws them."""
     data = _dataset(dataset)
@@ -327,7 +406,9 @@ def write_error_analysis(report: Mapping[str, Any], out: str | Path) -> None:
     plot_error_breakdown(report["errors"], Path(out))
 
 
-def analyze_fusion(checkpoint: str | Path, split: str = "test", num_samples: int = 20, seed: int = 0, **dataset_options: Any) -> dict[str, Any]:
+def analyze_fusion(
+    checkpoint: str | Path, split: str = "test", num_samples: int = 20, seed: int = 0, **dataset_options: Any
+) -> dict[str, Any]:
     """``followme analyze fusion``: the paper's behaviour analysis of a trained model with a fusion
     block, on the data set it was trained on; ``write_fusion_analysis`` draws it."""
     run = read_run(checkpoint)
@@ -346,9 +427,18 @@ def write_fusion_analysis(summary: Mapping[str, Any], out: str | Path) -> None:
     plot_fusion(summary, Path(out))
 
 
-def plot_predictions(predictors: Mapping[str, Predictor], out: str | Path, dataset: Dataset | str = "followme", split: str = "test",
-                     horizon: str = "3s", window_ids: Sequence[str] = (), random: int | None = None, worst: int | None = None,
-                     num_samples: int = 20, seed: int = 0) -> list[str]:
+def plot_predictions(
+    predictors: Mapping[str, Predictor],
+    out: str | Path,
+    dataset: Dataset | str = "followme",
+    split: str = "test",
+    horizon: str = "3s",
+    window_ids: Sequence[str] = (),
+    random: int | None = None,
+    worst: int | None = None,
+    num_samples: int = 20,
+    seed: int = 0,
+) -> list[str]:
     """``followme plot``: observed vehicles, the truth and K samples per predictor on the chosen
     windows (named ``FILE:FRAME``, ``random`` ones, or the ``worst`` by the first predictor's ADE), drawn to ``out``.
     Returns the windows' names."""
@@ -356,8 +446,11 @@ def plot_predictions(predictors: Mapping[str, Predictor], out: str | Path, datas
 
     batch = _dataset(dataset).windows(split, horizon).batch
     first = next(iter(predictors.values()))
-    chosen = batch[select_windows(batch, window_ids, random, worst, seed,
-                                  lambda: best_of_k_ade(predictions(first, batch, num_samples, seed), batch.future))]
+    chosen = batch[
+        select_windows(
+            batch, window_ids, random, worst, seed, lambda: best_of_k_ade(predictions(first, batch, num_samples, seed), batch.future)
+        )
+    ]
     drawn = {label: predict_checked(p, chosen, num_samples, seed) for label, p in predictors.items()}
     plot_windows(chosen, drawn, Path(out), {label: best_of_k_ade(s, chosen.future) for label, s in drawn.items()})
     return [window_id(chosen, i) for i in range(len(chosen))]
@@ -372,12 +465,20 @@ def lead_plan_check(dataset: Dataset | str, horizon: str = "8s", splits: Sequenc
     checks = {}
     for split in splits:
         windows = data.windows(split, horizon)
-        checks[split] = lead_reaction_check(windows.batch, recordings, data.plan_group, data.frame_rate, windows.protocol["obs_len"]).to_dict()
+        checks[split] = lead_reaction_check(
+            windows.batch, recordings, data.plan_group, data.frame_rate, windows.protocol["obs_len"]
+        ).to_dict()
     return {"dataset": data.name, "horizon": horizon, "checks": checks}
 
 
-def import_tracks(source_format: str, src: str | Path, out: str | Path, frame_rate: float | None = None, unit: str | None = None,
-                  progress: Callable[[Any], None] | None = None) -> dict[str, Any]:
+def import_tracks(
+    source_format: str,
+    src: str | Path,
+    out: str | Path,
+    frame_rate: float | None = None,
+    unit: str | None = None,
+    progress: Callable[[Any], None] | None = None,
+) -> dict[str, Any]:
     """``followme data import``: NGSIM, highD or track tables from ``src`` into the track format in ``out`` (docs/tracks.md)."""
     from followme_core.data.track_import import import_tracks as run_import
 
@@ -435,7 +536,9 @@ def scene_from_recording(path: str | Path, start_frame: int, pred_len: int, fram
     protocol = WindowProtocol(pred_len=pred_len, stride=1, lead_plan_from=plan_first_frame(frame_rate), frame_rate=frame_rate)
     last_start = len(recording) - protocol.obs_len - pred_len - 1
     if not 0 <= start_frame <= last_start:
-        raise OptionError(f"frame: {path.name} has windows of {protocol.obs_len} + {pred_len} frames starting at 0 .. {last_start}, not {start_frame}")
+        raise OptionError(
+            f"frame: {path.name} has windows of {protocol.obs_len} + {pred_len} frames starting at 0 .. {last_start}, not {start_frame}"
+        )
     windows = windows_from_recordings([(path.name, recording)], protocol, lambda name, rec, starts: starts == start_frame)
     return windows.batch.scene(0)
 
@@ -447,11 +550,13 @@ def read_space_time_plan(path: str | Path, pred_len: int | None = None, frame_ra
 
     plan = load_plan_file(path, pred_len, frame_rate)
     if not isinstance(plan, LeadPlan):
-        raise DataError(f"{path}: the space-time form (\"positions\" per frame) is needed here; this file holds the route form")
+        raise DataError(f'{path}: the space-time form ("positions" per frame) is needed here; this file holds the route form')
     return plan
 
 
-def whatif_candidates(base: Candidate, others: Sequence[Candidate] = (), edits: Mapping[str, Sequence[float]] | None = None) -> list[Candidate]:
+def whatif_candidates(
+    base: Candidate, others: Sequence[Candidate] = (), edits: Mapping[str, Sequence[float]] | None = None
+) -> list[Candidate]:
     """``followme whatif``'s candidates: ``base`` (the recorded plan), ``others``, and ``base`` edited by every
     combination of ``edits`` (edit name -> values; see ``followme_core.plan_edits``)."""
     from followme_core.whatif import edited_candidates
@@ -474,8 +579,15 @@ def _plan_model(model: Predictor | str | Path, threads: int) -> Predictor:
     return OnnxPredictor(model, threads)
 
 
-def whatif(model: Predictor | str | Path, scene: Scene, plans: Sequence[Candidate | LeadPlan] | LeadPlan, num_samples: int = 20, seed: int = 0,
-           lane_width_ft: float = LANE_WIDTH_FT, threads: int = 1) -> list[WhatIfResult]:
+def whatif(
+    model: Predictor | str | Path,
+    scene: Scene,
+    plans: Sequence[Candidate | LeadPlan] | LeadPlan,
+    num_samples: int = 20,
+    seed: int = 0,
+    lane_width_ft: float = LANE_WIDTH_FT,
+    threads: int = 1,
+) -> list[WhatIfResult]:
     """The ego of ``scene`` predicted on each candidate lead plan, with its following measures.
 
     ``model`` is a plan-using predictor (route-follow, idm, a plan STGCNN) or the path of an exported
@@ -485,9 +597,18 @@ def whatif(model: Predictor | str | Path, scene: Scene, plans: Sequence[Candidat
     return run_whatif(_plan_model(model, threads), scene, plans, num_samples, seed, lane_width_ft)
 
 
-def optimise_plan(model: Predictor | str | Path, scene: Scene, base: LeadPlan, grid: Mapping[str, Sequence[float]],
-                  objective: str = "lateral-deviation", min_time_gap_s: float | None = None, num_samples: int = 20, seed: int = 0,
-                  lane_width_ft: float = LANE_WIDTH_FT, threads: int = 1) -> OptimiseResult:
+def optimise_plan(
+    model: Predictor | str | Path,
+    scene: Scene,
+    base: LeadPlan,
+    grid: Mapping[str, Sequence[float]],
+    objective: str = "lateral-deviation",
+    min_time_gap_s: float | None = None,
+    num_samples: int = 20,
+    seed: int = 0,
+    lane_width_ft: float = LANE_WIDTH_FT,
+    threads: int = 1,
+) -> OptimiseResult:
     """Grid search over edits of ``base`` (edit name -> values, e.g. ``{"shift_lateral": [-2, 0, 2]}``) for the
     candidate with the lowest ``objective`` whose expected smallest time gap is at least ``min_time_gap_s``."""
     return optimise(_plan_model(model, threads), scene, base, grid, objective, min_time_gap_s, num_samples, seed, lane_width_ft)

@@ -52,7 +52,9 @@ def missing_extra(exc: ImportError, needed_by: str) -> MissingDependencyError | 
     module = (getattr(exc, "name", None) or "").partition(".")[0]
     if not isinstance(exc, ModuleNotFoundError) or module not in EXTRAS:
         return None
-    return MissingDependencyError(f"{needed_by} needs {module}, which the base install leaves out: pip install 'followme[{EXTRAS[module]}]'")
+    return MissingDependencyError(
+        f"{needed_by} needs {module}, which the base install leaves out: pip install 'followme[{EXTRAS[module]}]'"
+    )
 
 
 class TrainingDivergedError(FollowMeError):

@@ -61,8 +61,10 @@ def check_lead_row(predictor_name: str, batch: Batch) -> None:
     if not has_lead.all():
         i = int(np.flatnonzero(~has_lead)[0])
         where = f"{batch.sources[i]}:{batch.start_frames[i]}" if batch.sources[i] else f"window {i}"
-        raise ValueCheckError(f"{predictor_name} needs the lead vehicle (class 1) in row 1 of every window; {where} has "
-                              f"{int(batch.mask[i].sum())} vehicle row(s) and none is the lead")
+        raise ValueCheckError(
+            f"{predictor_name} needs the lead vehicle (class 1) in row 1 of every window; {where} has "
+            f"{int(batch.mask[i].sum())} vehicle row(s) and none is the lead"
+        )
 
 
 class TrainablePredictor(Predictor):
@@ -203,8 +205,10 @@ class SamplingPredictor(Predictor):
     def predict(self, batch: Batch, num_samples: int = 20, seed: int = 0) -> np.ndarray:
         distribution = self.forecast(batch)
         if not isinstance(distribution, self.sampler.distribution_type):
-            raise PluginError(f"sampler {self.sampler.name!r} draws from {self.sampler.distribution_type.__name__}, "
-                              f"but predictor {self.name!r} forecasts {type(distribution).__name__}")
+            raise PluginError(
+                f"sampler {self.sampler.name!r} draws from {self.sampler.distribution_type.__name__}, "
+                f"but predictor {self.name!r} forecasts {type(distribution).__name__}"
+            )
         return self.sampler.sample(distribution, batch, num_samples, seed)
 
 
@@ -241,8 +245,9 @@ class AnalysablePredictor(Protocol):
 
     def fusion_breakdown(self, batch: Batch, seed: int = 0) -> dict[str, np.ndarray]: ...
 
-    def predict_with_contributors(self, batch: Batch, contributors: np.ndarray | None, num_samples: int = 20,
-                                  seed: int = 0) -> np.ndarray: ...
+    def predict_with_contributors(
+        self, batch: Batch, contributors: np.ndarray | None, num_samples: int = 20, seed: int = 0
+    ) -> np.ndarray: ...
 
 
 def metric_unit(metric: Metric, length_unit: str = "ft") -> str:

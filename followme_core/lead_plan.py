@@ -100,7 +100,9 @@ class LeadPlan:
         object.__setattr__(self, "valid", valid)
 
     @classmethod
-    def from_frames(cls, positions: np.ndarray, pred_len: int, first_frame: int, valid: np.ndarray | None = None, frame_rate: float = 10.0) -> LeadPlan:
+    def from_frames(
+        cls, positions: np.ndarray, pred_len: int, first_frame: int, valid: np.ndarray | None = None, frame_rate: float = 10.0
+    ) -> LeadPlan:
         """A plan checked against the horizon: ``positions`` must span ``first_frame .. pred_len`` (ShapeError otherwise)."""
         rows = np.shape(positions)[1] if np.ndim(positions) == 3 else -1
         expected = pred_len - first_frame + 1
@@ -139,7 +141,12 @@ class LeadPlan:
         layouts = {(p.first_frame, p.positions.shape[1], p.frame_rate) for p in plans}
         if len(layouts) != 1:
             raise ShapeError(f"lead_plan: cannot batch plans of different (first_frame, frames, frame_rate) {sorted(layouts)}")
-        return cls(np.concatenate([p.positions for p in plans]), np.concatenate([p.valid for p in plans]), plans[0].first_frame, plans[0].frame_rate)
+        return cls(
+            np.concatenate([p.positions for p in plans]),
+            np.concatenate([p.valid for p in plans]),
+            plans[0].first_frame,
+            plans[0].frame_rate,
+        )
 
     def along(self, start: np.ndarray) -> np.ndarray:
         """``[B, P]`` feet the lead has driven along its planned path at each frame, counted from the path
@@ -150,7 +157,9 @@ class LeadPlan:
         origin = np.array([nearest_arc_length(self.positions[b], arc[b], start[b]) for b in range(len(self))])
         return arc - origin[:, None]
 
-    def route(self, spacing_ft: float = DEFAULT_SPACING_FT, points: int = DEFAULT_ROUTE_POINTS, start: np.ndarray | None = None) -> LeadRoute:
+    def route(
+        self, spacing_ft: float = DEFAULT_SPACING_FT, points: int = DEFAULT_ROUTE_POINTS, start: np.ndarray | None = None
+    ) -> LeadRoute:
         """The route-only form: the valid path resampled every ``spacing_ft`` feet with the planned speed.
 
         The route starts at the path point nearest ``start`` (``[B, 2]`` feet, usually the ego's last
@@ -173,7 +182,9 @@ class LeadPlan:
         return LeadRoute(path, speed, valid, float(spacing_ft))
 
 
-def _resample(xy: np.ndarray, frame_rate: float, spacing: float, points: int, start: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _resample(
+    xy: np.ndarray, frame_rate: float, spacing: float, points: int, start: np.ndarray | None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One window's route from frame positions ``xy [F, 2]``: path ``[S, 2]``, speed ``[S]``, valid ``[S]``."""
     step = np.linalg.norm(np.diff(xy, axis=0), axis=1)
     arc = arc_lengths(xy)
@@ -248,10 +259,13 @@ def require_plan_form(predictor_name: str, plan_form: str | None, dataset_name: 
     if plan_form not in PLAN_FORMS:
         raise OptionError(f"predictor {predictor_name!r} declares plan form {plan_form!r}, not one of {', '.join(PLAN_FORMS)}")
     if plan_form not in dataset_forms:
-        raise OptionError(f"predictor {predictor_name!r} needs the lead's plan ({plan_form}), which data set {dataset_name!r} does not provide")
+        raise OptionError(
+            f"predictor {predictor_name!r} needs the lead's plan ({plan_form}), which data set {dataset_name!r} does not provide"
+        )
 
 
 # --- plan files ---------------------------------------------------------------------------------------
+
 
 def load_plan_file(path: str | Path, pred_len: int | None = None, frame_rate: float | None = None) -> LeadPlan | LeadRoute:
     """Read a plan file (JSON) as a one-window ``LeadPlan`` or ``LeadRoute``.
@@ -297,15 +311,24 @@ def plan_from_dict(content: Any, pred_len: int | None = None, frame_rate: float 
         route_path = as_float_array("path", _array(content, "path"), (None, 2))
         speed = as_float_array("speed", _array(content, "speed"), (route_path.shape[0],))
         return LeadRoute(route_path[None], speed[None], _mask(content, route_path.shape[0]), _number(content, "spacing"))
-    raise DataError("a plan file holds either \"positions\" (space-time form) or \"path\" (route form); neither found")
+    raise DataError('a plan file holds either "positions" (space-time form) or "path" (route form); neither found')
 
 
 def plan_to_dict(plan: LeadPlan | LeadRoute, window: int = 0) -> dict[str, Any]:
     """The JSON-ready plan-file object of one window of ``plan`` (inverse of ``plan_from_dict``)."""
     if isinstance(plan, LeadPlan):
-        return {"frame_rate": plan.frame_rate, "first_frame": plan.first_frame, "positions": plan.positions[window].tolist(),
-                "valid": plan.valid[window].tolist()}
-    return {"spacing": plan.spacing, "path": plan.path[window].tolist(), "speed": plan.speed[window].tolist(), "valid": plan.valid[window].tolist()}
+        return {
+            "frame_rate": plan.frame_rate,
+            "first_frame": plan.first_frame,
+            "positions": plan.positions[window].tolist(),
+            "valid": plan.valid[window].tolist(),
+        }
+    return {
+        "spacing": plan.spacing,
+        "path": plan.path[window].tolist(),
+        "speed": plan.speed[window].tolist(),
+        "valid": plan.valid[window].tolist(),
+    }
 
 
 def _require(content: dict[str, Any], keys: Sequence[str], form: str) -> None:

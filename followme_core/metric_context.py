@@ -32,8 +32,18 @@ CONTEXT_FIELDS: dict[str, str] = {
 }
 
 #: The .npz array names ``MetricContext.to_arrays`` writes.
-CONTEXT_ARRAYS = ("obs", "classes", "mask", "lead_future", "lead_plan_positions", "lead_plan_valid", "lead_plan_first_frame",
-                  "lead_plan_frame_rate", "frame_rate", "length_unit")
+CONTEXT_ARRAYS = (
+    "obs",
+    "classes",
+    "mask",
+    "lead_future",
+    "lead_plan_positions",
+    "lead_plan_valid",
+    "lead_plan_first_frame",
+    "lead_plan_frame_rate",
+    "frame_rate",
+    "length_unit",
+)
 
 
 @dataclass(frozen=True)
@@ -96,7 +106,9 @@ class MetricContext:
     def __getitem__(self, rows: slice | np.ndarray) -> MetricContext:
         """The context of windows ``rows`` (a slice or indices), as ``samples[rows]`` selects them."""
         index = np.arange(len(self))[rows] if isinstance(rows, slice) else np.asarray(rows)
-        obs, classes, mask, lead_future = (None if value is None else value[index] for value in (self.obs, self.classes, self.mask, self.lead_future))
+        obs, classes, mask, lead_future = (
+            None if value is None else value[index] for value in (self.obs, self.classes, self.mask, self.lead_future)
+        )
         plan = None if self.lead_plan is None else self.lead_plan.select(index)
         return MetricContext(obs, classes, mask, lead_future, plan, self.frame_rate, self.length_unit, self.source)
 
@@ -129,8 +141,12 @@ class MetricContext:
         """The fields present, as named arrays for an .npz (``followme eval --save-samples``); see ``from_arrays``."""
         arrays = {name: getattr(self, name) for name in ("obs", "classes", "mask", "lead_future") if getattr(self, name) is not None}
         if self.lead_plan is not None:
-            arrays.update(lead_plan_positions=self.lead_plan.positions, lead_plan_valid=self.lead_plan.valid,
-                          lead_plan_first_frame=np.array(self.lead_plan.first_frame), lead_plan_frame_rate=np.array(self.lead_plan.frame_rate))
+            arrays.update(
+                lead_plan_positions=self.lead_plan.positions,
+                lead_plan_valid=self.lead_plan.valid,
+                lead_plan_first_frame=np.array(self.lead_plan.first_frame),
+                lead_plan_frame_rate=np.array(self.lead_plan.frame_rate),
+            )
         if self.frame_rate is not None:
             arrays["frame_rate"] = np.array(self.frame_rate)
         arrays["length_unit"] = np.array(self.length_unit)
@@ -144,8 +160,12 @@ class MetricContext:
 
         plan = None
         if "lead_plan_positions" in arrays:
-            plan = LeadPlan(arrays["lead_plan_positions"], arrays["lead_plan_valid"], int(arrays["lead_plan_first_frame"]),
-                            float(arrays["lead_plan_frame_rate"]))
+            plan = LeadPlan(
+                arrays["lead_plan_positions"],
+                arrays["lead_plan_valid"],
+                int(arrays["lead_plan_first_frame"]),
+                float(arrays["lead_plan_frame_rate"]),
+            )
         frame_rate = float(arrays["frame_rate"]) if "frame_rate" in arrays else None
         unit = length_unit or (str(arrays["length_unit"]) if "length_unit" in arrays else "ft")
         return cls(arrays.get("obs"), arrays.get("classes"), arrays.get("mask"), arrays.get("lead_future"), plan, frame_rate, unit, source)
@@ -154,5 +174,7 @@ class MetricContext:
     def last_ego_position(self) -> np.ndarray:
         """``[B, 2]`` the ego's last observed position (needs ``obs``)."""
         if self.obs is None:
-            raise OptionError(f"context: the ego's last observed position needs {CONTEXT_FIELDS['obs']}, which {self.source} does not provide")
+            raise OptionError(
+                f"context: the ego's last observed position needs {CONTEXT_FIELDS['obs']}, which {self.source} does not provide"
+            )
         return self.obs[:, -1, 0]

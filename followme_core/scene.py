@@ -202,24 +202,58 @@ class Batch:
         lead_plan = None if any(p is None for p in plans) else LeadPlan.concatenate(plans)
         lead_futures = [s.lead_future for s in scenes]
         lead_future = None if any(f is None for f in lead_futures) else np.stack(lead_futures)
-        return cls(obs, classes, mask, pred_len, future, tuple(s.source for s in scenes), np.array([s.start_frame for s in scenes]),
-                   lead_plan, lead_future)
+        return cls(
+            obs,
+            classes,
+            mask,
+            pred_len,
+            future,
+            tuple(s.source for s in scenes),
+            np.array([s.start_frame for s in scenes]),
+            lead_plan,
+            lead_future,
+        )
 
     @classmethod
-    def trusted(cls, obs: np.ndarray, classes: np.ndarray, mask: np.ndarray, pred_len: int, future: np.ndarray | None,
-                sources: tuple[str, ...], start_frames: np.ndarray, lead_plan: LeadPlan | None = None,
-                lead_future: np.ndarray | None = None, metadata: Mapping[str, np.ndarray] | None = None) -> Batch:
+    def trusted(
+        cls,
+        obs: np.ndarray,
+        classes: np.ndarray,
+        mask: np.ndarray,
+        pred_len: int,
+        future: np.ndarray | None,
+        sources: tuple[str, ...],
+        start_frames: np.ndarray,
+        lead_plan: LeadPlan | None = None,
+        lead_future: np.ndarray | None = None,
+        metadata: Mapping[str, np.ndarray] | None = None,
+    ) -> Batch:
         """A Batch of arrays that were checked when they were written (the memory-mapped window cache),
         without reading them all again; only their shapes are checked. Selections of it are checked as usual."""
         size = len(obs)
-        if (obs.ndim != 4 or classes.shape != obs.shape[:1] + obs.shape[2:3] or mask.shape != classes.shape or len(sources) != size
-                or start_frames.shape != (size,) or any(a is not None and a.shape != (size, pred_len, 2) for a in (future, lead_future))
-                or (lead_plan is not None and len(lead_plan) != size)):
+        if (
+            obs.ndim != 4
+            or classes.shape != obs.shape[:1] + obs.shape[2:3]
+            or mask.shape != classes.shape
+            or len(sources) != size
+            or start_frames.shape != (size,)
+            or any(a is not None and a.shape != (size, pred_len, 2) for a in (future, lead_future))
+            or (lead_plan is not None and len(lead_plan) != size)
+        ):
             raise ShapeError(f"trusted batch: inconsistent shapes obs {obs.shape}, classes {classes.shape}, mask {mask.shape}")
         batch = object.__new__(cls)
-        for name, value in (("obs", obs), ("classes", classes), ("mask", mask), ("pred_len", pred_len), ("future", future),
-                            ("sources", sources), ("start_frames", start_frames), ("lead_plan", lead_plan), ("lead_future", lead_future),
-                            ("metadata", _checked_metadata(metadata or {}, size))):
+        for name, value in (
+            ("obs", obs),
+            ("classes", classes),
+            ("mask", mask),
+            ("pred_len", pred_len),
+            ("future", future),
+            ("sources", sources),
+            ("start_frames", start_frames),
+            ("lead_plan", lead_plan),
+            ("lead_future", lead_future),
+            ("metadata", _checked_metadata(metadata or {}, size)),
+        ):
             object.__setattr__(batch, name, value)
         return batch
 
@@ -268,7 +302,9 @@ class Batch:
         future = None if self.future is None else self.future[i]
         lead_plan = None if self.lead_plan is None else self.lead_plan.select(np.array([i]))
         lead_future = None if self.lead_future is None else self.lead_future[i]
-        return Scene(self.obs[i, :, :num], self.classes[i, :num], future, self.sources[i], int(self.start_frames[i]), lead_plan, lead_future)
+        return Scene(
+            self.obs[i, :, :num], self.classes[i, :num], future, self.sources[i], int(self.start_frames[i]), lead_plan, lead_future
+        )
 
     @property
     def obs_len(self) -> int:

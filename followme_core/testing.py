@@ -69,8 +69,9 @@ def example_batch(num_windows: int = 6, pred_len: int = 12, obs_len: int = 10, s
     return Batch.from_scenes(scenes)
 
 
-def following_batch(num_windows: int = 6, pred_len: int = 12, obs_len: int = 10, seed: int = 0, frame_rate: float = 10.0,
-                    first_frame: int | None = None) -> Batch:
+def following_batch(
+    num_windows: int = 6, pred_len: int = 12, obs_len: int = 10, seed: int = 0, frame_rate: float = 10.0, first_frame: int | None = None
+) -> Batch:
     """Windows of an ego following its lead along one arc (curvature up to 1/250 ft) at 30-60 ft/s, 40-120 ft
     behind, 0-3 ft off the lead's path, with 0-2 parked vehicles; with the lead's true future and plan
     (from ``first_frame``, by default 4 s back). Feet, ``frame_rate`` Hz. Every ``MetricContext`` field is
@@ -140,13 +141,18 @@ def check_predictor(predictor: Predictor, batch: Batch | None = None, num_sample
 
     samples = predict(batch)
     np.testing.assert_allclose(predict(batch), samples, atol=atol, err_msg=f"{name}: the same seed gave different samples")
-    np.testing.assert_allclose(predict(with_extra_padding(batch)), samples, atol=atol,
-                               err_msg=f"{name}: padded (masked) vehicle rows changed the prediction; ignore rows where batch.mask is False")
+    np.testing.assert_allclose(
+        predict(with_extra_padding(batch)),
+        samples,
+        atol=atol,
+        err_msg=f"{name}: padded (masked) vehicle rows changed the prediction; ignore rows where batch.mask is False",
+    )
     # Padded back to the full batch's vehicle count, so that only the neighbouring windows differ.
     pair = batch[1:3]
     pair = with_extra_padding(pair, batch.obs.shape[2] - pair.obs.shape[2])
-    np.testing.assert_allclose(predict(pair), samples[1:3], atol=atol,
-                               err_msg=f"{name}: a window's samples depend on the other windows in its batch")
+    np.testing.assert_allclose(
+        predict(pair), samples[1:3], atol=atol, err_msg=f"{name}: a window's samples depend on the other windows in its batch"
+    )
     last = batch.last_ego_position[:, None]
     reach = 3 * np.linalg.norm(np.diff(batch.obs[:, :, 0], axis=1), axis=-1).max() + 1.0
     assert (np.linalg.norm(samples[:, :, 0] - last, axis=-1) < reach).all(), (
@@ -156,7 +162,8 @@ def check_predictor(predictor: Predictor, batch: Batch | None = None, num_sample
     if isinstance(predictor, ExportablePredictor):
         dims = predictor.noise_dims(batch.pred_len)
         assert isinstance(dims, tuple) and all(isinstance(d, int) and d > 0 for d in dims), (
-            f"{name}: noise_dims must be a tuple of positive ints (ExportablePredictor), got {dims!r}")
+            f"{name}: noise_dims must be a tuple of positive ints (ExportablePredictor), got {dims!r}"
+        )
     if isinstance(predictor, AnalysablePredictor):
         check_analysable(predictor, batch, num_samples, atol)
 
@@ -169,19 +176,25 @@ def check_analysable(predictor: AnalysablePredictor, batch: Batch, num_samples: 
     got = {key: np.shape(value) for key, value in parts.items()}
     assert got == shapes, f"{name}: fusion_breakdown gave {got}, expected {shapes} (AnalysablePredictor)"
     everyone = predictor.predict_with_contributors(batch, np.ones(batch.mask.shape, bool), num_samples, seed=7)
-    np.testing.assert_allclose(everyone, predictor.predict(batch, num_samples=num_samples, seed=7), atol=atol,
-                               err_msg=f"{name}: predict_with_contributors with every vehicle is not predict")
+    np.testing.assert_allclose(
+        everyone,
+        predictor.predict(batch, num_samples=num_samples, seed=7),
+        atol=atol,
+        err_msg=f"{name}: predict_with_contributors with every vehicle is not predict",
+    )
 
 
 def check_sampler(sampler: Sampler, distribution: object, batch: Batch, num_samples: int = 5) -> None:
     """Shapes and seeding of ``sampler`` drawing from ``distribution`` for ``batch``."""
     name = f"sampler {getattr(sampler, 'name', type(sampler).__name__)!r}"
     assert isinstance(distribution, sampler.distribution_type), (
-        f"{name}: draws from {sampler.distribution_type.__name__}, given {type(distribution).__name__}")
+        f"{name}: draws from {sampler.distribution_type.__name__}, given {type(distribution).__name__}"
+    )
     samples = sampler.sample(distribution, batch, num_samples, seed=3)
     check_samples_contract(name, samples, batch, num_samples)
-    np.testing.assert_array_equal(sampler.sample(distribution, batch, num_samples, seed=3), samples,
-                                  err_msg=f"{name}: the same seed gave different samples")
+    np.testing.assert_array_equal(
+        sampler.sample(distribution, batch, num_samples, seed=3), samples, err_msg=f"{name}: the same seed gave different samples"
+    )
     assert not np.array_equal(sampler.sample(distribution, batch, num_samples, seed=4), samples), f"{name}: the seed changes nothing"
 
 
@@ -199,7 +212,9 @@ def check_metric(make_metric: Callable[[], Metric], batch: Batch | None = None, 
     metric = make_metric()
     name = f"metric {getattr(metric, 'name', type(metric).__name__)!r}"
     assert isinstance(getattr(metric, "name", None), str), f"{name}: needs a class attribute `name`"
-    assert isinstance(metric.unit, str) and isinstance(metric.lower_is_better, bool), f"{name}: needs `unit` (str) and `lower_is_better` (bool)"
+    assert isinstance(metric.unit, str) and isinstance(metric.lower_is_better, bool), (
+        f"{name}: needs `unit` (str) and `lower_is_better` (bool)"
+    )
     unknown = [field for field in metric.context_fields if field not in CONTEXT_FIELDS]
     assert not unknown, f"{name}: context_fields names {unknown}, not fields of MetricContext ({', '.join(CONTEXT_FIELDS)})"
     batch = following_batch(frame_rate=frame_rate) if batch is None else batch
@@ -226,13 +241,23 @@ def check_metric(make_metric: Callable[[], Metric], batch: Batch | None = None, 
     score(metric, slice(0, 2))
     fresh = make_metric()
     score(fresh, slice(0, 2))
-    _assert_same(name, _values(metric.compute()), _values(fresh.compute()), "after reset() it scored {0} where a fresh metric scored {1}: reset() misses some state")
+    _assert_same(
+        name,
+        _values(metric.compute()),
+        _values(fresh.compute()),
+        "after reset() it scored {0} where a fresh metric scored {1}: reset() misses some state",
+    )
 
     metric.reset()
     score(metric, slice(0, 1))
     score(metric, slice(1, None))
-    _assert_same(name, _values(metric.compute()), whole, f"updates of 1 and {count - 1} windows gave {{0}}, one update of all {count} gave {{1}}: "
-                 "it averages per-batch means; accumulate sums and counts instead")
+    _assert_same(
+        name,
+        _values(metric.compute()),
+        whole,
+        f"updates of 1 and {count - 1} windows gave {{0}}, one update of all {count} gave {{1}}: "
+        "it averages per-batch means; accumulate sums and counts instead",
+    )
 
     for what, bad in (("length", truth[:, :-2]), ("batch size", truth[:-1])):
         try:
@@ -240,10 +265,14 @@ def check_metric(make_metric: Callable[[], Metric], batch: Batch | None = None, 
         except FollowMeError:
             continue
         except Exception as exc:
-            raise AssertionError(f"{name}: update() given truth of another {what} raised {type(exc).__name__} ({exc}), "
-                                 "not a one-line FollowMeError; check inputs with followme_core.check_samples") from None
-        raise AssertionError(f"{name}: update() accepted truth of another {what} ({bad.shape} against samples {samples.shape}); "
-                             "check inputs with followme_core.check_samples")
+            raise AssertionError(
+                f"{name}: update() given truth of another {what} raised {type(exc).__name__} ({exc}), "
+                "not a one-line FollowMeError; check inputs with followme_core.check_samples"
+            ) from None
+        raise AssertionError(
+            f"{name}: update() accepted truth of another {what} ({bad.shape} against samples {samples.shape}); "
+            "check inputs with followme_core.check_samples"
+        )
 
 
 def _assert_same(name: str, got: dict[str, float], expected: dict[str, float], message: str) -> None:

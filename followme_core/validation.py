@@ -32,9 +32,7 @@ def check_shape(name: str, array: np.ndarray, spec: Sequence[Dim], sizes: dict[s
         if isinstance(want, str):
             seen = sizes.setdefault(want, got)
             if seen != got:
-                raise ShapeError(
-                    f"{name}: dimension {axis} ({want}) is {got}, but {want} is {seen} elsewhere; shape {tuple(array.shape)}"
-                )
+                raise ShapeError(f"{name}: dimension {axis} ({want}) is {got}, but {want} is {seen} elsewhere; shape {tuple(array.shape)}")
         elif want != got:
             raise ShapeError(f"{name}: dimension {axis} must be {want}, got shape {tuple(array.shape)} (expected {_describe(spec)})")
 

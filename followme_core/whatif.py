@@ -103,8 +103,9 @@ class _Segments:
 
     def fraction(self, flat_index: np.ndarray, qx: np.ndarray, qy: np.ndarray) -> np.ndarray:
         """The unclipped fraction along each segment ``flat_index`` of the projection of ``(qx, qy)``."""
-        return ((qx - self.ax.take(flat_index)) * self.dx.take(flat_index) + (qy - self.ay.take(flat_index)) * self.dy.take(flat_index)) / \
-            self.length2.take(flat_index)
+        return (
+            (qx - self.ax.take(flat_index)) * self.dx.take(flat_index) + (qy - self.ay.take(flat_index)) * self.dy.take(flat_index)
+        ) / self.length2.take(flat_index)
 
     def project(self, flat_index: np.ndarray, qx: np.ndarray, qy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The unclipped fraction along each segment ``flat_index`` of the projection of ``(qx, qy)``,
@@ -179,7 +180,9 @@ def _jump(path: _Segments, index: np.ndarray, offset: np.ndarray, qx: np.ndarray
     return index
 
 
-def following_measures(samples: np.ndarray, plan: LeadPlan, start: np.ndarray, lane_width_ft: float = LANE_WIDTH_FT) -> dict[str, np.ndarray]:
+def following_measures(
+    samples: np.ndarray, plan: LeadPlan, start: np.ndarray, lane_width_ft: float = LANE_WIDTH_FT
+) -> dict[str, np.ndarray]:
     """``MEASURES`` of ``samples [C, K, T, 2]`` (feet) against each window's plan (C windows); each ``[C]``.
 
     ``start [C, 2]`` is the ego's last observed position. Time gaps are in seconds at the plan's
@@ -215,7 +218,9 @@ def _as_candidates(plans: Sequence[Candidate | LeadPlan] | LeadPlan) -> list[Can
         elif isinstance(plan, LeadPlan):
             candidates.append(Candidate(f"plan {i}", plan))
         else:
-            raise OptionError(f"plans: candidate {i} is a {type(plan).__name__}, not a space-time LeadPlan (whatif needs the plan's clock for time gaps)")
+            raise OptionError(
+                f"plans: candidate {i} is a {type(plan).__name__}, not a space-time LeadPlan (whatif needs the plan's clock for time gaps)"
+            )
     if not candidates:
         raise OptionError("plans: give at least one candidate plan")
     for candidate in candidates:
@@ -224,8 +229,14 @@ def _as_candidates(plans: Sequence[Candidate | LeadPlan] | LeadPlan) -> list[Can
     return candidates
 
 
-def whatif(predictor: Predictor, scene: Scene, plans: Sequence[Candidate | LeadPlan] | LeadPlan, num_samples: int = 20, seed: int = 0,
-           lane_width_ft: float = LANE_WIDTH_FT) -> list[WhatIfResult]:
+def whatif(
+    predictor: Predictor,
+    scene: Scene,
+    plans: Sequence[Candidate | LeadPlan] | LeadPlan,
+    num_samples: int = 20,
+    seed: int = 0,
+    lane_width_ft: float = LANE_WIDTH_FT,
+) -> list[WhatIfResult]:
     """The ego of ``scene`` predicted on each candidate plan, with its following ``MEASURES``.
 
     ``predictor`` must use the lead's plan (``plan_form`` not None): route-follow, idm, a plan
@@ -233,22 +244,36 @@ def whatif(predictor: Predictor, scene: Scene, plans: Sequence[Candidate | LeadP
     (``plan.pred_len``) and share one ``first_frame``; all run in one ``predict`` call.
     """
     if getattr(predictor, "plan_form", None) is None:
-        raise OptionError(f"predictor {predictor.name!r} takes no lead plan, so candidate plans cannot change its prediction; use a plan-using predictor")
+        raise OptionError(
+            f"predictor {predictor.name!r} takes no lead plan, so candidate plans cannot change its prediction; use a plan-using predictor"
+        )
     candidates = _as_candidates(plans)
     pred_len = getattr(predictor, "pred_len", None)
     for candidate in candidates:
         if pred_len is not None and candidate.plan.pred_len != pred_len:
             raise ShapeError(f"plan {candidate.label!r}: reaches frame {candidate.plan.pred_len}; the model predicts {pred_len} frames")
         if scene.future is not None and candidate.plan.pred_len != len(scene.future):
-            raise ShapeError(f"plan {candidate.label!r}: reaches frame {candidate.plan.pred_len}; the scene's future has {len(scene.future)} frames")
+            raise ShapeError(
+                f"plan {candidate.label!r}: reaches frame {candidate.plan.pred_len}; the scene's future has {len(scene.future)} frames"
+            )
     plan = LeadPlan.concatenate([c.plan for c in candidates])
     count = len(candidates)
-    batch = Batch(np.repeat(scene.obs[None], count, 0), np.repeat(scene.classes[None], count, 0), np.ones((count, scene.num_vehicles), bool),
-                  plan.pred_len, None, (scene.source,) * count, np.full(count, scene.start_frame), plan)
+    batch = Batch(
+        np.repeat(scene.obs[None], count, 0),
+        np.repeat(scene.classes[None], count, 0),
+        np.ones((count, scene.num_vehicles), bool),
+        plan.pred_len,
+        None,
+        (scene.source,) * count,
+        np.full(count, scene.start_frame),
+        plan,
+    )
     samples = predictor.predict(batch, num_samples, seed)  # [C, K, T, 2]
     measures = following_measures(samples, plan, batch.last_ego_position, lane_width_ft)
-    return [WhatIfResult(c.label, dict(c.edits), samples[i], {name: float(values[i]) for name, values in measures.items()})
-            for i, c in enumerate(candidates)]
+    return [
+        WhatIfResult(c.label, dict(c.edits), samples[i], {name: float(values[i]) for name, values in measures.items()})
+        for i, c in enumerate(candidates)
+    ]
 
 
 def edit_label(edits: Mapping[str, float]) -> str:
@@ -307,8 +332,17 @@ class OptimiseResult:
         return None if self.best is None else self.recorded.measures[self.measure] - self.best.measures[self.measure]
 
 
-def optimise(predictor: Predictor, scene: Scene, base: LeadPlan, grid: Mapping[str, Sequence[float]], objective: str = "lateral-deviation",
-             min_time_gap_s: float | None = None, num_samples: int = 20, seed: int = 0, lane_width_ft: float = LANE_WIDTH_FT) -> OptimiseResult:
+def optimise(
+    predictor: Predictor,
+    scene: Scene,
+    base: LeadPlan,
+    grid: Mapping[str, Sequence[float]],
+    objective: str = "lateral-deviation",
+    min_time_gap_s: float | None = None,
+    num_samples: int = 20,
+    seed: int = 0,
+    lane_width_ft: float = LANE_WIDTH_FT,
+) -> OptimiseResult:
     """Exhaustive grid search: every combination of ``grid`` (edit name -> values) applied to ``base``,
     predicted in one batched call; the best is the feasible candidate (expected smallest time gap
     ``time_gap_min_s`` at least ``min_time_gap_s``, where given) with the lowest ``objective``
@@ -322,8 +356,15 @@ def optimise(predictor: Predictor, scene: Scene, base: LeadPlan, grid: Mapping[s
     feasible = [i for i, r in enumerate(edited) if min_time_gap_s is None or r.measures["time_gap_min_s"] >= min_time_gap_s]
     measure = OBJECTIVES[objective]
     best = min(feasible, key=lambda i: edited[i].measures[measure]) if feasible else None
-    return OptimiseResult(objective, min_time_gap_s, None if best is None else edited[best], recorded, edited, [edited[i] for i in feasible],
-                          None if best is None else candidates[best + 1].plan)
+    return OptimiseResult(
+        objective,
+        min_time_gap_s,
+        None if best is None else edited[best],
+        recorded,
+        edited,
+        [edited[i] for i in feasible],
+        None if best is None else candidates[best + 1].plan,
+    )
 
 
 def spearman(a: np.ndarray, b: np.ndarray) -> float:

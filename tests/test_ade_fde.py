@@ -7,9 +7,15 @@ from followme_plugins.metrics.ade_fde import BestOfKADE, BestOfKFDE, best_of_k_a
 
 def hand_case():
     truth = np.zeros((1, 2, 2))
-    samples = np.array([[[[3.0, 4.0], [3.0, 4.0]],  # errors 5, 5: ADE 5, FDE 5
-                         [[0.0, 1.0], [0.0, 9.0]],  # errors 1, 9: ADE 5, FDE 9
-                         [[6.0, 8.0], [0.0, 2.0]]]])  # errors 10, 2: ADE 6, FDE 2
+    samples = np.array(
+        [
+            [
+                [[3.0, 4.0], [3.0, 4.0]],  # errors 5, 5: ADE 5, FDE 5
+                [[0.0, 1.0], [0.0, 9.0]],  # errors 1, 9: ADE 5, FDE 9
+                [[6.0, 8.0], [0.0, 2.0]],
+            ]
+        ]
+    )  # errors 10, 2: ADE 6, FDE 2
     return samples, truth
 
 

@@ -48,8 +48,11 @@ def test_followme_windows_carry_their_conditions_and_manoeuvre_and_the_breakdown
     names = ("PID06_NSF_CPS_YES30_LR_2021.daq.csv.npy", "PID07_NSF_CPS_NO40_RL_2021.daq.csv.npy")
     batch = replace(batch, obs=obs, sources=names, lead_future=np.stack([turn, straight])[:, batch.obs_len :])
     labels = window_metadata(batch)
-    assert {k: v.tolist() for k, v in labels.items()} == {"manoeuvre": ["left turn", "straight"], "traffic": ["YES", "NO"],
-                                                          "lead speed": ["30 mph", "40 mph"]}
+    assert {k: v.tolist() for k, v in labels.items()} == {
+        "manoeuvre": ["left turn", "straight"],
+        "traffic": ["YES", "NO"],
+        "lead speed": ["30 mph", "40 mph"],
+    }
     breakdown = error_breakdown(np.repeat(batch.future[:, None], 2, axis=1), replace(batch, metadata=labels))
     assert list(breakdown) == ["all", "manoeuvre", "traffic", "lead speed"] and breakdown["traffic"]["NO"].n_windows == 1
 
@@ -58,7 +61,10 @@ def test_plot_draws_exactly_the_inputs(tmp_path):
     from followme_core.scoring.plotting import plot_windows
 
     batch = example_batch(num_windows=2)
-    samples = {"a": np.random.default_rng(0).normal(size=(2, 4, 12, 2)) + batch.future[:, None], "b": np.repeat(batch.future[:, None], 4, 1)}
+    samples = {
+        "a": np.random.default_rng(0).normal(size=(2, 4, 12, 2)) + batch.future[:, None],
+        "b": np.repeat(batch.future[:, None], 4, 1),
+    }
     out = tmp_path / "fig.png"
     fig = plot_windows(batch, samples, out)
     assert matplotlib.image.imread(out).shape[2] in (3, 4)
@@ -71,10 +77,14 @@ def test_plot_draws_exactly_the_inputs(tmp_path):
 
 def test_plot_and_analyze_commands_on_synthetic_data(tmp_path):
     out = tmp_path / "plot.png"
-    result = CliRunner().invoke(cli, ["plot", "--predictor", "kalman", "--predictor", "cv", "--dataset", "synthetic", "--worst", "2", "--out", str(out)])
+    result = CliRunner().invoke(
+        cli, ["plot", "--predictor", "kalman", "--predictor", "cv", "--dataset", "synthetic", "--worst", "2", "--out", str(out)]
+    )
     assert result.exit_code == 0, result.output
     assert out.exists() and len(result.stdout.splitlines()) == 2
-    result = CliRunner().invoke(cli, ["analyze", "errors", "--predictor", "kalman", "--dataset", "synthetic", "--json", "--out", str(tmp_path / "e.png")])
+    result = CliRunner().invoke(
+        cli, ["analyze", "errors", "--predictor", "kalman", "--dataset", "synthetic", "--json", "--out", str(tmp_path / "e.png")]
+    )
     assert result.exit_code == 0, result.output
     report = json.loads(result.stdout)["errors"]["kalman"]
     assert set(report) == {"all", "manoeuvre", "traffic", "lead speed"}
@@ -109,7 +119,9 @@ def test_missing_matplotlib_is_a_clear_error(monkeypatch):
 def test_analyze_fusion_on_a_short_synthetic_run(tmp_path):
     pytest.importorskip("torch", reason="the fusion analysis runs the torch model")
     run = tmp_path / "run"
-    result = CliRunner().invoke(cli, ["train", "--predictor", "stgcnn", "--dataset", "synthetic", "--horizon", "3s", "--epochs", "1", "--out", str(run)])
+    result = CliRunner().invoke(
+        cli, ["train", "--predictor", "stgcnn", "--dataset", "synthetic", "--horizon", "3s", "--epochs", "1", "--out", str(run)]
+    )
     assert result.exit_code == 0, result.output
     out = tmp_path / "fusion.png"
     result = CliRunner().invoke(cli, ["analyze", "fusion", "--checkpoint", str(run), "--out", str(out), "--json"])
@@ -124,8 +136,13 @@ def test_analyze_fusion_on_a_short_synthetic_run(tmp_path):
     assert (run / "train_curves.png").exists()
     ablation = summary["ablation"]
     assert list(ablation) == ["all", "lead only", "others only", "none"]
-    evaluated = json.loads(CliRunner().invoke(cli, ["eval", "--predictor", "stgcnn", "--checkpoint", str(run), "--dataset", "synthetic",
-                                                    "--metrics", "ade,fde", "--json"]).stdout)
+    evaluated = json.loads(
+        CliRunner()
+        .invoke(
+            cli, ["eval", "--predictor", "stgcnn", "--checkpoint", str(run), "--dataset", "synthetic", "--metrics", "ade,fde", "--json"]
+        )
+        .stdout
+    )
     assert ablation["all"]["ade"] == pytest.approx(evaluated["metrics"]["ade"])
 
 

@@ -37,7 +37,9 @@ def test_the_cli_reaches_the_core_through_the_api_only():
         assert "os.environ" not in path.read_text(), f"{path.name} reads the environment itself"
 
 
-@pytest.mark.parametrize("option", ["--seed", "--samples", "--horizon", "--json", "--predictor-option", "--dataset", "--data", "--checkpoint", "--model"])
+@pytest.mark.parametrize(
+    "option", ["--seed", "--samples", "--horizon", "--json", "--predictor-option", "--dataset", "--data", "--checkpoint", "--model"]
+)
 def test_shared_options_are_declared_once(option):
     declaring = [p.name for p in CLI_FILES if f'"{option}"' in p.read_text()]
     assert declaring == ["options.py"], f"{option} declared in {declaring}"
@@ -49,7 +51,11 @@ def test_evaluate_score_and_save_from_python(tmp_path):
     result.save_samples(tmp_path / "preds.npz")
     scored = api.score(tmp_path / "preds.npz", ["ade"])
     assert scored["metrics"]["ade"] == pytest.approx(result.report["metrics"]["ade"])
-    cli_report = json.loads(CliRunner().invoke(cli, ["eval", "--predictor", "constant-velocity", "--dataset", "synthetic", "--metrics", "ade,fde", "--json"]).stdout)
+    cli_report = json.loads(
+        CliRunner()
+        .invoke(cli, ["eval", "--predictor", "constant-velocity", "--dataset", "synthetic", "--metrics", "ade,fde", "--json"])
+        .stdout
+    )
     assert cli_report["metrics"] == result.report["metrics"]
 
 
@@ -61,7 +67,9 @@ def test_plot_and_analyze_from_python(tmp_path):
     assert len(chosen) == 2 and (tmp_path / "worst.png").exists() and ":" in chosen[0]
     assert api.plot_predictions(predictors, tmp_path / "named.png", dataset, window_ids=chosen, num_samples=4) == chosen
     report = api.analyze_errors(predictors, dataset, num_samples=4)
-    assert set(report["errors"]) == {"cv", "kalman"} and report["errors"]["cv"]["all"]["all"]["n_windows"] == len(dataset.windows("test", "3s").batch)
+    assert set(report["errors"]) == {"cv", "kalman"} and report["errors"]["cv"]["all"]["all"]["n_windows"] == len(
+        dataset.windows("test", "3s").batch
+    )
     api.write_error_analysis(report, tmp_path / "errors.png")
     assert json.loads((tmp_path / "errors.json").read_text()) == json.loads(json.dumps(report["errors"]))
 
@@ -73,11 +81,21 @@ def test_export_from_python_writes_the_card_once(tmp_path, monkeypatch):
     writes = []
     real = export.write_card
     monkeypatch.setattr(export, "write_card", lambda path, card: (writes.append(path), real(path, card)))
-    card = api.export_model(tmp_path / "kalman-3s.onnx", predictor="kalman", horizon="3s", dataset_options={"name": "synthetic"},
-                            num_samples=4, command="followme export ...")
+    card = api.export_model(
+        tmp_path / "kalman-3s.onnx",
+        predictor="kalman",
+        horizon="3s",
+        dataset_options={"name": "synthetic"},
+        num_samples=4,
+        command="followme export ...",
+    )
     assert writes == [tmp_path / "kalman-3s.onnx"]
     on_disk = json.loads((tmp_path / "kalman-3s.json").read_text())
-    assert on_disk["test_metrics"]["n_windows"] > 0 and on_disk["export_command"] == "followme export ..." and on_disk == json.loads(json.dumps(card))
+    assert (
+        on_disk["test_metrics"]["n_windows"] > 0
+        and on_disk["export_command"] == "followme export ..."
+        and on_disk == json.loads(json.dumps(card))
+    )
     model = api.load_model(tmp_path / "kalman-3s.onnx")
     scene = api.open_dataset("synthetic").windows("test", "3s").batch.scene(0)
     assert model.predict_scene(scene, 3).shape == (3, 30, 2)

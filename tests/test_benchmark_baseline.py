@@ -41,7 +41,8 @@ def test_the_loop_runs_twenty_passes_per_window_and_steps_per_batch():
     torch.set_num_threads(1)  # as the benchmark runs it; many tiny ops on two contended threads take 60x longer
     forwards, steps = [], []
     forward_hook = torch.nn.modules.module.register_module_forward_hook(
-        lambda module, args, output: forwards.append(1) if isinstance(module, loop.PaperStgcnn) else None)
+        lambda module, args, output: forwards.append(1) if isinstance(module, loop.PaperStgcnn) else None
+    )
     step_hook = register_optimizer_step_post_hook(lambda optimizer, args, kwargs: steps.append(1))
     try:
         loop.time_paper_loop(example_batch(num_windows=5, pred_len=12), batch_size=2)
@@ -49,4 +50,6 @@ def test_the_loop_runs_twenty_passes_per_window_and_steps_per_batch():
         forward_hook.remove()
         step_hook.remove()
         torch.set_num_threads(threads)
-    assert len(forwards) == 5 * loop.SAMPLES and len(steps) == 2  # after windows 3 and 5, as the paper's `cnt % batch_size == 0 and cnt != 0`
+    assert (
+        len(forwards) == 5 * loop.SAMPLES and len(steps) == 2
+    )  # after windows 3 and 5, as the paper's `cnt % batch_size == 0 and cnt != 0`

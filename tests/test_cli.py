@@ -57,8 +57,20 @@ def test_train_then_eval_kalman_checkpoint(real_data, tmp_path):
     assert summary["grid_points"] > 1 and summary["val_nll"] > 0
     assert json.loads((out / "run.json").read_text())["predictor"] == "kalman"
     samples = tmp_path / "samples.npz"
-    result = run("eval", "--predictor", "kalman", "--checkpoint", str(out), "--data", str(real_data), "--json",
-                 "--metrics", "ade", "--save-samples", str(samples))
+    result = run(
+        "eval",
+        "--predictor",
+        "kalman",
+        "--checkpoint",
+        str(out),
+        "--data",
+        str(real_data),
+        "--json",
+        "--metrics",
+        "ade",
+        "--save-samples",
+        str(samples),
+    )
     assert result.exit_code == 0, result.output
     report = json.loads(result.stdout)
     assert report["predictor"]["accel_psd"] == summary["accel_psd"]

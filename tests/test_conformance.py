@@ -173,10 +173,20 @@ def test_conformance_names_a_predictor_returning_a_list():
 def test_builtin_predictors_declare_the_contracts_they_meet():
     from followme_core.interfaces import AnalysablePredictor, ExportablePredictor, SamplingPredictor
 
-    kinds = {name: {c.__name__ for c in (ExportablePredictor, AnalysablePredictor, SamplingPredictor)
-                    if isinstance(BUILTINS.create("predictor", name), c)} for name in ("kalman", "stgcnn", "social-stgcnn", "constant-velocity")}
-    assert kinds == {"kalman": {"ExportablePredictor", "SamplingPredictor"}, "stgcnn": {"ExportablePredictor", "AnalysablePredictor"},
-                     "social-stgcnn": {"ExportablePredictor", "SamplingPredictor"}, "constant-velocity": set()}
+    kinds = {
+        name: {
+            c.__name__
+            for c in (ExportablePredictor, AnalysablePredictor, SamplingPredictor)
+            if isinstance(BUILTINS.create("predictor", name), c)
+        }
+        for name in ("kalman", "stgcnn", "social-stgcnn", "constant-velocity")
+    }
+    assert kinds == {
+        "kalman": {"ExportablePredictor", "SamplingPredictor"},
+        "stgcnn": {"ExportablePredictor", "AnalysablePredictor"},
+        "social-stgcnn": {"ExportablePredictor", "SamplingPredictor"},
+        "constant-velocity": set(),
+    }
 
 
 def test_a_sampling_predictor_checks_its_samplers_distribution_type():

@@ -84,8 +84,22 @@ def test_cli_nproc_2_trains_stgcnn_like_one_worker(tmp_path):
     from followme_cli.main import cli
 
     for name, nproc in (("one", "1"), ("two", "2")):
-        args = ["train", "--predictor", "stgcnn", "--dataset", "synthetic", "--horizon", "3s", "--epochs", "2", "--out",
-                str(tmp_path / name), "--nproc", nproc, "--json"]
+        args = [
+            "train",
+            "--predictor",
+            "stgcnn",
+            "--dataset",
+            "synthetic",
+            "--horizon",
+            "3s",
+            "--epochs",
+            "2",
+            "--out",
+            str(tmp_path / name),
+            "--nproc",
+            nproc,
+            "--json",
+        ]
         result = CliRunner().invoke(cli, args)
         assert result.exit_code == 0, result.output
     np.testing.assert_allclose(losses(tmp_path / "two"), losses(tmp_path / "one"), rtol=1e-4)

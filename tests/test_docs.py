@@ -35,7 +35,11 @@ def test_hook_has_a_test_of_its_own(hook):
 
 
 def test_docs_describe_no_hook_that_does_not_exist():
-    documented = {line.split("`")[1].split("(")[0] for line in (ROOT / "docs" / "plugins.md").read_text().splitlines() if line.startswith("### `register_")}
+    documented = {
+        line.split("`")[1].split("(")[0]
+        for line in (ROOT / "docs" / "plugins.md").read_text().splitlines()
+        if line.startswith("### `register_")
+    }
     assert documented == set(HOOKS)
 
 
@@ -66,6 +70,8 @@ def test_every_public_name_the_docs_use_is_importable_from_followme_core():
     prose = re.sub(r"```.*?```", "", text, flags=re.S)
     mentioned = set(re.findall(r"`([A-Z][A-Za-z]+)[`(.\[ ]", prose)) | set(re.findall(r"followme_core\.([A-Za-z_]+)\b(?!\.)", prose))
     elsewhere = {"ClickException", "UsageError", "CliRunner", "IntEnum", "OTHER", "LEAD", "EGO", "testing"}
-    missing = sorted(name for name in (imported | mentioned) - elsewhere if not hasattr(followme_core, name) and not hasattr(builtins, name))
+    missing = sorted(
+        name for name in (imported | mentioned) - elsewhere if not hasattr(followme_core, name) and not hasattr(builtins, name)
+    )
     assert not missing, f"docs/plugins.md uses names that followme_core does not export: {missing}"
     assert mentioned | imported >= {"FilterReport", "Windows", "Batch", "Scene", "VehicleClass", "MetricContext", "LeadPlan", "ShapeError"}

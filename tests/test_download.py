@@ -227,7 +227,10 @@ def test_dropped_connection_resumes_with_range(shared_server: _Server, tmp_path:
 @needs_shared
 def test_too_many_drops_gives_up_and_keeps_the_partial_for_later(shared_server: _Server, tmp_path: Path) -> None:
     shared_server.behaviour.drops[SMALL[0]] = [10_000, 2]
-    with pytest.raises(dl.DownloadError, match=rf"{re.escape(_entry(SMALL[0]).path)}: connection dropped after 10000 of .*gave up after 2 tries; run again to resume"):
+    with pytest.raises(
+        dl.DownloadError,
+        match=rf"{re.escape(_entry(SMALL[0]).path)}: connection dropped after 10000 of .*gave up after 2 tries; run again to resume",
+    ):
         _fetch(shared_server, tmp_path, only=SMALL[:1], retries=1)
     entry = _entry(SMALL[0])
     assert not (tmp_path / entry.path).exists()
@@ -302,9 +305,7 @@ def test_cli_downloads_a_split_and_summarises_on_stdout(shared_server: _Server, 
 @needs_shared
 def test_cli_error_is_one_line_without_traceback(shared_server: _Server, tmp_path: Path) -> None:
     shared_server.behaviour.corrupt.add(SMALL[0])
-    result = CliRunner().invoke(
-        data_group, ["download", "--to", str(tmp_path), "--split", "val", "--base-url", shared_server.base_url]
-    )
+    result = CliRunner().invoke(data_group, ["download", "--to", str(tmp_path), "--split", "val", "--base-url", shared_server.base_url])
     assert result.exit_code == 1
     error_lines = [line for line in result.stderr.splitlines() if line.startswith("Error:")]
     assert len(error_lines) == 1 and f"{_entry(SMALL[0]).path}: SHA-256 mismatch" in error_lines[0]

@@ -87,15 +87,20 @@ def test_contract_keeping_predictions_pass(plugins):
     assert result.exit_code == 0, result.output
 
 
-@pytest.mark.parametrize("breach, message", [
-    ("list", "it returned a list, not a numpy array [B, K, T, 2]"),
-    ("integers", "it returned dtype int64; positions are floats"),
-    ("displacements", "a sample's first step lies"),
-    ("swapped", "a sample's first step lies"),
-])
+@pytest.mark.parametrize(
+    "breach, message",
+    [
+        ("list", "it returned a list, not a numpy array [B, K, T, 2]"),
+        ("integers", "it returned dtype int64; positions are floats"),
+        ("displacements", "a sample's first step lies"),
+        ("swapped", "a sample's first step lies"),
+    ],
+)
 def test_eval_refuses_predictions_that_break_the_contract(plugins, breach, message):
     # --samples 30 at 3 s: K == T, so a [B, T, K, 2] array has the right shape and only its values give it away.
-    result = run("eval", "--predictor", "breaking", "--predictor-option", f"breach={breach}", *SYNTHETIC, "--samples", "30", "--metrics", "ade")
+    result = run(
+        "eval", "--predictor", "breaking", "--predictor-option", f"breach={breach}", *SYNTHETIC, "--samples", "30", "--metrics", "ade"
+    )
     assert result.exit_code == 1, result.output
     line = result.stderr.strip().splitlines()[-1]
     assert line.startswith("Error: predictor 'breaking' broke its contract") and message in line, line

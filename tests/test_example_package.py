@@ -36,8 +36,10 @@ def test_plugins_lists_the_example_with_its_distribution(with_example):
 
 def test_eval_with_the_example_predictor_and_metric(with_example, tmp_path):
     samples = tmp_path / "ctrv.npz"
-    result = CliRunner().invoke(cli, ["eval", "--predictor", "ctrv", "--dataset", "synthetic", "--metrics", "ade,miss-rate",
-                                      "--json", "--save-samples", str(samples)])
+    result = CliRunner().invoke(
+        cli,
+        ["eval", "--predictor", "ctrv", "--dataset", "synthetic", "--metrics", "ade,miss-rate", "--json", "--save-samples", str(samples)],
+    )
     assert result.exit_code == 0, result.output
     metrics = json.loads(result.stdout)["metrics"]
     assert metrics["ade"] > 0 and 0 <= metrics["miss-rate"] <= 1

@@ -134,7 +134,9 @@ def test_a_context_metric_without_the_context_it_needs_is_one_line():
     samples, truth = np.zeros((1, 2, 3, 2)), np.zeros((1, 3, 2))
     with pytest.raises(OptionError, match="needs the batch context"):
         WithinCarLength()(samples, truth)
-    with pytest.raises(OptionError, match=r"metric 'within-car-length' needs the lead's true future \(lead_future\), which file x.npz does not provide"):
+    with pytest.raises(
+        OptionError, match=r"metric 'within-car-length' needs the lead's true future \(lead_future\), which file x.npz does not provide"
+    ):
         WithinCarLength()(samples, truth, MetricContext(source="file x.npz"))
     with pytest.raises(ShapeError, match="context: describes 2 windows"):
         AlongTrackError()(samples, truth, ego_observed_at((0, 0), (0, 0)))
@@ -182,8 +184,21 @@ def test_the_following_metrics_are_near_zero_for_the_truth_itself():
 def test_eval_saves_the_context_and_score_reads_it_back(tmp_path):
     saved = tmp_path / "cv.npz"
     metrics = "ade,time-gap-error,within-car-length,lateral-deviation"
-    result = CliRunner().invoke(cli, ["eval", "--predictor", "constant-velocity", "--dataset", "synthetic", "--metrics", metrics,
-                                      "--json", "--save-samples", str(saved)])
+    result = CliRunner().invoke(
+        cli,
+        [
+            "eval",
+            "--predictor",
+            "constant-velocity",
+            "--dataset",
+            "synthetic",
+            "--metrics",
+            metrics,
+            "--json",
+            "--save-samples",
+            str(saved),
+        ],
+    )
     assert result.exit_code == 0, result.output
     evaluated = json.loads(result.stdout)
     assert evaluated["units"]["time-gap-error"] == "s" and evaluated["units"]["lateral-deviation"] == "ft"
@@ -191,7 +206,9 @@ def test_eval_saves_the_context_and_score_reads_it_back(tmp_path):
     assert scored.exit_code == 0, scored.output
     again = json.loads(scored.stdout)["metrics"]
     for name, value in evaluated["metrics"].items():
-        assert again[name] == (pytest.approx(value) if not isinstance(value, dict) else {k: pytest.approx(v) for k, v in value.items()}), name
+        assert again[name] == (pytest.approx(value) if not isinstance(value, dict) else {k: pytest.approx(v) for k, v in value.items()}), (
+            name
+        )
 
 
 def test_score_refuses_a_context_metric_on_a_file_without_its_context_and_skips_it_by_default(tmp_path):
@@ -199,7 +216,10 @@ def test_score_refuses_a_context_metric_on_a_file_without_its_context_and_skips_
     np.savez(path, gt=np.zeros((2, 3, 2)), samples=np.zeros((2, 4, 3, 2)))
     named = CliRunner().invoke(cli, ["score", str(path), "--metrics", "time-gap-error"])
     assert named.exit_code == 1
-    assert named.stderr.strip().splitlines()[-1] == f"Error: metric 'time-gap-error' needs the lead's plan (lead_plan), which file {path} does not provide"
+    assert (
+        named.stderr.strip().splitlines()[-1]
+        == f"Error: metric 'time-gap-error' needs the lead's plan (lead_plan), which file {path} does not provide"
+    )
     default = CliRunner().invoke(cli, ["score", str(path), "--json"])
     assert default.exit_code == 0, default.output
     assert "time-gap-error" not in json.loads(default.stdout)["metrics"] and "skipped: metric 'time-gap-error'" in default.stderr

@@ -48,8 +48,9 @@ def upstream_file(tmp_path: Path, network: PaperNetwork, **change: np.ndarray | 
 
 
 def import_cli(file: Path, out: Path, horizon: str = "3s", source: str = "followme-paper"):
-    return CliRunner().invoke(cli, ["import-checkpoint", "--from", source, str(file), "--horizon", horizon, "--out", str(out),
-                                    "--dataset", "synthetic"])
+    return CliRunner().invoke(
+        cli, ["import-checkpoint", "--from", source, str(file), "--horizon", horizon, "--out", str(out), "--dataset", "synthetic"]
+    )
 
 
 def test_mapping_uses_every_parameter_of_the_paper_network_once():
@@ -70,11 +71,14 @@ def test_imported_run_predicts_with_the_file_weights(tmp_path):
     assert run["config"]["horizon"] == "3s" and run["imported"]["file_sha256"]
 
 
-@pytest.mark.parametrize("change, message", [
-    ({"local.tpcnn.weight": None}, "no tensor 'local.tpcnn.weight' \\(the network's temporal.conv.weight\\)"),
-    ({"fusion_attn.extra": np.zeros(3, np.float32)}, "tensor 'fusion_attn.extra' has no place in the network"),
-    ({"local.w": np.array([np.nan], np.float32)}, "local.w is not finite floats"),
-])
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        ({"local.tpcnn.weight": None}, "no tensor 'local.tpcnn.weight' \\(the network's temporal.conv.weight\\)"),
+        ({"fusion_attn.extra": np.zeros(3, np.float32)}, "tensor 'fusion_attn.extra' has no place in the network"),
+        ({"local.w": np.array([np.nan], np.float32)}, "local.w is not finite floats"),
+    ],
+)
 def test_a_file_that_does_not_map_one_to_one_names_the_first_mismatch(tmp_path, change, message):
     result = import_cli(upstream_file(tmp_path, paper_network(30), **change), tmp_path / "run")
     assert result.exit_code != 0
@@ -94,7 +98,11 @@ def test_pickled_truncated_and_missing_files_are_one_line_errors(tmp_path):
     np.savez(pickled, **{"local.w": np.array([object()], dtype=object)})
     truncated = tmp_path / "truncated.npz"
     truncated.write_bytes(upstream_file(tmp_path, paper_network(30)).read_bytes()[:200])
-    for file, message in ((pickled, "not a pickle-free .npz"), (truncated, "not a pickle-free .npz"), (tmp_path / "none.npz", "no such file")):
+    for file, message in (
+        (pickled, "not a pickle-free .npz"),
+        (truncated, "not a pickle-free .npz"),
+        (tmp_path / "none.npz", "no such file"),
+    ):
         result = import_cli(file, tmp_path / "run")
         assert result.exit_code != 0 and message in result.output and len(result.output.strip().splitlines()) == 1, result.output
 

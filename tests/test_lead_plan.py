@@ -152,7 +152,9 @@ class PlanUser(Predictor):
 
 def test_a_plan_using_predictor_is_refused_on_a_data_set_without_plans(tmp_path):
     eth = open_dataset("eth_ucy", data_dir=tmp_path)
-    with pytest.raises(OptionError, match=r"^predictor 'plan-user' needs the lead's plan \(space-time\), which data set 'eth_ucy' does not provide$"):
+    with pytest.raises(
+        OptionError, match=r"^predictor 'plan-user' needs the lead's plan \(space-time\), which data set 'eth_ucy' does not provide$"
+    ):
         check_plan_support(PlanUser(), eth)
     check_plan_support(PlanUser(), open_dataset("synthetic"))
     batch = Batch.from_scenes([scene()])
@@ -162,10 +164,17 @@ def test_a_plan_using_predictor_is_refused_on_a_data_set_without_plans(tmp_path)
 
 @pytest.mark.parametrize(("command", "predictor", "form"), [("eval", "route-follow", "route"), ("train", "idm", "space-time")])
 def test_the_cli_refuses_a_plan_using_predictor_on_eth_ucy_in_one_line(tmp_path, command, predictor, form):
-    result = CliRunner().invoke(cli, [command, "--predictor", predictor, "--dataset", "eth_ucy", "--data", str(tmp_path), "--out", str(tmp_path / "run")]
-                                if command == "train" else [command, "--predictor", predictor, "--dataset", "eth_ucy", "--data", str(tmp_path)])
+    result = CliRunner().invoke(
+        cli,
+        [command, "--predictor", predictor, "--dataset", "eth_ucy", "--data", str(tmp_path), "--out", str(tmp_path / "run")]
+        if command == "train"
+        else [command, "--predictor", predictor, "--dataset", "eth_ucy", "--data", str(tmp_path)],
+    )
     assert result.exit_code != 0
-    assert result.output.strip().splitlines()[-1] == f"Error: predictor '{predictor}' needs the lead's plan ({form}), which data set 'eth_ucy' does not provide"
+    assert (
+        result.output.strip().splitlines()[-1]
+        == f"Error: predictor '{predictor}' needs the lead's plan ({form}), which data set 'eth_ucy' does not provide"
+    )
 
 
 def test_synthetic_windows_carry_plans_that_start_where_the_lead_passed_the_ego():

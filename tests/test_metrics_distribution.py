@@ -237,6 +237,8 @@ def test_agrees_with_scikit_learn_on_unimodal_inputs():
     their_amv = []
     for g in theirs:
         spread = g.means_ - g.weights_ @ g.means_
-        their_amv.append(np.linalg.eigvalsh(np.einsum("m,mij->ij", g.weights_, g.covariances_ + spread[:, :, None] * spread[:, None, :])).max())
+        their_amv.append(
+            np.linalg.eigvalsh(np.einsum("m,mij->ij", g.weights_, g.covariances_ + spread[:, :, None] * spread[:, None, :])).max()
+        )
     assert amd(samples, truth).value.mean() == pytest.approx(np.mean(their_amd), rel=0.01)
     assert amv(samples).value.mean() == pytest.approx(np.mean(their_amv), rel=0.01)

@@ -37,6 +37,7 @@ def last_line(result) -> str:
 
 def strict_loads(text: str):
     """json.loads that refuses NaN and Infinity, as JavaScript's JSON.parse does."""
+
     def refuse(constant):
         raise ValueError(f"not strict JSON: {constant}")
 
@@ -58,12 +59,16 @@ def run_without_extras(*args, cwd):
     return subprocess.run([sys.executable, "-c", HIDE_EXTRAS, *map(str, args)], capture_output=True, text=True, cwd=cwd)
 
 
-@pytest.mark.parametrize("args, command, extra", [
-    (("train", "--predictor", "stgcnn", "--epochs", "1", *SYNTHETIC), "train", "train"),
-    (("train", "--predictor", "social-stgcnn", "--epochs", "1", *SYNTHETIC), "train", "train"),
-    (("eval", "--predictor", "stgcnn", "--checkpoint", CHECKPOINTS / "stgcnn-default-3s", *SYNTHETIC), "eval", "train"),
-    (("export", "--predictor", "kalman", "--horizon", "3s", "--out", "k.onnx", *SYNTHETIC), "export", "train"),
-], ids=["train-stgcnn", "train-social-stgcnn", "eval-stgcnn", "export"])
+@pytest.mark.parametrize(
+    "args, command, extra",
+    [
+        (("train", "--predictor", "stgcnn", "--epochs", "1", *SYNTHETIC), "train", "train"),
+        (("train", "--predictor", "social-stgcnn", "--epochs", "1", *SYNTHETIC), "train", "train"),
+        (("eval", "--predictor", "stgcnn", "--checkpoint", CHECKPOINTS / "stgcnn-default-3s", *SYNTHETIC), "eval", "train"),
+        (("export", "--predictor", "kalman", "--horizon", "3s", "--out", "k.onnx", *SYNTHETIC), "export", "train"),
+    ],
+    ids=["train-stgcnn", "train-social-stgcnn", "eval-stgcnn", "export"],
+)
 def test_commands_that_need_an_extra_say_which_in_one_line(tmp_path, args, command, extra):
     proc = run_without_extras(*args, cwd=tmp_path)
     assert proc.returncode == 1 and "Traceback" not in proc.stderr, proc.stderr
@@ -75,6 +80,7 @@ def test_commands_that_need_an_extra_say_which_in_one_line(tmp_path, args, comma
 
 # 2. Unwritable outputs: checked before the work, and what was computed still reaches stdout.
 
+
 @pytest.fixture
 def blocked(tmp_path):
     """A path under a regular file: no one, root included, can create it."""
@@ -82,13 +88,17 @@ def blocked(tmp_path):
     return tmp_path / "file" / "sub"
 
 
-@pytest.mark.parametrize("args, option", [
-    (("train", "--predictor", "kalman", *SYNTHETIC, "--out", "{blocked}/run"), "--out"),
-    (("eval", "--predictor", "constant-velocity", *SYNTHETIC, "--save-samples", "{blocked}/s.npz"), "--save-samples"),
-    (("analyze", "errors", "--predictor", "constant-velocity", *SYNTHETIC, "--out", "{blocked}/e.png"), "--out"),
-    (("export", "--predictor", "kalman", "--horizon", "3s", *SYNTHETIC, "--out", "{blocked}/k.onnx"), "--out"),
-    (("plot", "--predictor", "constant-velocity", *SYNTHETIC, "--random", "1", "--out", "{blocked}/p.png"), "--out"),
-], ids=["train", "eval", "analyze", "export", "plot"])
+@pytest.mark.parametrize(
+    "args, option",
+    [
+        (("train", "--predictor", "kalman", *SYNTHETIC, "--out", "{blocked}/run"), "--out"),
+        (("eval", "--predictor", "constant-velocity", *SYNTHETIC, "--save-samples", "{blocked}/s.npz"), "--save-samples"),
+        (("analyze", "errors", "--predictor", "constant-velocity", *SYNTHETIC, "--out", "{blocked}/e.png"), "--out"),
+        (("export", "--predictor", "kalman", "--horizon", "3s", *SYNTHETIC, "--out", "{blocked}/k.onnx"), "--out"),
+        (("plot", "--predictor", "constant-velocity", *SYNTHETIC, "--random", "1", "--out", "{blocked}/p.png"), "--out"),
+    ],
+    ids=["train", "eval", "analyze", "export", "plot"],
+)
 def test_an_unwritable_output_is_refused_before_the_work(blocked, args, option):
     result = run(*[a.format(blocked=blocked) for a in args])
     assert result.exit_code == 1 and result.exception is None or isinstance(result.exception, SystemExit), result.output
@@ -107,6 +117,7 @@ def test_eval_prints_its_scores_when_writing_the_samples_fails(monkeypatch, bloc
 
 
 # 3. Every --json output is strict JSON.
+
 
 def test_every_json_output_is_strict_json(tmp_path):
     samples_file = tmp_path / "preds.npz"
@@ -135,6 +146,7 @@ def test_echo_json_writes_null_for_every_non_finite_number(capsys):
 
 
 # 5. A model conditioned on the lead refuses a scene without one, eager and exported alike.
+
 
 def scene_file(tmp_path, vehicles=2):
     scene = np.zeros((10, vehicles, 5))
@@ -169,6 +181,7 @@ def test_the_eager_stgcnn_refuses_it_with_the_same_message():
 
 # 6. An edited card is refused when the model loads.
 
+
 def test_a_card_whose_horizon_disagrees_with_its_frames_is_refused(tmp_path):
     model = tmp_path / "m.onnx"
     shutil.copy(MODELS / "stgcnn-default-3s.onnx", model)
@@ -182,6 +195,7 @@ def test_a_card_whose_horizon_disagrees_with_its_frames_is_refused(tmp_path):
 
 
 # 7. File errors say what the file is and what was expected.
+
 
 def test_a_text_file_named_npy_is_reported_as_text(tmp_path):
     scene = tmp_path / "scene.npy"
@@ -210,6 +224,7 @@ def test_a_garbage_checkpoint_is_named_and_torchs_unsafe_advice_never_shown(tmp_
 
 # 8. Training threads: an option, recorded in the run.
 
+
 def test_train_records_its_thread_count(tmp_path):
     result = run("train", "--predictor", "kalman", *SYNTHETIC, "--out", tmp_path / "run", "--threads", "1", "--json")
     assert result.exit_code == 0, result.output
@@ -223,6 +238,7 @@ def test_the_default_thread_count_leaves_cores_free():
 
 
 # 10. The README shows how to make every file its commands read.
+
 
 def readme_block(after: str) -> str:
     text = (ROOT / "README.md").read_text()

@@ -66,10 +66,13 @@ def test_wrong_horizon_is_refused(kalman_model):
 
 
 def test_runtime_imports_no_torch(kalman_model):
-    assert_runs_without(("torch", "onnx"), (
-        "from followme_core.runtime import OnnxPredictor\nfrom followme_core.testing import example_batch\n"
-        f"OnnxPredictor({str(kalman_model)!r}).predict(example_batch(), 3)\n"
-    ))
+    assert_runs_without(
+        ("torch", "onnx"),
+        (
+            "from followme_core.runtime import OnnxPredictor\nfrom followme_core.testing import example_batch\n"
+            f"OnnxPredictor({str(kalman_model)!r}).predict(example_batch(), 3)\n"
+        ),
+    )
 
 
 def scene_file(tmp_path, mutate=None):
@@ -86,8 +89,9 @@ def scene_file(tmp_path, mutate=None):
 
 def test_predict_command_json_and_plot(kalman_model, tmp_path):
     path, scene = scene_file(tmp_path)
-    result = CliRunner().invoke(cli, ["predict", "--model", str(kalman_model), "--input", str(path), "--json", "--samples", "4",
-                                      "--plot", str(tmp_path / "p.png")])
+    result = CliRunner().invoke(
+        cli, ["predict", "--model", str(kalman_model), "--input", str(path), "--json", "--samples", "4", "--plot", str(tmp_path / "p.png")]
+    )
     assert result.exit_code == 0, result.output
     samples = np.array(json.loads(result.stdout)["samples"])
     assert samples.shape == (4, 12, 2) and (tmp_path / "p.png").exists()
@@ -126,8 +130,11 @@ def test_embed_example_runs_with_numpy_and_onnxruntime_only(kalman_model, tmp_pa
     from followme_core.paths import CHECKOUT_ROOT
 
     path, _ = scene_file(tmp_path)
-    proc = subprocess.run([sys.executable, "-X", "importtime", str(CHECKOUT_ROOT / "examples" / "embed.py"), str(kalman_model), str(path)],
-                          capture_output=True, text=True)
+    proc = subprocess.run(
+        [sys.executable, "-X", "importtime", str(CHECKOUT_ROOT / "examples" / "embed.py"), str(kalman_model), str(path)],
+        capture_output=True,
+        text=True,
+    )
     assert proc.returncode == 0, proc.stderr
     assert "mean final position" in proc.stdout
     imported = {line.split("|")[-1].strip().split(".")[0] for line in proc.stderr.splitlines() if "|" in line}

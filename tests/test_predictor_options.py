@@ -47,18 +47,24 @@ def told(builtin_plugins_only):
 
 
 def test_factories_are_told_the_datas_frame_rate_and_length_unit(told):
-    result = run("eval", "--predictor", "told", *SYNTHETIC, "--metrics", "ade", "--predictor-option", "gain=2",
-                 "--predictor-option", "label=wide")
+    result = run(
+        "eval", "--predictor", "told", *SYNTHETIC, "--metrics", "ade", "--predictor-option", "gain=2", "--predictor-option", "label=wide"
+    )
     assert result.exit_code == 0, result.output
     assert told.seen == {"frame_rate": 10.0, "length_unit": "ft", "gain": 2.0, "label": "wide"}
 
 
 def test_an_unknown_option_is_one_line_listing_the_accepted_ones(told):
-    for args in (("eval", "--predictor", "kalman", *SYNTHETIC), ("train", "--predictor", "kalman", *SYNTHETIC),
-                 ("plot", "--predictor", "kalman", *SYNTHETIC, "--random", "1", "--out", "x.png")):
+    for args in (
+        ("eval", "--predictor", "kalman", *SYNTHETIC),
+        ("train", "--predictor", "kalman", *SYNTHETIC),
+        ("plot", "--predictor", "kalman", *SYNTHETIC, "--random", "1", "--out", "x.png"),
+    ):
         result = run(*args, "--predictor-option", "accel=3")
         assert result.exit_code == 1, (args, result.output)
-        assert result.stderr.strip().splitlines()[-1] == "Error: predictor 'kalman' has no option accel; it accepts: accel_psd, position_std"
+        assert (
+            result.stderr.strip().splitlines()[-1] == "Error: predictor 'kalman' has no option accel; it accepts: accel_psd, position_std"
+        )
 
 
 def test_options_are_typed_by_the_factorys_defaults_and_data_keys_refused():
@@ -83,8 +89,20 @@ def test_an_option_reaches_the_predictor_and_changes_its_samples(tmp_path):
 
 
 def test_a_named_option_applies_to_that_predictor_only(told):
-    result = run("analyze", "errors", "--predictor", "told", "--predictor", "kalman", *SYNTHETIC, "--samples", "2",
-                 "--predictor-option", "told:gain=4", "--json")
+    result = run(
+        "analyze",
+        "errors",
+        "--predictor",
+        "told",
+        "--predictor",
+        "kalman",
+        *SYNTHETIC,
+        "--samples",
+        "2",
+        "--predictor-option",
+        "told:gain=4",
+        "--json",
+    )
     assert result.exit_code == 0, result.output
     assert told.seen["gain"] == 4.0
 

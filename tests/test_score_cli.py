@@ -54,7 +54,9 @@ def test_json_with_chosen_metrics(good_file):
 def test_unknown_metric_lists_the_available_ones(good_file):
     result = run(good_file, "--metrics", "ade,nope")
     assert result.exit_code == 1
-    assert last_line(result).startswith("Error: unknown metric(s) nope; available: ade, along-track-error, amd, amv, cross-track-error, fde, kde-nll")
+    assert last_line(result).startswith(
+        "Error: unknown metric(s) nope; available: ade, along-track-error, amd, amv, cross-track-error, fde, kde-nll"
+    )
 
 
 def write(tmp_path, **arrays):
@@ -96,7 +98,12 @@ def test_truncated_unreadable_and_missing_files(tmp_path, good_file):
     text.write_text("not numpy at all")
     single = tmp_path / "single.npy"
     np.save(single, np.zeros(3))
-    for path, message in [(truncated, "truncated or corrupt .npz archive"), (text, "a text file, not a NumPy .npz archive"), (single, "not an .npz archive"), (tmp_path / "absent.npz", "no such file")]:
+    for path, message in [
+        (truncated, "truncated or corrupt .npz archive"),
+        (text, "a text file, not a NumPy .npz archive"),
+        (single, "not an .npz archive"),
+        (tmp_path / "absent.npz", "no such file"),
+    ]:
         result = run(path)
         assert result.exit_code == 1, (path, result.output)
         assert message in last_line(result) and "Traceback" not in result.output

@@ -101,7 +101,11 @@ def test_embed_example_predicts_with_a_shipped_model(model, tmp_path):
 
     card = read_card(model)
     plan_model = "plan" in card["inputs"]
-    scene = following_batch(pred_len=card["pred_len"], first_frame=card["plan"]["first_frame"]).scene(3) if plan_model else example_batch().scene(3)
+    scene = (
+        following_batch(pred_len=card["pred_len"], first_frame=card["plan"]["first_frame"]).scene(3)
+        if plan_model
+        else example_batch().scene(3)
+    )
     array = np.zeros((scene.obs_len, scene.num_vehicles, 5))
     array[..., :2] = scene.obs
     array[np.arange(scene.obs_len)[:, None], np.arange(scene.num_vehicles), 2 + scene.classes] = 1
@@ -111,8 +115,9 @@ def test_embed_example_predicts_with_a_shipped_model(model, tmp_path):
     if "plan" in card["inputs"]:
         plan = [tmp_path / "plan.json"]
         plan[0].write_text(json.dumps(plan_to_dict(scene.lead_plan)))
-    proc = subprocess.run([sys.executable, str(ROOT / "examples" / "embed.py"), str(model), str(path), *map(str, plan)],
-                          capture_output=True, text=True)
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "examples" / "embed.py"), str(model), str(path), *map(str, plan)], capture_output=True, text=True
+    )
     assert proc.returncode == 0, proc.stderr
     assert json.loads(model.with_suffix(".json").read_text())["predictor"] in proc.stdout
 

@@ -118,8 +118,15 @@ def test_padding_changes_nothing_in_training_mode_statistics_either():
     batch = example_batch()
     network = predictor.network.train()
     obs, mask, _ = network_inputs(batch)
-    padded_obs, padded_mask, _ = network_inputs(Batch(np.pad(batch.obs, ((0, 0), (0, 0), (0, 3), (0, 0))), np.pad(batch.classes, ((0, 0), (0, 3)), constant_values=2),
-                                                      np.pad(batch.mask, ((0, 0), (0, 3))), batch.pred_len, batch.future))
+    padded_obs, padded_mask, _ = network_inputs(
+        Batch(
+            np.pad(batch.obs, ((0, 0), (0, 0), (0, 3), (0, 0))),
+            np.pad(batch.classes, ((0, 0), (0, 3)), constant_values=2),
+            np.pad(batch.mask, ((0, 0), (0, 3))),
+            batch.pred_len,
+            batch.future,
+        )
+    )
     mean, _, _ = network(obs, mask)
     padded_mean, _, _ = network(padded_obs, padded_mask)
     torch.testing.assert_close(padded_mean[:, :, : obs.shape[2]], mean)
@@ -144,8 +151,11 @@ def test_untrained_and_wrong_horizon_errors():
 
 
 def test_plugin_modules_do_not_import_torch():
-    assert_runs_without(("torch",), "import followme_plugins.predictors.social_stgcnn, followme_plugins.trainers.nll, "
-                                    "followme_plugins.samplers.bivariate_gaussian, followme_plugins.datasets.eth_ucy")
+    assert_runs_without(
+        ("torch",),
+        "import followme_plugins.predictors.social_stgcnn, followme_plugins.trainers.nll, "
+        "followme_plugins.samplers.bivariate_gaussian, followme_plugins.datasets.eth_ucy",
+    )
 
 
 def test_short_training_lowers_the_loss(tmp_path):

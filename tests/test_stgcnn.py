@@ -78,8 +78,11 @@ def test_ours_ignores_the_order_of_the_other_vehicles():
 def test_noise_is_an_explicit_input_of_a_deterministic_forward():
     network = built("ours").network
     batch = Batch.from_scenes([scene(2)])
-    inputs = (torch.from_numpy(batch.obs.astype(np.float32)), torch.from_numpy(batch.classes.astype(np.int64)),
-              torch.from_numpy(batch.mask.astype(np.float32)))
+    inputs = (
+        torch.from_numpy(batch.obs.astype(np.float32)),
+        torch.from_numpy(batch.classes.astype(np.int64)),
+        torch.from_numpy(batch.mask.astype(np.float32)),
+    )
     noise = torch.randn(1, 3, network.input_channels)
     with torch.no_grad():
         assert torch.equal(network(*inputs, noise), network(*inputs, noise))
@@ -171,7 +174,9 @@ def test_resume_after_a_kill_gives_the_uninterrupted_model(tmp_path, monkeypatch
     assert report.summary["resumed_from_epoch"] == 1
     for name, value in state_of(straight).items():
         assert torch.equal(value, state_of(resumed)[name]), name
-    without_timing = [[{k: v for k, v in r.items() if k != "train_seconds"} for r in read_log(tmp_path / run)] for run in ("straight", "resumed")]
+    without_timing = [
+        [{k: v for k, v in r.items() if k != "train_seconds"} for r in read_log(tmp_path / run)] for run in ("straight", "resumed")
+    ]
     assert without_timing[0] == without_timing[1]
 
 
@@ -232,7 +237,9 @@ def test_cli_trains_and_evaluates_stgcnn(tmp_path):
 
     run = tmp_path / "run"
     data = ["--dataset", "synthetic"]
-    result = CliRunner().invoke(cli, ["train", "--predictor", "followme-stgcnn", "--horizon", "3s", "--epochs", "1", "--out", str(run), *data])
+    result = CliRunner().invoke(
+        cli, ["train", "--predictor", "followme-stgcnn", "--horizon", "3s", "--epochs", "1", "--out", str(run), *data]
+    )
     assert result.exit_code == 0, result.output
     result = CliRunner().invoke(cli, ["eval", "--predictor", "stgcnn", "--checkpoint", str(run), "--metrics", "ade,fde", "--json", *data])
     assert result.exit_code == 0, result.output

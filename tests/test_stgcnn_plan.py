@@ -89,7 +89,9 @@ def test_the_plan_is_an_input(windows):
     noise = torch.randn(len(windows), 3, 4)
     with torch.no_grad():
         edited = torch.where(plan_valid[..., None] > 0, plan, plan + 500.0)
-        torch.testing.assert_close(network(obs, classes, mask, edited, plan_valid, noise), network(obs, classes, mask, plan, plan_valid, noise))
+        torch.testing.assert_close(
+            network(obs, classes, mask, edited, plan_valid, noise), network(obs, classes, mask, plan, plan_valid, noise)
+        )
 
 
 def test_windows_without_a_plan_are_refused_in_one_line(windows):
@@ -122,7 +124,13 @@ def test_recipes_belong_to_their_predictor(tmp_path):
     # `plan` is trained as `default` is; its variant is `ours` plus the plan encoder.
     plan, default = RECIPES["plan"], RECIPES["default"]
     assert (plan.loop, plan.selection, plan.samples, plan.loss_on, plan.triplet_weight, plan.all_samples_weight) == (
-        default.loop, default.selection, default.samples, default.loss_on, default.triplet_weight, default.all_samples_weight)
+        default.loop,
+        default.selection,
+        default.samples,
+        default.loss_on,
+        default.triplet_weight,
+        default.all_samples_weight,
+    )
     assert (plan.variant, default.variant) == ("plan", "ours")
     with pytest.raises(OptionError, match="variant: 'ours' is not one of plan"):
         StgcnnPlanPredictor().network_type(replace(built_settings(), variant="ours"))
@@ -178,15 +186,21 @@ def test_predict_command_and_embed_example_take_the_plan(windows, exported, tmp_
     scene_path, plan_path = scene_and_plan_files(windows, tmp_path)
     # A scene file carries no recording name or start frame, which key the noise.
     expected = predictor.predict(Batch.from_scenes([replace(windows.scene(1), source="", start_frame=0)]), 20, seed=0)[0]
-    result = CliRunner().invoke(cli, ["predict", "--model", str(model), "--input", str(scene_path), "--lead-plan", str(plan_path), "--json"])
+    result = CliRunner().invoke(
+        cli, ["predict", "--model", str(model), "--input", str(scene_path), "--lead-plan", str(plan_path), "--json"]
+    )
     assert result.exit_code == 0, result.output
     np.testing.assert_allclose(np.array(json.loads(result.stdout)["samples"]), expected, atol=1e-3)
     missing = CliRunner().invoke(cli, ["predict", "--model", str(model), "--input", str(scene_path)])
     assert missing.exit_code != 0 and "--lead-plan" in missing.output
     plan = json.loads(plan_path.read_text())
     (tmp_path / "short.json").write_text(json.dumps({**plan, "positions": plan["positions"][5:], "valid": plan["valid"][5:]}))
-    short = CliRunner().invoke(cli, ["predict", "--model", str(model), "--input", str(scene_path), "--lead-plan", str(tmp_path / "short.json")])
+    short = CliRunner().invoke(
+        cli, ["predict", "--model", str(model), "--input", str(scene_path), "--lead-plan", str(tmp_path / "short.json")]
+    )
     assert short.exit_code != 0 and "frames" in short.output and len(short.output.strip().splitlines()) == 1
-    proc = subprocess.run([sys.executable, "examples/embed.py", str(model), str(scene_path), str(plan_path)], capture_output=True, text=True)
+    proc = subprocess.run(
+        [sys.executable, "examples/embed.py", str(model), str(scene_path), str(plan_path)], capture_output=True, text=True
+    )
     assert proc.returncode == 0, proc.stderr
     assert "stgcnn-plan 3s: 20 samples" in proc.stdout

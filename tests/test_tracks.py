@@ -19,12 +19,16 @@ from followme_plugins.datasets.simulator.drive import simulate_recording
 from followme_plugins.datasets.synthetic import write_highway_tracks
 from followme_plugins.datasets.tracks import TracksDataset
 
-NGSIM_COLUMNS = ("Vehicle_ID,Frame_ID,Total_Frames,Global_Time,Local_X,Local_Y,Global_X,Global_Y,v_length,v_Width,v_Class,"
-                 "v_Vel,v_Acc,Lane_ID,O_Zone,D_Zone,Int_ID,Section_ID,Direction,Movement,Preceding,Following,"
-                 "Space_Headway,Time_Headway,Location").split(",")
-HIGHD_COLUMNS = ("frame,id,x,y,width,height,xVelocity,yVelocity,xAcceleration,yAcceleration,frontSightDistance,backSightDistance,"
-                 "dhw,thw,ttc,precedingXVelocity,precedingId,followingId,leftPrecedingId,leftAlongsideId,leftFollowingId,"
-                 "rightPrecedingId,rightAlongsideId,rightFollowingId,laneId").split(",")
+NGSIM_COLUMNS = (
+    "Vehicle_ID,Frame_ID,Total_Frames,Global_Time,Local_X,Local_Y,Global_X,Global_Y,v_length,v_Width,v_Class,"
+    "v_Vel,v_Acc,Lane_ID,O_Zone,D_Zone,Int_ID,Section_ID,Direction,Movement,Preceding,Following,"
+    "Space_Headway,Time_Headway,Location"
+).split(",")
+HIGHD_COLUMNS = (
+    "frame,id,x,y,width,height,xVelocity,yVelocity,xAcceleration,yAcceleration,frontSightDistance,backSightDistance,"
+    "dhw,thw,ttc,precedingXVelocity,precedingId,followingId,leftPrecedingId,leftAlongsideId,leftFollowingId,"
+    "rightPrecedingId,rightAlongsideId,rightFollowingId,laneId"
+).split(",")
 
 
 def ngsim_rows(vehicles: int = 3, frames: int = 60, location: str = "us-101") -> list[dict[str, object]]:
@@ -33,9 +37,17 @@ def ngsim_rows(vehicles: int = 3, frames: int = 60, location: str = "us-101") ->
     for v in range(1, vehicles + 1):
         for f in range(100, 100 + frames):
             row = dict.fromkeys(NGSIM_COLUMNS, 0)
-            row.update(Vehicle_ID=v, Frame_ID=f, Total_Frames=frames, Global_Time=1118846980000 + 100 * f,
-                       Local_X=6.0 + 12 * (v % 2), Local_Y=round(500.0 - 60 * v + 6.0 * (f - 100), 3), Preceding=v - 1 if v > 1 else 0,
-                       Following=v + 1 if v < vehicles else 0, Location=location)
+            row.update(
+                Vehicle_ID=v,
+                Frame_ID=f,
+                Total_Frames=frames,
+                Global_Time=1118846980000 + 100 * f,
+                Local_X=6.0 + 12 * (v % 2),
+                Local_Y=round(500.0 - 60 * v + 6.0 * (f - 100), 3),
+                Preceding=v - 1 if v > 1 else 0,
+                Following=v + 1 if v < vehicles else 0,
+                Location=location,
+            )
             rows.append(row)
     return rows
 
@@ -142,7 +154,9 @@ def test_splits_are_deterministic_by_recording_and_by_ego(tmp_path):
     for k in range(10):
         write_recording(root / f"r{k}.csv", tracks, RecordingInfo("ft", 10.0))
     by_recording = TracksDataset(root, use_cache=False)
-    assert [len(by_recording.tables[s]) for s in by_recording.splits] == [7, 2, 1] or sum(len(f) for f in by_recording.tables.values()) == 10
+    assert [len(by_recording.tables[s]) for s in by_recording.splits] == [7, 2, 1] or sum(
+        len(f) for f in by_recording.tables.values()
+    ) == 10
     assert by_recording.tables == TracksDataset(root, use_cache=False).tables
     assert not set(by_recording.tables["train"]) & set(by_recording.tables["test"])
     by_track = TracksDataset(root, use_cache=False, split_by="track", fractions=(0.5, 0.25, 0.25))
@@ -197,7 +211,9 @@ def test_highd_import_takes_the_box_centre_and_resamples(tmp_path):
 def test_tracks_import_checks_and_converts(tmp_path):
     src = tmp_path / "src"
     src.mkdir()
-    tracks = Tracks(np.array([0, 1, 0, 1]), np.array([0, 0, 1, 1]), np.array([0.0, 10.0, 1.0, 11.0]), np.zeros(4), np.array([1, NO_LEAD, 1, NO_LEAD]))
+    tracks = Tracks(
+        np.array([0, 1, 0, 1]), np.array([0, 0, 1, 1]), np.array([0.0, 10.0, 1.0, 11.0]), np.zeros(4), np.array([1, NO_LEAD, 1, NO_LEAD])
+    )
     write_recording(src / "a.csv", tracks, RecordingInfo("m", 10.0))
     write_recording(src / "b.csv", tracks, RecordingInfo("ft", 10.0))
     with pytest.raises(DataError, match=r"mixed units: .*a\.csv says m, .*b\.csv says ft"):
@@ -221,11 +237,23 @@ def test_a_time_column_becomes_frames(tmp_path):
 
 NGSIM_FAULTS = [
     (lambda rows: [{k: v for k, v in r.items() if k != "Local_Y"} for r in rows], r"line 1: missing column\(s\) Local_Y"),
-    (lambda rows: [dict(r, Preceding=99) if i == 5 else r for i, r in enumerate(rows)], r"line 7, column Preceding: lead id 99 never appears as a Vehicle_ID"),
-    (lambda rows: [dict(r, Frame_ID=100) if i == 3 else r for i, r in enumerate(rows)], r"line 5, column Frame_ID: frame 100 of track 1 is not after its previous frame 102"),
+    (
+        lambda rows: [dict(r, Preceding=99) if i == 5 else r for i, r in enumerate(rows)],
+        r"line 7, column Preceding: lead id 99 never appears as a Vehicle_ID",
+    ),
+    (
+        lambda rows: [dict(r, Frame_ID=100) if i == 3 else r for i, r in enumerate(rows)],
+        r"line 5, column Frame_ID: frame 100 of track 1 is not after its previous frame 102",
+    ),
     (lambda rows: [dict(r, Local_X="nan") if i == 9 else r for i, r in enumerate(rows)], r"line 11, column Local_X: nan \(NaN or inf\)"),
-    (lambda rows: [dict(r, Local_X="1.2.3") if i == 9 else r for i, r in enumerate(rows)], r"line 11, column Local_X: '1\.2\.3' is not a number"),
-    (lambda rows: [dict(r, Vehicle_ID=1.5) if i == 2 else r for i, r in enumerate(rows)], r"line 4, column Vehicle_ID: 1\.5 is not an integer"),
+    (
+        lambda rows: [dict(r, Local_X="1.2.3") if i == 9 else r for i, r in enumerate(rows)],
+        r"line 11, column Local_X: '1\.2\.3' is not a number",
+    ),
+    (
+        lambda rows: [dict(r, Vehicle_ID=1.5) if i == 2 else r for i, r in enumerate(rows)],
+        r"line 4, column Vehicle_ID: 1\.5 is not an integer",
+    ),
 ]
 
 

@@ -86,7 +86,12 @@ def test_bad_selection_settings_are_refused():
 
 def test_a_nan_loss_stops_training_with_the_last_good_epoch_kept(tmp_path):
     with pytest.raises(TrainingDivergedError, match=r"loss nan at epoch 2, step 1; .*train_state.pt holds epoch 1"):
-        run(tmp_path, LoopSettings(epochs=3, batch_size=8), lambda: {"ade": 1.0}, epoch_factor=lambda epoch: float("nan") if epoch == 1 else 1.0)
+        run(
+            tmp_path,
+            LoopSettings(epochs=3, batch_size=8),
+            lambda: {"ade": 1.0},
+            epoch_factor=lambda epoch: float("nan") if epoch == 1 else 1.0,
+        )
     assert len(json.loads(read_torch_file(tmp_path / STATE_FILE)["history"])) == 1
 
 

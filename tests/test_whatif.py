@@ -110,8 +110,14 @@ def test_projection_follows_a_path_that_comes_back_near_itself():
 
 def test_optimiser_finds_the_known_best_shift():
     predictor = KeepsItsLine()
-    result = optimise(predictor, ego_scene(y=2.0), east_plan(), {"shift_lateral": [-4.0, -2.0, 0.0, 2.0, 4.0], "speed_scale": [0.9, 1.0]},
-                      objective="lateral-deviation", num_samples=16)
+    result = optimise(
+        predictor,
+        ego_scene(y=2.0),
+        east_plan(),
+        {"shift_lateral": [-4.0, -2.0, 0.0, 2.0, 4.0], "speed_scale": [0.9, 1.0]},
+        objective="lateral-deviation",
+        num_samples=16,
+    )
     assert predictor.calls == 1
     assert result.best.edits == {"shift_lateral": 2.0, "speed_scale": 0.9}  # ties (speed) go to the first in grid order
     assert result.improvement == pytest.approx(2.0 - 0.4, abs=0.2)  # to |spread noise|, 0.8 x 0.5 ft

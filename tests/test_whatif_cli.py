@@ -58,8 +58,24 @@ def run(*args: str):
 
 
 def test_edits_of_the_recorded_plan_make_a_table(recording):
-    result = run("--predictor", "lagged-plan", "--recording", str(recording), "--frame", str(FRAME), "--horizon", "3s",
-                 "--shift-lateral", "-2", "--shift-lateral", "2", "--speed-scale", "1.2", "--samples", "6")
+    result = run(
+        "--predictor",
+        "lagged-plan",
+        "--recording",
+        str(recording),
+        "--frame",
+        str(FRAME),
+        "--horizon",
+        "3s",
+        "--shift-lateral",
+        "-2",
+        "--shift-lateral",
+        "2",
+        "--speed-scale",
+        "1.2",
+        "--samples",
+        "6",
+    )
     assert result.exit_code == 0, result.output
     lines = result.output.splitlines()
     assert lines[0].split()[:3] == ["candidate", "lateral", "ft"]
@@ -69,8 +85,23 @@ def test_edits_of_the_recorded_plan_make_a_table(recording):
 
 def test_json_and_plot(recording, tmp_path):
     out = tmp_path / "whatif.png"
-    result = run("--predictor", "lagged-plan", "--recording", str(recording), "--frame", str(FRAME), "--horizon", "3s",
-                 "--shift-lateral", "3", "--samples", "4", "--json", "--plot", str(out))
+    result = run(
+        "--predictor",
+        "lagged-plan",
+        "--recording",
+        str(recording),
+        "--frame",
+        str(FRAME),
+        "--horizon",
+        "3s",
+        "--shift-lateral",
+        "3",
+        "--samples",
+        "4",
+        "--json",
+        "--plot",
+        str(out),
+    )
     assert result.exit_code == 0, result.output
     report = json.loads(result.stdout)
     recorded, shifted = report["candidates"]
@@ -87,15 +118,40 @@ def test_scene_file_with_plan_files(recording, tmp_path):
     array = np.concatenate([scene.obs, np.eye(3)[np.minimum(scene.classes, 2)][None].repeat(10, 0)], axis=-1)
     np.save(tmp_path / "scene.npy", array)
     (tmp_path / "recorded.json").write_text(json.dumps(plan_to_dict(scene.lead_plan)))
-    result = run("--predictor", "lagged-plan", "--input", str(tmp_path / "scene.npy"), "--plan", str(tmp_path / "recorded.json"),
-                 "--turn-radius-scale", "1.2", "--json")
+    result = run(
+        "--predictor",
+        "lagged-plan",
+        "--input",
+        str(tmp_path / "scene.npy"),
+        "--plan",
+        str(tmp_path / "recorded.json"),
+        "--turn-radius-scale",
+        "1.2",
+        "--json",
+    )
     assert result.exit_code == 0, result.output
     assert [c["label"] for c in json.loads(result.stdout)["candidates"]] == ["recorded", "turn_radius_scale=1.2"]
 
 
 def test_optimise_reports_the_best_candidate(recording):
-    result = run("--predictor", "lagged-plan", "--recording", str(recording), "--frame", str(FRAME), "--horizon", "3s", "--optimise",
-                 "--grid", "speed-scale=0.8:1.2:5", "--min-time-gap", "1.0", "--samples", "4", "--json")
+    result = run(
+        "--predictor",
+        "lagged-plan",
+        "--recording",
+        str(recording),
+        "--frame",
+        str(FRAME),
+        "--horizon",
+        "3s",
+        "--optimise",
+        "--grid",
+        "speed-scale=0.8:1.2:5",
+        "--min-time-gap",
+        "1.0",
+        "--samples",
+        "4",
+        "--json",
+    )
     assert result.exit_code == 0, result.output
     report = json.loads(result.stdout)
     assert report["search"] == "exhaustive grid" and report["evaluated"] == 5
@@ -109,7 +165,10 @@ def test_optimise_reports_the_best_candidate(recording):
         (["--predictor", "plan-free"], "plan-free takes no lead plan"),
         (["--predictor", "lagged-plan", "--shift-lateral", "40"], "shift_lateral: 40.0 ft is outside its bounds [-12, 12] ft"),
         (["--predictor", "lagged-plan", "--speed-scale", "nan"], "speed_scale: nan is outside its bounds"),
-        (["--predictor", "lagged-plan", "--optimise", "--grid", "speed=1:2:3"], "'speed' is not one of shift-lateral, speed-scale, turn-radius-scale"),
+        (
+            ["--predictor", "lagged-plan", "--optimise", "--grid", "speed=1:2:3"],
+            "'speed' is not one of shift-lateral, speed-scale, turn-radius-scale",
+        ),
         (["--predictor", "lagged-plan", "--plan", "PLAN"], "PLAN_SHORT"),
         (["--predictor", "lagged-plan", "--plan", "NAN"], "non-finite"),
     ],

@@ -9,7 +9,10 @@ import pytest
 
 pytest.importorskip("onnx", reason="export needs the train extra: pip install -e '.[train]'")
 torch = pytest.importorskip("torch")
-pytest.importorskip("followme_plugins.predictors.stgcnn_plan", reason="the plan STGCNN and the runtime's plan input (issue 17, branch i17-plan-model) are not merged")
+pytest.importorskip(
+    "followme_plugins.predictors.stgcnn_plan",
+    reason="the plan STGCNN and the runtime's plan input (issue 17, branch i17-plan-model) are not merged",
+)
 
 from followme_core.api import open_dataset, whatif  # noqa: E402
 from followme_core.runtime import OnnxPredictor  # noqa: E402

@@ -7,8 +7,12 @@ from followme_plugins.datasets.followme import FollowMeDataset
 from tests.helpers import straight_recording
 
 PROTOCOL_COUNTS = {  # PROTOCOL.md: (train, val, test) with the intersection filter, and without
-    ("intersections", "3s"): (5441, 1624, 3367), ("intersections", "5s"): (5417, 1618, 3351), ("intersections", "8s"): (5381, 1609, 3327),
-    ("all", "3s"): (7866, 2605, 4686), ("all", "5s"): (7814, 2587, 4656), ("all", "8s"): (7736, 2560, 4611),
+    ("intersections", "3s"): (5441, 1624, 3367),
+    ("intersections", "5s"): (5417, 1618, 3351),
+    ("intersections", "8s"): (5381, 1609, 3327),
+    ("all", "3s"): (7866, 2605, 4686),
+    ("all", "5s"): (7814, 2587, 4656),
+    ("all", "8s"): (7736, 2560, 4611),
 }
 
 

@@ -69,10 +69,13 @@ def concatenate_batches(parts: Sequence[Batch]) -> Batch:
     plans = [p.lead_plan for p in parts]
     lead_futures = [p.lead_future for p in parts]
     return Batch(
-        np.concatenate([p["obs"] for p in padded]), np.concatenate([p["classes"] for p in padded]),
-        np.concatenate([p["mask"] for p in padded]), parts[0].pred_len,
+        np.concatenate([p["obs"] for p in padded]),
+        np.concatenate([p["classes"] for p in padded]),
+        np.concatenate([p["mask"] for p in padded]),
+        parts[0].pred_len,
         None if parts[0].future is None else np.concatenate([p.future for p in parts]),
-        tuple(s for p in parts for s in p.sources), np.concatenate([p.start_frames for p in parts]),
+        tuple(s for p in parts for s in p.sources),
+        np.concatenate([p.start_frames for p in parts]),
         None if any(p is None for p in plans) else LeadPlan.concatenate(plans),
         None if any(f is None for f in lead_futures) else np.concatenate(lead_futures),
     )
@@ -100,7 +103,11 @@ def write_windows(path: Path, parts: Iterable[Batch], protocol: dict[str, Any], 
                     layout = {name: (a.dtype, a.shape[1:]) for name, a in arrays.items()}
                     raw = {name: open(staging / f"{name}.raw", "wb") for name in arrays}
                     pred_len = part.pred_len
-                    plan = None if part.lead_plan is None else {"first_frame": part.lead_plan.first_frame, "frame_rate": part.lead_plan.frame_rate}
+                    plan = (
+                        None
+                        if part.lead_plan is None
+                        else {"first_frame": part.lead_plan.first_frame, "frame_rate": part.lead_plan.frame_rate}
+                    )
                 if set(arrays) != set(layout) or any(a.shape[1:] != layout[n][1] for n, a in arrays.items() if n not in _WIDE):
                     raise ValueError("window parts of different layouts")
                 for name, array in arrays.items():
@@ -122,8 +129,15 @@ def write_windows(path: Path, parts: Iterable[Batch], protocol: dict[str, Any], 
                     out.write(_pad_rows(name, block, width).tobytes() if name in _WIDE else block.tobytes())
             (staging / f"{name}.raw").unlink()
         np.save(staging / "source_names.npy", np.array(sorted(names, key=names.get), dtype=str), allow_pickle=False)
-        meta = {"format": CACHE_FORMAT, "windows": total, "arrays": sorted(layout), "protocol": protocol, "report": report.to_dict(),
-                "pred_len": pred_len, "lead_plan": plan}
+        meta = {
+            "format": CACHE_FORMAT,
+            "windows": total,
+            "arrays": sorted(layout),
+            "protocol": protocol,
+            "report": report.to_dict(),
+            "pred_len": pred_len,
+            "lead_plan": plan,
+        }
         (staging / META_FILE).write_text(json.dumps(meta))
         for file in staging.iterdir():
             with open(file, "rb") as handle:
@@ -142,8 +156,14 @@ def _part_arrays(part: Batch, names: dict[str, int]) -> dict[str, np.ndarray]:
     """The arrays stored for ``part``; its sources are numbered in ``names``."""
     if part.future is None:
         raise ValueError("cached windows need the ego's future")
-    arrays = {"obs": part.obs, "classes": part.classes, "mask": part.mask, "future": part.future, "start_frames": part.start_frames,
-              "source_index": np.array([names.setdefault(s, len(names)) for s in part.sources], np.int32)}
+    arrays = {
+        "obs": part.obs,
+        "classes": part.classes,
+        "mask": part.mask,
+        "future": part.future,
+        "start_frames": part.start_frames,
+        "source_index": np.array([names.setdefault(s, len(names)) for s in part.sources], np.int32),
+    }
     if part.lead_plan is not None:
         arrays.update(lead_plan_positions=part.lead_plan.positions, lead_plan_valid=part.lead_plan.valid)
     if part.lead_future is not None:
@@ -187,10 +207,21 @@ def load_windows(path: Path) -> Windows:
         raise ValueError("arrays missing or of different lengths")
     names = np.load(path / "source_names.npy", allow_pickle=False).tolist()
     plan = meta.get("lead_plan")
-    lead_plan = None if plan is None else LeadPlan(arrays["lead_plan_positions"], arrays["lead_plan_valid"], plan["first_frame"], plan["frame_rate"])
+    lead_plan = (
+        None
+        if plan is None
+        else LeadPlan(arrays["lead_plan_positions"], arrays["lead_plan_valid"], plan["first_frame"], plan["frame_rate"])
+    )
     batch = Batch.trusted(
-        arrays["obs"], arrays["classes"], arrays["mask"], meta["pred_len"], arrays["future"],
-        tuple(names[i] for i in arrays["source_index"].tolist()), arrays["start_frames"], lead_plan, arrays.get("lead_future"),
+        arrays["obs"],
+        arrays["classes"],
+        arrays["mask"],
+        meta["pred_len"],
+        arrays["future"],
+        tuple(names[i] for i in arrays["source_index"].tolist()),
+        arrays["start_frames"],
+        lead_plan,
+        arrays.get("lead_future"),
     )
     report = meta["report"]
     return Windows(batch, meta["protocol"], FilterReport(report["candidates"], report["removed"], report["skipped_files"]))
@@ -217,8 +248,14 @@ def cached_windows(cache_root: Path, label: str, settings: dict[str, Any], files
     return windows
 
 
-def cached_window_parts(cache_root: Path, label: str, settings: dict[str, Any], files: Sequence[Path],
-                        parts: Callable[[FilterReport], Iterable[Batch]], protocol: dict[str, Any]) -> Windows:
+def cached_window_parts(
+    cache_root: Path,
+    label: str,
+    settings: dict[str, Any],
+    files: Sequence[Path],
+    parts: Callable[[FilterReport], Iterable[Batch]],
+    protocol: dict[str, Any],
+) -> Windows:
     """Like ``cached_windows`` for windows made part by part: ``parts(report)`` streams straight
     into the cache entry, which is then memory-mapped, so building never holds all windows.
 

@@ -86,7 +86,8 @@ def read_npz(path: Path, keys: Sequence[str], error: type[FollowMeError] = Follo
                 arrays[key] = archive[key]
             except READ_ERRORS as exc:
                 if _object_array(exc):
-                    raise error(f"{path}: array {key!r} holds Python objects (dtype object); expected a float array, "
-                                "which loads without pickle") from None
+                    raise error(
+                        f"{path}: array {key!r} holds Python objects (dtype object); expected a float array, which loads without pickle"
+                    ) from None
                 raise error(f"{path}: array {key!r} is truncated or corrupt ({type(exc).__name__}: {exc})") from None
     return arrays

@@ -27,8 +27,21 @@ import numpy as np
 
 from followme_core.errors import DataError, OptionError
 from followme_core.data.tracks import (
-    CHUNK_ROWS, FT_PER_M, GRID_TOLERANCE, NO_LEAD, UNITS, Column, RecordingInfo, TrackChecker, TrackChunk, TrackWriter,
-    read_csv_chunks, read_header, read_sidecar, read_track_chunks, write_sidecar,
+    CHUNK_ROWS,
+    FT_PER_M,
+    GRID_TOLERANCE,
+    NO_LEAD,
+    UNITS,
+    Column,
+    RecordingInfo,
+    TrackChecker,
+    TrackChunk,
+    TrackWriter,
+    read_csv_chunks,
+    read_header,
+    read_sidecar,
+    read_track_chunks,
+    write_sidecar,
 )
 
 FORMATS = ("ngsim", "highd", "tracks")
@@ -47,8 +60,14 @@ class ImportedRecording:
     seconds: float = 0.0
 
     def to_dict(self) -> dict[str, object]:
-        return {"name": self.name, "source": self.source, "rows_read": self.rows_read, "rows_written": self.rows_written,
-                "tracks": self.tracks, "seconds": round(self.seconds, 3)}
+        return {
+            "name": self.name,
+            "source": self.source,
+            "rows_read": self.rows_read,
+            "rows_written": self.rows_written,
+            "tracks": self.tracks,
+            "seconds": round(self.seconds, 3),
+        }
 
 
 @dataclass
@@ -65,9 +84,15 @@ class ImportReport:
 
     def to_dict(self) -> dict[str, object]:
         seconds = sum(r.seconds for r in self.recordings)
-        return {"out": str(self.out), "format": self.format, "unit": self.unit, "frame_rate": self.frame_rate,
-                "rows_read": self.rows_read, "rows_per_second": round(self.rows_read / seconds) if seconds else None,
-                "recordings": [r.to_dict() for r in self.recordings]}
+        return {
+            "out": str(self.out),
+            "format": self.format,
+            "unit": self.unit,
+            "frame_rate": self.frame_rate,
+            "rows_read": self.rows_read,
+            "rows_per_second": round(self.rows_read / seconds) if seconds else None,
+            "recordings": [r.to_dict() for r in self.recordings],
+        }
 
 
 @dataclass
@@ -82,8 +107,15 @@ class _Source:
     name: str
 
 
-def import_tracks(format: str, src: str | Path, out: str | Path, frame_rate: float | None = None, unit: str | None = None,
-                  chunk_rows: int = CHUNK_ROWS, progress: Callable[[ImportedRecording], None] | None = None) -> ImportReport:
+def import_tracks(
+    format: str,
+    src: str | Path,
+    out: str | Path,
+    frame_rate: float | None = None,
+    unit: str | None = None,
+    chunk_rows: int = CHUNK_ROWS,
+    progress: Callable[[ImportedRecording], None] | None = None,
+) -> ImportReport:
     """Import ``src`` (a file or folder in ``format``) into the track-format folder ``out``.
 
     ``frame_rate`` resamples every track to that rate (linear interpolation between consecutive
@@ -241,8 +273,9 @@ def _ngsim_source(path: Path, chunk_rows: int) -> _Source:
         read = columns + ([Column("Location", "code")] if by_location else [])
         for line, values in read_csv_chunks(path, read, chunk_rows, locations):
             lead = values["Preceding"]
-            chunk = TrackChunk(line, values["Vehicle_ID"], values["Frame_ID"], values["Local_X"], values["Local_Y"],
-                               np.where(lead == 0, NO_LEAD, lead))
+            chunk = TrackChunk(
+                line, values["Vehicle_ID"], values["Frame_ID"], values["Local_X"], values["Local_Y"], np.where(lead == 0, NO_LEAD, lead)
+            )
             codes = values["Location"] if by_location else None
             for code, rows in _by_recording(codes, len(chunk)):
                 checker = checkers.setdefault(code, TrackChecker(path, "Vehicle_ID", "Frame_ID", "Preceding"))
@@ -276,15 +309,28 @@ def _highd_source(path: Path, chunk_rows: int) -> _Source:
     rate = next(read_csv_chunks(meta_path, [Column("frameRate")]), (2, {"frameRate": np.zeros(0)}))[1]["frameRate"]
     if rate.size == 0 or rate[0] <= 0:
         raise DataError(f"{meta_path}: line 2, column frameRate: needs one positive frame rate")
-    columns = [Column("id", "int"), Column("frame", "int"), Column("x"), Column("y"), Column("width"), Column("height"),
-               Column("precedingId", "int")]
+    columns = [
+        Column("id", "int"),
+        Column("frame", "int"),
+        Column("x"),
+        Column("y"),
+        Column("width"),
+        Column("height"),
+        Column("precedingId", "int"),
+    ]
 
     def chunks() -> Iterator[tuple[TrackChunk, None]]:
         checker = TrackChecker(path, "id", "frame", "precedingId")
         for line, values in read_csv_chunks(path, columns, chunk_rows):
             lead = values["precedingId"]
-            chunk = TrackChunk(line, values["id"], values["frame"], values["x"] + values["width"] / 2,
-                               values["y"] + values["height"] / 2, np.where(lead == 0, NO_LEAD, lead))
+            chunk = TrackChunk(
+                line,
+                values["id"],
+                values["frame"],
+                values["x"] + values["width"] / 2,
+                values["y"] + values["height"] / 2,
+                np.where(lead == 0, NO_LEAD, lead),
+            )
             checker.check(chunk)
             yield chunk, None
         checker.finish()

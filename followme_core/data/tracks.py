@@ -128,8 +128,9 @@ def require_columns(path: Path, header: Sequence[str], names: Sequence[str]) -> 
         raise DataError(f"{path}: line 1: missing column(s) {', '.join(missing)}; the header has {', '.join(header)}")
 
 
-def read_csv_chunks(path: Path, columns: Sequence[Column], chunk_rows: int = CHUNK_ROWS,
-                    codes: dict[str, int] | None = None) -> Iterator[tuple[int, dict[str, np.ndarray]]]:
+def read_csv_chunks(
+    path: Path, columns: Sequence[Column], chunk_rows: int = CHUNK_ROWS, codes: dict[str, int] | None = None
+) -> Iterator[tuple[int, dict[str, np.ndarray]]]:
     """``(line number of the chunk's first row, name -> array)`` for each chunk of ``path``.
 
     Floats are float64, integers int64; a ``code`` column's texts are numbered in ``codes``
@@ -200,8 +201,15 @@ def _codes(texts: np.ndarray, code_of: Callable[[str], float]) -> np.ndarray:
     return out
 
 
-def _parse_slow(path: Path, first_line: int, lines: list[str], header: list[str], columns: Sequence[Column],
-                indices: list[int], code_of: Callable[[str], float]) -> np.ndarray:
+def _parse_slow(
+    path: Path,
+    first_line: int,
+    lines: list[str],
+    header: list[str],
+    columns: Sequence[Column],
+    indices: list[int],
+    code_of: Callable[[str], float],
+) -> np.ndarray:
     """The chunk read with the csv module (quotes, blank lines), raising DataError at the first bad cell."""
     rows = []
     for offset, fields in enumerate(csv.reader(io.StringIO("".join(lines)))):
@@ -259,8 +267,10 @@ class TrackChecker:
         track, frame = chunk.track_id, chunk.frame
         negative = np.flatnonzero(track < 0)
         if negative.size:
-            raise DataError(f"{self.path}: line {chunk.first_line + negative[0]}, column {self.names[0]}: "
-                            f"{track[negative[0]]} is negative; track ids are non-negative integers")
+            raise DataError(
+                f"{self.path}: line {chunk.first_line + negative[0]}, column {self.names[0]}: "
+                f"{track[negative[0]]} is negative; track ids are non-negative integers"
+            )
         order = np.argsort(track, kind="stable")
         ids, frames = track[order], frame[order]
         same = ids[1:] == ids[:-1]
@@ -287,15 +297,19 @@ class TrackChecker:
 
     def _out_of_order(self, chunk: TrackChunk, row: int, previous: int) -> None:
         tid, f = int(chunk.track_id[row]), int(chunk.frame[row])
-        raise DataError(f"{self.path}: line {chunk.first_line + row}, column {self.names[1]}: frame {f} of track {tid} "
-                        f"is not after its previous frame {previous}; frames out of order or repeated")
+        raise DataError(
+            f"{self.path}: line {chunk.first_line + row}, column {self.names[1]}: frame {f} of track {tid} "
+            f"is not after its previous frame {previous}; frames out of order or repeated"
+        )
 
     def finish(self) -> None:
         missing = [(line, lead) for lead, line in self.lead_line.items() if lead not in self.last_frame]
         if missing:
             line, lead = min(missing)
-            raise DataError(f"{self.path}: line {line}, column {self.names[2]}: lead id {lead} never appears as a {self.names[0]}"
-                            f"{f' ({len(missing)} such ids)' if len(missing) > 1 else ''}")
+            raise DataError(
+                f"{self.path}: line {line}, column {self.names[2]}: lead id {lead} never appears as a {self.names[0]}"
+                f"{f' ({len(missing)} such ids)' if len(missing) > 1 else ''}"
+            )
 
 
 def read_track_chunks(table: Path, frame_rate: float, chunk_rows: int = CHUNK_ROWS) -> Iterator[TrackChunk]:
@@ -369,8 +383,13 @@ class TrackWriter:
         if not len(track_id):
             return
         leads = [str(v) if v != NO_LEAD else "" for v in np.asarray(lead_id).tolist()]
-        fields = zip(map(str, np.asarray(track_id).tolist()), map(str, np.asarray(frame).tolist()),
-                     map(repr, np.asarray(x, np.float64).tolist()), map(repr, np.asarray(y, np.float64).tolist()), leads)
+        fields = zip(
+            map(str, np.asarray(track_id).tolist()),
+            map(str, np.asarray(frame).tolist()),
+            map(repr, np.asarray(x, np.float64).tolist()),
+            map(repr, np.asarray(y, np.float64).tolist()),
+            leads,
+        )
         self._handle.write("\n".join(map(",".join, fields)) + "\n")
         self.rows += len(track_id)
 

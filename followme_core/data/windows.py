@@ -197,6 +197,10 @@ def _concatenate(parts: list[tuple[Any, ...]], protocol: WindowProtocol) -> Batc
         classes[:, 1] = VehicleClass.LEAD
     lead_plan = lead_future = None
     if protocol.lead_plan_from is not None:
-        lead_plan = LeadPlan(np.concatenate([p[5] for p in parts]), np.concatenate([p[6] for p in parts]), protocol.lead_plan_from, protocol.frame_rate)
+        lead_plan = LeadPlan(
+            np.concatenate([p[5] for p in parts]), np.concatenate([p[6] for p in parts]), protocol.lead_plan_from, protocol.frame_rate
+        )
         lead_future = np.concatenate([p[7] for p in parts])
-    return Batch(obs, classes, mask, protocol.pred_len, np.concatenate(futures), tuple(sources), np.concatenate(starts), lead_plan, lead_future)
+    return Batch(
+        obs, classes, mask, protocol.pred_len, np.concatenate(futures), tuple(sources), np.concatenate(starts), lead_plan, lead_future
+    )

@@ -205,7 +205,7 @@ class FollowMePlugins:
 
         def guarded(*args: Any) -> Any:
             if register_at is not None:
-                args = (*args[:register_at], args[register_at].bound_to(plugin_name), *args[register_at + 1:])
+                args = (*args[:register_at], args[register_at].bound_to(plugin_name), *args[register_at + 1 :])
             if impl.wrapper or impl.hookwrapper:
                 return function(*args)
             try:

@@ -99,8 +99,10 @@ def _check_horizon(card: dict[str, Any], path: Path) -> None:
         raise CheckpointError(f"{path}: the card's horizon {card['horizon']!r} is not a duration such as '3s'")
     frames = seconds * float(card["frame_rate"])
     if abs(frames - int(card["pred_len"])) > 1e-6:
-        raise CheckpointError(f"{path}: the card's horizon {card['horizon']} at {card['frame_rate']:g} Hz is {frames:g} frames, "
-                              f"but the model predicts pred_len {card['pred_len']} frames")
+        raise CheckpointError(
+            f"{path}: the card's horizon {card['horizon']} at {card['frame_rate']:g} Hz is {frames:g} frames, "
+            f"but the model predicts pred_len {card['pred_len']} frames"
+        )
 
 
 def _check_card_against_graph(card: dict[str, Any], session: Any, path: Path) -> None:
@@ -111,7 +113,9 @@ def _check_card_against_graph(card: dict[str, Any], session: Any, path: Path) ->
         actual = {arg.name: arg for arg in graph[side]}
         required = REQUIRED_INPUTS if side == "inputs" else expected_names
         if set(declared) != set(actual) or not set(required) <= set(actual) <= set(expected_names):
-            raise CheckpointError(f"{path}: graph {side} {sorted(actual)} disagree with the card's {sorted(declared)} (allowed {list(expected_names)})")
+            raise CheckpointError(
+                f"{path}: graph {side} {sorted(actual)} disagree with the card's {sorted(declared)} (allowed {list(expected_names)})"
+            )
         for name, spec in declared.items():
             arg = actual[name]
             dtype = _ORT_TYPES.get(arg.type, arg.type)
@@ -124,8 +128,12 @@ def _check_card_against_graph(card: dict[str, Any], session: Any, path: Path) ->
                     raise CheckpointError(f"{path}: {name} has shape {arg.shape} in the graph, {spec['shape']} in the card")
     if card["inputs"]["obs"]["shape"][1] != card["obs_len"] or card["outputs"][OUTPUT]["shape"][2] != card["pred_len"]:
         raise CheckpointError(f"{path}: the card's obs_len/pred_len disagree with its input/output shapes")
-    if ("plan" in card["inputs"]) != ("plan_valid" in card["inputs"]) or ("plan" in card["inputs"] and "first_frame" not in card.get("plan", {})):
-        raise CheckpointError(f"{path}: a model reading the lead's plan needs the inputs plan and plan_valid and the card's plan.first_frame")
+    if ("plan" in card["inputs"]) != ("plan_valid" in card["inputs"]) or (
+        "plan" in card["inputs"] and "first_frame" not in card.get("plan", {})
+    ):
+        raise CheckpointError(
+            f"{path}: a model reading the lead's plan needs the inputs plan and plan_valid and the card's plan.first_frame"
+        )
     if card["outputs"][OUTPUT].get("kind", "positions") not in OUTPUT_KINDS:
         raise CheckpointError(f"{path}: output kind {card['outputs'][OUTPUT]['kind']!r} is not one of {', '.join(OUTPUT_KINDS)}")
 
@@ -144,7 +152,9 @@ class OnnxPredictor(Predictor):
 
     name = "onnx"
 
-    def __init__(self, model: str | Path | None = None, threads: int = 1, specialise: bool = True, card: dict[str, Any] | None = None) -> None:
+    def __init__(
+        self, model: str | Path | None = None, threads: int = 1, specialise: bool = True, card: dict[str, Any] | None = None
+    ) -> None:
         if model is None:
             raise OptionError("onnx: pass the model file (--model models_onnx/NAME.onnx)")
         self.path = Path(model)
@@ -158,7 +168,9 @@ class OnnxPredictor(Predictor):
         self.noise_dims = tuple(int(d) for d in self.card["noise"]["dims"])
         self._input_dtypes = [(name, np.dtype(spec["dtype"])) for name, spec in self.card["inputs"].items()]
         #: The graph's symbolic dimensions: (input, axis, name) for each.
-        self._free_dims = [(arg.name, axis, d) for arg in self.session.get_inputs() for axis, d in enumerate(arg.shape) if isinstance(d, str)]
+        self._free_dims = [
+            (arg.name, axis, d) for arg in self.session.get_inputs() for axis, d in enumerate(arg.shape) if isinstance(d, str)
+        ]
         self.specialise = specialise
         #: "space-time" when the model reads the lead's plan (``Batch.lead_plan``), else None.
         self.plan_form = "space-time" if "plan" in self.card["inputs"] else None
@@ -217,7 +229,13 @@ class OnnxPredictor(Predictor):
         return int(self.card["obs_len"])
 
     def describe(self) -> dict[str, Any]:
-        return {"name": self.name, "model": str(self.path), "predictor": self.card["predictor"], "horizon": self.horizon, "threads": self.threads}
+        return {
+            "name": self.name,
+            "model": str(self.path),
+            "predictor": self.card["predictor"],
+            "horizon": self.horizon,
+            "threads": self.threads,
+        }
 
     def predict(self, batch: Batch, num_samples: int = 20, seed: int = 0) -> np.ndarray:
         """``[B, K, T_pred, 2]`` absolute positions in feet for ``batch``."""
@@ -244,13 +262,19 @@ class OnnxPredictor(Predictor):
         """``plan [B, P, 2]`` relative to each window's last observed ego position (float64) and ``plan_valid [B, P]``."""
         plan = getattr(batch, "lead_plan", None)
         if plan is None:
-            raise OptionError(f"{self.path.name}: needs the lead's plan (space-time), which these windows do not carry (--lead-plan plan.json)")
+            raise OptionError(
+                f"{self.path.name}: needs the lead's plan (space-time), which these windows do not carry (--lead-plan plan.json)"
+            )
         first = self.card["plan"]["first_frame"]
         if plan.first_frame != first:
-            raise ShapeError(f"lead plan: {self.path.name} reads plans from frame {first} through {self.pred_len}, got one from frame {plan.first_frame}")
+            raise ShapeError(
+                f"lead plan: {self.path.name} reads plans from frame {first} through {self.pred_len}, got one from frame {plan.first_frame}"
+            )
         return plan.positions - batch.last_ego_position[:, None], plan.valid
 
-    def predict_scene(self, scene: Scene | np.ndarray, num_samples: int = 20, seed: int = 0, lead_plan: LeadPlan | None = None) -> np.ndarray:
+    def predict_scene(
+        self, scene: Scene | np.ndarray, num_samples: int = 20, seed: int = 0, lead_plan: LeadPlan | None = None
+    ) -> np.ndarray:
         """``[K, T_pred, 2]`` absolute positions in feet for one scene, given as a Scene or the
         data set's ``[T_obs, N, 5]`` array (x, y, one-hot ego/lead/other; row 0 the ego).
         ``lead_plan`` (one window, map frame) replaces the scene's own, for models that read the plan."""
@@ -283,7 +307,9 @@ def read_scene(path: str | Path) -> Scene:
         raise DataError(f"{path}: cannot read a scene as JSON ({exc})") from None
     if not isinstance(data, dict) or not ({"positions", "classes"} <= data.keys() or "scene" in data):
         raise DataError(f'{path}: expected {{"positions": [T][N][2], "classes": [N]}} or {{"scene": [T][N][5]}}')
-    return Scene.from_array(np.asarray(data["scene"], float)) if "scene" in data else scene_from_positions(data["positions"], data["classes"])
+    return (
+        Scene.from_array(np.asarray(data["scene"], float)) if "scene" in data else scene_from_positions(data["positions"], data["classes"])
+    )
 
 
 def scene_from_positions(positions: Sequence[Sequence[Sequence[float]]] | np.ndarray, classes: Sequence[int]) -> Scene:

@@ -55,8 +55,17 @@ def git_commit() -> str | None:
     return result.stdout.strip() or None
 
 
-def export_onnx(predictor: Predictor, out: Path, horizon: str, obs_len: int, pred_len: int, frame_rate: float,
-                extra_card: dict[str, Any] | None = None, dtype: str = "float32", card_file: bool = True) -> dict[str, Any]:
+def export_onnx(
+    predictor: Predictor,
+    out: Path,
+    horizon: str,
+    obs_len: int,
+    pred_len: int,
+    frame_rate: float,
+    extra_card: dict[str, Any] | None = None,
+    dtype: str = "float32",
+    card_file: bool = True,
+) -> dict[str, Any]:
     """Write ``out`` (.onnx) and, with ``card_file``, its card (.json); returns the card. The graph is checked with onnx's checker.
 
     ``dtype`` (float32 or float64) is the precision of the graph's floating inputs and output.
@@ -73,7 +82,9 @@ def export_onnx(predictor: Predictor, out: Path, horizon: str, obs_len: int, pre
     noise_dims = tuple(int(d) for d in predictor.noise_dims(pred_len))
     output_kind = getattr(module, "output_kind", "positions")
     if output_kind not in OUTPUT_KINDS:
-        raise OptionError(f"predictor {predictor.name!r}: export module output_kind {output_kind!r} is not one of {', '.join(OUTPUT_KINDS)}")
+        raise OptionError(
+            f"predictor {predictor.name!r}: export module output_kind {output_kind!r} is not one of {', '.join(OUTPUT_KINDS)}"
+        )
     used = [name for name in inspect.signature(module.forward).parameters if name in INPUTS]
     if used[0] != "obs" or used[-1] != "noise":
         raise OptionError(f"predictor {predictor.name!r}: export module inputs {used} must start with obs and end with noise")
@@ -93,8 +104,16 @@ def export_onnx(predictor: Predictor, out: Path, horizon: str, obs_len: int, pre
     dynamic = {name: {i: d for i, d in enumerate(shapes[name]["shape"]) if isinstance(d, str)} for name in [*used, OUTPUT]}
     buffer = io.BytesIO()
     with torch.no_grad():
-        torch.onnx.export(module, tuple(example[name] for name in used), buffer, input_names=used, output_names=[OUTPUT],
-                          dynamic_axes=dynamic, opset_version=OPSET, dynamo=False)
+        torch.onnx.export(
+            module,
+            tuple(example[name] for name in used),
+            buffer,
+            input_names=used,
+            output_names=[OUTPUT],
+            dynamic_axes=dynamic,
+            opset_version=OPSET,
+            dynamo=False,
+        )
     model = onnx.load_from_string(buffer.getvalue())
     onnx.checker.check_model(model, full_check=True)
     card = {
@@ -110,11 +129,25 @@ def export_onnx(predictor: Predictor, out: Path, horizon: str, obs_len: int, pre
         "inputs": {name: shapes[name] for name in used},
         "outputs": {OUTPUT: {**shapes[OUTPUT], "kind": output_kind}},
         "preprocessing": PREPROCESSING + (" " + PLAN_PREPROCESSING if plan_frames else ""),
-        **({"plan": {"form": "space-time", "first_frame": pred_len + 1 - plan_frames, "frames": plan_frames,
-                     "inputs": ["plan", "plan_valid"], "units": "feet, map axes, relative to the last observed ego position"}}
-           if plan_frames else {}),
-        "noise": {"input": "noise", "distribution": "standard normal", "dims": list(noise_dims),
-                  "seeding": "followme_core.seeding.standard_normal(seed, batch, (samples, *dims)), keyed per window"},
+        **(
+            {
+                "plan": {
+                    "form": "space-time",
+                    "first_frame": pred_len + 1 - plan_frames,
+                    "frames": plan_frames,
+                    "inputs": ["plan", "plan_valid"],
+                    "units": "feet, map axes, relative to the last observed ego position",
+                }
+            }
+            if plan_frames
+            else {}
+        ),
+        "noise": {
+            "input": "noise",
+            "distribution": "standard normal",
+            "dims": list(noise_dims),
+            "seeding": "followme_core.seeding.standard_normal(seed, batch, (samples, *dims)), keyed per window",
+        },
         "opset": OPSET,
         "exported_with": {"torch": torch.__version__, "onnx": onnx.__version__},
         "commit": git_commit(),
@@ -138,9 +171,19 @@ def _jsonable(value: Any) -> Any:
     raise TypeError(f"{type(value).__name__} is not JSON serialisable")
 
 
-def export_model(out: str | Path, checkpoint: str | Path | None = None, predictor: str | None = None, horizon: str | None = None,
-                 dataset_options: dict[str, Any] | None = None, dtype: str = "float32", score: bool = True, num_samples: int = 20,
-                 seed: int = 0, command: str = "", predictor_options: dict[str, Any] | None = None) -> dict[str, Any]:
+def export_model(
+    out: str | Path,
+    checkpoint: str | Path | None = None,
+    predictor: str | None = None,
+    horizon: str | None = None,
+    dataset_options: dict[str, Any] | None = None,
+    dtype: str = "float32",
+    score: bool = True,
+    num_samples: int = 20,
+    seed: int = 0,
+    command: str = "",
+    predictor_options: dict[str, Any] | None = None,
+) -> dict[str, Any]:
     """``followme export``: a trained run (``checkpoint``) or an untrained ``predictor`` at ``horizon``
     to the ONNX graph ``out``, scored on the test split when ``score``, and its card written once beside it. Returns the card."""
     from followme_core.api import create_metrics, create_predictor, open_dataset, read_run
@@ -162,16 +205,47 @@ def export_model(out: str | Path, checkpoint: str | Path | None = None, predicto
     model = create_predictor(predictor, checkpoint, dataset.frame_rate, dataset.length_unit, **(predictor_options or {}))
     out = Path(out)
     windows = dataset.windows("test", horizon)
-    card = export_onnx(model, out, horizon, windows.protocol["obs_len"], dataset.pred_len(horizon), dataset.frame_rate,
-                       {"dataset": dataset.name, **extra}, dtype, card_file=False)
+    card = export_onnx(
+        model,
+        out,
+        horizon,
+        windows.protocol["obs_len"],
+        dataset.pred_len(horizon),
+        dataset.frame_rate,
+        {"dataset": dataset.name, **extra},
+        dtype,
+        card_file=False,
+    )
     if score:
         metrics = create_metrics()
         result = evaluation(OnnxPredictor(out, card=card), dataset, metrics, "test", horizon, num_samples, seed).report
         card["test_metrics"] = {
-            "split": "test", "n_windows": result["n_windows"], "num_samples": num_samples, "seed": seed, "protocol": result["protocol"],
-            "metrics": result["metrics"], "units": result["units"],
-            "measured_with": shlex.join(["followme", "eval", "--predictor", "onnx", "--model", str(out), "--horizon", horizon,
-                                         "--dataset", dataset.name, "--samples", str(num_samples), "--seed", str(seed), "--json"]),
+            "split": "test",
+            "n_windows": result["n_windows"],
+            "num_samples": num_samples,
+            "seed": seed,
+            "protocol": result["protocol"],
+            "metrics": result["metrics"],
+            "units": result["units"],
+            "measured_with": shlex.join(
+                [
+                    "followme",
+                    "eval",
+                    "--predictor",
+                    "onnx",
+                    "--model",
+                    str(out),
+                    "--horizon",
+                    horizon,
+                    "--dataset",
+                    dataset.name,
+                    "--samples",
+                    str(num_samples),
+                    "--seed",
+                    str(seed),
+                    "--json",
+                ]
+            ),
         }
     card["export_command"] = command
     write_card(out, card)  # once, complete

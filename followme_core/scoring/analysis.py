@@ -72,8 +72,9 @@ def error_breakdown(samples: np.ndarray, batch: Batch, groups: Mapping[str, np.n
     longitudinal, lateral = np.abs(along).mean(-1), np.abs(across).mean(-1)
 
     def summary(rows: np.ndarray) -> GroupErrors:
-        return GroupErrors(int(rows.sum()), float(ade[rows].mean()), float(fde[rows].mean()),
-                           float(longitudinal[rows].mean()), float(lateral[rows].mean()))
+        return GroupErrors(
+            int(rows.sum()), float(ade[rows].mean()), float(fde[rows].mean()), float(longitudinal[rows].mean()), float(lateral[rows].mean())
+        )
 
     result = {"all": {"all": summary(np.ones(len(batch), bool))}}
     for name, labels in groups.items():
@@ -106,7 +107,9 @@ def fusion_summary(breakdown: Mapping[str, np.ndarray], frame_rate: float, bins:
 FUSION_ABLATIONS: dict[str, tuple[int, ...]] = {"all": (1, 2), "lead only": (1,), "others only": (2,), "none": ()}
 
 
-def fusion_ablation(predictor: AnalysablePredictor, batch: Batch, num_samples: int = 20, seed: int = 0, batch_size: int = 256) -> dict[str, dict[str, float]]:
+def fusion_ablation(
+    predictor: AnalysablePredictor, batch: Batch, num_samples: int = 20, seed: int = 0, batch_size: int = 256
+) -> dict[str, dict[str, float]]:
     """Best-of-K ADE and FDE (feet) of ``predictor`` over ``batch`` when its fusion block adds the
     contributions of only some vehicles (``FUSION_ABLATIONS``), the trained weights unchanged.
 

@@ -77,7 +77,8 @@ def check_predictions(name: str, samples: object, batch: Batch, num_samples: int
                 raise ValueCheckError(
                     f"{broke}: in window {_window_name(batch, int(b))} a sample's first step lies {first_step[b]:.4g} from the last "
                     f"observed position (the ego's largest observed step is {largest_step[b]:.3g}) but they read as {reading}; "
-                    f"samples must be absolute positions [B, K, T, 2]")
+                    f"samples must be absolute positions [B, K, T, 2]"
+                )
     return samples
 
 

@@ -54,8 +54,9 @@ def _lead_track(recording: np.ndarray, frame_rate: float) -> tuple[np.ndarray, n
     return arc, np.gradient(arc) * frame_rate
 
 
-def lead_reaction_check(windows: Batch, recordings: Iterable[tuple[str, np.ndarray]], condition: Callable[[str], str],
-                        frame_rate: float, obs_len: int) -> LeadReactionCheck:
+def lead_reaction_check(
+    windows: Batch, recordings: Iterable[tuple[str, np.ndarray]], condition: Callable[[str], str], frame_rate: float, obs_len: int
+) -> LeadReactionCheck:
     """The check over ``windows`` (which need ``lead_plan``); ``recordings`` are every recording the profiles
     come from (the windows' own among them), ``condition(name)`` the key of recordings whose leads share a plan."""
     if windows.lead_plan is None:
@@ -98,8 +99,18 @@ def lead_reaction_check(windows: Batch, recordings: Iterable[tuple[str, np.ndarr
     time_slope, time_correlation = _fit(tg, r)
     half = 1.96 / np.sqrt(r.size - 3)
     interval = (float(np.tanh(np.arctanh(correlation) - half)), float(np.tanh(np.arctanh(correlation) + half)))
-    return LeadReactionCheck(int(r.size), slope, correlation, interval, time_slope, time_correlation, float(r.std()),
-                             float(np.array(lead_speed)[keep_mask].std()), float(g.mean()), int((~keep_mask).sum()))
+    return LeadReactionCheck(
+        int(r.size),
+        slope,
+        correlation,
+        interval,
+        time_slope,
+        time_correlation,
+        float(r.std()),
+        float(np.array(lead_speed)[keep_mask].std()),
+        float(g.mean()),
+        int((~keep_mask).sum()),
+    )
 
 
 def _fit(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:

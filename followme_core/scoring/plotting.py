@@ -48,13 +48,27 @@ def draw_window(ax: Any, batch: Batch, index: int, samples: np.ndarray | None, t
     for row in range(num - 1, -1, -1):
         cls = VehicleClass(int(batch.classes[index, row])).name.lower()
         track = batch.obs[index, :, row]
-        ax.plot(track[:, 0], track[:, 1], color=COLOURS[cls], lw=2 if row < 2 else 1, label=f"observed {cls}" if row < 2 or row == 2 else None,
-                gid=f"observed-{row}")
+        ax.plot(
+            track[:, 0],
+            track[:, 1],
+            color=COLOURS[cls],
+            lw=2 if row < 2 else 1,
+            label=f"observed {cls}" if row < 2 or row == 2 else None,
+            gid=f"observed-{row}",
+        )
     if batch.future is not None:
         ax.plot(batch.future[index, :, 0], batch.future[index, :, 1], color=COLOURS["truth"], lw=2, label="true future", gid="truth")
     if samples is not None:
         for k, sample in enumerate(samples):
-            ax.plot(sample[:, 0], sample[:, 1], color=COLOURS["samples"], lw=0.7, alpha=0.5, label="samples" if k == 0 else None, gid=f"sample-{k}")
+            ax.plot(
+                sample[:, 0],
+                sample[:, 1],
+                color=COLOURS["samples"],
+                lw=0.7,
+                alpha=0.5,
+                label="samples" if k == 0 else None,
+                gid=f"sample-{k}",
+            )
         if len(samples) > 2:
             outline = confidence_ellipse(samples[:, -1])
             ax.fill(outline[:, 0], outline[:, 1], color=COLOURS["samples"], alpha=0.15, label="95% region, last step", gid="region")
@@ -192,11 +206,21 @@ def plot_whatif(scene: Any, plans: Sequence[Any], results: Sequence[Any], out: P
         path = plan.positions[0, plan.valid[0]]
         ax.plot(path[:, 0], path[:, 1], ls="--", lw=1.2, color=colour, gid=f"plan-{result.label}")
         for k, sample in enumerate(result.samples):
-            label = f"{result.label}: {result.measures['lateral_deviation_ft']:.2f} ft off, gap {result.measures['time_gap_s']:.2f} s" if k == 0 else None
+            label = (
+                f"{result.label}: {result.measures['lateral_deviation_ft']:.2f} ft off, gap {result.measures['time_gap_s']:.2f} s"
+                if k == 0
+                else None
+            )
             ax.plot(sample[:, 0], sample[:, 1], lw=0.7, alpha=0.45, color=colour, label=label, gid=f"samples-{result.label}-{k}")
     for row in range(scene.num_vehicles - 1, -1, -1):
         cls = VehicleClass(int(scene.classes[row])).name.lower()
-        ax.plot(scene.obs[:, row, 0], scene.obs[:, row, 1], color=COLOURS[cls], lw=2.5 if row < 2 else 1, label=f"observed {cls}" if row < 2 else None)
+        ax.plot(
+            scene.obs[:, row, 0],
+            scene.obs[:, row, 1],
+            color=COLOURS[cls],
+            lw=2.5 if row < 2 else 1,
+            label=f"observed {cls}" if row < 2 else None,
+        )
     # Frame the ego: its observation and every candidate's samples, with a margin.
     ego = np.concatenate([scene.obs[:, 0], *(r.samples.reshape(-1, 2) for r in results)])
     low, high = ego.min(axis=0) - margin_ft, ego.max(axis=0) + margin_ft

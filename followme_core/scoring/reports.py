@@ -43,15 +43,32 @@ class Evaluation:
             raise FollowMeError("samples: evaluate with keep_samples=True to save them")
         batch = self.windows.batch
         buffer = io.BytesIO()
-        np.savez_compressed(buffer, gt=batch.future, samples=self.samples, sources=np.array(batch.sources, dtype=str),
-                            start_frames=batch.start_frames, **self.context.to_arrays())
+        np.savez_compressed(
+            buffer,
+            gt=batch.future,
+            samples=self.samples,
+            sources=np.array(batch.sources, dtype=str),
+            start_frames=batch.start_frames,
+            **self.context.to_arrays(),
+        )
         atomic_write_bytes(Path(path), buffer.getvalue())
 
 
-def evaluation(predictor: Predictor, dataset: Dataset, metrics: Mapping[str, Metric], split: str = "test", horizon: str = "3s",
-               num_samples: int = 20, seed: int = 0, batch_size: int = 512, keep_samples: bool = False,
-               progress: Callable[[int, int], None] | None = None, checkpoint: str | None = None, every_metric: bool = False,
-               warn: Callable[[str], None] | None = None) -> Evaluation:
+def evaluation(
+    predictor: Predictor,
+    dataset: Dataset,
+    metrics: Mapping[str, Metric],
+    split: str = "test",
+    horizon: str = "3s",
+    num_samples: int = 20,
+    seed: int = 0,
+    batch_size: int = 512,
+    keep_samples: bool = False,
+    progress: Callable[[int, int], None] | None = None,
+    checkpoint: str | None = None,
+    every_metric: bool = False,
+    warn: Callable[[str], None] | None = None,
+) -> Evaluation:
     """Score ``predictor`` on ``dataset``'s ``split`` at ``horizon`` with every metric; ``progress(done, total)``
     is called after each batch with the windows it finished and the split's total. With ``every_metric``
     (the default set rather than metrics asked for by name), those the data lacks the context for are
@@ -66,9 +83,19 @@ def evaluation(predictor: Predictor, dataset: Dataset, metrics: Mapping[str, Met
             if warn is not None:
                 warn(f"skipped: {problem}")
     total = len(windows.batch)
-    result = evaluate(predictor, windows.batch, metrics, num_samples, seed, batch_size, keep_samples=keep_samples,
-                      progress=None if progress is None else lambda done: progress(done, total),
-                      frame_rate=dataset.frame_rate, length_unit=dataset.length_unit, source=source)
+    result = evaluate(
+        predictor,
+        windows.batch,
+        metrics,
+        num_samples,
+        seed,
+        batch_size,
+        keep_samples=keep_samples,
+        progress=None if progress is None else lambda done: progress(done, total),
+        frame_rate=dataset.frame_rate,
+        length_unit=dataset.length_unit,
+        source=source,
+    )
     report = {
         "predictor": predictor.describe(),
         "checkpoint": checkpoint,
@@ -108,8 +135,13 @@ def load_context(file: str | Path, length_unit: str | None, keys: tuple[str, ...
     return MetricContext.from_arrays(arrays, f"file {file}", length_unit)
 
 
-def score_file(file: str | Path, metrics: Mapping[str, Metric], length_unit: str | None = None, every_metric: bool = False,
-               warn: Callable[[str], None] | None = None) -> dict[str, Any]:
+def score_file(
+    file: str | Path,
+    metrics: Mapping[str, Metric],
+    length_unit: str | None = None,
+    every_metric: bool = False,
+    warn: Callable[[str], None] | None = None,
+) -> dict[str, Any]:
     """Every metric of the ``gt``/``samples`` arrays saved in ``file``; metrics that need the batch context
     read the context arrays ``followme eval --save-samples`` saves beside them. With ``every_metric`` those
     the file lacks the context for (or whose context arrays are unusable) are left out with a line to ``warn``.
@@ -118,7 +150,9 @@ def score_file(file: str | Path, metrics: Mapping[str, Metric], length_unit: str
     # Only the arrays some metric needs, so that other tools' files with arrays of the same names still score.
     needed = {field for metric in metrics.values() for field in metric.context_fields}
     try:
-        context = load_context(file, length_unit, tuple(key for key in CONTEXT_ARRAYS if key.startswith(tuple(needed)) or key == "length_unit"))
+        context = load_context(
+            file, length_unit, tuple(key for key in CONTEXT_ARRAYS if key.startswith(tuple(needed)) or key == "length_unit")
+        )
     except FollowMeError as exc:
         if not every_metric:
             raise
@@ -138,8 +172,14 @@ def score_file(file: str | Path, metrics: Mapping[str, Metric], length_unit: str
         for metric in metrics.values():
             metric(samples[rows], truth[rows], context[rows])
     b, k, t, _ = samples.shape
-    return {"file": str(file), "n_windows": b, "num_samples": k, "pred_len": t, "metrics": {name: _plain(m.compute()) for name, m in metrics.items()},
-            "units": {name: metric_unit(m, context.length_unit) for name, m in metrics.items()}}
+    return {
+        "file": str(file),
+        "n_windows": b,
+        "num_samples": k,
+        "pred_len": t,
+        "metrics": {name: _plain(m.compute()) for name, m in metrics.items()},
+        "units": {name: metric_unit(m, context.length_unit) for name, m in metrics.items()},
+    }
 
 
 def _plain(value: float | Mapping[str, float]) -> float | dict[str, float]:
@@ -151,8 +191,15 @@ def predictions(predictor: Predictor, batch: Batch, num_samples: int, seed: int,
     return np.concatenate([predict_checked(predictor, part, num_samples, seed) for part in batch.batches(batch_size)])
 
 
-def error_analysis(predictors: Mapping[str, Predictor], dataset: Dataset, split: str = "test", horizon: str = "3s",
-                   num_samples: int = 20, seed: int = 0, progress: Callable[[str, int], None] | None = None) -> dict[str, Any]:
+def error_analysis(
+    predictors: Mapping[str, Predictor],
+    dataset: Dataset,
+    split: str = "test",
+    horizon: str = "3s",
+    num_samples: int = 20,
+    seed: int = 0,
+    progress: Callable[[str, int], None] | None = None,
+) -> dict[str, Any]:
     """Best-of-K ADE/FDE per group of windows (the labels the data set attaches as ``Batch.metadata``,
     FollowMe's manoeuvre, traffic and lead speed), and the best sample's longitudinal and lateral
     error: label -> grouping -> group -> numbers (what ``followme analyze errors --json`` prints under ``errors``)."""
@@ -177,6 +224,15 @@ def fusion_analysis(predictor: Any, dataset: Dataset, split: str, horizon: str, 
     parts = [predictor.fusion_breakdown(b, seed) for b in batch.batches(256)]
     width = max(p["weights"].shape[1] for p in parts)
     breakdown = {key: np.concatenate([p[key] for p in parts]) for key in ("own", "fusion", "lead", "others")}
-    breakdown["weights"] = np.concatenate([np.pad(p["weights"], ((0, 0), (0, width - p["weights"].shape[1])), constant_values=np.nan) for p in parts])
-    return {"split": split, "horizon": horizon, "n_windows": len(batch), "seed": seed, **fusion_summary(breakdown, dataset.frame_rate),
-            "num_samples": num_samples, "ablation": fusion_ablation(predictor, batch, num_samples, seed)}
+    breakdown["weights"] = np.concatenate(
+        [np.pad(p["weights"], ((0, 0), (0, width - p["weights"].shape[1])), constant_values=np.nan) for p in parts]
+    )
+    return {
+        "split": split,
+        "horizon": horizon,
+        "n_windows": len(batch),
+        "seed": seed,
+        **fusion_summary(breakdown, dataset.frame_rate),
+        "num_samples": num_samples,
+        "ablation": fusion_ablation(predictor, batch, num_samples, seed),
+    }

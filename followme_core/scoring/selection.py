@@ -15,8 +15,14 @@ def window_id(batch: Batch, index: int) -> str:
     return f"{batch.sources[index]}:{batch.start_frames[index]}"
 
 
-def select_windows(batch: Batch, window_ids: Sequence[str] = (), random: int | None = None, worst: int | None = None, seed: int = 0,
-                   scores: Callable[[], np.ndarray] | None = None) -> np.ndarray:
+def select_windows(
+    batch: Batch,
+    window_ids: Sequence[str] = (),
+    random: int | None = None,
+    worst: int | None = None,
+    seed: int = 0,
+    scores: Callable[[], np.ndarray] | None = None,
+) -> np.ndarray:
     """Row indices of ``batch``: the named ``FILE:FRAME`` windows, ``random`` ones (seeded), or the
     ``worst`` ones by ``scores()`` (``[B]``, larger is worse); exactly one of the three."""
     if sum(bool(x) for x in (window_ids, random, worst)) != 1:

@@ -94,14 +94,17 @@ def read_torch_file(file: Path) -> dict[str, Any]:
     except FileNotFoundError:
         raise CheckpointError(f"{file}: missing") from None
     if not data.startswith(b"PK\x03\x04"):
-        raise CheckpointError(f"{file}: {'an empty file' if not data else 'not a PyTorch checkpoint'}; expected the zip archive "
-                              "torch.save writes, holding a followme state dict")
+        raise CheckpointError(
+            f"{file}: {'an empty file' if not data else 'not a PyTorch checkpoint'}; expected the zip archive "
+            "torch.save writes, holding a followme state dict"
+        )
     try:
         content = torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises a variety of types for truncated or foreign files
         # torch's own text advises weights_only=False, i.e. running the file's code: never shown.
-        raise CheckpointError(f"{file}: a truncated or foreign PyTorch file ({type(exc).__name__}), not a followme state dict "
-                              "of tensors, numbers and strings") from None
+        raise CheckpointError(
+            f"{file}: a truncated or foreign PyTorch file ({type(exc).__name__}), not a followme state dict of tensors, numbers and strings"
+        ) from None
     if not isinstance(content, dict):
         raise CheckpointError(f"{file}: expected a dict of state, got {type(content).__name__}")
     return content
@@ -146,7 +149,9 @@ class _LossModule(torch.nn.Module):
         return self.loss(batch, epoch)
 
 
-def _global_mean(value: torch.Tensor, parts: Mapping[str, float], share: int, total: int, world_size: int) -> tuple[float, dict[str, float]]:
+def _global_mean(
+    value: torch.Tensor, parts: Mapping[str, float], share: int, total: int, world_size: int
+) -> tuple[float, dict[str, float]]:
     """The minibatch's loss and parts as one worker on all of it would log them."""
     if world_size == 1:
         return value.item(), dict(parts)
@@ -253,8 +258,17 @@ def fit(
 class _Epochs:
     """One epoch's optimiser steps over shuffled minibatches, and the selection's within-epoch checks."""
 
-    def __init__(self, model: torch.nn.Module, loss: LossFunction, train: Batch, settings: LoopSettings, selection: Selection,
-                 check: Validation, seed: int, state_file: Path) -> None:
+    def __init__(
+        self,
+        model: torch.nn.Module,
+        loss: LossFunction,
+        train: Batch,
+        settings: LoopSettings,
+        selection: Selection,
+        check: Validation,
+        seed: int,
+        state_file: Path,
+    ) -> None:
         self.rank, self.world_size = rank_and_world_size()
         self.model, self.train_windows, self.settings, self.selection, self.check = model, train, settings, selection, check
         self.seed, self.state_file = seed, state_file
@@ -270,8 +284,9 @@ class _Epochs:
         if not self.starts:
             raise OptionError(f"batch_size: {size} leaves no full minibatch of the {len(train)} training windows (drop_last)")
 
-    def train(self, epoch: int, optimizer: torch.optim.Optimizer, kept: _Kept, progress: _Progress | None,
-              saved: int) -> tuple[dict[str, Any], _Kept]:
+    def train(
+        self, epoch: int, optimizer: torch.optim.Optimizer, kept: _Kept, progress: _Progress | None, saved: int
+    ) -> tuple[dict[str, Any], _Kept]:
         """The epoch's record (mean loss and parts, checks, time) and the model kept after it."""
         model, settings, rank, world_size = self.model, self.settings, self.rank, self.world_size
         model.train()
@@ -306,8 +321,13 @@ class _Epochs:
                     kept = _Kept.of(model, epoch, scores)
                 check_log.append({"windows": seen, **scores, "selected": selected})
         steps = len(self.starts)
-        record = {"epoch": epoch, "loss": total / steps, **{k: v / steps for k, v in parts_total.items()}, "workers": world_size,
-                  "train_seconds": round(time.perf_counter() - started, 3)}
+        record = {
+            "epoch": epoch,
+            "loss": total / steps,
+            **{k: v / steps for k, v in parts_total.items()},
+            "workers": world_size,
+            "train_seconds": round(time.perf_counter() - started, 3),
+        }
         if not self.selection.at_epoch_end:
             record["checks"] = check_log
         return record, kept
@@ -320,8 +340,15 @@ def _scores(validate: Validation, required: str | None) -> dict[str, float]:
     return scores
 
 
-def _start(run_dir: Path, config: Mapping[str, Any], model: torch.nn.Module, optimizer: torch.optim.Optimizer,
-           scheduler: torch.optim.lr_scheduler.LRScheduler, resume: bool, write: bool) -> tuple[list[dict[str, Any]], _Kept]:
+def _start(
+    run_dir: Path,
+    config: Mapping[str, Any],
+    model: torch.nn.Module,
+    optimizer: torch.optim.Optimizer,
+    scheduler: torch.optim.lr_scheduler.LRScheduler,
+    resume: bool,
+    write: bool,
+) -> tuple[list[dict[str, Any]], _Kept]:
     """The history and kept model to continue from: restored with ``resume``, else none (the config written)."""
     if resume:
         return _restore(run_dir, config, model, optimizer, scheduler)
@@ -332,17 +359,27 @@ def _start(run_dir: Path, config: Mapping[str, Any], model: torch.nn.Module, opt
     return [], _Kept()
 
 
-def _save(run_dir: Path, config: Mapping[str, Any], history: list[dict[str, Any]], kept: _Kept, model: torch.nn.Module,
-          optimizer: torch.optim.Optimizer, scheduler: torch.optim.lr_scheduler.LRScheduler) -> None:
-    _write_torch_file(run_dir / STATE_FILE, {
-        "config": json.dumps(config, sort_keys=True),
-        "history": json.dumps(history),
-        "best": json.dumps({"epoch": kept.epoch, "scores": kept.scores, "provisional": kept.provisional}),
-        "model": model.state_dict(),
-        "best_model": kept.state_dict,
-        "optimizer": optimizer.state_dict(),
-        "scheduler": scheduler.state_dict(),
-    })
+def _save(
+    run_dir: Path,
+    config: Mapping[str, Any],
+    history: list[dict[str, Any]],
+    kept: _Kept,
+    model: torch.nn.Module,
+    optimizer: torch.optim.Optimizer,
+    scheduler: torch.optim.lr_scheduler.LRScheduler,
+) -> None:
+    _write_torch_file(
+        run_dir / STATE_FILE,
+        {
+            "config": json.dumps(config, sort_keys=True),
+            "history": json.dumps(history),
+            "best": json.dumps({"epoch": kept.epoch, "scores": kept.scores, "provisional": kept.provisional}),
+            "model": model.state_dict(),
+            "best_model": kept.state_dict,
+            "optimizer": optimizer.state_dict(),
+            "scheduler": scheduler.state_dict(),
+        },
+    )
     atomic_write_bytes(run_dir / LOG_FILE, "".join(json.dumps(r) + "\n" for r in history).encode())
 
 
@@ -356,7 +393,10 @@ def _plot_curves(history: list[dict[str, Any]], out: Path) -> None:
 
 
 def _restore(
-    run_dir: Path, config: Mapping[str, Any], model: torch.nn.Module, optimizer: torch.optim.Optimizer,
+    run_dir: Path,
+    config: Mapping[str, Any],
+    model: torch.nn.Module,
+    optimizer: torch.optim.Optimizer,
     scheduler: torch.optim.lr_scheduler.LRScheduler,
 ) -> tuple[list[dict[str, Any]], _Kept]:
     """Load the last checkpoint of ``run_dir`` into the model, optimizer and scheduler."""

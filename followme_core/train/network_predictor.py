@@ -21,7 +21,6 @@ if TYPE_CHECKING:
     import torch
 
 
-
 class NetworkPredictor(TrainablePredictor):
     """Untrained until ``build`` (its trainer calls it) or ``load``; saves ``STEM.pt`` and ``STEM.json``."""
 
@@ -72,8 +71,10 @@ class NetworkPredictor(TrainablePredictor):
         """OptionError unless the network was trained to observe ``obs_len`` and predict ``pred_len`` steps."""
         s = self.settings
         if (obs_len, pred_len) != (s.obs_len, s.pred_len):
-            raise OptionError(f"{self.name}: trained to observe {s.obs_len} and predict {s.pred_len} {self.step_name}, asked "
-                              f"{obs_len} and {pred_len} (use the model of this data set and horizon)")
+            raise OptionError(
+                f"{self.name}: trained to observe {s.obs_len} and predict {s.pred_len} {self.step_name}, asked "
+                f"{obs_len} and {pred_len} (use the model of this data set and horizon)"
+            )
 
     def describe(self) -> dict[str, Any]:
         described: dict[str, Any] = {"name": self.name, "recipe": self.recipe}
@@ -98,7 +99,9 @@ class NetworkPredictor(TrainablePredictor):
             predictor = cls()
             predictor.build(cls.settings_from_record(record["network"]), record["recipe"]).load_state_dict(state_dict)
         except (KeyError, TypeError, ValueError, RuntimeError, OptionError) as exc:
-            raise CheckpointError(f"{Path(path) / f'{cls.checkpoint_stem}.pt'}: not a {cls.name} model ({type(exc).__name__}: {exc})") from None
+            raise CheckpointError(
+                f"{Path(path) / f'{cls.checkpoint_stem}.pt'}: not a {cls.name} model ({type(exc).__name__}: {exc})"
+            ) from None
         return predictor
 
 

@@ -32,7 +32,10 @@ def data_fingerprint(dataset_name: str) -> dict[str, object]:
     dataset = open_dataset(dataset_name)
     files = sorted(f for split in dataset.splits for f in dataset.files(split))
     lines = [f"{file_sha256(f)}  {f.relative_to(dataset.root.parent)}" for f in files]
-    fingerprint = {"sha256_of_file_hashes": hashlib.sha256("".join(line + "\n" for line in lines).encode()).hexdigest(), "files": len(files)}
+    fingerprint = {
+        "sha256_of_file_hashes": hashlib.sha256("".join(line + "\n" for line in lines).encode()).hexdigest(),
+        "files": len(files),
+    }
     if dataset_name == "followme":
         manifest = sorted(line for line in MANIFEST.read_text().splitlines() if line.strip())
         fingerprint["matches_followme_data_sha256"] = sorted(lines) == manifest
@@ -44,10 +47,15 @@ def evaluation_entry(run: Path, eval_json: Path, dest: Path, horizon: str) -> di
     if evaluation["split"] != "test" or Path(evaluation["checkpoint"]).resolve() != run.resolve():
         raise SystemExit(f"{eval_json}: not the test evaluation of {run}")
     return {
-        "split": "test", "num_samples": evaluation["num_samples"], "seed": evaluation["seed"], "n_windows": evaluation["n_windows"],
-        "metrics": evaluation["metrics"], "units": evaluation["units"], "protocol": evaluation["protocol"],
+        "split": "test",
+        "num_samples": evaluation["num_samples"],
+        "seed": evaluation["seed"],
+        "n_windows": evaluation["n_windows"],
+        "metrics": evaluation["metrics"],
+        "units": evaluation["units"],
+        "protocol": evaluation["protocol"],
         "measured_with": f"followme eval --predictor {evaluation['predictor']['name']} --checkpoint {dest} --horizon {horizon} "
-                         f"--samples {evaluation['num_samples']} --seed {evaluation['seed']}",
+        f"--samples {evaluation['num_samples']} --seed {evaluation['seed']}",
     }
 
 
@@ -62,13 +70,26 @@ def main(run: Path, eval_json: Path, dest: Path, *more_evals: Path) -> None:
     summary, config = run_info["summary"], run_info["config"]
     commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True).stdout.strip()
     if "imported" in run_info:
-        origin = {"recipe": run_info["predictor_settings"].get("recipe"), "imported": run_info["imported"], "import_command": run_info["command"]}
+        origin = {
+            "recipe": run_info["predictor_settings"].get("recipe"),
+            "imported": run_info["imported"],
+            "import_command": run_info["command"],
+        }
     else:
-        origin = {"recipe": summary.get("recipe"), "seed": config["seed"], "epochs_trained": summary.get("epochs"),
-                  "best_epoch": summary.get("best_epoch"), "training_command": run_info["command"], "val_best": summary.get("val_best")}
+        origin = {
+            "recipe": summary.get("recipe"),
+            "seed": config["seed"],
+            "epochs_trained": summary.get("epochs"),
+            "best_epoch": summary.get("best_epoch"),
+            "training_command": run_info["command"],
+            "val_best": summary.get("val_best"),
+        }
     card = {
-        "model": run_info["predictor"], "horizon": config["horizon"], **origin,
-        "commit": commit, "data_fingerprint": data_fingerprint(run_info["dataset"]),
+        "model": run_info["predictor"],
+        "horizon": config["horizon"],
+        **origin,
+        "commit": commit,
+        "data_fingerprint": data_fingerprint(run_info["dataset"]),
         "test_metrics": evaluation_entry(run, eval_json, dest, config["horizon"]),
         **({"also_measured": [evaluation_entry(run, e, dest, config["horizon"]) for e in more_evals]} if more_evals else {}),
     }

@@ -108,8 +108,14 @@ class EthUcyDataset(Dataset):
     horizons = {"4.8s": PRED_LEN}
     frame_rate = 2.5
 
-    def __init__(self, scene: str = "zara1", data_dir: str | Path | None = None, cache_dir: str | Path | None = None,
-                 windows: str = "all", skip_bad_files: bool = False) -> None:
+    def __init__(
+        self,
+        scene: str = "zara1",
+        data_dir: str | Path | None = None,
+        cache_dir: str | Path | None = None,
+        windows: str = "all",
+        skip_bad_files: bool = False,
+    ) -> None:
         if scene not in SCENES:
             raise OptionError(f"scene: {scene!r} is not one of {', '.join(SCENES)}")
         if windows not in ("intersections", "all"):
@@ -140,8 +146,15 @@ class EthUcyDataset(Dataset):
         return files
 
     def protocol(self) -> dict[str, Any]:
-        return {"scene": self.scene, "obs_len": OBS_LEN, "pred_len": PRED_LEN, "stride": 1, "min_pedestrians": MIN_PEDESTRIANS,
-                "rows": "pedestrian-windows", "unit": "m"}
+        return {
+            "scene": self.scene,
+            "obs_len": OBS_LEN,
+            "pred_len": PRED_LEN,
+            "stride": 1,
+            "min_pedestrians": MIN_PEDESTRIANS,
+            "rows": "pedestrian-windows",
+            "unit": "m",
+        }
 
     def windows(self, split: str, horizon: str) -> Windows:
         self.pred_len(horizon)
@@ -179,8 +192,12 @@ class EthUcyDataset(Dataset):
             files = self.files(split)
             frames = sum(len(np.unique(np.loadtxt(f, ndmin=2, usecols=0))) for f in files)
             windows = self.windows(split, "4.8s")
-            splits[split] = {"files": len(files), "minutes": round(frames / self.frame_rate / 60, 1),
-                             "windows": {"4.8s": windows.report.to_dict()}, "pedestrian_windows": len(windows.batch)}
+            splits[split] = {
+                "files": len(files),
+                "minutes": round(frames / self.frame_rate / 60, 1),
+                "windows": {"4.8s": windows.report.to_dict()},
+                "pedestrian_windows": len(windows.batch),
+            }
         return {"dataset": self.name, "scene": self.scene, "root": str(self.root), "window_mode": "all", "unit": "m", "splits": splits}
 
 

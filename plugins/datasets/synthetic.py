@@ -64,13 +64,25 @@ class SyntheticDataset(Dataset):
     plan_forms = (SPACE_TIME, ROUTE)
     frame_rate = FRAME_RATE
 
-    def __init__(self, data_dir: str | Path | None = None, cache_dir: str | Path | None = None, windows: str = "intersections",
-                 skip_bad_files: bool = False, use_cache: bool = True, seed: int = 0, num_recordings: Sequence[int] = (6, 2, 3),
-                 duration_s: float = 90.0, traffic: bool = True, block_ft: float = BLOCK_FT) -> None:
+    def __init__(
+        self,
+        data_dir: str | Path | None = None,
+        cache_dir: str | Path | None = None,
+        windows: str = "intersections",
+        skip_bad_files: bool = False,
+        use_cache: bool = True,
+        seed: int = 0,
+        num_recordings: Sequence[int] = (6, 2, 3),
+        duration_s: float = 90.0,
+        traffic: bool = True,
+        block_ft: float = BLOCK_FT,
+    ) -> None:
         if windows not in ("intersections", "all"):
             raise OptionError(f"windows: {windows!r} is not one of intersections, all")
         if len(num_recordings) != len(self.splits) or min(num_recordings) < 1:
-            raise OptionError(f"num_recordings: expected {len(self.splits)} positive counts (train, val, test), got {tuple(num_recordings)}")
+            raise OptionError(
+                f"num_recordings: expected {len(self.splits)} positive counts (train, val, test), got {tuple(num_recordings)}"
+            )
         self.window_mode = windows
         self.skip_bad_files = skip_bad_files
         self.seed = seed
@@ -125,14 +137,23 @@ class SyntheticDataset(Dataset):
         return drive.resimulate(start_frame + protocol.obs_len - 1, lead_plan)
 
     def protocol(self, horizon: str) -> WindowProtocol:
-        return WindowProtocol(pred_len=self.pred_len(horizon), filter=self.window_mode, lead_plan_from=plan_first_frame(self.frame_rate), frame_rate=self.frame_rate)
+        return WindowProtocol(
+            pred_len=self.pred_len(horizon),
+            filter=self.window_mode,
+            lead_plan_from=plan_first_frame(self.frame_rate),
+            frame_rate=self.frame_rate,
+        )
 
     def windows(self, split: str, horizon: str) -> Windows:
         protocol = self.protocol(horizon)
-        window_filter = partial(intersection_filter, obs_len=protocol.obs_len, block_ft=self.block_ft) if self.window_mode == "intersections" else None
+        window_filter = (
+            partial(intersection_filter, obs_len=protocol.obs_len, block_ft=self.block_ft) if self.window_mode == "intersections" else None
+        )
         windows = windows_from_recordings(self.recordings(split), protocol, window_filter, self.skip_bad_files)
         batch = windows.batch
-        conditions = {name: (speed, traffic) for name, speed, traffic in (self._conditions(split, i) for i in range(self.num_recordings[split]))}
+        conditions = {
+            name: (speed, traffic) for name, speed, traffic in (self._conditions(split, i) for i in range(self.num_recordings[split]))
+        }
         metadata = {
             "manoeuvre": lead_manoeuvres(batch),
             "traffic": np.array(["YES" if conditions[name][1] else "NO" for name in batch.sources]),
@@ -153,6 +174,8 @@ class SyntheticDataset(Dataset):
 @hookimpl
 def register_datasets(register):
     register("synthetic", SyntheticDataset, description="Seeded synthetic lead-following scenes on a road grid, no download (feet, 10 Hz)")
+
+
 #: Lane width of the synthetic highway, feet.
 HIGHWAY_LANE_FT = 12.0
 

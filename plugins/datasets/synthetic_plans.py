@@ -22,5 +22,8 @@ class SyntheticPlansDataset(SyntheticDataset):
 
 @hookimpl
 def register_datasets(register):
-    register("synthetic-plans", SyntheticPlansDataset,
-             description="synthetic scenes whose lead plans vary (speed changes, stops, lane offsets, wider/tighter turns); the ego reacts (feet, 10 Hz)")
+    register(
+        "synthetic-plans",
+        SyntheticPlansDataset,
+        description="synthetic scenes whose lead plans vary (speed changes, stops, lane offsets, wider/tighter turns); the ego reacts (feet, 10 Hz)",
+    )

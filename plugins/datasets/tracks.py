@@ -29,7 +29,17 @@ from followme_core.errors import DataError, DataNotFoundError, OptionError
 from followme_core.interfaces import Dataset, FilterReport, Windows
 from followme_core.paths import cache_dir, data_candidates
 from followme_core.scene import Batch, VehicleClass
-from followme_core.data.tracks import FT_PER_M, NO_LEAD, Column, RecordingInfo, Tracks, read_csv_chunks, read_header, read_sidecar, read_tracks
+from followme_core.data.tracks import (
+    FT_PER_M,
+    NO_LEAD,
+    Column,
+    RecordingInfo,
+    Tracks,
+    read_csv_chunks,
+    read_header,
+    read_sidecar,
+    read_tracks,
+)
 from followme_core.data.windows import WindowProtocol, start_frames
 
 #: Optional settings file in the data folder; its keys are the constructor's options.
@@ -74,8 +84,15 @@ class TracksDataset(Dataset):
 
     name = "tracks"
 
-    def __init__(self, data_dir: str | Path | None = None, cache_dir: str | Path | None = None, windows: str = "all",
-                 skip_bad_files: bool = False, use_cache: bool = True, **options: Any) -> None:
+    def __init__(
+        self,
+        data_dir: str | Path | None = None,
+        cache_dir: str | Path | None = None,
+        windows: str = "all",
+        skip_bad_files: bool = False,
+        use_cache: bool = True,
+        **options: Any,
+    ) -> None:
         if windows != "all":
             raise OptionError(f"windows: {windows!r}: the tracks data set has no window filter; use --windows all")
         self._explicit_dir = data_dir
@@ -92,14 +109,23 @@ class TracksDataset(Dataset):
             if path.is_dir() and (any(path.glob("*.csv")) or all((path / s).is_dir() for s in self.splits)):
                 return path
             tried.append(f"{path} ({how})")
-        raise DataNotFoundError(f"track tables (NAME.csv + NAME.json) not found in {'; '.join(tried)}; "
-                                "make them with `followme data import` or point --data at a folder of them")
+        raise DataNotFoundError(
+            f"track tables (NAME.csv + NAME.json) not found in {'; '.join(tried)}; "
+            "make them with `followme data import` or point --data at a folder of them"
+        )
 
     @cached_property
     def settings(self) -> dict[str, Any]:
         """The options in effect: the constructor's, then the data folder's settings file, then the defaults."""
-        defaults = {"split_by": None, "fractions": (0.7, 0.15, 0.15), "horizons_s": (3.0, 5.0, 8.0), "observe_s": 1.0,
-                    "stride_s": 1.0, "radius_ft": 1000.0, **asdict(TrackWindowSettings())}
+        defaults = {
+            "split_by": None,
+            "fractions": (0.7, 0.15, 0.15),
+            "horizons_s": (3.0, 5.0, 8.0),
+            "observe_s": 1.0,
+            "stride_s": 1.0,
+            "radius_ft": 1000.0,
+            **asdict(TrackWindowSettings()),
+        }
         file = self.root / SETTINGS_FILE
         from_file = {}
         if file.exists():
@@ -138,15 +164,17 @@ class TracksDataset(Dataset):
         if by == "track":
             return {split: files for split in self.splits}
         if len(files) < len(self.splits):
-            raise DataError(f"{self.root}: {len(files)} recording(s) cannot be split by recording into train, val and test; "
-                            "use split_by=track (followme-tracks.json) or train/ val/ test/ subfolders")
+            raise DataError(
+                f"{self.root}: {len(files)} recording(s) cannot be split by recording into train, val and test; "
+                "use split_by=track (followme-tracks.json) or train/ val/ test/ subfolders"
+            )
         ranked = sorted(files, key=lambda f: hashlib.sha256(f.stem.encode()).hexdigest())
         _, val_share, test_share = self.settings["fractions"]
         n_val = max(1, round(len(files) * val_share)) if val_share else 0
         n_test = max(1, round(len(files) * test_share)) if test_share else 0
         if n_val + n_test >= len(files):
             raise DataError(f"{self.root}: {len(files)} recordings leave none for train with fractions {self.settings['fractions']}")
-        return {"val": sorted(ranked[:n_val]), "test": sorted(ranked[n_val:n_val + n_test]), "train": sorted(ranked[n_val + n_test:])}
+        return {"val": sorted(ranked[:n_val]), "test": sorted(ranked[n_val : n_val + n_test]), "train": sorted(ranked[n_val + n_test :])}
 
     @cached_property
     def recording_info(self) -> RecordingInfo:
@@ -159,9 +187,11 @@ class TracksDataset(Dataset):
         if len(seen) > 1:
             (a, pa), (b, pb) = list(seen.items())[:2]
             kind = "unit" if a[0] != b[0] else "frame rate"
-            raise DataError(f"mixed {kind}: {pa} is {a[0]} at {a[1]:g} Hz, {pb} is {b[0]} at {b[1]:g} Hz; "
-                            "re-import with `followme data import --format tracks --unit ... --frame-rate ...`")
-        (unit, rate), = seen
+            raise DataError(
+                f"mixed {kind}: {pa} is {a[0]} at {a[1]:g} Hz, {pb} is {b[0]} at {b[1]:g} Hz; "
+                "re-import with `followme data import --format tracks --unit ... --frame-rate ...`"
+            )
+        ((unit, rate),) = seen
         return RecordingInfo(unit, rate)
 
     @property
@@ -184,19 +214,31 @@ class TracksDataset(Dataset):
 
     def protocol(self, horizon: str) -> WindowProtocol:
         radius = self.settings["radius_ft"] / (FT_PER_M if self.length_unit == "m" else 1.0)
-        return WindowProtocol(pred_len=self.pred_len(horizon), obs_len=self._frames(self.settings["observe_s"], "observe_s"),
-                              stride=self._frames(self.settings["stride_s"], "stride_s"), neighbour_radius=radius, filter="all")
+        return WindowProtocol(
+            pred_len=self.pred_len(horizon),
+            obs_len=self._frames(self.settings["observe_s"], "observe_s"),
+            stride=self._frames(self.settings["stride_s"], "stride_s"),
+            neighbour_radius=radius,
+            filter="all",
+        )
 
     def _window_settings(self) -> TrackWindowSettings:
         s = self.settings
-        return TrackWindowSettings(s["others_order"], None if s["max_others"] is None else int(s["max_others"]), bool(s["lead_through_future"]))
+        return TrackWindowSettings(
+            s["others_order"], None if s["max_others"] is None else int(s["max_others"]), bool(s["lead_through_future"])
+        )
 
     def windows(self, split: str, horizon: str) -> Windows:
         files = self._files(split)
         protocol = self.protocol(horizon)
         extra = self._window_settings()
-        protocol_dict = {**protocol.to_dict(), **asdict(extra), "split_by": self.settings["split_by"], "unit": self.length_unit,
-                         "frame_rate": self.frame_rate}
+        protocol_dict = {
+            **protocol.to_dict(),
+            **asdict(extra),
+            "split_by": self.settings["split_by"],
+            "unit": self.length_unit,
+            "frame_rate": self.frame_rate,
+        }
         keep = self._ego_filter(split)
 
         def parts(report: FilterReport) -> Iterator[Batch]:
@@ -204,8 +246,13 @@ class TracksDataset(Dataset):
 
         if not self.use_cache:
             return windows_in_memory(parts, protocol_dict)
-        settings = {"dataset": self.name, "split": split, **protocol_dict, "fractions": self.settings["fractions"],
-                    "skip_bad_files": self.skip_bad_files}
+        settings = {
+            "dataset": self.name,
+            "split": split,
+            **protocol_dict,
+            "fractions": self.settings["fractions"],
+            "skip_bad_files": self.skip_bad_files,
+        }
         return cached_window_parts(cache_dir(self._cache_dir), f"tracks-{split}-{horizon}", settings, files, parts, protocol_dict)
 
     def _files(self, split: str) -> list[Path]:
@@ -223,9 +270,16 @@ class TracksDataset(Dataset):
             minutes = None if self.settings["split_by"] == "track" else round(sum(_frame_span(f) for f in files) / self.frame_rate / 60, 1)
             windows = {h: self.windows(split, h).report.to_dict() for h in self.horizons}
             splits[split] = {"files": len(files), "minutes": minutes, "windows": windows}
-        return {"dataset": self.name, "root": str(self.root), "window_mode": self.window_mode, "unit": self.length_unit,
-                "frame_rate": self.frame_rate, "split_by": self.settings["split_by"], "fractions": list(self.settings["fractions"]),
-                "splits": splits}
+        return {
+            "dataset": self.name,
+            "root": str(self.root),
+            "window_mode": self.window_mode,
+            "unit": self.length_unit,
+            "frame_rate": self.frame_rate,
+            "split_by": self.settings["split_by"],
+            "fractions": list(self.settings["fractions"]),
+            "splits": splits,
+        }
 
 
 @dataclass(frozen=True)
@@ -256,8 +310,14 @@ def _frame_span(table: Path) -> int:
     return int(round(span * read_sidecar(table).frame_rate if column.name == "time" else span)) + 1
 
 
-def dataset_parts(files: Sequence[Path], protocol: WindowProtocol, extra: TrackWindowSettings, keep_egos: EgoSplit | None,
-                  report: FilterReport, skip_bad_files: bool = False) -> Iterator[Batch]:
+def dataset_parts(
+    files: Sequence[Path],
+    protocol: WindowProtocol,
+    extra: TrackWindowSettings,
+    keep_egos: EgoSplit | None,
+    report: FilterReport,
+    skip_bad_files: bool = False,
+) -> Iterator[Batch]:
     """The windows of every table in ``files``, in Batches of about ``PART_WINDOWS``; ``report`` counts them."""
     pending: list[Batch] = []
     size = 0
@@ -281,8 +341,9 @@ def dataset_parts(files: Sequence[Path], protocol: WindowProtocol, extra: TrackW
         yield concatenate_batches(pending)
 
 
-def recording_windows(name: str, tracks: Tracks, protocol: WindowProtocol, extra: TrackWindowSettings,
-                      keep_egos: EgoSplit | None, report: FilterReport) -> Iterator[Batch]:
+def recording_windows(
+    name: str, tracks: Tracks, protocol: WindowProtocol, extra: TrackWindowSettings, keep_egos: EgoSplit | None, report: FilterReport
+) -> Iterator[Batch]:
     """The windows of one recording, one Batch per stretch of consecutive frames of each ego.
 
     Window sources are ``"NAME:EGO_TRACK_ID"``; start frames are the data's frame numbers.
@@ -298,7 +359,7 @@ def recording_windows(name: str, tracks: Tracks, protocol: WindowProtocol, extra
     if keep_egos is not None:
         egos = egos[keep_egos(name, ids[egos])]
     for k in egos.tolist():
-        rows = by_track[bounds[k]:bounds[k + 1]]
+        rows = by_track[bounds[k] : bounds[k + 1]]
         frames = tracks.frame[rows]
         breaks = np.flatnonzero(np.diff(frames) != 1) + 1
         for run in np.split(np.arange(len(rows)), breaks):
@@ -308,7 +369,9 @@ def recording_windows(name: str, tracks: Tracks, protocol: WindowProtocol, extra
             report.candidates += rel.size
             part = _run_windows(int(ids[k]), rows[run], rel, tracks, index, protocol, extra, report)
             if part is not None:
-                yield Batch(*part[:4], future=part[4], sources=(f"{name}:{ids[k]}",) * len(part[5]), start_frames=part[5], lead_future=part[6])
+                yield Batch(
+                    *part[:4], future=part[4], sources=(f"{name}:{ids[k]}",) * len(part[5]), start_frames=part[5], lead_future=part[6]
+                )
 
 
 #: Recordings with at most this many (frame, track) cells are indexed as one dense grid.
@@ -369,8 +432,16 @@ class RecordingIndex:
         return columns, dense
 
 
-def _run_windows(ego: int, rows: np.ndarray, rel: np.ndarray, tracks: Tracks, index: RecordingIndex, protocol: WindowProtocol,
-                 extra: TrackWindowSettings, report: FilterReport):
+def _run_windows(
+    ego: int,
+    rows: np.ndarray,
+    rel: np.ndarray,
+    tracks: Tracks,
+    index: RecordingIndex,
+    protocol: WindowProtocol,
+    extra: TrackWindowSettings,
+    report: FilterReport,
+):
     """obs, classes, mask, pred_len, future, start frames and (with ``lead_through_future``) the lead's
     future of one ego's windows at run offsets ``rel``, or None when none has a steady lead."""
     obs_len, pred_len = protocol.obs_len, protocol.pred_len

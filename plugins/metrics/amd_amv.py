@@ -47,8 +47,16 @@ _GL_WEIGHTS = _GL_WEIGHTS / 2
 _QUADRATURE_DROP = 2.0
 # Numerical Recipes' erfc fit, t * exp(-x² + P(t)) with t = 1 / (1 + x / 2): relative error < 1.2e-7.
 _ERFC_COEFFICIENTS = (
-    -1.26551223, 1.00002368, 0.37409196, 0.09678418, -0.18628806,
-    0.27886807, -1.13520398, 1.48851587, -0.82215223, 0.17087277,
+    -1.26551223,
+    1.00002368,
+    0.37409196,
+    0.09678418,
+    -0.18628806,
+    0.27886807,
+    -1.13520398,
+    1.48851587,
+    -0.82215223,
+    0.17087277,
 )
 
 
@@ -154,7 +162,12 @@ class _LastFit:
 
 
 def _mixtures(samples: np.ndarray, seed: int) -> MixtureFit:
-    if _LastFit.fit is not None and _LastFit.seed == seed and _LastFit.samples.shape == samples.shape and np.array_equal(_LastFit.samples, samples):
+    if (
+        _LastFit.fit is not None
+        and _LastFit.seed == seed
+        and _LastFit.samples.shape == samples.shape
+        and np.array_equal(_LastFit.samples, samples)
+    ):
         return _LastFit.fit
     fit = fit_best_mixture(_points(samples), seed=seed)
     _LastFit.samples, _LastFit.seed, _LastFit.fit = np.array(samples, copy=True), seed, fit
@@ -230,5 +243,9 @@ class AverageMaximumEigenvalue(_MixtureMetric):
 
 @hookimpl
 def register_metrics(register):
-    register("amd", AverageMahalanobisDistance, description="average Mahalanobis distance of the truth from a BIC-chosen Gaussian mixture of the samples")
+    register(
+        "amd",
+        AverageMahalanobisDistance,
+        description="average Mahalanobis distance of the truth from a BIC-chosen Gaussian mixture of the samples",
+    )
     register("amv", AverageMaximumEigenvalue, description="average largest eigenvalue of that mixture's covariance (ft²)")

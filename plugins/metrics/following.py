@@ -101,4 +101,6 @@ def check_plan(plan: LeadPlan, samples: np.ndarray) -> None:
     if not isinstance(plan, LeadPlan):
         raise ShapeError(f"lead_plan: expected a LeadPlan, got {type(plan).__name__}")
     if len(plan) != samples.shape[0] or plan.pred_len != samples.shape[2]:
-        raise ShapeError(f"lead_plan: {len(plan)} windows reaching frame {plan.pred_len}, samples {samples.shape[0]} windows of {samples.shape[2]} steps")
+        raise ShapeError(
+            f"lead_plan: {len(plan)} windows reaching frame {plan.pred_len}, samples {samples.shape[0]} windows of {samples.shape[2]} steps"
+        )

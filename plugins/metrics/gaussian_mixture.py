@@ -35,8 +35,11 @@ _EMPTY_MASS = 10 * np.finfo(np.float64).eps
 OK, NON_FINITE, NOT_POSITIVE_DEFINITE, DEGENERATE = 0, 1, 2, 3
 #: A point whose K samples are all identical (deterministic predictors, K = 1) has no spread to fit:
 #: its covariance would be ``reg_covar`` alone and any distance from it meaningless, so it fails.
-FIT_FAILURES: dict[int, str] = {NON_FINITE: "non_finite_parameters", NOT_POSITIVE_DEFINITE: "not_positive_definite",
-                                DEGENERATE: "degenerate_samples"}
+FIT_FAILURES: dict[int, str] = {
+    NON_FINITE: "non_finite_parameters",
+    NOT_POSITIVE_DEFINITE: "not_positive_definite",
+    DEGENERATE: "degenerate_samples",
+}
 
 
 @dataclass(frozen=True)
@@ -223,7 +226,9 @@ def _run_em(features: np.ndarray, params: _Params, reg_covar: float, tol: float,
     return converged
 
 
-def _fit_em(features: np.ndarray, m: int, uniforms: np.ndarray, reg_covar: float, tol: float, max_iter: int) -> tuple[_Params, np.ndarray, np.ndarray]:
+def _fit_em(
+    features: np.ndarray, m: int, uniforms: np.ndarray, reg_covar: float, tol: float, max_iter: int
+) -> tuple[_Params, np.ndarray, np.ndarray]:
     """EM with m components for every point: parameters, BIC ``[n]`` and converged ``[n]``."""
     n, k = features.shape[:2]
     if m == 1:
@@ -254,8 +259,12 @@ def _fit_chunk_quietly(points: np.ndarray, max_components: int, reg_covar: float
     features = _features(centred[..., 0], centred[..., 1])
     uniforms = point_uniforms(points, seed, max_components * (max_components + 1) // 2)
     best = _Params(
-        np.full((n, max_components), -np.inf), np.zeros((n, max_components)), np.zeros((n, max_components)),
-        np.ones((n, max_components)), np.zeros((n, max_components)), np.ones((n, max_components)),
+        np.full((n, max_components), -np.inf),
+        np.zeros((n, max_components)),
+        np.zeros((n, max_components)),
+        np.ones((n, max_components)),
+        np.zeros((n, max_components)),
+        np.ones((n, max_components)),
     )
     best_bic = np.full(n, np.inf)
     n_components = np.zeros(n, dtype=np.int64)
@@ -317,5 +326,7 @@ def fit_best_mixture(
     starts = range(0, max(len(points), 1), chunk_points)
     # numpy releases the GIL inside its array loops, so chunks fit in parallel on threads.
     with ThreadPoolExecutor(max_workers=min(workers or os.cpu_count() or 1, len(starts))) as pool:
-        chunks = list(pool.map(lambda start: _fit_chunk(points[start : start + chunk_points], max_components, reg_covar, tol, max_iter, seed), starts))
+        chunks = list(
+            pool.map(lambda start: _fit_chunk(points[start : start + chunk_points], max_components, reg_covar, tol, max_iter, seed), starts)
+        )
     return MixtureFit(*(np.concatenate([getattr(c, f) for c in chunks]) for f in MixtureFit.__dataclass_fields__))

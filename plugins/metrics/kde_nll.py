@@ -66,4 +66,8 @@ class KDENegativeLogLikelihood(PointMetric):
 
 @hookimpl
 def register_metrics(register):
-    register("kde-nll", KDENegativeLogLikelihood, description="negative log-likelihood of the truth under a Gaussian KDE of the samples (Scott's bandwidth)")
+    register(
+        "kde-nll",
+        KDENegativeLogLikelihood,
+        description="negative log-likelihood of the truth under a Gaussian KDE of the samples (Scott's bandwidth)",
+    )

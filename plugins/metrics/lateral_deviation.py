@@ -64,4 +64,8 @@ class LateralDeviation(LeadPathMetric):
 
 @hookimpl
 def register_metrics(register):
-    register("lateral-deviation", LateralDeviation, description="CRPS of the predicted lateral offset from the lead's path against the true one (ft)")
+    register(
+        "lateral-deviation",
+        LateralDeviation,
+        description="CRPS of the predicted lateral offset from the lead's path against the true one (ft)",
+    )

@@ -33,4 +33,6 @@ class ConstantVelocityPredictor(Predictor):
 
 @hookimpl
 def register_predictors(register):
-    register("constant-velocity", ConstantVelocityPredictor, aliases=("cv",), description="the ego's last observed velocity held (deterministic)")
+    register(
+        "constant-velocity", ConstantVelocityPredictor, aliases=("cv",), description="the ego's last observed velocity held (deterministic)"
+    )

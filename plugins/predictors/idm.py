@@ -79,7 +79,9 @@ class IDMPredictor(TrainablePredictor):
     plan_form = SPACE_TIME
     default_trainer = "idm-fit"
 
-    def __init__(self, frame_rate: float = 10.0, spacing_ft: float = DEFAULT_SPACING_FT, points: int = DEFAULT_ROUTE_POINTS, **parameters: float) -> None:
+    def __init__(
+        self, frame_rate: float = 10.0, spacing_ft: float = DEFAULT_SPACING_FT, points: int = DEFAULT_ROUTE_POINTS, **parameters: float
+    ) -> None:
         self.frame_rate = float(frame_rate)
         self.spacing_ft = float(spacing_ft)
         self.points = int(points)
@@ -132,8 +134,14 @@ class IDMPredictor(TrainablePredictor):
         self.parameters = parameters
 
     def describe(self) -> dict[str, Any]:
-        return {"name": self.name, "plan_form": self.plan_form, "frame_rate": self.frame_rate, "spacing_ft": self.spacing_ft,
-                "points": self.points, **asdict(self.parameters)}
+        return {
+            "name": self.name,
+            "plan_form": self.plan_form,
+            "frame_rate": self.frame_rate,
+            "spacing_ft": self.spacing_ft,
+            "points": self.points,
+            **asdict(self.parameters),
+        }
 
     def save(self, path: Path) -> None:
         write_json(Path(path) / PARAMS_FILE, self.describe())
@@ -144,10 +152,19 @@ class IDMPredictor(TrainablePredictor):
             fields = {k: params[k] for k in IDMParameters.__dataclass_fields__}
             return cls(float(params["frame_rate"]), float(params["spacing_ft"]), int(params["points"]), **fields)
 
-        return read_parameter_file(Path(path) / PARAMS_FILE, build, "IDM", "fit them with `followme train --predictor idm`",
-                                   invalid=(ValueError, KeyError, TypeError, OptionError))
+        return read_parameter_file(
+            Path(path) / PARAMS_FILE,
+            build,
+            "IDM",
+            "fit them with `followme train --predictor idm`",
+            invalid=(ValueError, KeyError, TypeError, OptionError),
+        )
 
 
 @hookimpl
 def register_predictors(register):
-    register("idm", IDMPredictor, description="intelligent driver model along the lead's route behind its planned motion (needs the space-time plan; fit with idm-fit)")
+    register(
+        "idm",
+        IDMPredictor,
+        description="intelligent driver model along the lead's route behind its planned motion (needs the space-time plan; fit with idm-fit)",
+    )

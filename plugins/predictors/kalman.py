@@ -132,7 +132,12 @@ class KalmanPredictor(TrainablePredictor, SamplingPredictor, ExportablePredictor
         return LinearKalmanModule(state_from_obs, mean_from_state, from_noise.reshape(pred_len * 2, -1), pred_len)
 
     def describe(self) -> dict:
-        return {"name": self.name, "accel_psd": self.model.accel_psd, "position_std": self.model.position_std, "frame_rate": self.frame_rate}
+        return {
+            "name": self.name,
+            "accel_psd": self.model.accel_psd,
+            "position_std": self.model.position_std,
+            "frame_rate": self.frame_rate,
+        }
 
     def save(self, path: Path) -> None:
         write_json(Path(path) / PARAMS_FILE, self.describe())

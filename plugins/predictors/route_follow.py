@@ -32,8 +32,15 @@ class RouteFollowPredictor(Predictor):
     name = "route-follow"
     plan_form = ROUTE
 
-    def __init__(self, velocity_frames: int = 1, speed_spread: float = 0.08, lateral_spread_ft: float = 1.0, keep_offset: bool = True,
-                 spacing_ft: float = DEFAULT_SPACING_FT, points: int = DEFAULT_ROUTE_POINTS) -> None:
+    def __init__(
+        self,
+        velocity_frames: int = 1,
+        speed_spread: float = 0.08,
+        lateral_spread_ft: float = 1.0,
+        keep_offset: bool = True,
+        spacing_ft: float = DEFAULT_SPACING_FT,
+        points: int = DEFAULT_ROUTE_POINTS,
+    ) -> None:
         if velocity_frames < 1 or speed_spread < 0 or lateral_spread_ft < 0:
             raise OptionError("route-follow: velocity_frames must be at least 1 and the spreads at least 0")
         self.velocity_frames = int(velocity_frames)
@@ -60,10 +67,22 @@ class RouteFollowPredictor(Predictor):
         return along_route(route, arc, np.repeat(lateral[..., None], batch.pred_len, axis=-1), step)
 
     def describe(self) -> dict[str, Any]:
-        return {"name": self.name, "plan_form": self.plan_form, "velocity_frames": self.velocity_frames, "speed_spread": self.speed_spread,
-                "lateral_spread_ft": self.lateral_spread_ft, "keep_offset": self.keep_offset, "spacing_ft": self.spacing_ft, "points": self.points}
+        return {
+            "name": self.name,
+            "plan_form": self.plan_form,
+            "velocity_frames": self.velocity_frames,
+            "speed_spread": self.speed_spread,
+            "lateral_spread_ft": self.lateral_spread_ft,
+            "keep_offset": self.keep_offset,
+            "spacing_ft": self.spacing_ft,
+            "points": self.points,
+        }
 
 
 @hookimpl
 def register_predictors(register):
-    register("route-follow", RouteFollowPredictor, description="drives on along the lead's route at the ego's own speed (needs the lead's route; no training)")
+    register(
+        "route-follow",
+        RouteFollowPredictor,
+        description="drives on along the lead's route at the ego's own speed (needs the lead's route; no training)",
+    )

@@ -52,8 +52,10 @@ class SocialStgcnnSettings:
         if self.normalization not in NORMALIZATIONS:
             raise OptionError(f"normalization: {self.normalization!r} is not one of {', '.join(NORMALIZATIONS)}")
         if self.kernel_size % 2 != 1 or self.txp_layers < 2 or min(self.pred_len, self.obs_len - 1) < 1 or self.displacement_scale <= 0:
-            raise OptionError(f"social-stgcnn settings: need an odd kernel_size, txp_layers >= 2, pred_len >= 1, obs_len >= 2, "
-                              f"displacement_scale > 0; got {self}")
+            raise OptionError(
+                f"social-stgcnn settings: need an odd kernel_size, txp_layers >= 2, pred_len >= 1, obs_len >= 2, "
+                f"displacement_scale > 0; got {self}"
+            )
 
 
 def network_inputs(batch: Batch) -> tuple[torch.Tensor, torch.Tensor, np.ndarray]:
@@ -99,7 +101,9 @@ class SocialStgcnnPredictor(NetworkPredictor, SamplingPredictor, ExportablePredi
         network.eval()
         with torch.no_grad():
             mean, std, corr = network(obs, mask)
-        return BivariateGaussianForecast(origin, mean[:, :, 0].double().numpy(), std[:, :, 0].double().numpy(), corr[:, :, 0].double().numpy())
+        return BivariateGaussianForecast(
+            origin, mean[:, :, 0].double().numpy(), std[:, :, 0].double().numpy(), corr[:, :, 0].double().numpy()
+        )
 
     def noise_dims(self, pred_len: int) -> tuple[int, ...]:
         """Per-sample noise the ``bivariate-gaussian`` sampler draws: two standard normals per step."""
@@ -119,5 +123,8 @@ class SocialStgcnnPredictor(NetworkPredictor, SamplingPredictor, ExportablePredi
 
 @hookimpl
 def register_predictors(register):
-    register("social-stgcnn", SocialStgcnnPredictor,
-             description="Social-STGCNN, per-step bivariate Gaussians; train with `followme train --predictor social-stgcnn`")
+    register(
+        "social-stgcnn",
+        SocialStgcnnPredictor,
+        description="Social-STGCNN, per-step bivariate Gaussians; train with `followme train --predictor social-stgcnn`",
+    )

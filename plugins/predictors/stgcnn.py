@@ -50,12 +50,32 @@ class NetworkSettings:
 #: The network flags that checkpoints written before the variants had names (followme-stgcnn/1
 #: without ``variant``) stored, by the variant they describe; flags they left out took these defaults.
 _FLAGS_OF_VARIANT: dict[str, dict[str, Any]] = {
-    "paper": {"hidden": 2, "vehicle_kernel": 3, "ego_frame": False, "relative_positions": False, "displacement_scale_ft": 1.0,
-              "position_scale_ft": 1.0, "head_hidden": 0, "cv_residual": False, "noise_on_all_vehicles": True, "noise_kernel_rows": 3,
-              "classes_on_first_frame": False},
-    "ours": {"hidden": 16, "vehicle_kernel": 1, "ego_frame": True, "relative_positions": True, "displacement_scale_ft": 5.0,
-             "position_scale_ft": 100.0, "head_hidden": 32, "cv_residual": True, "noise_on_all_vehicles": False, "noise_kernel_rows": 1,
-             "classes_on_first_frame": True},
+    "paper": {
+        "hidden": 2,
+        "vehicle_kernel": 3,
+        "ego_frame": False,
+        "relative_positions": False,
+        "displacement_scale_ft": 1.0,
+        "position_scale_ft": 1.0,
+        "head_hidden": 0,
+        "cv_residual": False,
+        "noise_on_all_vehicles": True,
+        "noise_kernel_rows": 3,
+        "classes_on_first_frame": False,
+    },
+    "ours": {
+        "hidden": 16,
+        "vehicle_kernel": 1,
+        "ego_frame": True,
+        "relative_positions": True,
+        "displacement_scale_ft": 5.0,
+        "position_scale_ft": 100.0,
+        "head_hidden": 32,
+        "cv_residual": True,
+        "noise_on_all_vehicles": False,
+        "noise_kernel_rows": 1,
+        "classes_on_first_frame": True,
+    },
 }
 _FLAG_DEFAULTS = {"noise_kernel_rows": 1, "classes_on_first_frame": True}
 
@@ -167,9 +187,7 @@ class StgcnnPredictor(NetworkPredictor, ExportablePredictor, AnalysablePredictor
     def predict(self, batch: Batch, num_samples: int = 20, seed: int = 0) -> np.ndarray:
         return self.predict_with_contributors(batch, None, num_samples, seed)
 
-    def predict_with_contributors(
-        self, batch: Batch, contributors: np.ndarray | None, num_samples: int = 20, seed: int = 0
-    ) -> np.ndarray:
+    def predict_with_contributors(self, batch: Batch, contributors: np.ndarray | None, num_samples: int = 20, seed: int = 0) -> np.ndarray:
         """``predict``, counting only the fusion contributions of the vehicles where
         ``contributors [B, N]`` is true (all when None): the fusion ablation of ``followme analyze fusion``."""
         local, _, frame = self._run(batch, num_samples, seed, contributors)
@@ -215,5 +233,9 @@ class StgcnnPredictor(NetworkPredictor, ExportablePredictor, AnalysablePredictor
 
 @hookimpl
 def register_predictors(register):
-    register("stgcnn", StgcnnPredictor, aliases=("followme-stgcnn",),
-             description="FollowMe-STGCNN, lead-conditioned noise; train with `followme train --predictor stgcnn`")
+    register(
+        "stgcnn",
+        StgcnnPredictor,
+        aliases=("followme-stgcnn",),
+        description="FollowMe-STGCNN, lead-conditioned noise; train with `followme train --predictor stgcnn`",
+    )

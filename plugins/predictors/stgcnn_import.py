@@ -72,7 +72,9 @@ def mapped_state_dict(arrays: dict[str, np.ndarray], network: StgcnnNetwork, fil
             raise CheckpointError(f"{file}: no tensor {upstream!r} (the network's {name})")
         shape, expected = tuple(arrays[upstream].shape), tuple(ours[name].shape)
         if shape != expected:
-            raise CheckpointError(f"{file}: {upstream} has shape {shape}, the {network.settings.pred_len}-frame network's {name} {expected}")
+            raise CheckpointError(
+                f"{file}: {upstream} has shape {shape}, the {network.settings.pred_len}-frame network's {name} {expected}"
+            )
         if not np.issubdtype(arrays[upstream].dtype, np.floating) or not np.isfinite(arrays[upstream]).all():
             raise CheckpointError(f"{file}: {upstream} is not finite floats ({arrays[upstream].dtype})")
     extra = sorted(set(arrays) - set(UPSTREAM_NAMES))
@@ -92,8 +94,13 @@ def import_followme_paper(file: Path, pred_len: int) -> tuple[StgcnnNetwork, dic
     network = PaperNetwork(NetworkSettings("paper", pred_len=pred_len, obs_len=int(noise_cnn.shape[0])))
     network.load_state_dict(mapped_state_dict(arrays, network, file))
     provenance: dict[str, Any] = {
-        "source": SOURCE, **UPSTREAM, "file": file.name, "file_sha256": file_sha256(file),
-        "tensors": len(arrays), "parameters": int(sum(a.size for a in arrays.values())), "names": UPSTREAM_NAMES,
+        "source": SOURCE,
+        **UPSTREAM,
+        "file": file.name,
+        "file_sha256": file_sha256(file),
+        "tensors": len(arrays),
+        "parameters": int(sum(a.size for a in arrays.values())),
+        "names": UPSTREAM_NAMES,
     }
     manifest = file.parent / MANIFEST
     if manifest.is_file():

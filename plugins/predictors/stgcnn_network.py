@@ -230,10 +230,13 @@ class StgcnnNetwork(nn.Module):
         """
         batch, k, n, t_pred, h = embedding.shape
         t_obs = class_emb.shape[2]
-        fusion_in = torch.cat([
-            embedding.permute(0, 1, 3, 4, 2),  # [B, K, T_pred, H, N]
-            class_emb.permute(0, 2, 1, 3)[:, None].expand(batch, k, t_obs, h, n),
-        ], 2).reshape(batch * k, t_pred + t_obs, h, n)
+        fusion_in = torch.cat(
+            [
+                embedding.permute(0, 1, 3, 4, 2),  # [B, K, T_pred, H, N]
+                class_emb.permute(0, 2, 1, 3)[:, None].expand(batch, k, t_obs, h, n),
+            ],
+            2,
+        ).reshape(batch * k, t_pred + t_obs, h, n)
         others = torch.cat([torch.zeros_like(mask[:, :1]), mask[:, 1:]], 1)
         weights = torch.sigmoid(self.fusion_cnn(fusion_in)).reshape(batch, k, t_pred, h, n)
         return weights.permute(0, 1, 4, 2, 3) * others[:, None, :, None, None]

@@ -37,7 +37,9 @@ class PlanNetworkSettings(NetworkSettings):
     def __post_init__(self) -> None:
         super().__post_init__()
         if self.plan_first_frame > 0:
-            raise OptionError(f"plan_first_frame: must be 0 or negative (frames before the ego's last observed one), got {self.plan_first_frame}")
+            raise OptionError(
+                f"plan_first_frame: must be 0 or negative (frames before the ego's last observed one), got {self.plan_first_frame}"
+            )
 
     @property
     def plan_frames(self) -> int:
@@ -59,8 +61,10 @@ def plan_inputs(batch: Batch, settings: PlanNetworkSettings) -> tuple[torch.Tens
 
     plan = required_plan(StgcnnPlanPredictor.name, batch)
     if plan.first_frame != settings.plan_first_frame or plan.positions.shape[1] != settings.plan_frames:
-        raise OptionError(f"lead plan: the model reads plans from frame {settings.plan_first_frame} ({settings.plan_frames} frames), "
-                          f"these start at frame {plan.first_frame} ({plan.positions.shape[1]} frames)")
+        raise OptionError(
+            f"lead plan: the model reads plans from frame {settings.plan_first_frame} ({settings.plan_frames} frames), "
+            f"these start at frame {plan.first_frame} ({plan.positions.shape[1]} frames)"
+        )
     return (
         torch.from_numpy(centred(plan.positions, batch).astype(np.float32)),
         torch.from_numpy(plan.valid.astype(np.float32)),
@@ -97,5 +101,8 @@ class StgcnnPlanPredictor(StgcnnPredictor):
 
 @hookimpl
 def register_predictors(register):
-    register("stgcnn-plan", StgcnnPlanPredictor,
-             description="FollowMe-STGCNN given the lead's plan (space-time); train with `followme train --predictor stgcnn-plan`")
+    register(
+        "stgcnn-plan",
+        StgcnnPlanPredictor,
+        description="FollowMe-STGCNN given the lead's plan (space-time); train with `followme train --predictor stgcnn-plan`",
+    )

@@ -61,4 +61,6 @@ class BivariateGaussianSampler(Sampler):
 
 @hookimpl
 def register_samplers(register):
-    register("bivariate-gaussian", BivariateGaussianSampler, description="per-step bivariate Gaussian displacements, summed (Social-STGCNN)")
+    register(
+        "bivariate-gaussian", BivariateGaussianSampler, description="per-step bivariate Gaussian displacements, summed (Social-STGCNN)"
+    )

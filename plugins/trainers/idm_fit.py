@@ -39,8 +39,16 @@ class IDMFitTrainer(Trainer):
 
     name = "idm-fit"
 
-    def __init__(self, config: TrainConfig | None = None, headway_grid: tuple[float, ...] = HEADWAY_GRID, accel_grid: tuple[float, ...] = ACCEL_GRID,
-                 desired_ratio_grid: tuple[float, ...] = DESIRED_RATIO_GRID, candidates: int = 5, num_samples: int = 20, noise_windows: int = 1000) -> None:
+    def __init__(
+        self,
+        config: TrainConfig | None = None,
+        headway_grid: tuple[float, ...] = HEADWAY_GRID,
+        accel_grid: tuple[float, ...] = ACCEL_GRID,
+        desired_ratio_grid: tuple[float, ...] = DESIRED_RATIO_GRID,
+        candidates: int = 5,
+        num_samples: int = 20,
+        noise_windows: int = 1000,
+    ) -> None:
         if not (headway_grid and accel_grid and desired_ratio_grid) or candidates < 1 or num_samples < 2:
             raise OptionError("idm-fit: the grids must not be empty, candidates at least 1 and num_samples at least 2")
         self.laws = [(float(h), float(a), float(r)) for h, a, r in itertools.product(headway_grid, accel_grid, desired_ratio_grid)]
@@ -68,11 +76,23 @@ class IDMFitTrainer(Trainer):
             nll[spread, accel_std, lateral_std] = float(np.nanmean(kde_nll(samples, subset.future).value))
         best = min(nll, key=nll.get)
         predictor.set_parameters(replace(laws[law], speed_spread=best[0], accel_std=best[1], lateral_std=best[2]))
-        return TrainReport(self.name, {
-            "headway_s": law[0], "accel": law[1], "desired_ratio": law[2], "train_nominal_ade": train_ade[law], "val_nominal_ade": val_ade[law],
-            "speed_spread": best[0], "accel_std": best[1], "lateral_std": best[2], "train_kde_nll": nll[best],
-            "laws_searched": len(laws), "noise_points": len(nll), "noise_windows": len(subset),
-        })
+        return TrainReport(
+            self.name,
+            {
+                "headway_s": law[0],
+                "accel": law[1],
+                "desired_ratio": law[2],
+                "train_nominal_ade": train_ade[law],
+                "val_nominal_ade": val_ade[law],
+                "speed_spread": best[0],
+                "accel_std": best[1],
+                "lateral_std": best[2],
+                "train_kde_nll": nll[best],
+                "laws_searched": len(laws),
+                "noise_points": len(nll),
+                "noise_windows": len(subset),
+            },
+        )
 
 
 @hookimpl

@@ -81,14 +81,24 @@ RECIPES: dict[str, ImleRecipe] = {
     # `default`'s training for `stgcnn-plan` (variant `plan`: `ours` plus the plan encoder).
     "plan": ImleRecipe(
         LoopSettings(epochs=120, batch_size=128, optimizer="adamw", lr=3e-3, schedule="cosine", weight_decay=1e-4, grad_clip=5.0),
-        BestOnValidation(on="ade"), variant="plan", loss_on="positions", triplet_weight=0.0, all_samples_weight=0.1, predictor="stgcnn-plan",
+        BestOnValidation(on="ade"),
+        variant="plan",
+        loss_on="positions",
+        triplet_weight=0.0,
+        all_samples_weight=0.1,
+        predictor="stgcnn-plan",
     ),
     # `plan` started from the shipped `default` model of the same horizon (the plan's share of the
     # head zero, so training starts from `default`'s predictions) and trained 20 epochs at a tenth
     # of its learning rate: what fitted a shared 2-core machine, where 120 epochs from scratch did not.
     "plan-finetune": ImleRecipe(
         LoopSettings(epochs=20, batch_size=128, optimizer="adamw", lr=3e-4, schedule="cosine", weight_decay=1e-4, grad_clip=5.0),
-        BestOnValidation(on="ade"), variant="plan", loss_on="positions", triplet_weight=0.0, all_samples_weight=0.1, predictor="stgcnn-plan",
+        BestOnValidation(on="ade"),
+        variant="plan",
+        loss_on="positions",
+        triplet_weight=0.0,
+        all_samples_weight=0.1,
+        predictor="stgcnn-plan",
         init_from="models_onnx/checkpoints/stgcnn-default-{horizon}",
     ),
 }
@@ -147,8 +157,10 @@ class ImleTrainer(RecipeTrainer):
             return
         own = [name for name, recipe in self.recipes.items() if recipe.predictor == predictor_name]
         if self.config.recipe is not None or not own:
-            raise OptionError(f"recipe {self.recipe_name!r} builds predictor {self.recipe.predictor!r}, not {predictor_name!r}"
-                              f" (its recipes: {', '.join(own) or 'none'})")
+            raise OptionError(
+                f"recipe {self.recipe_name!r} builds predictor {self.recipe.predictor!r}, not {predictor_name!r}"
+                f" (its recipes: {', '.join(own) or 'none'})"
+            )
         self.recipe_name, self.recipe = own[0], self.recipes[own[0]].at_horizon(self.config.horizon)
 
     def batch_loss(self, network: StgcnnNetwork, batch: Batch, noise: torch.Tensor) -> tuple[torch.Tensor, dict[str, float]]:
@@ -202,17 +214,42 @@ class ImleTrainer(RecipeTrainer):
         def validate() -> dict[str, float]:
             return {**evaluate(predictor, val, metrics, num_samples=20, seed=seed, batch_size=256).metrics, **one_sample_loss()}
 
-        result = fit(network, loss, train, validate, self.loop_settings(), seed, self.config.out_dir, self.config.resume, {
-            "trainer": self.name, "recipe": self.recipe_name, "recipe_settings": asdict(recipe), "horizon": self.config.horizon,
-            "pred_len": train.pred_len, "val_windows": len(val),
-        }, selection=recipe.selection, check=one_sample_loss)
-        return TrainReport(self.name, {
-            "recipe": self.recipe_name, "epochs": len(result.history), "best_epoch": result.best_epoch + 1,
-            "val_best": result.best_scores, "resumed_from_epoch": result.resumed_from_epoch, "seconds": round(result.seconds, 1),
-            "samples": recipe.samples,
-        })
+        result = fit(
+            network,
+            loss,
+            train,
+            validate,
+            self.loop_settings(),
+            seed,
+            self.config.out_dir,
+            self.config.resume,
+            {
+                "trainer": self.name,
+                "recipe": self.recipe_name,
+                "recipe_settings": asdict(recipe),
+                "horizon": self.config.horizon,
+                "pred_len": train.pred_len,
+                "val_windows": len(val),
+            },
+            selection=recipe.selection,
+            check=one_sample_loss,
+        )
+        return TrainReport(
+            self.name,
+            {
+                "recipe": self.recipe_name,
+                "epochs": len(result.history),
+                "best_epoch": result.best_epoch + 1,
+                "val_best": result.best_scores,
+                "resumed_from_epoch": result.resumed_from_epoch,
+                "seconds": round(result.seconds, 1),
+                "samples": recipe.samples,
+            },
+        )
 
 
 @hookimpl
 def register_trainers(register):
-    register("imle", ImleTrainer, description="lead-conditioned IMLE for stgcnn (recipes: paper, default) and stgcnn-plan (plan, plan-finetune)")
+    register(
+        "imle", ImleTrainer, description="lead-conditioned IMLE for stgcnn (recipes: paper, default) and stgcnn-plan (plan, plan-finetune)"
+    )

@@ -36,8 +36,12 @@ class KalmanNoiseTrainer(Trainer):
 
     name = "kalman-noise"
 
-    def __init__(self, config: TrainConfig | None = None, accel_psd_grid: tuple[float, ...] = ACCEL_PSD_GRID,
-                 position_std_grid: tuple[float, ...] = POSITION_STD_GRID) -> None:
+    def __init__(
+        self,
+        config: TrainConfig | None = None,
+        accel_psd_grid: tuple[float, ...] = ACCEL_PSD_GRID,
+        position_std_grid: tuple[float, ...] = POSITION_STD_GRID,
+    ) -> None:
         if not accel_psd_grid or not position_std_grid:
             raise OptionError("kalman-noise: the search grids must not be empty")
         self.accel_psd_grid = tuple(float(a) for a in accel_psd_grid)
@@ -50,10 +54,16 @@ class KalmanNoiseTrainer(Trainer):
             scores[accel_psd, position_std] = forecast_nll(predictor, train)
         best = min(scores, key=scores.get)
         predictor.set_noise(*best)
-        return TrainReport(self.name, {
-            "accel_psd": best[0], "position_std": best[1], "train_nll": scores[best], "val_nll": forecast_nll(predictor, val),
-            "grid_points": len(scores),
-        })
+        return TrainReport(
+            self.name,
+            {
+                "accel_psd": best[0],
+                "position_std": best[1],
+                "train_nll": scores[best],
+                "val_nll": forecast_nll(predictor, val),
+                "grid_points": len(scores),
+            },
+        )
 
 
 @hookimpl

@@ -26,7 +26,6 @@ if TYPE_CHECKING:
     import torch
 
 
-
 @dataclass(frozen=True)
 class NllRecipe(Recipe):
     """A named way to build and train the network: the loop and selection, and
@@ -81,7 +80,9 @@ class AgentFutures:
             own = batch.obs[rows, :, 0][:, :, None]  # [R, T_obs, 1, 2]
             same = (windows.obs[group[rows]] == own).all((1, 3)) & windows.mask[group[rows]]  # [R, N]
             if not same.any(1).all():
-                raise ValueCheckError("windows: a row's agent is missing from its window's first row (rows of one window must list the same agents)")
+                raise ValueCheckError(
+                    "windows: a row's agent is missing from its window's first row (rows of one window must list the same agents)"
+                )
             slot = same.argmax(1)
             futures[group[rows], :, slot] = batch.future[rows]
             known[group[rows], slot] = True
@@ -137,18 +138,43 @@ class NllTrainer(RecipeTrainer):
 
         def validate() -> dict[str, float]:
             with torch.no_grad():
-                parts = [(float(batch_nll(b, val_set)), int(val_set.known[val_set.rows(b)].any(1).sum())) for b in val_set.windows.batches(512)]
+                parts = [
+                    (float(batch_nll(b, val_set)), int(val_set.known[val_set.rows(b)].any(1).sum())) for b in val_set.windows.batches(512)
+                ]
             return {"nll": sum(v * n for v, n in parts) / max(sum(n for _, n in parts), 1)}
 
-        result = fit(network, loss, train_set.windows, validate, self.loop_settings(), self.config.seed, self.config.out_dir,
-                     self.config.resume, {"trainer": self.name, "recipe": self.recipe_name, "recipe_settings": asdict(self.recipe),
-                                          "horizon": self.config.horizon, "network": asdict(settings), "val_windows": len(val_set.windows)},
-                     selection=self.recipe.selection)
-        return TrainReport(self.name, {
-            "recipe": self.recipe_name, "epochs": len(result.history), "best_epoch": result.best_epoch + 1,
-            "val_best": result.best_scores, "train_windows": len(train_set.windows), "train_agents_with_future": int(train_set.known.sum()),
-            "resumed_from_epoch": result.resumed_from_epoch, "seconds": round(result.seconds, 1),
-        })
+        result = fit(
+            network,
+            loss,
+            train_set.windows,
+            validate,
+            self.loop_settings(),
+            self.config.seed,
+            self.config.out_dir,
+            self.config.resume,
+            {
+                "trainer": self.name,
+                "recipe": self.recipe_name,
+                "recipe_settings": asdict(self.recipe),
+                "horizon": self.config.horizon,
+                "network": asdict(settings),
+                "val_windows": len(val_set.windows),
+            },
+            selection=self.recipe.selection,
+        )
+        return TrainReport(
+            self.name,
+            {
+                "recipe": self.recipe_name,
+                "epochs": len(result.history),
+                "best_epoch": result.best_epoch + 1,
+                "val_best": result.best_scores,
+                "train_windows": len(train_set.windows),
+                "train_agents_with_future": int(train_set.known.sum()),
+                "resumed_from_epoch": result.resumed_from_epoch,
+                "seconds": round(result.seconds, 1),
+            },
+        )
 
 
 @hookimpl

@@ -73,7 +73,9 @@ class CsvTracksDataset(Dataset):
     frame_rate = 10.0
     length_unit = "ft"
 
-    def __init__(self, data_dir: str | None = None, cache_dir: str | None = None, windows: str = "all", skip_bad_files: bool = False) -> None:
+    def __init__(
+        self, data_dir: str | None = None, cache_dir: str | None = None, windows: str = "all", skip_bad_files: bool = False
+    ) -> None:
         if data_dir is None:
             raise DataNotFoundError("data set 'csv-tracks' reads --data DIR (a folder of train/, val/, test/ CSV files)")
         self.root = Path(data_dir)

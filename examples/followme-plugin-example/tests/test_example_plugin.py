@@ -92,8 +92,25 @@ def test_the_plugin_in_process_through_the_cli(tracks, tmp_path):
     saved = tmp_path / "ctrv.npz"
     with plugins_for_test(plugin) as plugins:
         assert {"ctrv", "constant-velocity"} <= set(plugins.names("predictor"))
-        result = CliRunner().invoke(cli, ["eval", "--predictor", "ctrv", "--dataset", "csv-tracks", "--data", str(tracks), "--horizon", "1s",
-                                          "--metrics", "ade,gap-error,within-car-length", "--json", "--save-samples", str(saved)])
+        result = CliRunner().invoke(
+            cli,
+            [
+                "eval",
+                "--predictor",
+                "ctrv",
+                "--dataset",
+                "csv-tracks",
+                "--data",
+                str(tracks),
+                "--horizon",
+                "1s",
+                "--metrics",
+                "ade,gap-error,within-car-length",
+                "--json",
+                "--save-samples",
+                str(saved),
+            ],
+        )
         assert result.exit_code == 0, result.output
         report = json.loads(result.stdout)
         assert report["n_windows"] == 16 and report["units"]["gap-error"] == "ft"

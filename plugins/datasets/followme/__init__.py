@@ -56,12 +56,18 @@ def intersection_filter(name: str, recording: np.ndarray, starts: np.ndarray, ob
     ex, ey = recording[starts + obs_len, 0, 0], recording[starts + obs_len, 0, 1]
     if recording_conditions(name)["route"] == "LR":
         return (
-            ((ly > -4374.36) & (ey > -4205.00)) | ((ly > -1074.42) & (ex < -2395.39)) | ((lx < -5525.84) & (ex < -5695.27))
-            | ((lx < -8825.73) & (ey > -904.95)) | ((ly > 2225.55) & (ey > 2395.23))
+            ((ly > -4374.36) & (ey > -4205.00))
+            | ((ly > -1074.42) & (ex < -2395.39))
+            | ((lx < -5525.84) & (ex < -5695.27))
+            | ((lx < -8825.73) & (ey > -904.95))
+            | ((ly > 2225.55) & (ey > 2395.23))
         )
     return (
-        ((ly > -4374.36) & (ey > -4205.00)) | ((ly > -1074.42) & (ex > -8825.60)) | ((lx > -5695.27) & (ex > -5525.84))
-        | ((lx > -996.06) & (ey > -904.95)) | ((ly > 2225.55) & (ey > 2395.23))
+        ((ly > -4374.36) & (ey > -4205.00))
+        | ((ly > -1074.42) & (ex > -8825.60))
+        | ((lx > -5695.27) & (ex > -5525.84))
+        | ((lx > -996.06) & (ey > -904.95))
+        | ((ly > 2225.55) & (ey > 2395.23))
     )
 
 
@@ -96,8 +102,14 @@ class FollowMeDataset(Dataset):
     plan_forms = (SPACE_TIME, ROUTE)
     frame_rate = 10.0
 
-    def __init__(self, data_dir: str | Path | None = None, cache_dir: str | Path | None = None, windows: str = "intersections",
-                 skip_bad_files: bool = False, use_cache: bool = True) -> None:
+    def __init__(
+        self,
+        data_dir: str | Path | None = None,
+        cache_dir: str | Path | None = None,
+        windows: str = "intersections",
+        skip_bad_files: bool = False,
+        use_cache: bool = True,
+    ) -> None:
         if windows not in ("intersections", "all"):
             raise OptionError(f"windows: {windows!r} is not one of intersections, all")
         self._explicit_dir = data_dir
@@ -123,7 +135,12 @@ class FollowMeDataset(Dataset):
             yield path.name, load_recording(path)
 
     def protocol(self, horizon: str) -> WindowProtocol:
-        return WindowProtocol(pred_len=self.pred_len(horizon), filter=self.window_mode, lead_plan_from=plan_first_frame(self.frame_rate), frame_rate=self.frame_rate)
+        return WindowProtocol(
+            pred_len=self.pred_len(horizon),
+            filter=self.window_mode,
+            lead_plan_from=plan_first_frame(self.frame_rate),
+            frame_rate=self.frame_rate,
+        )
 
     def windows(self, split: str, horizon: str) -> Windows:
         protocol = self.protocol(horizon)

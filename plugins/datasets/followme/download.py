@@ -183,6 +183,7 @@ def download_followme(
     entries = select_entries(read_manifest(manifest), splits, only)
     report = DownloadReport(dest=dest)
     for index, entry in enumerate(entries, 1):
+
         def notify(status: Status, nbytes: int, message: str = "", entry: ManifestEntry = entry, index: int = index) -> None:
             if progress is not None:
                 progress(FileEvent(index, len(entries), entry, status, nbytes, message))

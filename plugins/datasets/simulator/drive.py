@@ -92,8 +92,15 @@ class Drive:
             lead_v[frames[changed]] = np.gradient(lead_s)[frames[changed]] * FRAME_RATE
             program = edited_offsets(self.path, program, arc, offset)
         window = slice(0, end + 1)
-        ego_s, _ = follow(self.path, self.driver, lead_s[window], lead_v[window], self.accel_noise[window],
-                          start=last_frame, prefix=(self.ego_s[window], self.ego_v[window]))
+        ego_s, _ = follow(
+            self.path,
+            self.driver,
+            lead_s[window],
+            lead_v[window],
+            self.accel_noise[window],
+            start=last_frame,
+            prefix=(self.ego_s[window], self.ego_v[window]),
+        )
         future = np.arange(last_frame + 1, end + 1)
         return self.ego_xy(ego_s[future], future, program)
 
@@ -124,8 +131,15 @@ def edited_offsets(path: Path2D, program: LeadProgram, arc: np.ndarray, offset: 
     return LeadProgram(program.limit, profile, program.stops)
 
 
-def simulate_drive(seed: Seed, duration_s: float = 90.0, lead_speed_mph: float = 30.0, traffic: bool = True,
-                   block_ft: float = BLOCK_FT, noise_ft: float = 0.005, plans: str = "steady") -> Drive:
+def simulate_drive(
+    seed: Seed,
+    duration_s: float = 90.0,
+    lead_speed_mph: float = 30.0,
+    traffic: bool = True,
+    block_ft: float = BLOCK_FT,
+    noise_ft: float = 0.005,
+    plans: str = "steady",
+) -> Drive:
     """One seeded drive over ``duration_s`` seconds at 10 Hz; feet.
 
     The lead drives its plan through the grid (``plans``: "steady", cruising at ``lead_speed_mph`` and slowing
@@ -154,7 +168,14 @@ def simulate_drive(seed: Seed, duration_s: float = 90.0, lead_speed_mph: float =
     return Drive(path, driver, program, times, lead_s, lead_v, ego_s, ego_v, accel_noise, wander, jitter, others)
 
 
-def simulate_recording(seed: Seed, duration_s: float = 90.0, lead_speed_mph: float = 30.0, traffic: bool = True,
-                       block_ft: float = BLOCK_FT, noise_ft: float = 0.005, plans: str = "steady") -> np.ndarray:
+def simulate_recording(
+    seed: Seed,
+    duration_s: float = 90.0,
+    lead_speed_mph: float = 30.0,
+    traffic: bool = True,
+    block_ft: float = BLOCK_FT,
+    noise_ft: float = 0.005,
+    plans: str = "steady",
+) -> np.ndarray:
     """``simulate_drive(...).recording()``: one seeded recording ``[T, N, 5]``; feet, 10 Hz."""
     return simulate_drive(seed, duration_s, lead_speed_mph, traffic, block_ft, noise_ft, plans).recording()

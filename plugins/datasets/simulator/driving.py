@@ -33,8 +33,9 @@ def speed_limit(path: Path2D, cruise: float, lateral_accel: float, brake: float,
     return np.minimum(turn_speed, np.concatenate([approach, leave, inside]).min(axis=0, initial=cruise))
 
 
-def drive_profile(path: Path2D, limit: np.ndarray, start_s: float, times: np.ndarray,
-                  stops: tuple[tuple[float, float], ...] = ()) -> tuple[np.ndarray, np.ndarray]:
+def drive_profile(
+    path: Path2D, limit: np.ndarray, start_s: float, times: np.ndarray, stops: tuple[tuple[float, float], ...] = ()
+) -> tuple[np.ndarray, np.ndarray]:
     """Arc length (ft) and speed (ft/s) at ``times`` (s) of a vehicle at ``limit`` speed from ``start_s``,
     standing still for ``seconds`` at each ``(arc, seconds)`` of ``stops`` (where ``limit`` reaches 0)."""
     mid_speed = np.maximum((limit[1:] + limit[:-1]) / 2, 1e-3)
@@ -82,9 +83,15 @@ class Driver:
     @classmethod
     def draw(cls, rng: np.random.Generator, cruise: float) -> Driver:
         return cls(
-            desired_speed=cruise * rng.uniform(1.15, 1.35), headway_s=rng.uniform(2.5, 4.0), min_gap_ft=20.0,
-            accel=rng.uniform(2.5, 4.0), brake=rng.uniform(4.0, 6.0), lateral_accel=rng.uniform(7.0, 11.0),
-            reaction_s=rng.uniform(0.3, 1.0), lane_offset_ft=rng.normal(0.0, 1.2), accel_noise=rng.uniform(0.1, 0.4),
+            desired_speed=cruise * rng.uniform(1.15, 1.35),
+            headway_s=rng.uniform(2.5, 4.0),
+            min_gap_ft=20.0,
+            accel=rng.uniform(2.5, 4.0),
+            brake=rng.uniform(4.0, 6.0),
+            lateral_accel=rng.uniform(7.0, 11.0),
+            reaction_s=rng.uniform(0.3, 1.0),
+            lane_offset_ft=rng.normal(0.0, 1.2),
+            accel_noise=rng.uniform(0.1, 0.4),
         )
 
     def equilibrium_gap(self, speed: float) -> float:
@@ -92,8 +99,15 @@ class Driver:
         return (self.min_gap_ft + speed * self.headway_s) / math.sqrt(1 - (speed / self.desired_speed) ** 4)
 
 
-def follow(path: Path2D, driver: Driver, lead_s: np.ndarray, lead_v: np.ndarray, noise: np.ndarray,
-           start: int = 0, prefix: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
+def follow(
+    path: Path2D,
+    driver: Driver,
+    lead_s: np.ndarray,
+    lead_v: np.ndarray,
+    noise: np.ndarray,
+    start: int = 0,
+    prefix: tuple[np.ndarray, np.ndarray] | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
     """The ego's arc length and speed ``[T]`` (ft, ft/s): IDM behind the lead, reacting to what it saw ``reaction_s`` ago.
 
     Its free-road speed follows the path's speed limit for the driver, so it slows for turns itself;

@@ -50,7 +50,9 @@ class PlanEncoder(nn.Module):
         kept = kept_frames(plan_frames)
         self.register_buffer("kept", torch.tensor(kept, dtype=torch.int64), persistent=False)
         self.conv = nn.Conv1d(3, PLAN_CHANNELS, 5, padding=2)
-        self.mlp = nn.Sequential(nn.Linear(PLAN_CHANNELS * len(kept), PLAN_HIDDEN), nn.ReLU(), nn.Linear(PLAN_HIDDEN, pred_len * PLAN_FEATURES))
+        self.mlp = nn.Sequential(
+            nn.Linear(PLAN_CHANNELS * len(kept), PLAN_HIDDEN), nn.ReLU(), nn.Linear(PLAN_HIDDEN, pred_len * PLAN_FEATURES)
+        )
 
     def forward(self, plan: Tensor, valid: Tensor, frame: ModelFrame) -> Tensor:
         plan, valid = plan[:, self.kept], valid[:, self.kept, None]
@@ -72,7 +74,10 @@ class Network(ours.Network):
         features zero, so this network predicts what ``plan_free`` predicts until training moves
         them (the plan encoder keeps its random start and gets gradients from there)."""
         if type(plan_free) is not ours.Network or {f.name: getattr(plan_free.settings, f.name) for f in fields(plan_free.settings)} != {
-            "variant": "ours", "pred_len": self.settings.pred_len, "obs_len": self.settings.obs_len}:
+            "variant": "ours",
+            "pred_len": self.settings.pred_len,
+            "obs_len": self.settings.obs_len,
+        }:
             raise OptionError(f"warm start: needs an `ours` network of this horizon, got {plan_free.settings}")
         state = {k: v for k, v in plan_free.state_dict().items() if not k.startswith("head.0.")}
         missing, unexpected = self.load_state_dict(state, strict=False)
@@ -90,14 +95,28 @@ class Network(ours.Network):
         return (*super().batch_inputs(batch), *plan_inputs(batch, self.settings))
 
     def predict_local(  # type: ignore[override]
-        self, obs: Tensor, classes: Tensor, mask: Tensor, plan: Tensor, plan_valid: Tensor, noise: Tensor, contributors: Tensor | None = None
+        self,
+        obs: Tensor,
+        classes: Tensor,
+        mask: Tensor,
+        plan: Tensor,
+        plan_valid: Tensor,
+        noise: Tensor,
+        contributors: Tensor | None = None,
     ) -> tuple[Tensor, Tensor, ModelFrame]:
         """As ``StgcnnNetwork.predict_local``, with the plan (feet relative to the ego's last observed position, map axes)."""
         steps, weights, frame = self.predict_steps(obs, classes, mask, plan, plan_valid, noise, contributors)
         return torch.cumsum(steps, 2), weights, frame
 
     def predict_steps(  # type: ignore[override]
-        self, obs: Tensor, classes: Tensor, mask: Tensor, plan: Tensor, plan_valid: Tensor, noise: Tensor, contributors: Tensor | None = None
+        self,
+        obs: Tensor,
+        classes: Tensor,
+        mask: Tensor,
+        plan: Tensor,
+        plan_valid: Tensor,
+        noise: Tensor,
+        contributors: Tensor | None = None,
     ) -> tuple[Tensor, Tensor, ModelFrame]:
         """The ego's per-frame displacements ``[B, K, T_pred, 2]`` (feet, model frame), the fusion weights and the frame."""
         parts = self.fuse(obs, classes, mask, noise)
