@@ -53,6 +53,20 @@ class ImleRecipe(Recipe):
         return replace(self, **self.per_horizon.get(horizon, {}))
 
 
+# Ours: the ``ours`` network, AdamW with a cosine schedule, the loss on positions, the model
+# with the best validation best-of-20 ADE. No triplet term: it has no lower bound, and past
+# ~35 epochs the furthest sample runs away and training diverges; instead a small all-samples
+# MSE keeps the samples near the data (validation, 3 s, 30 epochs: weight 0 -> ADE 0.930 ft,
+# AMV 110 ft^2; 0.1 -> 0.912, 12.5; 0.3 -> 1.122).
+DEFAULT = ImleRecipe(
+    LoopSettings(epochs=120, batch_size=128, optimizer="adamw", lr=3e-3, schedule="cosine", weight_decay=1e-4, grad_clip=5.0),
+    BestOnValidation(on="ade"),
+    variant="ours",
+    loss_on="positions",
+    triplet_weight=0.0,
+    all_samples_weight=0.1,
+)
+
 RECIPES: dict[str, ImleRecipe] = {
     # The paper's train.py: SGD, lr 0.001 x 0.1 every 40 epochs, 120 epochs of 128 windows, K = 20;
     # it keeps the model whose one-sample validation loss is 3% below the kept one's, checked
@@ -65,39 +79,16 @@ RECIPES: dict[str, ImleRecipe] = {
         variant="paper",
         per_horizon={"5s": {"triplet_weight": 1e-5}},
     ),
-    # Ours: the ``ours`` network, AdamW with a cosine schedule, the loss on positions, the model
-    # with the best validation best-of-20 ADE. No triplet term: it has no lower bound, and past
-    # ~35 epochs the furthest sample runs away and training diverges; instead a small all-samples
-    # MSE keeps the samples near the data (validation, 3 s, 30 epochs: weight 0 -> ADE 0.930 ft,
-    # AMV 110 ft^2; 0.1 -> 0.912, 12.5; 0.3 -> 1.122).
-    "default": ImleRecipe(
-        LoopSettings(epochs=120, batch_size=128, optimizer="adamw", lr=3e-3, schedule="cosine", weight_decay=1e-4, grad_clip=5.0),
-        BestOnValidation(on="ade"),
-        variant="ours",
-        loss_on="positions",
-        triplet_weight=0.0,
-        all_samples_weight=0.1,
-    ),
+    "default": DEFAULT,
     # `default`'s training for `stgcnn-plan` (variant `plan`: `ours` plus the plan encoder).
-    "plan": ImleRecipe(
-        LoopSettings(epochs=120, batch_size=128, optimizer="adamw", lr=3e-3, schedule="cosine", weight_decay=1e-4, grad_clip=5.0),
-        BestOnValidation(on="ade"),
-        variant="plan",
-        loss_on="positions",
-        triplet_weight=0.0,
-        all_samples_weight=0.1,
-        predictor="stgcnn-plan",
-    ),
+    "plan": replace(DEFAULT, variant="plan", predictor="stgcnn-plan"),
     # `plan` started from the shipped `default` model of the same horizon (the plan's share of the
     # head zero, so training starts from `default`'s predictions) and trained 20 epochs at a tenth
     # of its learning rate: what fitted a shared 2-core machine, where 120 epochs from scratch did not.
-    "plan-finetune": ImleRecipe(
-        LoopSettings(epochs=20, batch_size=128, optimizer="adamw", lr=3e-4, schedule="cosine", weight_decay=1e-4, grad_clip=5.0),
-        BestOnValidation(on="ade"),
+    "plan-finetune": replace(
+        DEFAULT,
+        loop=replace(DEFAULT.loop, epochs=20, lr=3e-4),
         variant="plan",
-        loss_on="positions",
-        triplet_weight=0.0,
-        all_samples_weight=0.1,
         predictor="stgcnn-plan",
         init_from="models_onnx/checkpoints/stgcnn-default-{horizon}",
     ),
