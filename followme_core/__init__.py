@@ -25,7 +25,7 @@ from followme_core.errors import MissingDependencyError, TrainingDivergedError  
 from followme_core.interfaces import FilterReport, check_samples, metric_unit  # noqa: E402
 from followme_core.metric_context import MetricContext  # noqa: E402
 from followme_core.seeding import standard_normal  # noqa: E402
-from followme_core.interfaces import AnalysablePredictor, ExportablePredictor, SamplingPredictor  # noqa: E402
+from followme_core.interfaces import AnalysablePredictor, CandidatePlansPredictor, ExportablePredictor, SamplingPredictor  # noqa: E402
 
 __all__ = [
     "Batch",
@@ -63,4 +63,4 @@ __all__ += [
     "metric_unit",
     "standard_normal",
 ]
-__all__ += ["AnalysablePredictor", "ExportablePredictor", "SamplingPredictor"]
+__all__ += ["AnalysablePredictor", "CandidatePlansPredictor", "ExportablePredictor", "SamplingPredictor"]

@@ -36,8 +36,9 @@ from followme_core.scoring.displacement import best_of_k_ade
 from followme_core.scoring.evaluation import predict_checked
 from followme_core.scoring.reports import Evaluation, error_analysis, evaluation, fusion_analysis, predictions, score_file
 from followme_core.scoring.selection import select_windows, window_id
-from followme_core.whatif import LANE_WIDTH_FT, Candidate, OptimiseResult, WhatIfResult, optimise
-from followme_core.whatif import whatif as run_whatif
+from followme_core.whatif import Candidate, WhatIfResult
+from followme_core.whatif import optimise as optimise_plan  # noqa: F401 (followme whatif --optimise, route planners)
+from followme_core.whatif import whatif  # noqa: F401 (followme whatif, route planners)
 
 RUN_FILE = "run.json"
 
@@ -569,46 +570,3 @@ def plot_whatif(scene: Scene, plans: Sequence[LeadPlan], results: Sequence[WhatI
     from followme_core.scoring.plotting import plot_whatif as draw
 
     draw(scene, plans, results, Path(out), title)
-
-
-def _plan_model(model: Predictor | str | Path, threads: int) -> Predictor:
-    if isinstance(model, Predictor):
-        return model
-    from followme_core.runtime import OnnxPredictor
-
-    return OnnxPredictor(model, threads)
-
-
-def whatif(
-    model: Predictor | str | Path,
-    scene: Scene,
-    plans: Sequence[Candidate | LeadPlan] | LeadPlan,
-    num_samples: int = 20,
-    seed: int = 0,
-    lane_width_ft: float = LANE_WIDTH_FT,
-    threads: int = 1,
-) -> list[WhatIfResult]:
-    """The ego of ``scene`` predicted on each candidate lead plan, with its following measures.
-
-    ``model`` is a plan-using predictor (route-follow, idm, a plan STGCNN) or the path of an exported
-    ``.onnx`` model that takes the plan (run by onnxruntime with ``threads``, no torch). All
-    candidates go through the model in one batched call; see ``followme_core.whatif``.
-    """
-    return run_whatif(_plan_model(model, threads), scene, plans, num_samples, seed, lane_width_ft)
-
-
-def optimise_plan(
-    model: Predictor | str | Path,
-    scene: Scene,
-    base: LeadPlan,
-    grid: Mapping[str, Sequence[float]],
-    objective: str = "lateral-deviation",
-    min_time_gap_s: float | None = None,
-    num_samples: int = 20,
-    seed: int = 0,
-    lane_width_ft: float = LANE_WIDTH_FT,
-    threads: int = 1,
-) -> OptimiseResult:
-    """Grid search over edits of ``base`` (edit name -> values, e.g. ``{"shift_lateral": [-2, 0, 2]}``) for the
-    candidate with the lowest ``objective`` whose expected smallest time gap is at least ``min_time_gap_s``."""
-    return optimise(_plan_model(model, threads), scene, base, grid, objective, min_time_gap_s, num_samples, seed, lane_width_ft)

@@ -16,7 +16,8 @@ import numpy as np
 
 from followme_core.errors import OptionError, PluginError, ValueCheckError
 from followme_core.metric_context import MetricContext
-from followme_core.scene import Batch, VehicleClass
+from followme_core.lead_plan import LeadPlan
+from followme_core.scene import Batch, Scene, VehicleClass
 from followme_core.validation import check_finite, check_shape
 
 
@@ -228,6 +229,21 @@ class ExportablePredictor(Protocol):
     def export_module(self, obs_len: int, pred_len: int) -> Any: ...
 
     def noise_dims(self, pred_len: int) -> tuple[int, ...]: ...
+
+
+@runtime_checkable
+class CandidatePlansPredictor(Protocol):
+    """A plan-using predictor that predicts one scene on many candidate lead plans at once (``followme whatif``),
+    doing the scene's part of the work once rather than once per plan.
+
+    ``predict_plans(scene, plans, num_samples, seed)`` returns ``[C, K, T_pred, 2]`` absolute positions
+    in feet for the C windows of ``plans``, equal (within float tolerance) to ``predict`` of
+    ``Batch.for_plans(scene, plans)``.
+    """
+
+    name: str
+
+    def predict_plans(self, scene: Scene, plans: LeadPlan, num_samples: int = 20, seed: int = 0) -> np.ndarray: ...
 
 
 @runtime_checkable

@@ -215,6 +215,22 @@ class Batch:
         )
 
     @classmethod
+    def for_plans(cls, scene: Scene, plans: LeadPlan) -> Batch:
+        """``scene`` once per window of ``plans``, each with its plan (``followme whatif``'s candidates):
+        the windows share the scene's source and start frame, so a predictor draws them the same noise."""
+        count = len(plans)
+        return cls(
+            np.repeat(scene.obs[None], count, 0),
+            np.repeat(scene.classes[None], count, 0),
+            np.ones((count, scene.num_vehicles), bool),
+            plans.pred_len,
+            None,
+            (scene.source,) * count,
+            np.full(count, scene.start_frame),
+            plans,
+        )
+
+    @classmethod
     def trusted(
         cls,
         obs: np.ndarray,

@@ -1,7 +1,8 @@
 """Route design: what a driver will do on each candidate lead plan (``followme whatif``).
 
 Given one observed scene and candidate lead plans, a plan-using predictor predicts the ego on each
-(all candidates in one batched ``predict`` call), and the predicted samples are summarised by how
+(all candidates in one batched call: ``predict_plans`` where the predictor has it, which does the
+scene's part of the work once, else ``predict`` of the scene repeated once per plan), and the predicted samples are summarised by how
 they follow the lead: lateral deviation from its path, time gap, closest approach, lane exits.
 These are the model's predictions, not measurements of drivers. Numpy only (no torch).
 
@@ -14,12 +15,13 @@ from __future__ import annotations
 import itertools
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from followme_core.errors import OptionError, ShapeError
-from followme_core.interfaces import Predictor
+from followme_core.interfaces import CandidatePlansPredictor, Predictor
 from followme_core.lead_plan import LeadPlan
 from followme_core.plan_edits import EDIT_ORDER, EDITS, edit_variants
 from followme_core.scene import Batch, Scene
@@ -229,20 +231,34 @@ def _as_candidates(plans: Sequence[Candidate | LeadPlan] | LeadPlan) -> list[Can
     return candidates
 
 
+def plan_model(model: Predictor | str | Path, threads: int = 1) -> Predictor:
+    """``model`` itself, or the exported ``.onnx`` model at that path (run by onnxruntime with ``threads``, no torch)."""
+    if isinstance(model, Predictor):
+        return model
+    from followme_core.runtime import OnnxPredictor
+
+    return OnnxPredictor(model, threads)
+
+
 def whatif(
-    predictor: Predictor,
+    predictor: Predictor | str | Path,
     scene: Scene,
     plans: Sequence[Candidate | LeadPlan] | LeadPlan,
     num_samples: int = 20,
     seed: int = 0,
     lane_width_ft: float = LANE_WIDTH_FT,
+    threads: int = 1,
 ) -> list[WhatIfResult]:
-    """The ego of ``scene`` predicted on each candidate plan, with its following ``MEASURES``.
+    """The ego of ``scene`` predicted on each candidate plan, with its following ``MEASURES``
+    (``followme_core.api.whatif``).
 
     ``predictor`` must use the lead's plan (``plan_form`` not None): route-follow, idm, a plan
-    STGCNN, eager or exported (``OnnxPredictor``). Every candidate must reach the predictor's horizon
-    (``plan.pred_len``) and share one ``first_frame``; all run in one ``predict`` call.
+    STGCNN, eager or exported (``OnnxPredictor``, or the path of its ``.onnx``, run with ``threads``).
+    Every candidate must reach the predictor's horizon (``plan.pred_len``) and share one
+    ``first_frame``; all run in one call (``CandidatePlansPredictor.predict_plans`` where the
+    predictor is one, else ``predict``).
     """
+    predictor = plan_model(predictor, threads)
     if getattr(predictor, "plan_form", None) is None:
         raise OptionError(
             f"predictor {predictor.name!r} takes no lead plan, so candidate plans cannot change its prediction; use a plan-using predictor"
@@ -257,19 +273,12 @@ def whatif(
                 f"plan {candidate.label!r}: reaches frame {candidate.plan.pred_len}; the scene's future has {len(scene.future)} frames"
             )
     plan = LeadPlan.concatenate([c.plan for c in candidates])
-    count = len(candidates)
-    batch = Batch(
-        np.repeat(scene.obs[None], count, 0),
-        np.repeat(scene.classes[None], count, 0),
-        np.ones((count, scene.num_vehicles), bool),
-        plan.pred_len,
-        None,
-        (scene.source,) * count,
-        np.full(count, scene.start_frame),
-        plan,
-    )
-    samples = predictor.predict(batch, num_samples, seed)  # [C, K, T, 2]
-    measures = following_measures(samples, plan, batch.last_ego_position, lane_width_ft)
+    if isinstance(predictor, CandidatePlansPredictor):
+        samples = predictor.predict_plans(scene, plan, num_samples, seed)  # [C, K, T, 2]
+    else:
+        samples = predictor.predict(Batch.for_plans(scene, plan), num_samples, seed)
+    start = np.broadcast_to(scene.obs[-1, 0], (len(candidates), 2))
+    measures = following_measures(samples, plan, start, lane_width_ft)
     return [
         WhatIfResult(c.label, dict(c.edits), samples[i], {name: float(values[i]) for name, values in measures.items()})
         for i, c in enumerate(candidates)
@@ -333,7 +342,7 @@ class OptimiseResult:
 
 
 def optimise(
-    predictor: Predictor,
+    predictor: Predictor | str | Path,
     scene: Scene,
     base: LeadPlan,
     grid: Mapping[str, Sequence[float]],
@@ -342,16 +351,18 @@ def optimise(
     num_samples: int = 20,
     seed: int = 0,
     lane_width_ft: float = LANE_WIDTH_FT,
+    threads: int = 1,
 ) -> OptimiseResult:
-    """Exhaustive grid search: every combination of ``grid`` (edit name -> values) applied to ``base``,
-    predicted in one batched call; the best is the feasible candidate (expected smallest time gap
+    """Exhaustive grid search (``followme_core.api.optimise_plan``): every combination of ``grid`` (edit name ->
+    values, e.g. ``{"shift_lateral": [-2, 0, 2]}``) applied to ``base``, predicted in one batched call
+    (``predictor`` as ``whatif`` takes it); the best is the feasible candidate (expected smallest time gap
     ``time_gap_min_s`` at least ``min_time_gap_s``, where given) with the lowest ``objective``
     (a key of ``OBJECTIVES``); ties go to the first in grid order. Deterministic for a seed.
     """
     if objective not in OBJECTIVES:
         raise OptionError(f"objective {objective!r} is not one of {', '.join(OBJECTIVES)}")
     candidates = edited_candidates(base, grid)
-    results = whatif(predictor, scene, candidates, num_samples, seed, lane_width_ft)
+    results = whatif(predictor, scene, candidates, num_samples, seed, lane_width_ft, threads)
     recorded, edited = results[0], results[1:]
     feasible = [i for i, r in enumerate(edited) if min_time_gap_s is None or r.measures["time_gap_min_s"] >= min_time_gap_s]
     measure = OBJECTIVES[objective]

@@ -13,7 +13,15 @@ The contract between ``followme export`` and this runtime (written in every card
   relative to the same origin, and ``plan_valid`` ``[batch, P]`` (1 valid, 0 padding);
 - output ``future`` ``[batch, samples, T_pred, 2]`` feet relative to the same origin, or, where
   the card's ``outputs.future.kind`` is "displacements", per-frame displacements that the runtime
-  sums in float64 (accumulated positions of hundreds of feet would lose digits in float32).
+  sums in float64 (accumulated positions of hundreds of feet would lose digits in float32);
+- for plan models, optionally, a second graph beside the model (the card's ``candidates``: its
+  ``file``, ``NAME.candidates.onnx``, and its ``inputs`` and ``outputs``) that predicts each window
+  on C candidate plans at once (``followme whatif``): the same inputs, but ``plan``
+  ``[batch, candidates, P, 2]`` and ``plan_valid`` ``[batch, candidates, P]``, and ``future``
+  ``[batch, candidates, samples, T_pred, 2]``, where ``future[:, c]`` equals the model's output with
+  ``plan[:, c]`` (same obs and noise); the scene's part of the network runs once per window, not
+  once per candidate. ``OnnxPredictor.predict_plans`` uses it, and runs a model without one on the
+  scene repeated once per plan.
 
 Floating inputs and the output are float32, or float64 where the card says so (for models whose
 outputs reach hundreds of feet, where float32's resolution is a few 1e-5 ft).
@@ -64,6 +72,11 @@ def card_path(model_path: Path) -> Path:
     return Path(model_path).with_suffix(".json")
 
 
+def candidates_path(model_path: Path) -> Path:
+    """The candidate-plans graph that ships beside a plan model ``model_path``: ``NAME.onnx`` -> ``NAME.candidates.onnx``."""
+    return Path(model_path).with_suffix(".candidates.onnx")
+
+
 def read_card(model_path: Path) -> dict[str, Any]:
     path = card_path(model_path)
     try:
@@ -107,6 +120,22 @@ def _check_horizon(card: dict[str, Any], path: Path) -> None:
 
 def _check_card_against_graph(card: dict[str, Any], session: Any, path: Path) -> None:
     """Names, dtypes and fixed sizes of the graph's inputs and outputs must be the card's."""
+    _check_graph_io(card, session, path)
+    if card["inputs"]["obs"]["shape"][1] != card["obs_len"] or card["outputs"][OUTPUT]["shape"][2] != card["pred_len"]:
+        raise CheckpointError(f"{path}: the card's obs_len/pred_len disagree with its input/output shapes")
+    if ("plan" in card["inputs"]) != ("plan_valid" in card["inputs"]) or (
+        "plan" in card["inputs"] and "first_frame" not in card.get("plan", {})
+    ):
+        raise CheckpointError(
+            f"{path}: a model reading the lead's plan needs the inputs plan and plan_valid and the card's plan.first_frame"
+        )
+    if "candidates" in card and "plan" not in card["inputs"]:
+        raise CheckpointError(f"{path}: the card names a candidate-plans graph, but the model reads no plan")
+
+
+def _check_graph_io(card: dict[str, Any], session: Any, path: Path) -> None:
+    """The graph's input and output names, dtypes and fixed sizes must be those of ``card``'s ``inputs`` and
+    ``outputs`` (the model card's, or its ``candidates`` section's), and the output kind a known one."""
     graph = {"inputs": session.get_inputs(), "outputs": session.get_outputs()}
     for side, expected_names in (("inputs", INPUTS), ("outputs", (OUTPUT,))):
         declared = card[side]
@@ -126,14 +155,6 @@ def _check_card_against_graph(card: dict[str, Any], session: Any, path: Path) ->
             for graph_dim, card_dim in zip(arg.shape, spec["shape"]):
                 if isinstance(card_dim, int) and isinstance(graph_dim, int) and graph_dim != card_dim:
                     raise CheckpointError(f"{path}: {name} has shape {arg.shape} in the graph, {spec['shape']} in the card")
-    if card["inputs"]["obs"]["shape"][1] != card["obs_len"] or card["outputs"][OUTPUT]["shape"][2] != card["pred_len"]:
-        raise CheckpointError(f"{path}: the card's obs_len/pred_len disagree with its input/output shapes")
-    if ("plan" in card["inputs"]) != ("plan_valid" in card["inputs"]) or (
-        "plan" in card["inputs"] and "first_frame" not in card.get("plan", {})
-    ):
-        raise CheckpointError(
-            f"{path}: a model reading the lead's plan needs the inputs plan and plan_valid and the card's plan.first_frame"
-        )
     if card["outputs"][OUTPUT].get("kind", "positions") not in OUTPUT_KINDS:
         raise CheckpointError(f"{path}: output kind {card['outputs'][OUTPUT]['kind']!r} is not one of {', '.join(OUTPUT_KINDS)}")
 
@@ -148,12 +169,20 @@ class OnnxPredictor(Predictor):
             module docstring); False runs everything on the dynamic session.
         card: the model's card, when it is not (yet) written beside the model (``followme export``
             scores the graph before it writes the card once); checked as a card read from disk.
+        candidates: run ``predict_plans`` on the card's candidate-plans graph where it names one
+            (loaded on first use); False runs it on the scene repeated once per plan, as for a model
+            exported without one.
     """
 
     name = "onnx"
 
     def __init__(
-        self, model: str | Path | None = None, threads: int = 1, specialise: bool = True, card: dict[str, Any] | None = None
+        self,
+        model: str | Path | None = None,
+        threads: int = 1,
+        specialise: bool = True,
+        card: dict[str, Any] | None = None,
+        candidates: bool = True,
     ) -> None:
         if model is None:
             raise OptionError("onnx: pass the model file (--model models_onnx/NAME.onnx)")
@@ -176,23 +205,26 @@ class OnnxPredictor(Predictor):
         self.plan_form = "space-time" if "plan" in self.card["inputs"] else None
         #: Sessions by the sizes of ``_free_dims``.
         self._specialised: dict[tuple[int, ...], Any] = {}
+        self.use_candidates_graph = candidates and "candidates" in self.card
+        self._candidates_session: Any = None
 
     @classmethod
     def load(cls, path: str | Path, threads: int = 1) -> OnnxPredictor:
         return cls(path, threads)
 
-    def _new_session(self, fixed_dims: dict[str, int]) -> Any:
+    def _new_session(self, fixed_dims: dict[str, int], path: Path | None = None) -> Any:
         import onnxruntime
 
+        path = self.path if path is None else path
         options = onnxruntime.SessionOptions()
         options.intra_op_num_threads = self.threads
         options.inter_op_num_threads = 1
         for name, size in fixed_dims.items():
             options.add_free_dimension_override_by_name(name, size)
         try:
-            return onnxruntime.InferenceSession(str(self.path), options, providers=["CPUExecutionProvider"])
-        except Exception as exc:  # onnxruntime raises its own untyped errors for damaged files
-            raise CheckpointError(f"{self.path}: not a loadable ONNX model ({type(exc).__name__}: {exc})") from None
+            return onnxruntime.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+        except Exception as exc:  # onnxruntime raises its own untyped errors for damaged or missing files
+            raise CheckpointError(f"{path}: not a loadable ONNX model ({type(exc).__name__}: {exc})") from None
 
     def _session_for(self, feeds: dict[str, np.ndarray]) -> Any:
         """The session for ``feeds``: specialised to their sizes for one window, else the dynamic one."""
@@ -239,28 +271,58 @@ class OnnxPredictor(Predictor):
 
     def predict(self, batch: Batch, num_samples: int = 20, seed: int = 0) -> np.ndarray:
         """``[B, K, T_pred, 2]`` absolute positions in feet for ``batch``."""
+        feeds = self._scene_feeds(batch, num_samples, seed)
+        if self.plan_form is not None:
+            feeds["plan"], feeds["plan_valid"] = self._plan_feeds(getattr(batch, "lead_plan", None), batch.last_ego_position)
+        feeds = self._typed(feeds)
+        (future,) = self._session_for(feeds).run([OUTPUT], feeds)
+        return relative_positions(self.card, future) + batch.last_ego_position[:, None, None]
+
+    def predict_plans(self, scene: Scene, plans: LeadPlan, num_samples: int = 20, seed: int = 0) -> np.ndarray:
+        """``[C, K, T_pred, 2]`` absolute positions in feet of ``scene``'s ego on each of the C windows of
+        ``plans``: ``predict`` of ``Batch.for_plans(scene, plans)``, in one call of the candidate-plans
+        graph where the card names one (the scene's part once), else of that batch on the model."""
+        if self.plan_form is None:
+            raise OptionError(f"{self.path.name}: takes no lead plan, so candidate plans cannot change its prediction")
+        session = self._candidates()
+        if session is None:
+            return self.predict(Batch.for_plans(scene, plans), num_samples, seed)
+        batch = Batch.from_scenes([replace(scene, future=None, lead_plan=None, lead_future=None)], plans.pred_len)
+        feeds = self._scene_feeds(batch, num_samples, seed)
+        plan, valid = self._plan_feeds(plans, batch.last_ego_position)
+        (future,) = session.run([OUTPUT], self._typed({**feeds, "plan": plan[None], "plan_valid": valid[None]}))
+        return relative_positions(self.card["candidates"], future)[0] + batch.last_ego_position[:, None, None]
+
+    def _candidates(self) -> Any:
+        """The candidate-plans graph's session, made and checked against the card on first use; None without one."""
+        if self.use_candidates_graph and self._candidates_session is None:
+            path = self.path.parent / self.card["candidates"]["file"]
+            session = self._new_session({}, path)
+            _check_graph_io(self.card["candidates"], session, path)
+            self._candidates_session = session
+        return self._candidates_session
+
+    def _scene_feeds(self, batch: Batch, num_samples: int, seed: int) -> dict[str, np.ndarray]:
+        """The graph's inputs but the plan for ``batch`` (float64), after checking that the model can predict it."""
         if batch.pred_len != self.pred_len:
             raise OptionError(f"{self.path.name}: predicts {self.pred_len} frames ({self.horizon}); the windows ask for {batch.pred_len}")
         if batch.obs_len != self.obs_len:
             raise ShapeError(f"obs: {self.path.name} observes {self.obs_len} frames, got {batch.obs_len}")
         if self.card.get("needs_lead_row", False):
             check_lead_row(self.path.name, batch)
-        origin = batch.last_ego_position[:, None, None]  # [B, 1, 1, 2], float64
-        feeds = {
-            "obs": (batch.obs - origin) * batch.mask[:, None, :, None],
+        return {
+            "obs": (batch.obs - batch.last_ego_position[:, None, None]) * batch.mask[:, None, :, None],
             "classes": batch.classes,
             "mask": batch.mask,
             "noise": standard_normal(seed, batch, (num_samples, *self.noise_dims)),
         }
-        if self.plan_form is not None:
-            feeds["plan"], feeds["plan_valid"] = self._plan_feeds(batch)
-        feeds = {name: feeds[name].astype(dtype) for name, dtype in self._input_dtypes}
-        (future,) = self._session_for(feeds).run([OUTPUT], feeds)
-        return relative_positions(self.card, future) + origin
 
-    def _plan_feeds(self, batch: Batch) -> tuple[np.ndarray, np.ndarray]:
-        """``plan [B, P, 2]`` relative to each window's last observed ego position (float64) and ``plan_valid [B, P]``."""
-        plan = getattr(batch, "lead_plan", None)
+    def _typed(self, feeds: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """The inputs the graph reads, in its dtypes."""
+        return {name: feeds[name].astype(dtype) for name, dtype in self._input_dtypes}
+
+    def _plan_feeds(self, plan: LeadPlan | None, origin: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``plan [B, P, 2]`` relative to the last observed ego positions ``origin [B or 1, 2]`` (float64) and ``plan_valid [B, P]``."""
         if plan is None:
             raise OptionError(
                 f"{self.path.name}: needs the lead's plan (space-time), which these windows do not carry (--lead-plan plan.json)"
@@ -270,7 +332,7 @@ class OnnxPredictor(Predictor):
             raise ShapeError(
                 f"lead plan: {self.path.name} reads plans from frame {first} through {self.pred_len}, got one from frame {plan.first_frame}"
             )
-        return plan.positions - batch.last_ego_position[:, None], plan.valid
+        return plan.positions - origin[:, None], plan.valid
 
     def predict_scene(
         self, scene: Scene | np.ndarray, num_samples: int = 20, seed: int = 0, lead_plan: LeadPlan | None = None
@@ -286,9 +348,10 @@ class OnnxPredictor(Predictor):
 
 
 def relative_positions(card: dict[str, Any], future: np.ndarray) -> np.ndarray:
-    """The graph's ``future [B, K, T, 2]`` as float64 positions relative to the last observed ego position."""
+    """The graph's ``future [B, K, T, 2]`` (or the candidates graph's ``[B, C, K, T, 2]``, with its section of the
+    card) as float64 positions relative to the last observed ego position."""
     future = future.astype(np.float64)
-    return np.cumsum(future, axis=2) if card["outputs"][OUTPUT].get("kind", "positions") == "displacements" else future
+    return np.cumsum(future, axis=-2) if card["outputs"][OUTPUT].get("kind", "positions") == "displacements" else future
 
 
 def read_scene(path: str | Path) -> Scene:

@@ -20,7 +20,7 @@ import numpy as np
 from followme_core.errors import OptionError
 from followme_core.interfaces import ExportablePredictor, Predictor
 from followme_core.paths import CHECKOUT_ROOT, atomic_write_bytes
-from followme_core.runtime import CARD_FORMAT, INPUTS, OUTPUT, OUTPUT_KINDS, card_path
+from followme_core.runtime import CARD_FORMAT, INPUTS, OUTPUT, OUTPUT_KINDS, candidates_path, card_path
 
 OPSET = 17
 PREPROCESSING = (
@@ -47,6 +47,44 @@ def _symbolic_shapes(obs_len: int, pred_len: int, noise_dims: tuple[int, ...], d
     }
 
 
+def _candidate_shapes(shapes: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    """``shapes`` with the plan inputs and the output given a ``candidates`` dimension after ``batch``."""
+    return {
+        **shapes,
+        **{name: {**shapes[name], "shape": ["batch", "candidates", *shapes[name]["shape"][1:]]} for name in ("plan", "plan_valid", OUTPUT)},
+    }
+
+
+CANDIDATES_CONTRACT = (
+    "Each window on C candidate plans at once (followme whatif): the model's inputs, with plan [batch, candidates, P, 2] and "
+    "plan_valid [batch, candidates, P]; future[:, c] equals the model's future with plan[:, c] and the same obs, classes, mask "
+    "and noise. The scene's part of the network (everything before the plan's features) runs once per window."
+)
+
+
+def _graph(module: Any, example: dict[str, Any], names: list[str], shapes: dict[str, dict[str, Any]]) -> Any:
+    """``module`` traced on ``example``'s inputs ``names`` to an ONNX model, with ``shapes``' named dimensions dynamic, checked by onnx."""
+    import onnx
+    import torch
+
+    dynamic = {name: {i: d for i, d in enumerate(shapes[name]["shape"]) if isinstance(d, str)} for name in [*names, OUTPUT]}
+    buffer = io.BytesIO()
+    with torch.no_grad():
+        torch.onnx.export(
+            module,
+            tuple(example[name] for name in names),
+            buffer,
+            input_names=names,
+            output_names=[OUTPUT],
+            dynamic_axes=dynamic,
+            opset_version=OPSET,
+            dynamo=False,
+        )
+    model = onnx.load_from_string(buffer.getvalue())
+    onnx.checker.check_model(model, full_check=True)
+    return model
+
+
 def git_commit() -> str | None:
     try:
         result = subprocess.run(["git", "rev-parse", "HEAD"], cwd=CHECKOUT_ROOT, capture_output=True, text=True, timeout=10)
@@ -68,7 +106,9 @@ def export_onnx(
 ) -> dict[str, Any]:
     """Write ``out`` (.onnx) and, with ``card_file``, its card (.json); returns the card. The graph is checked with onnx's checker.
 
-    ``dtype`` (float32 or float64) is the precision of the graph's floating inputs and output.
+    ``dtype`` (float32 or float64) is the precision of the graph's floating inputs and output. A plan
+    model whose predictor has a ``candidates_module`` (see ``followme_core.runtime``) also gets its
+    candidate-plans graph, ``NAME.candidates.onnx``, named in the card's ``candidates``.
     """
     import onnx
     import torch
@@ -101,21 +141,13 @@ def export_onnx(
         "plan_valid": torch.ones(2, plan_frames, dtype=float_type),
         "noise": torch.randn(2, 4, *noise_dims, dtype=float_type),
     }
-    dynamic = {name: {i: d for i, d in enumerate(shapes[name]["shape"]) if isinstance(d, str)} for name in [*used, OUTPUT]}
-    buffer = io.BytesIO()
-    with torch.no_grad():
-        torch.onnx.export(
-            module,
-            tuple(example[name] for name in used),
-            buffer,
-            input_names=used,
-            output_names=[OUTPUT],
-            dynamic_axes=dynamic,
-            opset_version=OPSET,
-            dynamo=False,
-        )
-    model = onnx.load_from_string(buffer.getvalue())
-    onnx.checker.check_model(model, full_check=True)
+    model = _graph(module, example, used, shapes)
+    candidates_module = getattr(predictor, "candidates_module", None) if plan_frames else None
+    candidates = None
+    if candidates_module is not None:
+        candidate_shapes = _candidate_shapes(shapes)
+        plans = {"plan": example["plan"][:, None].repeat(1, 3, 1, 1), "plan_valid": example["plan_valid"][:, None].repeat(1, 3, 1)}
+        candidates = _graph(candidates_module(obs_len, pred_len).eval().to(float_type), {**example, **plans}, used, candidate_shapes)
     card = {
         "format": CARD_FORMAT,
         "predictor": predictor.name,
@@ -142,6 +174,18 @@ def export_onnx(
             if plan_frames
             else {}
         ),
+        **(
+            {
+                "candidates": {
+                    "file": candidates_path(Path(out)).name,
+                    "contract": CANDIDATES_CONTRACT,
+                    "inputs": {name: candidate_shapes[name] for name in used},
+                    "outputs": {OUTPUT: {**candidate_shapes[OUTPUT], "kind": output_kind}},
+                }
+            }
+            if candidates is not None
+            else {}
+        ),
         "noise": {
             "input": "noise",
             "distribution": "standard normal",
@@ -156,6 +200,8 @@ def export_onnx(
     }
     out = Path(out)
     atomic_write_bytes(out, model.SerializeToString())
+    if candidates is not None:
+        atomic_write_bytes(candidates_path(out), candidates.SerializeToString())
     if card_file:
         write_card(out, card)
     return card

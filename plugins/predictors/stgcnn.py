@@ -182,7 +182,7 @@ class StgcnnPredictor(NetworkPredictor, ExportablePredictor, AnalysablePredictor
         with torch.no_grad():
             noise = window_noise(batch, num_samples, self.network.input_channels, seed)
             keep = None if contributors is None else torch.from_numpy(contributors.astype(np.float32))
-            return network.predict_local(*network.batch_inputs(batch), noise, keep)
+            return network.predict_local(*network.batch_inputs(batch), noise, contributors=keep)
 
     def predict(self, batch: Batch, num_samples: int = 20, seed: int = 0) -> np.ndarray:
         return self.predict_with_contributors(batch, None, num_samples, seed)

@@ -64,6 +64,13 @@ class ModelFrame:
         """Model-frame points ``[B, ..., 2]`` (feet) back to map-frame points (feet)."""
         return self.vectors_to_map(points) + self.origin.reshape(points.shape[0], *([1] * (points.ndim - 2)), 2)
 
+    def repeated(self, count: int) -> ModelFrame:
+        """Each window's frame ``count`` times in a row (``[B * count]`` frames), for ``count`` inputs per window."""
+        batch = self.origin.shape[0]
+        return ModelFrame(
+            self.origin[:, None].expand(batch, count, 2).reshape(-1, 2), self.rotation[:, None].expand(batch, count, 2, 2).reshape(-1, 2, 2)
+        )
+
     def vectors_to_map(self, vectors: Tensor) -> Tensor:
         """Model-frame vectors ``[B, ..., 2]`` (e.g. displacements) rotated back to the map's axes."""
         shape = vectors.shape
@@ -155,18 +162,17 @@ class StgcnnNetwork(nn.Module):
         """Per-frame displacements ``[B, T_obs, N, 2]`` of model-frame positions, the first frame 0."""
         return torch.cat([torch.zeros_like(local[:, :1]), local[:, 1:] - local[:, :-1]], 1)
 
-    def predict_local(
-        self, obs: Tensor, classes: Tensor, mask: Tensor, noise: Tensor, contributors: Tensor | None = None
-    ) -> tuple[Tensor, Tensor, ModelFrame]:
+    def predict_local(self, *inputs: Tensor, contributors: Tensor | None = None) -> tuple[Tensor, Tensor, ModelFrame]:
         """Sampled futures in the model frame and the fusion weights.
 
-        Args as ``fuse``, whose fused ego embedding becomes the ego's displacements, and
+        ``inputs`` are ``batch_inputs`` and the noise, as ``fuse`` takes them (a variant may read
+        more, e.g. the lead's plan), whose fused ego embedding becomes the ego's displacements, and
         ``contributors [B, N]``: 1.0 for the vehicles whose fusion contribution counts (default
         all; the analysis drops some). Returns ``[B, K, T_pred, 2]`` positions in feet relative
         to the ego's last observed one (model frame), fusion weights ``[B, K, N, T_pred, H]`` and
         the frame.
         """
-        steps, weights, frame = self.predict_steps(obs, classes, mask, noise, contributors)
+        steps, weights, frame = self.predict_steps(*inputs, contributors=contributors)
         return torch.cumsum(steps, 2), weights, frame
 
     def predict_steps(
@@ -241,9 +247,9 @@ class StgcnnNetwork(nn.Module):
         weights = torch.sigmoid(self.fusion_cnn(fusion_in)).reshape(batch, k, t_pred, h, n)
         return weights.permute(0, 1, 4, 2, 3) * others[:, None, :, None, None]
 
-    def forward(self, obs: Tensor, classes: Tensor, mask: Tensor, noise: Tensor) -> Tensor:
-        """``[B, K, T_pred, 2]`` sampled ego positions, feet, map frame; arguments as ``predict_local``."""
-        local, _, frame = self.predict_local(obs, classes, mask, noise)
+    def forward(self, *inputs: Tensor) -> Tensor:
+        """``[B, K, T_pred, 2]`` sampled ego positions, feet, map frame; ``inputs`` as ``predict_local``'s."""
+        local, _, frame = self.predict_local(*inputs)
         return frame.to_map(local)
 
 

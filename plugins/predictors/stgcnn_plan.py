@@ -7,18 +7,18 @@ Importing this module is cheap: torch is imported only when a network is built, 
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
 from followme_core import Batch, OptionError, hookimpl
-from followme_plugins.predictors.stgcnn import NetworkSettings, StgcnnPredictor, centred
+from followme_plugins.predictors.stgcnn import NetworkSettings, StgcnnPredictor, centred, network_inputs, window_noise
 
 if TYPE_CHECKING:
     import torch
 
-    from followme_core import LeadPlan
+    from followme_core import LeadPlan, Scene
 
 FORMAT = "followme-stgcnn-plan/1"
 
@@ -54,12 +54,11 @@ def required_plan(predictor_name: str, batch: Batch) -> LeadPlan:
     return batch.lead_plan
 
 
-def plan_inputs(batch: Batch, settings: PlanNetworkSettings) -> tuple[torch.Tensor, torch.Tensor]:
-    """``plan [B, P, 2]`` float32 feet relative to each window's last observed ego position (map
-    axes, subtracted in float64) and ``plan_valid [B, P]`` float32 of ``batch.lead_plan``."""
+def plan_inputs(plan: LeadPlan, batch: Batch, settings: PlanNetworkSettings) -> tuple[torch.Tensor, torch.Tensor]:
+    """``plan [B, P, 2]`` float32 feet relative to the last observed ego position of ``batch``'s windows (one
+    per plan, or one for all; map axes, subtracted in float64) and ``plan_valid [B, P]`` float32."""
     import torch
 
-    plan = required_plan(StgcnnPlanPredictor.name, batch)
     if plan.first_frame != settings.plan_first_frame or plan.positions.shape[1] != settings.plan_frames:
         raise OptionError(
             f"lead plan: the model reads plans from frame {settings.plan_first_frame} ({settings.plan_frames} frames), "
@@ -97,6 +96,30 @@ class StgcnnPlanPredictor(StgcnnPredictor):
 
         self.check_lengths(obs_len, pred_len)
         return SampledPlanStgcnn(self.network).eval()
+
+    def candidates_module(self, obs_len: int, pred_len: int) -> torch.nn.Module:
+        """A torch module ``(obs, classes, mask, plan [B, C, P, 2], plan_valid [B, C, P], noise) -> displacements
+        [B, C, K, T_pred, 2]`` equal to ``predict_plans`` (the card's ``candidates`` graph)."""
+        from followme_plugins.predictors.stgcnn_variants.plan import CandidatePlanStgcnn
+
+        self.check_lengths(obs_len, pred_len)
+        return CandidatePlanStgcnn(self.network).eval()
+
+    def predict_plans(self, scene: Scene, plans: LeadPlan, num_samples: int = 20, seed: int = 0) -> np.ndarray:
+        """``predict`` of ``Batch.for_plans(scene, plans)`` (``[C, K, T_pred, 2]`` feet), running the scene's
+        part of the network once and the plan encoder and head per plan (``Network.candidate_steps``)."""
+        import torch
+
+        batch = Batch.from_scenes([replace(scene, future=None, lead_plan=None, lead_future=None)], plans.pred_len)
+        self.check_lengths(batch.obs_len, batch.pred_len)
+        network = self.network
+        network.eval()
+        with torch.no_grad():
+            plan, valid = plan_inputs(plans, batch, network.settings)
+            noise = window_noise(batch, num_samples, network.input_channels, seed)
+            steps, _, frame = network.candidate_steps(*network_inputs(batch), plan[None], valid[None], noise)
+            positions = frame.to_map(torch.cumsum(steps, 3))
+        return positions[0].double().numpy() + batch.last_ego_position[:, None, None]
 
 
 @hookimpl

@@ -50,4 +50,10 @@ class Network(StgcnnNetwork):
         return ego, embedding, self.fusion_weights(embedding, class_emb, mask)
 
     def displacements(self, ego: Tensor, feats: Tensor) -> Tensor:
-        return (self.head(ego) + feats[:, None, None, -1, 0, :2]) * DISPLACEMENT_SCALE_FT
+        return self.head_displacements(self.head(ego), feats)
+
+    def head_displacements(self, head_out: Tensor, feats: Tensor) -> Tensor:
+        """The head's output ``[B, ..., 2]`` as displacements in feet: a residual over the ego's last
+        observed displacement in ``feats`` (constant velocity)."""
+        last = feats[:, -1, 0, :2]
+        return (head_out + last.reshape(last.shape[0], *([1] * (head_out.ndim - 2)), 2)) * DISPLACEMENT_SCALE_FT

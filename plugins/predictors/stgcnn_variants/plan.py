@@ -5,7 +5,9 @@ last observed frame), of which every ``PLAN_STRIDE``-th (the last included) is r
 ego's frame, scaled and zeroed where invalid, with the valid mask as a third channel; a 1-D CNN
 and an MLP make ``PLAN_FEATURES`` features per predicted frame, which the output head reads beside
 the ego's fused embedding. The plan features are computed once per window, not per sample: the
-samples differ only by the noise entering through the ego's input, as in ``ours``.
+samples differ only by the noise entering through the ego's input, as in ``ours``. So for C
+candidate plans of one window (``followme whatif``) the scene's part runs once and only the plan
+encoder and the head run per candidate (``Network.candidate_steps``).
 """
 
 from __future__ import annotations
@@ -90,23 +92,9 @@ class Network(ours.Network):
 
     def batch_inputs(self, batch: Batch) -> tuple[Tensor, ...]:
         """``obs, classes, mask`` as ``ours``, then ``plan [B, P, 2]`` and ``plan_valid [B, P]`` (float32)."""
-        from followme_plugins.predictors.stgcnn_plan import plan_inputs
+        from followme_plugins.predictors.stgcnn_plan import StgcnnPlanPredictor, plan_inputs, required_plan
 
-        return (*super().batch_inputs(batch), *plan_inputs(batch, self.settings))
-
-    def predict_local(  # type: ignore[override]
-        self,
-        obs: Tensor,
-        classes: Tensor,
-        mask: Tensor,
-        plan: Tensor,
-        plan_valid: Tensor,
-        noise: Tensor,
-        contributors: Tensor | None = None,
-    ) -> tuple[Tensor, Tensor, ModelFrame]:
-        """As ``StgcnnNetwork.predict_local``, with the plan (feet relative to the ego's last observed position, map axes)."""
-        steps, weights, frame = self.predict_steps(obs, classes, mask, plan, plan_valid, noise, contributors)
-        return torch.cumsum(steps, 2), weights, frame
+        return (*super().batch_inputs(batch), *plan_inputs(required_plan(StgcnnPlanPredictor.name, batch), batch, self.settings))
 
     def predict_steps(  # type: ignore[override]
         self,
@@ -118,17 +106,41 @@ class Network(ours.Network):
         noise: Tensor,
         contributors: Tensor | None = None,
     ) -> tuple[Tensor, Tensor, ModelFrame]:
-        """The ego's per-frame displacements ``[B, K, T_pred, 2]`` (feet, model frame), the fusion weights and the frame."""
+        """The ego's per-frame displacements ``[B, K, T_pred, 2]`` (feet, model frame), the fusion weights and the frame,
+        given the plan (feet relative to the ego's last observed position, map axes): ``candidate_steps`` with one candidate."""
+        steps, weights, frame = self.candidate_steps(obs, classes, mask, plan[:, None], plan_valid[:, None], noise, contributors)
+        return steps[:, 0], weights, frame
+
+    def candidate_steps(
+        self,
+        obs: Tensor,
+        classes: Tensor,
+        mask: Tensor,
+        plans: Tensor,
+        plans_valid: Tensor,
+        noise: Tensor,
+        contributors: Tensor | None = None,
+    ) -> tuple[Tensor, Tensor, ModelFrame]:
+        """The ego's per-frame displacements ``[B, C, K, T_pred, 2]`` (feet, model frame) on each of C candidate
+        plans ``plans [B, C, P, 2]`` (``plans_valid [B, C, P]``) of every window, the fusion weights and the frame.
+
+        The scene's part (everything up to the fused ego embedding, over the K samples) runs once per
+        window, the plan encoder once per candidate, and the head's first layer is split into its
+        embedding and plan columns, so only an add, a ReLU and the last layer run per (candidate,
+        sample, frame).
+        """
         parts = self.fuse(obs, classes, mask, noise)
         contributions = parts.contributions if contributors is None else parts.contributions * contributors[:, None, :, None, None]
         ego = parts.own + contributions.sum(2)  # [B, K, T_pred, H]
-        features = self.plan_encoder(plan, plan_valid, parts.frame)[:, None].expand(*ego.shape[:3], -1)
-        return self.displacements(torch.cat([ego, features], -1), parts.features), parts.weights, parts.frame
-
-    def forward(self, obs: Tensor, classes: Tensor, mask: Tensor, plan: Tensor, plan_valid: Tensor, noise: Tensor) -> Tensor:  # type: ignore[override]
-        """``[B, K, T_pred, 2]`` sampled ego positions, feet, relative to the ego's last observed position, map axes."""
-        local, _, frame = self.predict_local(obs, classes, mask, plan, plan_valid, noise)
-        return frame.to_map(local)
+        batch, count = plans.shape[:2]
+        features = self.plan_encoder(plans.flatten(0, 1), plans_valid.flatten(0, 1), parts.frame.repeated(count))
+        features = features.reshape(batch, count, *features.shape[1:])  # [B, C, T_pred, F]
+        first = self.head[0]
+        hidden = (
+            nn.functional.linear(ego, first.weight[:, : self.hidden], first.bias)[:, None]
+            + nn.functional.linear(features, first.weight[:, self.hidden :])[:, :, None]
+        )  # [B, C, K, T_pred, HEAD_HIDDEN]
+        return self.head_displacements(self.head[1:](hidden), parts.features), parts.weights, parts.frame
 
 
 class SampledPlanStgcnn(nn.Module):
@@ -145,4 +157,16 @@ class SampledPlanStgcnn(nn.Module):
 
     def forward(self, obs: Tensor, classes: Tensor, mask: Tensor, plan: Tensor, plan_valid: Tensor, noise: Tensor) -> Tensor:
         steps, _, frame = self.network.predict_steps(obs, classes, mask, plan, plan_valid, noise)
+        return frame.vectors_to_map(steps)
+
+
+class CandidatePlanStgcnn(SampledPlanStgcnn):
+    """The plan network on many candidate plans per window, as one module for ONNX export (the card's
+    ``candidates`` graph): ``forward(obs, classes, mask, plan [B, C, P, 2], plan_valid [B, C, P],
+    noise [B, K, C_noise])`` -> the ego's per-frame displacements ``[B, C, K, T_pred, 2]`` (feet, map
+    axes), equal to ``SampledPlanStgcnn`` on each window repeated once per candidate; the scene's
+    part runs once per window."""
+
+    def forward(self, obs: Tensor, classes: Tensor, mask: Tensor, plan: Tensor, plan_valid: Tensor, noise: Tensor) -> Tensor:
+        steps, _, frame = self.network.candidate_steps(obs, classes, mask, plan, plan_valid, noise)
         return frame.vectors_to_map(steps)
