@@ -1,6 +1,10 @@
 """Route design throughput: ``whatif`` on 100 candidate plans of one scene, one batched call against the
 per-candidate loop it replaces, and ``--optimise`` over a 3-parameter grid; one onnxruntime thread.
 
+The ONNX model runs twice: on its candidate-plans graph (the card's ``candidates``: the scene's part
+of the network once, the plan encoder and head per candidate) and, as before that graph existed, on
+its main graph with the scene repeated once per candidate (``OnnxPredictor(..., candidates=False)``).
+
     python benchmarks/whatif.py                                                     # models_onnx/stgcnn-plan-8s.onnx
     python benchmarks/whatif.py --model models_onnx/stgcnn-plan-3s.onnx --horizon-frames 30
 
@@ -8,7 +12,8 @@ Targets (issue 18): 100 candidates with K = 20 through the ONNX model under 50 m
 optimise over >= 500 candidates under 1 s. The scene is a FollowMe test window whose ego turns
 within the horizon (a synthetic one where the recordings are absent). Each row is the median of
 ``--repeat`` runs after one warm-up; route-follow and idm (numpy) run the same workload for
-comparison.
+comparison. The loop column is always the loop the batched call replaces: one ``whatif`` call per
+candidate, each a ``predict`` of one window (for the ONNX model, on its main graph).
 """
 
 from __future__ import annotations
@@ -76,27 +81,29 @@ def main() -> None:
     parser.add_argument("--model", type=Path, default=MODELS / "stgcnn-plan-8s.onnx", help="An exported plan model (.onnx).")
     parser.add_argument("--horizon-frames", type=int, default=80)
     parser.add_argument("--samples", type=int, default=20)
-    parser.add_argument("--repeat", type=int, default=7)
+    parser.add_argument("--repeat", type=int, default=5)
     args = parser.parse_args()
 
-    from followme_core import FollowMeError
+    from followme_core import Batch, FollowMeError, LeadPlan
     from followme_core.api import create_predictor
     from followme_core.runtime import OnnxPredictor
-    from followme_core.whatif import edited_candidates, optimise, whatif
+    from followme_core.whatif import edited_candidates, following_measures, optimise, whatif
 
     label, scene = turning_scene(args.horizon_frames)
     scene = type(scene)(scene.obs, scene.classes, None, scene.source, scene.start_frame, scene.lead_plan)
     models = {}
     try:
-        model_label = f"onnx {args.model.name}"
         onnx = OnnxPredictor(args.model, threads=1)
         if onnx.plan_form is None:
             raise FollowMeError(f"{args.model} takes no lead plan")
-        models[model_label] = onnx
+        repeated = OnnxPredictor(args.model, threads=1, candidates=False)
+        if onnx.use_candidates_graph:
+            models[f"onnx {args.model.name}, candidates graph"] = (onnx, repeated)
+        models[f"onnx {args.model.name}, scene repeated (before)"] = (repeated, repeated)
     except FollowMeError as exc:
-        model_label = None
+        onnx = None
         print(f"no plan ONNX model here ({exc}); timing the numpy plan predictors only")
-    models.update({"route-follow (numpy)": create_predictor("route-follow"), "idm (numpy)": create_predictor("idm")})
+    models.update({name: (create_predictor(name), create_predictor(name)) for name in ("route-follow", "idm")})
     candidates = edited_candidates(scene.lead_plan, CANDIDATE_GRID, include_base=False)
     print(
         f"scene {label}; {len(candidates)} candidates, K = {args.samples}, {args.horizon_frames} frames; one thread; median of {args.repeat}"
@@ -105,38 +112,31 @@ def main() -> None:
     grid_size = int(np.prod([len(v) for v in OPTIMISE_GRID.values()]))
     print(f"milliseconds, wall / CPU; optimise: the {grid_size}-candidate grid, edits, prediction and measures")
     print(f"{'model':50s} {'batched':>15s} {'loop':>17s} {'loop/batched':>13s} {'optimise':>17s}")
-    for name, model in models.items():
+    for name, (model, per_candidate) in models.items():
         batched = median_ms(lambda model=model: whatif(model, scene, candidates, args.samples), args.repeat)
-        loop = median_ms(lambda model=model: [whatif(model, scene, [c], args.samples) for c in candidates], max(1, args.repeat // 3))
+        loop = median_ms(lambda model=per_candidate: [whatif(model, scene, [c], args.samples) for c in candidates], args.repeat)
         optimised = median_ms(
             lambda model=model: optimise(model, scene, scene.lead_plan, OPTIMISE_GRID, min_time_gap_s=1.0, num_samples=args.samples),
-            max(1, args.repeat // 3),
+            args.repeat,
         )
         print(
             f"{name:50s} {batched[0]:7.1f} / {batched[1]:6.1f} {loop[0]:8.1f} / {loop[1]:6.1f} {loop[1] / batched[1]:13.1f} "
             f"{optimised[0]:8.1f} / {optimised[1]:6.1f}"
         )
-    edits = median_ms(lambda: edited_candidates(scene.lead_plan, OPTIMISE_GRID), max(1, args.repeat // 3))
+    edits = median_ms(lambda: edited_candidates(scene.lead_plan, OPTIMISE_GRID), args.repeat)
     print(f"\nof which: making the {grid_size} edited plans {edits[0]:.1f} / {edits[1]:.1f} ms")
-    if model_label is not None:
-        predict_only = median_ms(lambda: models[model_label].predict(_batch(scene, candidates), args.samples), args.repeat)
-        print(f"          the ONNX predict call of the 100 candidates {predict_only[0]:.1f} / {predict_only[1]:.1f} ms")
-
-
-def _batch(scene, candidates):
-    from followme_core import Batch, LeadPlan
-
-    count = len(candidates)
-    return Batch(
-        np.repeat(scene.obs[None], count, 0),
-        np.repeat(scene.classes[None], count, 0),
-        np.ones((count, scene.num_vehicles), bool),
-        scene.lead_plan.pred_len,
-        None,
-        (scene.source,) * count,
-        np.full(count, scene.start_frame),
-        LeadPlan.concatenate([c.plan for c in candidates]),
-    )
+    plans = LeadPlan.concatenate([c.plan for c in candidates])
+    if onnx is not None:
+        batch = Batch.for_plans(scene, plans)
+        if onnx.use_candidates_graph:
+            graph = median_ms(lambda: onnx.predict_plans(scene, plans, args.samples), args.repeat)
+            print(f"          the ONNX call of the {len(candidates)} candidates, candidates graph {graph[0]:.1f} / {graph[1]:.1f} ms")
+        before = median_ms(lambda: repeated.predict(batch, args.samples), args.repeat)
+        print(f"          the ONNX call of the {len(candidates)} candidates, scene repeated {before[0]:.1f} / {before[1]:.1f} ms")
+        samples = onnx.predict_plans(scene, plans, args.samples)
+        start = batch.last_ego_position
+        measures = median_ms(lambda: following_measures(samples, plans, start), args.repeat)
+        print(f"          the following measures of the {len(candidates)} candidates {measures[0]:.1f} / {measures[1]:.1f} ms")
 
 
 if __name__ == "__main__":

@@ -95,26 +95,33 @@ def _moving_segments(plan: LeadPlan) -> tuple[np.ndarray, np.ndarray, np.ndarray
 
 class _Segments:
     """Segments of C paths as flat coordinate arrays, for fast gathers: start ``(ax, ay)`` and vector
-    ``(dx, dy)``, each ``[C * S]``; segment ``i`` of path ``c`` is entry ``c * S + i``."""
+    ``(dx, dy)``, each ``[C * S]``; segment ``i`` of path ``c`` is entry ``c * S + i``.
+
+    A point's fraction along a segment is ``q . e - e0`` with ``e = d / |d|^2``, and its signed offset
+    ``q . n - n0`` with ``n`` the unit left normal, so each projection gathers three numbers per
+    segment and point, not five (the constants are exact to ~1e-12 ft at map coordinates of 1e4 ft).
+    """
 
     def __init__(self, a: np.ndarray, d: np.ndarray) -> None:
         self.count = a.shape[1]
         self.ax, self.ay = a[..., 0].ravel(), a[..., 1].ravel()
         self.dx, self.dy = d[..., 0].ravel(), d[..., 1].ravel()
         self.length2 = self.dx**2 + self.dy**2
+        self.ex, self.ey = self.dx / self.length2, self.dy / self.length2
+        self.e0 = self.ax * self.ex + self.ay * self.ey
+        length = np.sqrt(self.length2)
+        self.nx, self.ny = -self.dy / length, self.dx / length
+        self.n0 = self.ax * self.nx + self.ay * self.ny
 
     def fraction(self, flat_index: np.ndarray, qx: np.ndarray, qy: np.ndarray) -> np.ndarray:
         """The unclipped fraction along each segment ``flat_index`` of the projection of ``(qx, qy)``."""
-        return (
-            (qx - self.ax.take(flat_index)) * self.dx.take(flat_index) + (qy - self.ay.take(flat_index)) * self.dy.take(flat_index)
-        ) / self.length2.take(flat_index)
+        return qx * self.ex.take(flat_index) + qy * self.ey.take(flat_index) - self.e0.take(flat_index)
 
     def project(self, flat_index: np.ndarray, qx: np.ndarray, qy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The unclipped fraction along each segment ``flat_index`` of the projection of ``(qx, qy)``,
         and the point's signed offset from the segment's line (left positive)."""
-        rx, ry = qx - self.ax.take(flat_index), qy - self.ay.take(flat_index)
-        dx, dy, length2 = self.dx.take(flat_index), self.dy.take(flat_index), self.length2.take(flat_index)
-        return (rx * dx + ry * dy) / length2, (dx * ry - dy * rx) / np.sqrt(length2)
+        lateral = qx * self.nx.take(flat_index) + qy * self.ny.take(flat_index) - self.n0.take(flat_index)
+        return self.fraction(flat_index, qx, qy), lateral
 
     def nearest(self, q: np.ndarray, index: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Of segments ``index [C, M, W]`` the nearest to each point ``q [C, M, 2]``: its fraction along
@@ -165,20 +172,23 @@ def project_onto_plan(points: np.ndarray, plan: LeadPlan, start: np.ndarray) -> 
     reached = np.take_along_axis(arc, first, 1) + u0 * np.take_along_axis(length, first, 1) + travelled
     centre_index = np.clip((arc[:, None, 1:-1] <= reached[..., None]).sum(-1), 0, segments - 1)  # [C, T]
     cx, cy = centre[..., 0], centre[..., 1]
-    centre_index = _jump(path, centre_index, offset, cx, cy, _CENTRE_JUMPS)
-    flat = points.reshape(num, samples * steps, 2)
-    qx, qy = flat[..., 0], flat[..., 1]
-    index = _jump(path, np.broadcast_to(centre_index[:, None], (num, samples, steps)).reshape(num, -1), offset, qx, qy, _JUMPS)
-    u, lateral = path.project(index + offset, qx, qy)
-    frame = plan.first_frame + np.take_along_axis(column, index, 1) + np.clip(u, 0.0, 1.0)
+    last = offset + segments - 1
+    centre_index = _jump(path, centre_index + offset, offset, last, cx, cy, _CENTRE_JUMPS)
+    qx, qy = points[..., 0].reshape(num, -1), points[..., 1].reshape(num, -1)
+    index = _jump(path, np.repeat(centre_index[:, None], samples, axis=1).reshape(num, -1), offset, last, qx, qy, _JUMPS)
+    u, lateral = path.project(index, qx, qy)
+    frame = plan.first_frame + column.ravel().take(index) + np.clip(u, 0.0, 1.0)
     return frame.reshape(num, samples, steps), lateral.reshape(num, samples, steps)
 
 
-def _jump(path: _Segments, index: np.ndarray, offset: np.ndarray, qx: np.ndarray, qy: np.ndarray, jumps: int) -> np.ndarray:
-    """``index [C, M]`` moved along the path, whole segments at a time, towards the segment each point ``(qx, qy)`` projects into."""
+def _jump(
+    path: _Segments, index: np.ndarray, first: np.ndarray, last: np.ndarray, qx: np.ndarray, qy: np.ndarray, jumps: int
+) -> np.ndarray:
+    """Flat segment indices ``index [C, M]`` moved along each path (``first .. last [C, 1]``), whole segments
+    at a time, towards the segment each point ``(qx, qy)`` projects into."""
     for _ in range(jumps):
-        u = path.fraction(index + offset, qx, qy)
-        index = np.clip(index + np.clip(np.floor(u), -_MAX_JUMP, _MAX_JUMP).astype(np.int64), 0, path.count - 1)
+        step = np.floor(np.clip(path.fraction(index, qx, qy), -_MAX_JUMP, _MAX_JUMP)).astype(np.int64)
+        index = np.clip(index + step, first, last)
     return index
 
 
@@ -190,13 +200,14 @@ def following_measures(
     ``start [C, 2]`` is the ego's last observed position. Time gaps are in seconds at the plan's
     frame rate; a sample ahead of the lead's planned position has a negative time gap.
     """
-    num, _, steps, _ = samples.shape
+    steps = samples.shape[2]
     frame, lateral = project_onto_plan(samples, plan, start)
     gap = (np.arange(1, steps + 1) - frame) / plan.frame_rate  # [C, K, T]
-    distance = np.linalg.norm(samples - plan.future[:, None, :steps], axis=-1)  # [C, K, T]
-    closest = distance.min(axis=-1)
-    origin = np.broadcast_to(start[:, None, None], (num, samples.shape[1], 1, 2))
-    travelled = np.linalg.norm(np.diff(samples, axis=2, prepend=origin), axis=-1).sum(axis=-1)  # [C, K] ft
+    x, y = samples[..., 0], samples[..., 1]
+    lead = plan.future[:, None, :steps]
+    closest = np.hypot(x - lead[..., 0], y - lead[..., 1]).min(axis=-1)  # [C, K]
+    first_step = np.hypot(x[..., 0] - start[:, None, 0], y[..., 0] - start[:, None, 1])
+    travelled = first_step + np.hypot(np.diff(x, axis=-1), np.diff(y, axis=-1)).sum(axis=-1)  # [C, K] ft
     return {
         "lateral_deviation_ft": np.abs(lateral).mean(axis=(1, 2)),
         "lateral_spread_ft": lateral.std(axis=1).mean(axis=-1),
