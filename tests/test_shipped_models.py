@@ -15,7 +15,9 @@ import pytest
 from followme_core.runtime import OnnxPredictor, read_card, relative_positions
 
 ROOT = Path(__file__).resolve().parents[1]
-MODELS = sorted((ROOT / "models_onnx").glob("*.onnx"))
+#: The models, not the candidate-plans graphs shipped beside plan models (named in their cards).
+MODELS = sorted(p for p in (ROOT / "models_onnx").glob("*.onnx") if not p.name.endswith(".candidates.onnx"))
+PLAN_MODELS = [p for p in MODELS if "plan" in read_card(p)["inputs"]]
 
 
 @pytest.fixture(scope="module")
@@ -120,6 +122,27 @@ def test_embed_example_predicts_with_a_shipped_model(model, tmp_path):
     )
     assert proc.returncode == 0, proc.stderr
     assert json.loads(model.with_suffix(".json").read_text())["predictor"] in proc.stdout
+
+
+@pytest.mark.parametrize("model", PLAN_MODELS, ids=model_id)
+def test_shipped_plan_models_predict_candidate_plans_on_their_candidates_graph_as_one_by_one(model):
+    from followme_core import LeadPlan
+    from followme_core.testing import following_batch
+    from followme_core.whatif import edited_candidates
+
+    card = read_card(model)
+    scene = following_batch(pred_len=card["pred_len"], first_frame=card["plan"]["first_frame"]).scene(3)
+    plans = LeadPlan.concatenate(
+        [c.plan for c in edited_candidates(scene.lead_plan, {"shift_lateral": [-3.0, 3.0], "speed_scale": [0.8, 1.2]})]
+    )
+    runtime = OnnxPredictor(model)
+    assert runtime.use_candidates_graph and (model.parent / card["candidates"]["file"]).is_file()
+    together = runtime.predict_plans(scene, plans, 20, seed=1)
+    one_by_one = OnnxPredictor(model, candidates=False)
+    for i in range(len(plans)):
+        np.testing.assert_allclose(
+            together[i], one_by_one.predict_plans(scene, plans.select(np.array([i])), 20, seed=1)[0], rtol=0, atol=1e-4
+        )
 
 
 def test_single_windows_run_on_shape_specialised_sessions_with_the_same_results():
