@@ -9,6 +9,7 @@ no clock, for planners that publish only that. Feet, map frame; see docs/lead-pl
 
 from __future__ import annotations
 
+import copy
 import json
 import math
 from collections.abc import Sequence
@@ -130,6 +131,17 @@ class LeadPlan:
     def frame_index(self, frame: int) -> int:
         """Column of ``positions`` holding ``frame`` (relative to the ego's last observed frame)."""
         return frame - self.first_frame
+
+    def with_positions(self, positions: np.ndarray) -> LeadPlan:
+        """This plan's frames and valid mask with other ``positions [B, P, 2]`` (finite; the invalid leading
+        entries re-padded). The mask's checks, which hold already, are not repeated: the edits
+        (``followme_core.plan_edits``) make hundreds of variants of one plan this way."""
+        positions = np.asarray(positions, float)
+        if positions.shape != self.positions.shape or not np.isfinite(positions).all():
+            raise ValueCheckError(f"lead_plan.positions: expected finite positions of shape {self.positions.shape}, got {positions.shape}")
+        plan = copy.copy(self)
+        object.__setattr__(plan, "positions", _pad_with_first_valid(positions, self.valid))
+        return plan
 
     def select(self, rows: np.ndarray) -> LeadPlan:
         """The plans of windows ``rows``."""

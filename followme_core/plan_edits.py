@@ -12,7 +12,7 @@ or a turn widened near an end may reach; say so where that matters.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -91,7 +91,7 @@ def _variants(plan: LeadPlan, values: Sequence[float], edit: Callable[[np.ndarra
         valid = plan.valid[b]
         now = plan.frame_index(0) - int(np.argmax(valid))
         positions[:, b, valid] = edit(plan.positions[b, valid], now, np.asarray(values, float))
-    return [replace(plan, positions=p) for p in positions]
+    return [plan.with_positions(p) for p in positions]
 
 
 def shift_lateral(plan: LeadPlan, ft: float) -> LeadPlan:

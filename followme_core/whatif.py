@@ -188,7 +188,7 @@ def _jump(
     at a time, towards the segment each point ``(qx, qy)`` projects into."""
     for _ in range(jumps):
         step = np.floor(np.clip(path.fraction(index, qx, qy), -_MAX_JUMP, _MAX_JUMP)).astype(np.int64)
-        index = np.clip(index + step, first, last)
+        index = np.minimum(np.maximum(index + step, first), last)  # np.clip with array bounds is slower
     return index
 
 

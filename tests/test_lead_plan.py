@@ -45,6 +45,18 @@ def test_plan_layout_and_padding_copies_the_first_valid_position():
     assert np.array_equal(padded.future, plan.positions[:, -PRED_LEN:])
 
 
+def test_with_positions_keeps_the_frames_and_pads_and_refuses_nan():
+    plan = straight_plan()
+    valid = plan.valid.copy()
+    valid[0, :2] = False
+    padded = LeadPlan(plan.positions, valid, FIRST)
+    moved = padded.with_positions(padded.positions + [0.0, 3.0])
+    assert np.array_equal(moved.valid, valid) and moved.first_frame == FIRST
+    assert np.array_equal(moved.positions, LeadPlan(padded.positions + [0.0, 3.0], valid, FIRST).positions)
+    with pytest.raises(ValueCheckError, match="lead_plan.positions"):
+        padded.with_positions(np.full_like(padded.positions, np.nan))
+
+
 @pytest.mark.parametrize(
     ("change", "error", "words"),
     [
