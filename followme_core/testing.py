@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from followme_core.errors import FollowMeError
-from followme_core.interfaces import AnalysablePredictor, ExportablePredictor, Metric, Predictor, Sampler
+from followme_core.interfaces import AnalysablePredictor, CandidatePlansPredictor, ExportablePredictor, Metric, Predictor, Sampler
 from followme_core.lead_plan import LeadPlan
 from followme_core.metric_context import CONTEXT_FIELDS, MetricContext
 from followme_core.plugin_system import manager as _plugins
@@ -166,6 +166,20 @@ def check_predictor(predictor: Predictor, batch: Batch | None = None, num_sample
         )
     if isinstance(predictor, AnalysablePredictor):
         check_analysable(predictor, batch, num_samples, atol)
+    if isinstance(predictor, CandidatePlansPredictor) and batch.lead_plan is not None:
+        check_candidate_plans(predictor, batch, num_samples, atol)
+
+
+def check_candidate_plans(predictor: Predictor, batch: Batch, num_samples: int = 5, atol: float = 1e-4) -> None:
+    """``predict_plans`` of window 0 on every window's plan equal to ``predict`` of that window repeated with each plan."""
+    name = f"predictor {predictor.name!r}"
+    assert isinstance(predictor, CandidatePlansPredictor) and batch.lead_plan is not None, f"{name}: no predict_plans or no plans"
+    scene = batch.scene(0)
+    together = predictor.predict_plans(scene, batch.lead_plan, num_samples, seed=7)
+    one_by_one = predictor.predict(Batch.for_plans(scene, batch.lead_plan), num_samples, seed=7)
+    np.testing.assert_allclose(
+        together, one_by_one, atol=atol, err_msg=f"{name}: predict_plans is not predict of the scene repeated once per plan"
+    )
 
 
 def check_analysable(predictor: AnalysablePredictor, batch: Batch, num_samples: int = 5, atol: float = 1e-4) -> None:
