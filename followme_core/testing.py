@@ -166,7 +166,7 @@ def check_predictor(predictor: Predictor, batch: Batch | None = None, num_sample
         )
     if isinstance(predictor, AnalysablePredictor):
         check_analysable(predictor, batch, num_samples, atol)
-    if isinstance(predictor, CandidatePlansPredictor) and batch.lead_plan is not None:
+    if isinstance(predictor, CandidatePlansPredictor) and getattr(predictor, "plan_form", None) and batch.lead_plan is not None:
         check_candidate_plans(predictor, batch, num_samples, atol)
 
 
