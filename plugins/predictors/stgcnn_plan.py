@@ -117,7 +117,7 @@ class StgcnnPlanPredictor(StgcnnPredictor):
         with torch.no_grad():
             plan, valid = plan_inputs(plans, batch, network.settings)
             noise = window_noise(batch, num_samples, network.input_channels, seed)
-            steps, _, frame = network.candidate_steps(*network_inputs(batch), plan[None], valid[None], noise)
+            steps, _, frame = network.candidate_steps(network.fuse(*network_inputs(batch), noise), plan[None], valid[None])
             positions = frame.to_map(torch.cumsum(steps, 3))
         return positions[0].double().numpy() + batch.last_ego_position[:, None, None]
 

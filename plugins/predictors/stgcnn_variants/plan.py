@@ -19,7 +19,7 @@ import torch
 from torch import Tensor, nn
 
 from followme_core import Batch, OptionError
-from followme_plugins.predictors.stgcnn_network import ModelFrame, StgcnnNetwork
+from followme_plugins.predictors.stgcnn_network import FusionParts, ModelFrame, StgcnnNetwork
 from followme_plugins.predictors.stgcnn_variants import ours
 
 if TYPE_CHECKING:
@@ -108,28 +108,21 @@ class Network(ours.Network):
     ) -> tuple[Tensor, Tensor, ModelFrame]:
         """The ego's per-frame displacements ``[B, K, T_pred, 2]`` (feet, model frame), the fusion weights and the frame,
         given the plan (feet relative to the ego's last observed position, map axes): ``candidate_steps`` with one candidate."""
-        steps, weights, frame = self.candidate_steps(obs, classes, mask, plan[:, None], plan_valid[:, None], noise, contributors)
+        parts = self.fuse(obs, classes, mask, noise)
+        steps, weights, frame = self.candidate_steps(parts, plan[:, None], plan_valid[:, None], contributors)
         return steps[:, 0], weights, frame
 
     def candidate_steps(
-        self,
-        obs: Tensor,
-        classes: Tensor,
-        mask: Tensor,
-        plans: Tensor,
-        plans_valid: Tensor,
-        noise: Tensor,
-        contributors: Tensor | None = None,
+        self, parts: FusionParts, plans: Tensor, plans_valid: Tensor, contributors: Tensor | None = None
     ) -> tuple[Tensor, Tensor, ModelFrame]:
         """The ego's per-frame displacements ``[B, C, K, T_pred, 2]`` (feet, model frame) on each of C candidate
-        plans ``plans [B, C, P, 2]`` (``plans_valid [B, C, P]``) of every window, the fusion weights and the frame.
+        plans ``plans [B, C, P, 2]`` (``plans_valid [B, C, P]``) of every window whose scene ``fuse`` made
+        ``parts`` (over the K samples), the fusion weights and the frame.
 
-        The scene's part (everything up to the fused ego embedding, over the K samples) runs once per
-        window, the plan encoder once per candidate, and the head's first layer is split into its
-        embedding and plan columns, so only an add, a ReLU and the last layer run per (candidate,
-        sample, frame).
+        The scene's part (everything up to the fused ego embedding) runs once per window, the plan
+        encoder once per candidate, and the head's first layer is split into its embedding and plan
+        columns, so only an add, a ReLU and the last layer run per (candidate, sample, frame).
         """
-        parts = self.fuse(obs, classes, mask, noise)
         contributions = parts.contributions if contributors is None else parts.contributions * contributors[:, None, :, None, None]
         ego = parts.own + contributions.sum(2)  # [B, K, T_pred, H]
         batch, count = plans.shape[:2]
@@ -168,5 +161,5 @@ class CandidatePlanStgcnn(SampledPlanStgcnn):
     part runs once per window."""
 
     def forward(self, obs: Tensor, classes: Tensor, mask: Tensor, plan: Tensor, plan_valid: Tensor, noise: Tensor) -> Tensor:
-        steps, _, frame = self.network.candidate_steps(obs, classes, mask, plan, plan_valid, noise)
+        steps, _, frame = self.network.candidate_steps(self.network.fuse(obs, classes, mask, noise), plan, plan_valid)
         return frame.vectors_to_map(steps)
