@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import shlex
 import sys
+from pathlib import Path
 
 import click
 
@@ -75,6 +76,7 @@ def export(
         shlex.join(["followme", *sys.argv[1:]]),
         options,
     )
-    click.echo(f"followme: wrote {out} and its card {api.card_path(out)}", err=True)
+    candidates = f", its candidate-plans graph {Path(out).parent / card['candidates']['file']}" if "candidates" in card else ""
+    click.echo(f"followme: wrote {out}{candidates} and its card {api.card_path(out)}", err=True)
     if as_json:
         echo_json(card)
