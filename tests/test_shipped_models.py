@@ -68,7 +68,10 @@ def torch_module(card):
 
 @pytest.mark.real_data
 @pytest.mark.parametrize("model", MODELS, ids=model_id)
-def test_onnx_matches_torch_within_1e4_ft(model, test_windows):
+def test_onnx_matches_torch_to_float32_precision(model, test_windows):
+    """Within 1e-4 ft, or 1e-6 of the window's largest predicted position (8 float32 ulps) where
+    positions reach hundreds of feet: there two CPUs' kernels (vector widths, fused multiply-adds)
+    round differently, by 1-2 ulps of float32 (6e-5 ft at 512-1024 ft) inside the network."""
     torch = pytest.importorskip("torch", reason="parity needs the train extra (torch)")
     from followme_core.seeding import standard_normal
 
@@ -90,8 +93,10 @@ def test_onnx_matches_torch_within_1e4_ft(model, test_windows):
     with torch.inference_mode():
         module = torch_module(card).to(getattr(torch, card["outputs"]["future"]["dtype"]))
         torch_out = module(*(torch.from_numpy(feeds[n]) for n in names)).numpy()
-    difference = relative_positions(card, onnx_out) - relative_positions(card, torch_out)
-    assert np.abs(difference).max() <= 1e-4
+    expected = relative_positions(card, torch_out)
+    scale = np.abs(expected).max(axis=(1, 2, 3), keepdims=True)
+    excess = np.abs(relative_positions(card, onnx_out) - expected) - (1e-4 + 1e-6 * scale)
+    assert excess.max() <= 0, f"ONNX and torch differ by {excess.max():.2g} ft beyond the bound"
 
 
 @pytest.mark.parametrize("model", MODELS, ids=model_id)
