@@ -6,15 +6,16 @@ map frame. Nothing here imports torch.
 
 from __future__ import annotations
 
+import sys
 from abc import ABC, abstractmethod
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, ClassVar, Protocol, runtime_checkable
+from typing import Any, ClassVar, Protocol, TypeVar, runtime_checkable
 
 import numpy as np
 
-from followme_core.errors import OptionError, PluginError, ValueCheckError
+from followme_core.errors import DataError, OptionError, PluginError, ValueCheckError
 from followme_core.metric_context import MetricContext
 from followme_core.scene import Batch, VehicleClass
 from followme_core.validation import check_finite, check_shape
@@ -268,6 +269,10 @@ def check_samples(samples: np.ndarray, truth: np.ndarray) -> None:
     check_finite("truth", truth)
 
 
+Item = TypeVar("Item")
+Read = TypeVar("Read")
+
+
 @dataclass
 class FilterReport:
     """How many windows each filter removed, so nothing is dropped silently."""
@@ -282,6 +287,26 @@ class FilterReport:
 
     def to_dict(self) -> dict[str, Any]:
         return {"candidates": self.candidates, "removed": dict(self.removed), "kept": self.kept, "skipped_files": dict(self.skipped_files)}
+
+    def read_each(
+        self,
+        files: Iterable[Item],
+        read: Callable[[Item], Read],
+        skip_bad_files: bool,
+        name: Callable[[Item], str] = lambda path: path.name,
+    ) -> Iterator[tuple[Item, Read]]:
+        """``(file, read(file))`` for each of ``files`` (paths, or anything ``name`` names). A DataError from
+        ``read`` is raised, or with ``skip_bad_files`` the file is passed over, noted in ``skipped_files`` and on stderr."""
+        for file in files:
+            try:
+                value = read(file)
+            except DataError as exc:
+                if not skip_bad_files:
+                    raise
+                self.skipped_files[name(file)] = str(exc)
+                print(f"followme: skipping {name(file)}: {exc}", file=sys.stderr)
+                continue
+            yield file, value
 
 
 @dataclass

@@ -13,7 +13,6 @@ lead's true future; see docs/lead-plan.md.
 
 from __future__ import annotations
 
-import sys
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass
 from functools import partial
@@ -144,23 +143,21 @@ def _build(
     skip_bad_files: bool,
 ) -> Windows:
     """Windows of each ``(name, label for errors, load)`` source; ``load`` raises DataError on a bad recording."""
+
+    def load(source: tuple[str, str, Callable[[], np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
+        _, label, read = source
+        recording = read()
+        starts = start_frames(len(recording), protocol)
+        if starts.size == 0:
+            raise DataError(
+                f"{label}: recording of {len(recording)} frames is shorter than one window "
+                f"({protocol.obs_len} observed + {protocol.pred_len} predicted + 1)"
+            )
+        return recording, starts
+
     report = FilterReport()
     parts: list[tuple[Any, ...]] = []
-    for name, label, load in sources:
-        try:
-            recording = load()
-            starts = start_frames(len(recording), protocol)
-            if starts.size == 0:
-                raise DataError(
-                    f"{label}: recording of {len(recording)} frames is shorter than one window "
-                    f"({protocol.obs_len} observed + {protocol.pred_len} predicted + 1)"
-                )
-        except DataError as exc:
-            if not skip_bad_files:
-                raise
-            report.skipped_files[name] = str(exc)
-            print(f"followme: skipping {name}: {exc}", file=sys.stderr)
-            continue
+    for (name, _, _), (recording, starts) in report.read_each(sources, load, skip_bad_files, name=lambda source: source[0]):
         report.candidates += starts.size
         if window_filter is not None:
             kept = np.asarray(window_filter(name, recording, starts), bool)

@@ -24,9 +24,10 @@ import numpy as np
 
 from followme_core import hookimpl
 from followme_core.errors import DataError, DataNotFoundError, OptionError
-from followme_core.interfaces import Dataset, FilterReport, Windows
+from followme_core.interfaces import FilterReport, Windows
 from followme_core.paths import data_candidates
 from followme_core.scene import Batch, VehicleClass
+from followme_plugins.datasets.base import BaseDataset
 
 UPSTREAM = "https://github.com/abduallahmohamed/Social-STGCNN"
 ENV_VAR = "FOLLOWME_ETH_UCY_DATA"
@@ -91,38 +92,30 @@ def scene_windows(positions: np.ndarray, presence: np.ndarray) -> tuple[np.ndarr
     return starts[window_of], tracks[:, :OBS_LEN], real, tracks[:, OBS_LEN:, 0]
 
 
-class EthUcyDataset(Dataset):
+class EthUcyDataset(BaseDataset):
     """ETH/UCY pedestrian-windows of one leave-one-out split: observe 3.2 s, predict 4.8 s; metres, 2.5 Hz.
 
     Args:
         scene: the held-out scene, one of eth, hotel, univ, zara1, zara2 (train/val are the other four).
         data_dir: the folder holding ``<scene>/{train,val,test}/*.txt``; default ``$FOLLOWME_ETH_UCY_DATA``,
             then ``../shared/data/eth_ucy`` beside the checkout, then the user data folder.
-        cache_dir: accepted for the CLI; unused, parsing the text files is faster than a cache.
+        cache_dir, use_cache: accepted for the CLI; unused, parsing the text files is faster than a cache.
         windows: accepted for the CLI; the standard protocol has no window filter, so both values give the same windows.
         skip_bad_files: skip an unreadable file with a warning instead of failing.
+        (All but ``scene`` are ``BaseDataset``'s.)
     """
 
     name = "eth_ucy"
+    window_modes = ("all", "intersections")
     length_unit = "m"
     horizons = {"4.8s": PRED_LEN}
     frame_rate = 2.5
 
-    def __init__(
-        self,
-        scene: str = "zara1",
-        data_dir: str | Path | None = None,
-        cache_dir: str | Path | None = None,
-        windows: str = "all",
-        skip_bad_files: bool = False,
-    ) -> None:
+    def __init__(self, scene: str = "zara1", **data_options: Any) -> None:
+        super().__init__(**data_options)
         if scene not in SCENES:
             raise OptionError(f"scene: {scene!r} is not one of {', '.join(SCENES)}")
-        if windows not in ("intersections", "all"):
-            raise OptionError(f"windows: {windows!r} is not one of intersections, all")
         self.scene = scene
-        self._explicit_dir = data_dir
-        self.skip_bad_files = skip_bad_files
 
     @property
     def root(self) -> Path:
@@ -160,14 +153,7 @@ class EthUcyDataset(Dataset):
         self.pred_len(horizon)
         report = FilterReport()
         parts = []
-        for path in self.files(split):
-            try:
-                positions, presence = read_tracks(path)
-            except DataError as exc:
-                if not self.skip_bad_files:
-                    raise
-                report.skipped_files[path.name] = str(exc)
-                continue
+        for path, (positions, presence) in report.read_each(self.files(split), read_tracks, self.skip_bad_files):
             starts, obs, mask, future = scene_windows(positions, presence)
             candidates = max(len(positions) - OBS_LEN - PRED_LEN + 1, 0)
             report.candidates += candidates

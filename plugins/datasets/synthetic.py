@@ -23,9 +23,10 @@ from followme_core import LeadPlan, hookimpl
 from followme_core.data.windows import WindowProtocol, cut_lead_plans, windows_from_recordings
 from followme_core.errors import OptionError
 from followme_core.data.tracks import NO_LEAD, RecordingInfo, Tracks, write_recording
-from followme_core.interfaces import Dataset, Windows
-from followme_core.lead_plan import ROUTE, SPACE_TIME, plan_first_frame
+from followme_core.interfaces import Windows
+from followme_core.lead_plan import plan_first_frame
 from followme_core.scoring.analysis import lead_manoeuvres
+from followme_plugins.datasets.base import LeadPlanDataset
 from followme_plugins.datasets.simulator.drive import Drive, Seed, simulate_drive
 from followme_plugins.datasets.simulator.driving import CAR_FT, FRAME_RATE, FT_PER_S_PER_MPH
 from followme_plugins.datasets.simulator.roads import BLOCK_FT, near_intersection
@@ -39,52 +40,43 @@ def intersection_filter(name: str, recording: np.ndarray, starts: np.ndarray, ob
     return near_intersection(recording[starts, 1, :2], block_ft) | near_intersection(recording[starts + obs_len, 0, :2], block_ft)
 
 
-class SyntheticDataset(Dataset):
+class SyntheticDataset(LeadPlanDataset):
     """Seeded synthetic recordings generated in memory; observe 1 s, predict the ego 3, 5 or 8 s; feet.
 
     Recording i of a split alternates lead speed (30 / 40 mph) and traffic as ``CONDITIONS``;
     the splits draw from disjoint seeds. Windows carry the lead's plan and true future.
 
     Args:
-        data_dir, cache_dir, use_cache: accepted so the CLI opens every data set with the same
-            options; unused, since generating the windows is faster than reading a cache.
-        windows: ``"intersections"`` (near a grid intersection) or ``"all"`` (every start frame).
-        skip_bad_files: passed to the window builder, like the real data's.
         seed: the base seed; the same seed gives identical recordings.
         num_recordings: recordings in train, val and test.
         duration_s: seconds per recording.
         traffic: give the traffic conditions other cars (False: ego and lead only everywhere).
         block_ft: spacing of the road grid's intersections in feet.
+        data_options: ``BaseDataset``'s: ``windows``, ``"intersections"`` (near a grid intersection) or ``"all"``
+            (every start frame); ``skip_bad_files``, passed to the window builder, like the real data's; ``data_dir``,
+            ``cache_dir`` and ``use_cache`` are accepted so the CLI opens every data set with the same options, and
+            unused, since generating the windows is faster than reading a cache.
     """
 
     name = "synthetic"
     #: The lead's plans: "steady" here, "varied" in synthetic-plans.
     plans: ClassVar[str] = "steady"
-    horizons = {"3s": 30, "5s": 50, "8s": 80}
-    plan_forms = (SPACE_TIME, ROUTE)
     frame_rate = FRAME_RATE
 
     def __init__(
         self,
-        data_dir: str | Path | None = None,
-        cache_dir: str | Path | None = None,
-        windows: str = "intersections",
-        skip_bad_files: bool = False,
-        use_cache: bool = True,
         seed: int = 0,
         num_recordings: Sequence[int] = (6, 2, 3),
         duration_s: float = 90.0,
         traffic: bool = True,
         block_ft: float = BLOCK_FT,
+        **data_options: Any,
     ) -> None:
-        if windows not in ("intersections", "all"):
-            raise OptionError(f"windows: {windows!r} is not one of intersections, all")
+        super().__init__(**data_options)
         if len(num_recordings) != len(self.splits) or min(num_recordings) < 1:
             raise OptionError(
                 f"num_recordings: expected {len(self.splits)} positive counts (train, val, test), got {tuple(num_recordings)}"
             )
-        self.window_mode = windows
-        self.skip_bad_files = skip_bad_files
         self.seed = seed
         self.num_recordings = dict(zip(self.splits, num_recordings))
         self.duration_s = duration_s
@@ -135,14 +127,6 @@ class SyntheticDataset(Dataset):
         if lead_plan.pred_len != pred_len:
             raise OptionError(f"simulate_window: the plan reaches frame {lead_plan.pred_len}, the horizon is {pred_len} frames")
         return drive.resimulate(start_frame + protocol.obs_len - 1, lead_plan)
-
-    def protocol(self, horizon: str) -> WindowProtocol:
-        return WindowProtocol(
-            pred_len=self.pred_len(horizon),
-            filter=self.window_mode,
-            lead_plan_from=plan_first_frame(self.frame_rate),
-            frame_rate=self.frame_rate,
-        )
 
     def windows(self, split: str, horizon: str) -> Windows:
         protocol = self.protocol(horizon)

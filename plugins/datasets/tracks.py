@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import sys
 from collections.abc import Iterator, Sequence
 from dataclasses import asdict, dataclass
 from functools import cached_property
@@ -26,7 +25,7 @@ import numpy as np
 from followme_core import hookimpl
 from followme_core.data.cache import cached_window_parts, concatenate_batches, windows_in_memory
 from followme_core.errors import DataError, DataNotFoundError, OptionError
-from followme_core.interfaces import Dataset, FilterReport, Windows
+from followme_core.interfaces import FilterReport, Windows
 from followme_core.paths import cache_dir, data_candidates
 from followme_core.scene import Batch, VehicleClass
 from followme_core.data.tracks import (
@@ -41,6 +40,7 @@ from followme_core.data.tracks import (
     read_tracks,
 )
 from followme_core.data.windows import WindowProtocol, start_frames
+from followme_plugins.datasets.base import BaseDataset
 
 #: Optional settings file in the data folder; its keys are the constructor's options.
 SETTINGS_FILE = "followme-tracks.json"
@@ -60,7 +60,7 @@ class TrackWindowSettings:
     lead_through_future: bool = False
 
 
-class TracksDataset(Dataset):
+class TracksDataset(BaseDataset):
     """Windows from a folder of track tables (``NAME.csv`` + ``NAME.json``, docs/tracks.md).
 
     Args:
@@ -83,6 +83,7 @@ class TracksDataset(Dataset):
     """
 
     name = "tracks"
+    window_modes = ("all",)
 
     def __init__(
         self,
@@ -93,13 +94,7 @@ class TracksDataset(Dataset):
         use_cache: bool = True,
         **options: Any,
     ) -> None:
-        if windows != "all":
-            raise OptionError(f"windows: {windows!r}: the tracks data set has no window filter; use --windows all")
-        self._explicit_dir = data_dir
-        self._cache_dir = cache_dir
-        self.window_mode = windows
-        self.skip_bad_files = skip_bad_files
-        self.use_cache = use_cache
+        super().__init__(data_dir, cache_dir, windows, skip_bad_files, use_cache)
         self._options = options
 
     @cached_property
@@ -322,15 +317,7 @@ def dataset_parts(
     pending: list[Batch] = []
     size = 0
     report.removed.setdefault(LEAD_FILTER, 0)
-    for table in files:
-        try:
-            tracks = read_tracks(table)
-        except DataError as exc:
-            if not skip_bad_files:
-                raise
-            report.skipped_files[table.name] = str(exc)
-            print(f"followme: skipping {table.name}: {exc}", file=sys.stderr)
-            continue
+    for table, tracks in report.read_each(files, read_tracks, skip_bad_files):
         for part in recording_windows(table.stem, tracks, protocol, extra, keep_egos, report):
             pending.append(part)
             size += len(part)

@@ -92,14 +92,7 @@ class CsvTracksDataset(Dataset):
     def windows(self, split: str, horizon: str) -> Windows:
         pred_len = self.pred_len(horizon)  # OptionError for a horizon not in `horizons`
         report, scenes = FilterReport(), []
-        for path in self.files(split):
-            try:
-                positions, classes = read_tracks(path)
-            except DataError as exc:
-                if not self.skip_bad_files:
-                    raise
-                report.skipped_files[path.name] = str(exc)
-                continue
+        for path, (positions, classes) in report.read_each(self.files(split), read_tracks, self.skip_bad_files):
             kept, tried = cut_windows(path.name, positions, classes, pred_len)
             scenes += kept
             report.candidates += tried

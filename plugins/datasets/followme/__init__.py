@@ -18,12 +18,12 @@ import numpy as np
 from followme_core import Batch, hookimpl
 from followme_core.data.cache import cached_windows
 from followme_core.errors import DataError, DataNotFoundError, OptionError
-from followme_core.interfaces import Dataset, Windows
+from followme_core.interfaces import Windows
 from followme_core.paths import cache_dir, data_candidates
 from followme_core.data.recordings import load_recording
-from followme_core.lead_plan import ROUTE, SPACE_TIME, plan_first_frame
-from followme_core.data.windows import WindowProtocol, build_windows
+from followme_core.data.windows import build_windows
 from followme_core.scoring.analysis import lead_manoeuvres
+from followme_plugins.datasets.base import LeadPlanDataset
 
 UPSTREAM = "https://github.com/abduallahmohamed/FollowMe"
 FILE_PATTERN = "*.daq.csv.npy"
@@ -86,7 +86,7 @@ def find_processed_dir(explicit: str | Path | None = None) -> Path:
     )
 
 
-class FollowMeDataset(Dataset):
+class FollowMeDataset(LeadPlanDataset):
     """FollowMe windows: observe 10 frames (1 s at 10 Hz), predict the ego 3, 5 or 8 s ahead; feet.
 
     Args:
@@ -98,25 +98,6 @@ class FollowMeDataset(Dataset):
     """
 
     name = "followme"
-    horizons = {"3s": 30, "5s": 50, "8s": 80}
-    plan_forms = (SPACE_TIME, ROUTE)
-    frame_rate = 10.0
-
-    def __init__(
-        self,
-        data_dir: str | Path | None = None,
-        cache_dir: str | Path | None = None,
-        windows: str = "intersections",
-        skip_bad_files: bool = False,
-        use_cache: bool = True,
-    ) -> None:
-        if windows not in ("intersections", "all"):
-            raise OptionError(f"windows: {windows!r} is not one of intersections, all")
-        self._explicit_dir = data_dir
-        self._cache_dir = cache_dir
-        self.window_mode = windows
-        self.skip_bad_files = skip_bad_files
-        self.use_cache = use_cache
 
     @property
     def root(self) -> Path:
@@ -133,14 +114,6 @@ class FollowMeDataset(Dataset):
     def recordings(self, split: str) -> Iterator[tuple[str, np.ndarray]]:
         for path in self.files(split):
             yield path.name, load_recording(path)
-
-    def protocol(self, horizon: str) -> WindowProtocol:
-        return WindowProtocol(
-            pred_len=self.pred_len(horizon),
-            filter=self.window_mode,
-            lead_plan_from=plan_first_frame(self.frame_rate),
-            frame_rate=self.frame_rate,
-        )
 
     def windows(self, split: str, horizon: str) -> Windows:
         protocol = self.protocol(horizon)
