@@ -9,17 +9,15 @@ import click
 from followme_core import api
 
 from .options import (
-    build_predictors,
     checkpoint_option,
-    dataset_kwargs,
     dataset_options,
     echo_json,
     expected_errors,
     format_table,
     horizon_option,
     json_option,
-    open_dataset_from_options,
-    predictor_options,
+    open_data,
+    prediction_options,
     samples_option,
     seed_option,
     split_names,
@@ -33,24 +31,20 @@ def analyze() -> None:
 
 
 @analyze.command("errors")
-@predictor_options(multiple=True)
-@horizon_option()
-@split_option
-@samples_option
-@seed_option
+@prediction_options(multiple=True)
 @click.option(
     "--out", type=click.Path(dir_okay=False), default=None, help="Also write a bar chart here (.png) and its numbers beside it (.json)."
 )
 @json_option
 @dataset_options
 @expected_errors
-def errors(predictor_specs, checkpoint, model_path, option_values, horizon, split, num_samples, seed, out, as_json, **data_options) -> None:
+def errors(chosen, horizon, split, num_samples, seed, out, as_json, data) -> None:
     """Best-of-K ADE/FDE by manoeuvre, traffic and lead speed, and the best sample's error split
     into longitudinal and lateral parts along the true heading; every predictor in one table (feet)."""
     if out is not None:
         api.check_writable(out, "--out")
-    dataset = open_dataset_from_options(**data_options)
-    predictors = build_predictors(predictor_specs, checkpoint, model_path, option_values, dataset)
+    dataset = open_data(data)
+    predictors = chosen.build(dataset)
     report = api.analyze_errors(
         predictors,
         dataset,
@@ -81,10 +75,10 @@ def errors(predictor_specs, checkpoint, model_path, option_values, horizon, spli
 @json_option
 @dataset_options
 @expected_errors
-def lead_plan(horizon, split_names_, as_json, **data_options) -> None:
+def lead_plan(horizon, split_names_, as_json, data) -> None:
     """Per-window check that the lead drives a plan: its future speed residual (against the mean speed of
     other recordings' leads of the same condition at the same place) regressed on the ego's gap to it."""
-    report = api.lead_plan_check(open_dataset_from_options(**data_options), horizon, split_names(split_names_))
+    report = api.lead_plan_check(open_data(data), horizon, split_names(split_names_))
     if as_json:
         echo_json(report)
         return
@@ -129,13 +123,12 @@ def lead_plan(horizon, split_names_, as_json, **data_options) -> None:
 @json_option
 @dataset_options
 @expected_errors
-def fusion(checkpoint, split, seed, num_samples, out, as_json, **data_options) -> None:
+def fusion(checkpoint, split, seed, num_samples, out, as_json, data) -> None:
     """The paper's behaviour analysis: how much the lead and the other vehicles contribute to the
     ego's embedding (weight histograms), the fusion's size against the ego's own embedding over
     the horizon, and best-of-K ADE/FDE with only some vehicles' contributions added (ablation)."""
     api.check_writable(out, "--out")
-    options = dataset_kwargs(**data_options)
-    options.pop("name")  # the run's own data set
+    options = {key: value for key, value in data.items() if key != "name"}  # the run's own data set
     click.echo("followme: fusion ablation (best-of-K with only some contributions added)", err=True)
     summary = api.analyze_fusion(checkpoint, split, num_samples, seed, **options)
     if as_json:

@@ -10,7 +10,7 @@ from followme_core import api
 from followme_plugins.datasets.followme import download as dl
 from followme_core.errors import FollowMeError
 
-from .options import dataset_options, echo_json, expected_errors, format_table, json_option, open_dataset_from_options
+from .options import dataset_options, echo_json, expected_errors, folder_option, format_table, json_option, open_data
 
 
 @click.group()
@@ -22,9 +22,9 @@ def data() -> None:
 @json_option
 @dataset_options
 @expected_errors
-def info(as_json: bool, **data_options) -> None:
+def info(as_json: bool, data: dict) -> None:
     """Files, minutes and windows (with what each filter removed) per split and horizon."""
-    report = open_dataset_from_options(**data_options).info()
+    report = open_data(data).info()
     if as_json:
         echo_json(report)
         return
@@ -49,13 +49,7 @@ def info(as_json: bool, **data_options) -> None:
     help="ngsim: trajectory CSV; highd: NN_tracks.csv + NN_recordingMeta.csv; tracks: track tables to check, convert, resample.",
 )
 @click.argument("src", type=click.Path(exists=True, path_type=Path))
-@click.option(
-    "--out",
-    type=click.Path(file_okay=False, path_type=Path),
-    required=True,
-    metavar="DIR",
-    help="New folder for the track tables; written only once the whole import succeeded.",
-)
+@folder_option("--out", required=True, metavar="DIR", help="New folder for the track tables; written only once the whole import succeeded.")
 @click.option(
     "--frame-rate", type=click.FloatRange(min=0, min_open=True), default=None, help="Resample every track to this many frames per second."
 )
@@ -86,13 +80,11 @@ def import_(source_format: str, src: Path, out: Path, frame_rate: float | None, 
 
 
 @data.command("download")
-@click.option(
+@folder_option(
     "--to",
     "dest",
-    type=click.Path(file_okay=False, path_type=Path),
-    default=None,
-    help="Destination folder; files land in DIR/processed/<split>/. Default: the user data folder, where followme looks.",
     metavar="DIR",
+    help="Destination folder; files land in DIR/processed/<split>/. Default: the user data folder, where followme looks.",
 )
 @click.option(
     "--base-url",

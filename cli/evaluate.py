@@ -8,29 +8,20 @@ from followme_core import api
 
 from .options import (
     Progress,
-    build_predictors,
     dataset_options,
     echo_json,
     expected_errors,
     format_table,
-    horizon_option,
     json_option,
-    open_dataset_from_options,
-    predictor_options,
-    samples_option,
-    seed_option,
+    open_data,
+    prediction_options,
     split_names,
-    split_option,
     warn,
 )
 
 
 @click.command("eval")
-@predictor_options()
-@horizon_option()
-@split_option
-@samples_option
-@seed_option
+@prediction_options()
 @click.option("--metrics", "metric_names", default=None, help="Comma-separated metrics; default every registered metric.")
 @click.option("--batch-size", type=click.IntRange(min=1), default=512, show_default=True, help="Windows per predictor call.")
 @click.option(
@@ -42,26 +33,12 @@ from .options import (
 @json_option
 @dataset_options
 @expected_errors
-def eval_command(
-    predictor_specs,
-    checkpoint,
-    model_path,
-    option_values,
-    horizon,
-    split,
-    num_samples,
-    seed,
-    metric_names,
-    batch_size,
-    save_samples,
-    as_json,
-    **data_options,
-) -> None:
+def eval_command(chosen, horizon, split, num_samples, seed, metric_names, batch_size, save_samples, as_json, data) -> None:
     """Evaluate a predictor: best-of-K ADE/FDE and the other metrics, in feet."""
     if save_samples is not None:
         api.check_writable(save_samples, "--save-samples")
-    dataset = open_dataset_from_options(**data_options)
-    ((label, predictor),) = build_predictors(predictor_specs, checkpoint, model_path, option_values, dataset).items()
+    dataset = open_data(data)
+    ((label, predictor),) = chosen.build(dataset).items()
     with Progress(f"{label} on {dataset.name} {split} {horizon}") as progress:
         result = api.evaluate(
             predictor,
@@ -74,7 +51,7 @@ def eval_command(
             batch_size,
             keep_samples=save_samples is not None,
             progress=progress,
-            checkpoint=checkpoint,
+            checkpoint=chosen.checkpoint,
             warn=warn,
         )
     report = result.report

@@ -2,23 +2,19 @@
 
 from __future__ import annotations
 
-import shlex
-import sys
-
 import click
 
 from followme_core import api
 
 from .options import (
     checkpoint_option,
-    dataset_kwargs,
+    command_line,
     dataset_options,
     echo_json,
     expected_errors,
     horizon_option,
     json_option,
-    parse_predictor_options,
-    predictor_option_values,
+    predictor_by_name,
     samples_option,
     seed_option,
 )
@@ -26,9 +22,7 @@ from .options import (
 
 @click.command("export")
 @checkpoint_option(help="Run folder from `followme train`.")
-@click.option(
-    "--predictor", "predictor_name", default=None, help="Export an untrained predictor with default settings instead (e.g. kalman)."
-)
+@predictor_by_name(required=False, help="Export an untrained predictor with default settings instead (e.g. kalman).")
 @horizon_option(None, "Horizon, when exporting with --predictor.")
 @click.option("--out", type=click.Path(dir_okay=False), required=True, help="The .onnx file; its card NAME.json is written beside it.")
 @click.option(
@@ -47,13 +41,10 @@ from .options import (
 )
 @samples_option
 @seed_option
-@predictor_option_values
 @json_option
 @dataset_options
 @expected_errors
-def export(
-    checkpoint, predictor_name, horizon, out, run_evaluation, dtype, num_samples, seed, option_values, as_json, **data_options
-) -> None:
+def export(checkpoint, predictor_name, predictor_options, horizon, out, run_evaluation, dtype, num_samples, seed, as_json, data) -> None:
     """Export to ONNX (noise as an explicit input, dynamic batch, vehicle and sample axes), check the
     graph with onnx's checker, and write the model card the runtime verifies."""
     if (checkpoint is None) == (predictor_name is None):
@@ -61,19 +52,18 @@ def export(
     if checkpoint is None and horizon is None:
         raise click.UsageError("--horizon is needed with --predictor")
     api.check_writable(out, "--out")
-    options = parse_predictor_options(option_values, predictor_name) if predictor_name else {}
     card = api.export_model(
         out,
         checkpoint,
         predictor_name,
         horizon,
-        dataset_kwargs(**data_options),
+        data,
         dtype,
         run_evaluation,
         num_samples,
         seed,
-        shlex.join(["followme", *sys.argv[1:]]),
-        options,
+        command_line(),
+        predictor_options,
     )
     click.echo(f"followme: wrote {out} and its card {api.card_path(out)}", err=True)
     if as_json:

@@ -2,14 +2,11 @@
 
 from __future__ import annotations
 
-import shlex
-import sys
-
 import click
 
 from followme_core.api import import_checkpoint
 
-from .options import dataset_options, echo_json, expected_errors, horizon_option, json_option, open_dataset_from_options
+from .options import command_line, dataset_options, echo_json, expected_errors, horizon_option, json_option, open_data
 
 
 @click.command("import-checkpoint")
@@ -20,15 +17,13 @@ from .options import dataset_options, echo_json, expected_errors, horizon_option
 @json_option
 @dataset_options
 @expected_errors
-def import_command(file, source, horizon, out_dir, as_json, **data_options) -> None:
+def import_command(file, source, horizon, out_dir, as_json, data) -> None:
     """Convert FILE into a run folder that `followme eval --checkpoint` and `followme export` read.
 
     Every tensor of FILE must map to one parameter of the predictor's network with its shape;
     nothing is unpickled.
     """
-    run = import_checkpoint(
-        source, file, open_dataset_from_options(**data_options), horizon, out_dir, shlex.join(["followme", *sys.argv[1:]])
-    )
+    run = import_checkpoint(source, file, open_data(data), horizon, out_dir, command_line())
     click.echo(f"followme: imported {file} as {run['predictor']} into {out_dir}", err=True)
     if as_json:
         echo_json(run)

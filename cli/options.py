@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import functools
 import json
+import shlex
 import sys
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -16,6 +18,20 @@ from followme_core.errors import FollowMeError, missing_extra
 from followme_core.paths import strict_json
 
 Decorator = Callable[[Callable[..., Any]], Callable[..., Any]]
+
+
+def gathered(gather: Callable[..., dict[str, Any]], *names: str) -> Decorator:
+    """Hand the command ``gather(**the options names)``'s keyword arguments in place of those options."""
+
+    def decorate(function: Callable[..., Any]) -> Callable[..., Any]:
+        @functools.wraps(function)
+        def wrapper(*args: Any, **kwargs: Any) -> Any:
+            gathered_kwargs = gather(**{name: kwargs.pop(name) for name in names})
+            return function(*args, **kwargs, **gathered_kwargs)
+
+        return wrapper
+
+    return decorate
 
 
 def stacked(*decorators: Decorator) -> Decorator:
@@ -35,6 +51,19 @@ samples_option = click.option(
 )
 split_option = click.option("--split", default="test", show_default=True, help="Which split.")
 json_option = click.option("--json", "as_json", is_flag=True, help="One strict JSON object (null for NaN) instead of a table.")
+threads_option = click.option("--threads", type=click.IntRange(min=1), default=1, show_default=True, help="onnxruntime intra-op threads.")
+#: How an exported model is sampled: ``--samples`` (as ``num_samples``), ``--seed`` and ``--threads``.
+model_sampling_options = stacked(samples_option, seed_option, threads_option)
+
+
+def file_option(*names: str, **settings: Any) -> Decorator:
+    """An option naming a file, which the command gets as a Path (None when not given)."""
+    return click.option(*names, type=click.Path(dir_okay=False, path_type=Path), **settings)
+
+
+def folder_option(*names: str, **settings: Any) -> Decorator:
+    """An option naming a folder, which the command gets as a Path (None when not given)."""
+    return click.option(*names, type=click.Path(file_okay=False, path_type=Path), **settings)
 
 
 def checkpoint_option(
@@ -75,9 +104,18 @@ dataset_options = stacked(
     ),
     click.option("--skip-bad-files", is_flag=True, help="Skip malformed recordings with a warning instead of failing."),
     click.option("--scene", default=None, help="Scene of data sets that have several (eth_ucy: the held-out one, e.g. zara1)."),
+    gathered(
+        lambda **options: {"data": dataset_kwargs(**options)},
+        "dataset_name",
+        "data_dir",
+        "cache_dir",
+        "window_mode",
+        "skip_bad_files",
+        "scene",
+    ),
 )
 """``--dataset``, ``--data``, ``--cache-dir``, ``--windows``, ``--skip-bad-files``, ``--scene``: the command gets
-them as keyword arguments, which ``dataset_kwargs`` and ``open_dataset_from_options`` read."""
+them as ``data``, ``open_dataset``'s keyword arguments (``dataset_kwargs``), which ``open_data`` opens."""
 
 
 def dataset_kwargs(
@@ -93,12 +131,12 @@ def dataset_kwargs(
     return kwargs
 
 
-def open_dataset_from_options(**options: Any):
-    kwargs = dataset_kwargs(**options)
-    return open_dataset(kwargs.pop("name"), **kwargs)
+def open_data(data: dict[str, Any]):
+    """The data set ``dataset_options`` chose (its ``data`` argument)."""
+    return open_dataset(**data)
 
 
-#: ``--predictor-option [NAME:]KEY=VALUE`` alone, for commands that name their predictor otherwise (train, export).
+#: ``--predictor-option [NAME:]KEY=VALUE``, the command gets its values as ``option_values``.
 predictor_option_values = click.option(
     "--predictor-option",
     "option_values",
@@ -109,10 +147,40 @@ predictor_option_values = click.option(
 )
 
 
-def predictor_options(multiple: bool = False) -> Decorator:
-    """``--predictor NAME[@RUN]`` (repeatable where ``multiple``), ``--checkpoint DIR``, ``--model PATH``
-    and ``--predictor-option [NAME:]KEY=VALUE``; the command receives them as ``predictor_specs``
-    (a tuple, or one name), ``checkpoint``, ``model_path`` and ``option_values``, which ``build_predictors`` reads."""
+@dataclass(frozen=True)
+class PredictorChoice:
+    """The predictors ``--predictor NAME[@RUN]``, ``--checkpoint``, ``--model`` and ``--predictor-option`` name."""
+
+    specs: tuple[str, ...]
+    checkpoint: str | None
+    model_path: str | None
+    option_values: tuple[str, ...]
+
+    def build(self, dataset: Any) -> dict[str, Any]:
+        """Label -> predictor for each ``NAME[@RUN]`` spec, for ``dataset``'s data (its frame rate and
+        length unit); ``--checkpoint``/``--model`` apply to a lone predictor."""
+        if (self.checkpoint or self.model_path) and len(self.specs) > 1:
+            raise click.UsageError("--checkpoint and --model apply to one --predictor; compare trained runs with NAME@RUN_DIR")
+        predictors = {}
+        for spec in self.specs:
+            name, _, run = spec.partition("@")
+            options = {**({"model": self.model_path} if self.model_path else {}), **parse_predictor_options(self.option_values, name)}
+            label = f"{name}@{Path(run).name}" if run else name
+            predictors[label] = create_predictor(name, run or self.checkpoint, dataset.frame_rate, dataset.length_unit, **options)
+        return predictors
+
+
+def _predictor_choice(
+    predictor_specs: tuple[str, ...] | str, checkpoint: str | None, model_path: str | None, option_values: tuple[str, ...]
+):
+    specs = (predictor_specs,) if isinstance(predictor_specs, str) else tuple(predictor_specs)
+    return {"chosen": PredictorChoice(specs, checkpoint, model_path, option_values)}
+
+
+def prediction_options(multiple: bool = False) -> Decorator:
+    """What to predict and how: ``--predictor NAME[@RUN]`` (repeatable where ``multiple``), ``--checkpoint DIR``,
+    ``--model PATH`` and ``--predictor-option [NAME:]KEY=VALUE``, which the command gets as ``chosen``, a
+    ``PredictorChoice``; then ``--horizon``, ``--split``, ``--samples`` (as ``num_samples``) and ``--seed``."""
     return stacked(
         click.option(
             "--predictor",
@@ -125,6 +193,27 @@ def predictor_options(multiple: bool = False) -> Decorator:
         checkpoint_option(),
         model_option(),
         predictor_option_values,
+        gathered(_predictor_choice, "predictor_specs", "checkpoint", "model_path", "option_values"),
+        horizon_option(),
+        split_option,
+        samples_option,
+        seed_option,
+    )
+
+
+def predictor_by_name(required: bool, help: str) -> Decorator:
+    """The predictor a command builds itself (train, export): ``--predictor NAME`` and ``--predictor-option
+    [NAME:]KEY=VALUE``; the command gets ``predictor_name`` and ``predictor_options``, the options that apply
+    to it ({} without a name)."""
+
+    def gather(predictor_name: str | None, option_values: tuple[str, ...]) -> dict[str, Any]:
+        options = parse_predictor_options(option_values, predictor_name) if predictor_name else {}
+        return {"predictor_name": predictor_name, "predictor_options": options}
+
+    return stacked(
+        click.option("--predictor", "predictor_name", required=required, default=None, help=help),
+        predictor_option_values,
+        gathered(gather, "predictor_name", "option_values"),
     )
 
 
@@ -146,23 +235,6 @@ def parse_predictor_options(option_values: tuple[str, ...], predictor: str) -> d
         except ValueError:
             options[key] = raw
     return options
-
-
-def build_predictors(
-    predictor_specs: tuple[str, ...] | str, checkpoint: str | None, model_path: str | None, option_values: tuple[str, ...], dataset: Any
-) -> dict[str, Any]:
-    """Label -> predictor for each ``NAME[@RUN]`` spec, for ``dataset``'s data (its frame rate and
-    length unit); ``--checkpoint``/``--model`` apply to a lone predictor."""
-    specs = (predictor_specs,) if isinstance(predictor_specs, str) else predictor_specs
-    if (checkpoint or model_path) and len(specs) > 1:
-        raise click.UsageError("--checkpoint and --model apply to one --predictor; compare trained runs with NAME@RUN_DIR")
-    predictors = {}
-    for spec in specs:
-        name, _, run = spec.partition("@")
-        options = {**({"model": model_path} if model_path else {}), **parse_predictor_options(option_values, name)}
-        label = f"{name}@{Path(run).name}" if run else name
-        predictors[label] = create_predictor(name, run or checkpoint, dataset.frame_rate, dataset.length_unit, **options)
-    return predictors
 
 
 def expected_errors(function: Callable[..., Any]) -> Callable[..., Any]:
@@ -206,6 +278,11 @@ class Progress:
     def __exit__(self, *exc_info: Any) -> None:
         if self.bar is not None:
             self.bar.__exit__(*exc_info)
+
+
+def command_line() -> str:
+    """The command as run, for the records a command writes."""
+    return shlex.join(["followme", *sys.argv[1:]])
 
 
 def warn(message: str) -> None:

@@ -2,29 +2,20 @@
 
 from __future__ import annotations
 
-from pathlib import Path
 
 import click
 
 from followme_core import api
 
-from .options import echo_json, expected_errors, horizon_option, json_option, model_option, samples_option, seed_option
+from .options import echo_json, expected_errors, file_option, horizon_option, json_option, model_option, model_sampling_options
 
 
 @click.command()
 @model_option(required=True, help="An exported .onnx model (its card beside it).")
-@click.option("--input", "input_path", type=click.Path(dir_okay=False, path_type=Path), required=True, help="scene.npy or scene.json.")
+@file_option("--input", "input_path", required=True, help="scene.npy or scene.json.")
 @horizon_option(None, "Refuse the model unless it predicts this horizon (e.g. 3s).")
-@samples_option
-@seed_option
-@click.option("--threads", type=click.IntRange(min=1), default=1, show_default=True, help="onnxruntime intra-op threads.")
-@click.option(
-    "--lead-plan",
-    "plan_path",
-    type=click.Path(dir_okay=False, path_type=Path),
-    default=None,
-    help="The lead's plan (plan.json, space-time form), for models that read it.",
-)
+@model_sampling_options
+@file_option("--lead-plan", "plan_path", help="The lead's plan (plan.json, space-time form), for models that read it.")
 @json_option
 @click.option("--plot", "plot_path", type=click.Path(dir_okay=False), default=None, help="Also draw the scene and samples here (.png).")
 @expected_errors

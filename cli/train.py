@@ -2,29 +2,17 @@
 
 from __future__ import annotations
 
-import shlex
-import sys
 from pathlib import Path
 
 import click
 
 from followme_core import TrainConfig, api
 
-from .options import (
-    dataset_kwargs,
-    dataset_options,
-    echo_json,
-    expected_errors,
-    horizon_option,
-    json_option,
-    parse_predictor_options,
-    predictor_option_values,
-    seed_option,
-)
+from .options import command_line, dataset_options, echo_json, expected_errors, horizon_option, json_option, predictor_by_name, seed_option
 
 
 @click.command()
-@click.option("--predictor", "predictor_name", required=True, help="Registered trainable predictor.")
+@predictor_by_name(required=True, help="Registered trainable predictor.")
 @horizon_option()
 @click.option("--trainer", "trainer_name", default=None, help="Registered trainer; default the predictor's own.")
 @click.option("--recipe", default=None, help="Named training recipe, where the trainer has several.")
@@ -45,12 +33,11 @@ from .options import (
     default=None,
     help="torch threads per worker; default half this machine's cores, shared among the workers.",
 )
-@predictor_option_values
 @json_option
 @dataset_options
 @expected_errors
 def train(
-    predictor_name, horizon, trainer_name, recipe, epochs, seed, out_dir, resume, nproc, threads, option_values, as_json, **data_options
+    predictor_name, predictor_options, horizon, trainer_name, recipe, epochs, seed, out_dir, resume, nproc, threads, as_json, data
 ) -> None:
     """Train a predictor and save it to a run folder that `followme eval --checkpoint` reads.
 
@@ -60,17 +47,8 @@ def train(
     out = api.check_writable(Path(out_dir) if out_dir else Path("runs") / f"{predictor_name}-{horizon}", "--out", is_dir=True)
     threads = threads or api.default_threads(nproc if nproc > 1 else None)
     config = TrainConfig(out_dir=out, horizon=horizon, seed=seed, epochs=epochs, resume=resume, recipe=recipe, threads=threads)
-    options = dataset_kwargs(**data_options)
-    run = api.train(
-        predictor_name,
-        config,
-        options.pop("name"),
-        options,
-        trainer_name,
-        shlex.join(["followme", *sys.argv[1:]]),
-        parse_predictor_options(option_values, predictor_name),
-        nproc,
-    )
+    options = dict(data)
+    run = api.train(predictor_name, config, options.pop("name"), options, trainer_name, command_line(), predictor_options, nproc)
     if run is None:  # a torchrun worker other than rank 0
         return
     click.echo(f"followme: saved {predictor_name} to {out}", err=True)

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-from pathlib import Path
 from typing import Any
 
 import click
@@ -11,7 +10,16 @@ import click
 from followme_core import api
 from followme_core.errors import OptionError
 
-from .options import echo_json, expected_errors, format_table, horizon_option, json_option, model_option, samples_option, seed_option
+from .options import (
+    echo_json,
+    expected_errors,
+    file_option,
+    format_table,
+    horizon_option,
+    json_option,
+    model_option,
+    model_sampling_options,
+)
 
 EDIT_OPTIONS = {"shift_lateral": "--shift-lateral", "speed_scale": "--speed-scale", "turn_radius_scale": "--turn-radius-scale"}
 TABLE = [
@@ -82,26 +90,15 @@ def _horizon_frames(predictor: Any, horizon: str | None, frame_rate: float) -> i
     default=None,
     help="Or a registered plan-using predictor, NAME[@RUN_DIR] (route-follow, idm, stgcnn-plan@runs/x).",
 )
-@click.option(
-    "--input",
-    "input_path",
-    type=click.Path(dir_okay=False, path_type=Path),
-    default=None,
-    help="Observed scene: scene.npy ([T_obs, N, 5], the data set's layout) or scene.json; needs --plan.",
-)
-@click.option(
-    "--recording",
-    "recording_path",
-    type=click.Path(dir_okay=False, path_type=Path),
-    default=None,
-    help="Or a recording ([T, N, 5] .npy): its window starting at --frame, with its recorded lead plan.",
+@file_option("--input", "input_path", help="Observed scene: scene.npy ([T_obs, N, 5], the data set's layout) or scene.json; needs --plan.")
+@file_option(
+    "--recording", "recording_path", help="Or a recording ([T, N, 5] .npy): its window starting at --frame, with its recorded lead plan."
 )
 @click.option("--frame", "start_frame", type=click.IntRange(min=0), default=None, help="First observed frame of the --recording window.")
 @horizon_option(default=None, help="Seconds predicted (3s, 5s, 8s); default the model's.")
-@click.option(
+@file_option(
     "--plan",
     "plan_paths",
-    type=click.Path(dir_okay=False, path_type=Path),
     multiple=True,
     help="A candidate plan file (space-time JSON form); repeat for more. With --input the first is the plan edits apply to.",
 )
@@ -129,9 +126,7 @@ def _horizon_frames(predictor: Any, horizon: str | None, frame_rate: float) -> i
     default=None,
     help="With --optimise: keep candidates whose expected smallest time gap is at least this (s).",
 )
-@samples_option
-@seed_option
-@click.option("--threads", type=click.IntRange(min=1), default=1, show_default=True, help="onnxruntime intra-op threads.")
+@model_sampling_options
 @click.option(
     "--lane-width",
     "lane_width_ft",

@@ -236,8 +236,7 @@ def cached_windows(cache_root: Path, label: str, settings: dict[str, Any], files
 
     An unreadable cache entry is rebuilt; a cache folder that cannot be written is reported and skipped.
     """
-    path = entry_path(cache_root, label, settings, files)
-    cached = _load_or_none(path)
+    path, cached = _entry(cache_root, label, settings, files)
     if cached is not None:
         return cached
     windows = build()
@@ -261,8 +260,7 @@ def cached_window_parts(
 
     Where the cache cannot be written the parts are concatenated in memory instead.
     """
-    path = entry_path(cache_root, label, settings, files)
-    cached = _load_or_none(path)
+    path, cached = _entry(cache_root, label, settings, files)
     if cached is not None:
         return cached
     report = FilterReport()
@@ -282,6 +280,12 @@ def windows_in_memory(parts: Callable[[FilterReport], Iterable[Batch]], protocol
     if not batches:
         raise DataError("no windows: every recording was skipped, too short or has no ego following a lead")
     return Windows(concatenate_batches(batches), protocol, report)
+
+
+def _entry(cache_root: Path, label: str, settings: dict[str, Any], files: Sequence[Path]) -> tuple[Path, Windows | None]:
+    """The cache entry of ``label``'s windows, and those windows; None where it is absent or damaged."""
+    path = entry_path(cache_root, label, settings, files)
+    return path, _load_or_none(path)
 
 
 def _load_or_none(path: Path) -> Windows | None:

@@ -133,7 +133,12 @@ def import_tracks(
         raise DataError(f"{src}: no such file or folder")
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise OptionError(f"{out}: already exists and is not an empty folder; choose another --out")
-    sources = {"ngsim": _ngsim_sources, "highd": _highd_sources, "tracks": _track_sources}[format](src, chunk_rows)
+    pattern, what, source_of = {
+        "ngsim": ("*.csv", "*.csv NGSIM trajectory files", _ngsim_source),
+        "highd": ("*_tracks.csv", "NN_tracks.csv highD files", _highd_source),
+        "tracks": ("*.csv", "*.csv track tables", _track_source),
+    }[format]
+    sources = [source_of(path, chunk_rows) for path in _input_files(src, pattern, what)]
     units = {s.info.unit for s in sources}
     rates = {s.info.frame_rate for s in sources}
     if unit is None and len(units) > 1:
@@ -255,11 +260,12 @@ class Resampler:
         return TrackChunk(chunk.first_line, track[src], j, out_x, out_y, out_lead)
 
 
-def _ngsim_sources(src: Path, chunk_rows: int) -> list[_Source]:
-    files = sorted(src.glob("*.csv")) if src.is_dir() else [src]
+def _input_files(src: Path, pattern: str, what: str) -> list[Path]:
+    """The files of folder ``src`` that match ``pattern``, or ``src`` itself; DataError (no ``what``) for a folder of none."""
+    files = sorted(src.glob(pattern)) if src.is_dir() else [src]
     if not files:
-        raise DataError(f"{src}: no *.csv NGSIM trajectory files")
-    return [_ngsim_source(path, chunk_rows) for path in files]
+        raise DataError(f"{src}: no {what}")
+    return files
 
 
 def _ngsim_source(path: Path, chunk_rows: int) -> _Source:
@@ -290,13 +296,6 @@ def _ngsim_source(path: Path, chunk_rows: int) -> _Source:
 
 def _safe(name: str) -> str:
     return "".join(c if c.isalnum() or c in "-_" else "_" for c in name) or "unnamed"
-
-
-def _highd_sources(src: Path, chunk_rows: int) -> list[_Source]:
-    files = sorted(src.glob("*_tracks.csv")) if src.is_dir() else [src]
-    if not files:
-        raise DataError(f"{src}: no NN_tracks.csv highD files")
-    return [_highd_source(path, chunk_rows) for path in files]
 
 
 def _highd_source(path: Path, chunk_rows: int) -> _Source:
@@ -338,17 +337,11 @@ def _highd_source(path: Path, chunk_rows: int) -> _Source:
     return _Source(path, RecordingInfo("m", float(rate[0])), chunks, None, f"highd-{prefix}")
 
 
-def _track_sources(src: Path, chunk_rows: int) -> list[_Source]:
-    files = sorted(src.glob("*.csv")) if src.is_dir() else [src]
-    if not files:
-        raise DataError(f"{src}: no *.csv track tables")
-    sources = []
-    for path in files:
-        info = read_sidecar(path)
+def _track_source(path: Path, chunk_rows: int) -> _Source:
+    info = read_sidecar(path)
 
-        def chunks(path: Path = path, info: RecordingInfo = info) -> Iterator[tuple[TrackChunk, None]]:
-            for chunk in read_track_chunks(path, info.frame_rate, chunk_rows):
-                yield chunk, None
+    def chunks() -> Iterator[tuple[TrackChunk, None]]:
+        for chunk in read_track_chunks(path, info.frame_rate, chunk_rows):
+            yield chunk, None
 
-        sources.append(_Source(path, info, chunks, None, path.stem))
-    return sources
+    return _Source(path, info, chunks, None, path.stem)

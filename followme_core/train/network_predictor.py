@@ -14,11 +14,13 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, ClassVar
 
 from followme_core.errors import CheckpointError, OptionError
-from followme_core.interfaces import TrainablePredictor, TrainConfig, Trainer
+from followme_core.interfaces import TrainablePredictor, TrainConfig, Trainer, TrainReport
 from followme_core.train.recipe import LoopSettings, Recipe
 
 if TYPE_CHECKING:
     import torch
+
+    from followme_core.train.loop import FitResult
 
 
 class NetworkPredictor(TrainablePredictor):
@@ -127,3 +129,19 @@ class RecipeTrainer(Trainer):
     def loop_settings(self) -> LoopSettings:
         settings = self.recipe.loop
         return settings if self.config.epochs is None else replace(settings, epochs=self.config.epochs)
+
+    def fit_report(self, result: FitResult, **details: Any) -> TrainReport:
+        """What the loop's ``result`` under this recipe says (epochs, the selected one and its validation
+        scores, time), and the trainer's ``details``."""
+        return TrainReport(
+            self.name,
+            {
+                "recipe": self.recipe_name,
+                "epochs": len(result.history),
+                "best_epoch": result.best_epoch + 1,
+                "val_best": result.best_scores,
+                "resumed_from_epoch": result.resumed_from_epoch,
+                "seconds": round(result.seconds, 1),
+                **details,
+            },
+        )

@@ -225,18 +225,7 @@ class ImleTrainer(RecipeTrainer):
             selection=recipe.selection,
             check=one_sample_loss,
         )
-        return TrainReport(
-            self.name,
-            {
-                "recipe": self.recipe_name,
-                "epochs": len(result.history),
-                "best_epoch": result.best_epoch + 1,
-                "val_best": result.best_scores,
-                "resumed_from_epoch": result.resumed_from_epoch,
-                "seconds": round(result.seconds, 1),
-                "samples": recipe.samples,
-            },
-        )
+        return self.fit_report(result, samples=recipe.samples)
 
 
 @hookimpl

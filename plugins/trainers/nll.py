@@ -162,19 +162,7 @@ class NllTrainer(RecipeTrainer):
             },
             selection=self.recipe.selection,
         )
-        return TrainReport(
-            self.name,
-            {
-                "recipe": self.recipe_name,
-                "epochs": len(result.history),
-                "best_epoch": result.best_epoch + 1,
-                "val_best": result.best_scores,
-                "train_windows": len(train_set.windows),
-                "train_agents_with_future": int(train_set.known.sum()),
-                "resumed_from_epoch": result.resumed_from_epoch,
-                "seconds": round(result.seconds, 1),
-            },
-        )
+        return self.fit_report(result, train_windows=len(train_set.windows), train_agents_with_future=int(train_set.known.sum()))
 
 
 @hookimpl
