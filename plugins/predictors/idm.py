@@ -3,15 +3,14 @@
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from followme_core import Batch, LeadRoute, OptionError, TrainablePredictor, hookimpl
+from followme_core import Batch, LeadRoute, OptionError, hookimpl
 from followme_core.lead_plan import DEFAULT_ROUTE_POINTS, DEFAULT_SPACING_FT, SPACE_TIME
-from followme_core.paths import read_parameter_file, write_json
 from followme_core.seeding import standard_normal
+from followme_plugins.predictors.parameter_file import ParameterFilePredictor
 from followme_plugins.predictors.route_geometry import along_route, ego_step, route_coordinates, route_speed_at
 
 PARAMS_FILE = "idm.json"
@@ -63,7 +62,7 @@ class RouteState:
     heading: np.ndarray
 
 
-class IDMPredictor(TrainablePredictor):
+class IDMPredictor(ParameterFilePredictor):
     """The ego drives along the lead's route (its path ahead, from the point nearest the ego) under
     the intelligent driver model: longitudinal from the gap to the lead's planned position and
     the lead's planned speed, free-road speed from the route's speed profile, lateral offset held.
@@ -76,6 +75,10 @@ class IDMPredictor(TrainablePredictor):
     """
 
     name = "idm"
+    parameter_file = PARAMS_FILE
+    parameter_kind = "IDM"
+    how_to_make = "fit them with `followme train --predictor idm`"
+    invalid_parameters = (ValueError, KeyError, TypeError, OptionError)
     plan_form = SPACE_TIME
     default_trainer = "idm-fit"
 
@@ -143,22 +146,10 @@ class IDMPredictor(TrainablePredictor):
             **asdict(self.parameters),
         }
 
-    def save(self, path: Path) -> None:
-        write_json(Path(path) / PARAMS_FILE, self.describe())
-
     @classmethod
-    def load(cls, path: Path) -> IDMPredictor:
-        def build(params: dict[str, Any]) -> IDMPredictor:
-            fields = {k: params[k] for k in IDMParameters.__dataclass_fields__}
-            return cls(float(params["frame_rate"]), float(params["spacing_ft"]), int(params["points"]), **fields)
-
-        return read_parameter_file(
-            Path(path) / PARAMS_FILE,
-            build,
-            "IDM",
-            "fit them with `followme train --predictor idm`",
-            invalid=(ValueError, KeyError, TypeError, OptionError),
-        )
+    def from_parameters(cls, params: dict[str, Any]) -> IDMPredictor:
+        fields = {k: params[k] for k in IDMParameters.__dataclass_fields__}
+        return cls(float(params["frame_rate"]), float(params["spacing_ft"]), int(params["points"]), **fields)
 
 
 @hookimpl

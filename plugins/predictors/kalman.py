@@ -8,14 +8,13 @@ the acceleration is instead absorbed by the process noise (white-noise accelerat
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from followme_core import Batch, TrainablePredictor, hookimpl
+from followme_core import Batch, hookimpl
 from followme_core.interfaces import ExportablePredictor, SamplingPredictor
-from followme_core.paths import read_parameter_file, write_json
+from followme_plugins.predictors.parameter_file import ParameterFilePredictor
 from followme_plugins.samplers.linear_gaussian import LinearGaussianForecast, cholesky
 
 PARAMS_FILE = "kalman.json"
@@ -77,7 +76,7 @@ class ConstantVelocityModel:
         return np.stack(means, axis=1), np.stack(covs)
 
 
-class KalmanPredictor(TrainablePredictor, SamplingPredictor, ExportablePredictor):
+class KalmanPredictor(ParameterFilePredictor, SamplingPredictor, ExportablePredictor):
     """Constant-velocity Kalman filter on the ego; K samples drawn from its predictive distribution.
 
     Args:
@@ -89,6 +88,9 @@ class KalmanPredictor(TrainablePredictor, SamplingPredictor, ExportablePredictor
     """
 
     name = "kalman"
+    parameter_file = PARAMS_FILE
+    parameter_kind = "Kalman"
+    how_to_make = "train them with `followme train --predictor kalman`"
     sampler_name = "linear-gaussian"
     default_trainer = "kalman-noise"
 
@@ -139,15 +141,9 @@ class KalmanPredictor(TrainablePredictor, SamplingPredictor, ExportablePredictor
             "frame_rate": self.frame_rate,
         }
 
-    def save(self, path: Path) -> None:
-        write_json(Path(path) / PARAMS_FILE, self.describe())
-
     @classmethod
-    def load(cls, path: Path) -> KalmanPredictor:
-        def build(params: dict[str, Any]) -> KalmanPredictor:
-            return cls(float(params["accel_psd"]), float(params["position_std"]), float(params["frame_rate"]))
-
-        return read_parameter_file(Path(path) / PARAMS_FILE, build, "Kalman", "train them with `followme train --predictor kalman`")
+    def from_parameters(cls, params: dict[str, Any]) -> KalmanPredictor:
+        return cls(float(params["accel_psd"]), float(params["position_std"]), float(params["frame_rate"]))
 
 
 @hookimpl
