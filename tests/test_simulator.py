@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
 from followme_core import LeadPlan, OptionError
 from followme_core.api import open_dataset
 from followme_plugins.datasets.simulator.drive import project_to_lane, simulate_drive
+from followme_plugins.datasets.simulator.roads import Path2D
+from followme_plugins.datasets.simulator.steering import pursue
 
 
 @pytest.fixture(scope="module")
@@ -62,22 +66,86 @@ def retimed(plan: LeadPlan, start: np.ndarray, factor: float, shift_left_ft: flo
     return LeadPlan(new[None], plan.valid, plan.first_frame, plan.frame_rate)
 
 
-def test_a_slower_lead_slows_the_ego_and_a_shifted_path_moves_it(varied):
+def shift_at_the_end(drive, batch, i: int, shift_left_ft: float) -> float | None:
+    """How far left (ft) the re-simulated ego of window ``i`` ends when its lead's plan is shifted ``shift_left_ft``
+    left; None where the ego barely moves (no direction to measure across)."""
+    plan = batch.lead_plan.select(np.array([i]))
+    last_frame = int(batch.start_frames[i]) + batch.obs.shape[1] - 1
+    original = drive.resimulate(last_frame, plan)
+    shifted = drive.resimulate(last_frame, retimed(plan, batch.last_ego_position[i : i + 1], 1.0, shift_left_ft))
+    direction = original[-1] - original[-5]
+    if np.linalg.norm(direction) < 1.0:
+        return None
+    left = np.array([-direction[1], direction[0]]) / np.linalg.norm(direction)
+    return float((shifted[-1] - original[-1]) @ left)
+
+
+def test_a_slower_lead_slows_the_ego_and_a_shifted_path_moves_it_partly(varied):
     dataset, batch = varied
-    along_change, lateral_change = [], []
+    along_change, lateral_change, followed = [], [], []
     for i in range(0, len(batch), max(len(batch) // 8, 1)):
         source, start = batch.sources[i], int(batch.start_frames[i])
         plan = batch.lead_plan.select(np.array([i]))
         original = dataset.simulate_window(source, start, 50, plan)
         slower = dataset.simulate_window(source, start, 50, retimed(plan, batch.last_ego_position[i : i + 1], 0.5))
-        shifted = dataset.simulate_window(source, start, 50, retimed(plan, batch.last_ego_position[i : i + 1], 1.0, 3.0))
         travelled = np.linalg.norm(original[-1] - batch.last_ego_position[i])
         along_change.append(np.linalg.norm(slower[-1] - batch.last_ego_position[i]) - travelled)
-        direction = original[-1] - original[-5]
-        left = np.array([-direction[1], direction[0]]) / max(np.linalg.norm(direction), 1e-9)
-        lateral_change.append(float((shifted[-1] - original[-1]) @ left) if np.linalg.norm(direction) > 1.0 else 3.0)
+        drive = dataset.drives("test")[source]
+        change = shift_at_the_end(drive, batch, i, 3.0)
+        if change is not None:
+            lateral_change.append(change)
+            followed.append(3.0 * (1.0 - drive.driver.lane_keeping))
     assert max(along_change) <= 1e-6 and np.mean(along_change) < -5.0
-    assert np.median(lateral_change) == pytest.approx(3.0, abs=1.0)
+    # A lane-keeping driver follows the lead's shift only partly: towards it, by less than all of it.
+    assert 0.3 < np.median(lateral_change) < 2.7 and max(lateral_change) < 3.0
+    assert np.median(np.abs(np.array(lateral_change) - followed)) < 0.3
+
+
+def test_a_driver_who_keeps_no_lane_of_its_own_follows_the_whole_shift(varied):
+    dataset, batch = varied
+    changes = []
+    for i in range(0, len(batch), max(len(batch) // 8, 1)):
+        drive = dataset.drives("test")[batch.sources[i]]
+        change = shift_at_the_end(replace(drive, driver=replace(drive.driver, lane_keeping=0.0)), batch, i, 3.0)
+        if change is not None:
+            changes.append(change)
+    assert len(changes) >= 4 and np.median(changes) == pytest.approx(3.0, abs=0.3)
+
+
+def hand_made_left_turn(radius_ft: float, straight_ft: float = 600.0) -> Path2D:
+    """A lane path sampled every foot: ``straight_ft`` east, a quarter circle of ``radius_ft`` to the left, then north."""
+    turn_ft = radius_ft * np.pi / 2
+    s = np.arange(0.0, 2 * straight_ft + turn_ft, 1.0)
+    heading = np.clip((s - straight_ft) / radius_ft, 0.0, np.pi / 2)
+    middle = (heading[1:] + heading[:-1]) / 2
+    xy = np.concatenate([[[0.0, 0.0]], np.cumsum(np.stack([np.cos(middle), np.sin(middle)], axis=-1), axis=0)])
+    radius = np.where((s > straight_ft) & (s < straight_ft + turn_ft), radius_ft, np.inf)
+    node = np.array([[straight_ft, radius_ft]])
+    return Path2D(s, xy, heading, radius, np.array([straight_ft + turn_ft / 2]), node, np.array([[1.0, 0.0]]), np.array([[0.0, 1.0]]))
+
+
+def inward_cut_ft(radius_ft: float, lookahead_ft: float) -> float:
+    """How far (ft) pure pursuit of the lane centre with ``lookahead_ft`` cuts inside the hand-made left turn."""
+    path = hand_made_left_turn(radius_ft)
+    track = pursue(path, np.zeros(len(path.s)), np.full(len(path.s), lookahead_ft), 0.0, path.s[-1] - 100.0)
+    assert abs(track.offset[-1]) < 0.05  # back on its line after the turn
+    return float(-track.offset.min())  # inside a left turn is left of the lane: a negative offset
+
+
+def test_pure_pursuit_cuts_a_turn_more_with_a_longer_look_ahead_and_a_tighter_turn():
+    cuts = [inward_cut_ft(80.0, lookahead) for lookahead in (10.0, 25.0, 50.0)]
+    assert 0.0 < cuts[0] < cuts[1] < cuts[2], cuts
+    assert inward_cut_ft(60.0, 25.0) > cuts[1] > inward_cut_ft(160.0, 25.0) > 0.0
+
+
+def test_the_same_seed_gives_the_same_steering_and_re_simulation(varied):
+    _, batch = varied
+    first, again = (simulate_drive((0, 2, 1), 40.0, 30.0, plans="varied") for _ in range(2))
+    assert first.driver == again.driver and np.array_equal(first.steering.offset, again.steering.offset)
+    assert np.array_equal(first.recording(), again.recording())
+    assert simulate_drive((0, 2, 2), 40.0, 30.0, plans="varied").driver.preview_s != first.driver.preview_s
+    plan = retimed(batch.lead_plan.select(np.array([0])), batch.last_ego_position[:1], 1.0, 2.0)
+    assert np.array_equal(first.resimulate(200, plan), again.resimulate(200, plan))
 
 
 def test_simulate_window_refuses_an_unknown_window_or_a_plan_of_another_horizon(varied):

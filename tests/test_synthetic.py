@@ -10,7 +10,7 @@ import pytest
 from followme_core.api import open_dataset
 from followme_core.errors import OptionError
 from followme_core.data.recordings import check_recording
-from followme_plugins.datasets.simulator.drive import simulate_recording
+from followme_plugins.datasets.simulator.drive import simulate_drive
 from followme_plugins.datasets.simulator.roads import BLOCK_FT, LANE_FT, near_intersection
 from followme_plugins.datasets.synthetic import SyntheticDataset
 
@@ -19,7 +19,7 @@ SEEDS = range(8)
 
 @pytest.fixture(scope="module")
 def recordings() -> list[np.ndarray]:
-    return [simulate_recording(seed, 90.0, (30, 40)[seed % 2], traffic=seed % 3 != 0) for seed in SEEDS]
+    return [simulate_drive(seed, 90.0, (30, 40)[seed % 2], traffic=seed % 3 != 0).recording() for seed in SEEDS]
 
 
 def heading_change_deg(xy: np.ndarray) -> np.ndarray:
@@ -43,8 +43,8 @@ def test_others_are_sorted_by_distance_to_the_ego(recordings):
 
 
 def test_same_seed_same_recording_other_seed_differs():
-    assert np.array_equal(simulate_recording(5, 20.0), simulate_recording(5, 20.0))
-    assert not np.array_equal(simulate_recording(5, 20.0), simulate_recording(6, 20.0))
+    assert np.array_equal(simulate_drive(5, 20.0).recording(), simulate_drive(5, 20.0).recording())
+    assert not np.array_equal(simulate_drive(5, 20.0).recording(), simulate_drive(6, 20.0).recording())
 
 
 def test_lead_cruises_at_its_speed_and_slows_for_turns(recordings):

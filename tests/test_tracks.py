@@ -15,7 +15,7 @@ from followme_core.data.track_import import import_tracks
 from followme_core.data.tracks import NO_LEAD, RecordingInfo, Tracks, read_tracks, recording_from_array, write_recording
 from followme_core.data.windows import windows_from_recordings
 from followme_plugins.datasets.followme import FollowMeDataset
-from followme_plugins.datasets.simulator.drive import simulate_recording
+from followme_plugins.datasets.simulator.drive import simulate_drive
 from followme_plugins.datasets.synthetic import write_highway_tracks
 from followme_plugins.datasets.tracks import TracksDataset
 
@@ -86,7 +86,7 @@ def assert_same_windows(a, b) -> None:
 
 
 def test_recordings_written_as_tracks_give_the_followme_windows(tmp_path):
-    recordings = {split: [simulate_recording((k, i), 40.0) for i in range(2)] for k, split in enumerate(("train", "val", "test"))}
+    recordings = {split: [simulate_drive((k, i), 40.0).recording() for i in range(2)] for k, split in enumerate(("train", "val", "test"))}
     root = track_folder(tmp_path, recordings)
     dataset = TracksDataset(root, cache_dir=tmp_path / "cache", others_order="track")
     for horizon in ("3s", "8s"):
@@ -117,7 +117,7 @@ def test_a_followme_recording_as_tracks_gives_the_followme_data_sets_windows(rea
 
 
 def test_others_sorted_by_distance_are_the_same_vehicles_nearest_first(tmp_path):
-    recording = simulate_recording(3, 40.0, traffic=True)
+    recording = simulate_drive(3, 40.0, traffic=True).recording()
     root = track_folder(tmp_path, {s: [recording] for s in ("train", "val", "test")})
     by_track = TracksDataset(root, use_cache=False, others_order="track").windows("test", "3s").batch
     by_distance = TracksDataset(root, use_cache=False).windows("test", "3s").batch
@@ -132,7 +132,7 @@ def test_others_sorted_by_distance_are_the_same_vehicles_nearest_first(tmp_path)
 
 
 def test_an_ego_must_keep_its_lead_through_the_observation(tmp_path):
-    tracks = recording_from_array(simulate_recording(1, 30.0, traffic=False))
+    tracks = recording_from_array(simulate_drive(1, 30.0, traffic=False).recording())
     switched = (tracks.track_id == 0) & (tracks.frame >= 100) & (tracks.frame < 105)
     tracks.lead_id[switched] = NO_LEAD
     root = tmp_path / "data"
@@ -150,7 +150,7 @@ def test_an_ego_must_keep_its_lead_through_the_observation(tmp_path):
 def test_splits_are_deterministic_by_recording_and_by_ego(tmp_path):
     root = tmp_path / "data"
     root.mkdir()
-    tracks = recording_from_array(simulate_recording(2, 20.0))
+    tracks = recording_from_array(simulate_drive(2, 20.0).recording())
     for k in range(10):
         write_recording(root / f"r{k}.csv", tracks, RecordingInfo("ft", 10.0))
     by_recording = TracksDataset(root, use_cache=False)
@@ -281,7 +281,7 @@ def test_a_short_row_and_a_missing_sidecar_are_named(tmp_path):
 
 
 def test_mixed_units_in_a_data_folder_are_refused(tmp_path):
-    tracks = recording_from_array(simulate_recording(0, 20.0))
+    tracks = recording_from_array(simulate_drive(0, 20.0).recording())
     for split, unit in (("train", "ft"), ("val", "m"), ("test", "ft")):
         (tmp_path / split).mkdir()
         write_recording(tmp_path / split / f"{split}.csv", tracks, RecordingInfo(unit, 10.0))

@@ -13,7 +13,7 @@ from followme_core import Batch, Predictor, hookimpl
 from followme_core.lead_plan import plan_to_dict
 from followme_core.seeding import standard_normal
 from followme_core.api import scene_from_recording
-from followme_plugins.datasets.simulator.drive import simulate_recording
+from followme_plugins.datasets.simulator.drive import simulate_drive
 
 FRAME = 300
 
@@ -49,7 +49,7 @@ class FakePredictorsPlugin:
 def recording(tmp_path, builtin_plugins_only):
     builtin_plugins_only.register(FakePredictorsPlugin(), "whatif-test")
     path = tmp_path / "SYN_test00_NO30.npy"
-    np.save(path, simulate_recording(3, duration_s=60.0, lead_speed_mph=30.0, traffic=False))
+    np.save(path, simulate_drive(3, duration_s=60.0, lead_speed_mph=30.0, traffic=False).recording())
     return path
 
 

@@ -13,19 +13,25 @@ from followme_core import LeadPlan, OptionError
 from followme_plugins.datasets.simulator.driving import CAR_FT, FRAME_RATE, FT_PER_S_PER_MPH, Driver, follow, lateral_wander
 from followme_plugins.datasets.simulator.plans import LeadProgram, steady_program, varied_program
 from followme_plugins.datasets.simulator.roads import BLOCK_FT, Path2D, build_route
+from followme_plugins.datasets.simulator.steering import SteeringTrack, lookahead_ft, pursue
 from followme_plugins.datasets.simulator.traffic import other_traffic
 
 Seed = int | Sequence[int]
 PLAN_KINDS = ("steady", "varied")
 #: Extra entropy that keeps a varied plan's draws apart from the drive's own, so both kinds share driver and route.
 _PLAN_STREAM = 7919
+#: The same for the driver's steering, drawn apart so that the routes, noise and traffic stayed as they were before it.
+_STEERING_STREAM = 104729
+#: The shortest look-ahead (ft) of a driver's steering: about a car length, when crawling.
+MIN_LOOKAHEAD_FT = 15.0
 
 
 @dataclass(frozen=True)
 class Drive:
     """Everything that makes one recording, kept so a window can be re-simulated.
 
-    Arc lengths ``[T]`` feet along the lane path, speeds ft/s, offsets feet right of the lane centre.
+    Arc lengths ``[T]`` feet along the lane path, speeds ft/s, offsets feet right of the lane centre;
+    ``steering`` is the line the ego steers (``steer``), on which it sways by ``wander``.
     """
 
     path: Path2D
@@ -36,6 +42,7 @@ class Drive:
     lead_v: np.ndarray
     ego_s: np.ndarray
     ego_v: np.ndarray
+    steering: SteeringTrack
     accel_noise: np.ndarray
     wander: np.ndarray
     jitter: np.ndarray
@@ -46,15 +53,15 @@ class Drive:
         arc = self.lead_s[frames]
         return self.path.at(arc, self.program.offset_at(self.path, arc))
 
-    def ego_xy(self, ego_s: np.ndarray, frames: np.ndarray, program: LeadProgram) -> np.ndarray:
-        """The ego at arcs ``ego_s`` in ``frames``: on the lead's path (its offset there) plus its own sway and jitter."""
-        lateral = program.offset_at(self.path, ego_s) + self.wander[frames]
+    def ego_xy(self, ego_s: np.ndarray, frames: np.ndarray, steering: SteeringTrack) -> np.ndarray:
+        """The ego at arcs ``ego_s`` in ``frames``: on the line it steers (``steering``) plus its own sway and jitter."""
+        lateral = steering.offset_at(ego_s) + self.wander[frames]
         return self.path.at(ego_s, lateral) + self.jitter[frames]
 
     def recording(self) -> np.ndarray:
         """``[T, N, 5]`` in the real data's layout: ego, lead, then other vehicles sorted by distance to the ego."""
         frames = np.arange(len(self.times))
-        ego = self.ego_xy(self.ego_s, frames, self.program)
+        ego = self.ego_xy(self.ego_s, frames, self.steering)
         vehicles = [ego[:, None], self.lead_xy()[:, None]]
         if self.others is not None:
             order = np.argsort(np.linalg.norm(self.others - ego[:, None], axis=-1), axis=1, kind="stable")
@@ -70,7 +77,8 @@ class Drive:
         (one window; frame 0 of the plan is ``last_frame``).
 
         The ego's past is kept; from ``last_frame`` on it re-runs with the same driver and noise, reacting to the
-        edited lead with its reaction lag and driving the edited path where the lead's path was changed. Plan
+        edited lead with its reaction lag and steering from where it was towards its line along the edited
+        path where the lead's path was changed (``steer``). Plan
         frames equal to the recorded ones (all, for the original plan) keep their recorded values, so the
         original plan reproduces the recorded window exactly.
         """
@@ -92,7 +100,7 @@ class Drive:
             lead_v[frames[changed]] = np.gradient(lead_s)[frames[changed]] * FRAME_RATE
             program = edited_offsets(self.path, program, arc, offset)
         window = slice(0, end + 1)
-        ego_s, _ = follow(
+        ego_s, ego_v = follow(
             self.path,
             self.driver,
             lead_s[window],
@@ -101,8 +109,25 @@ class Drive:
             start=last_frame,
             prefix=(self.ego_s[window], self.ego_v[window]),
         )
+        step = max(int(np.searchsorted(self.steering.s, ego_s[last_frame], side="right")) - 1, 0)
+        steering = steer(self.path, self.driver, program, ego_s, ego_v, (self.steering, step))
         future = np.arange(last_frame + 1, end + 1)
-        return self.ego_xy(ego_s[future], future, program)
+        return self.ego_xy(ego_s[future], future, steering)
+
+
+def steer(
+    path: Path2D,
+    driver: Driver,
+    program: LeadProgram,
+    ego_s: np.ndarray,
+    ego_v: np.ndarray,
+    resume: tuple[SteeringTrack, int] | None = None,
+) -> SteeringTrack:
+    """The line the ego drives from arc ``ego_s[0]`` (or from ``resume``, see ``pursue``) to ``ego_s[-1]`` at
+    speeds ``ego_v``: pure pursuit of ``1 - driver.lane_keeping`` of the lead's offsets in ``program``."""
+    lookahead = lookahead_ft(path, driver.preview_s, MIN_LOOKAHEAD_FT, ego_s, ego_v)
+    line = (1.0 - driver.lane_keeping) * program.offset
+    return pursue(path, line, lookahead, max(float(ego_s[0]), 0.0), float(ego_s[-1]), resume)
 
 
 def project_to_lane(path: Path2D, xy: np.ndarray, near: tuple[float, float] | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -144,7 +169,8 @@ def simulate_drive(
 
     The lead drives its plan through the grid (``plans``: "steady", cruising at ``lead_speed_mph`` and slowing
     for turns, like FollowMe's lead; "varied", see ``varied_program``). The ego follows its path with a
-    per-driver IDM, reaction lag and lateral sway, plus ``noise_ft`` feet of position jitter. With
+    per-driver IDM and reaction lag, steers by pure pursuit along the lead's path followed partly
+    (``steer``) with its own lateral sway, plus ``noise_ft`` feet of position jitter. With
     ``traffic``, crossing, oncoming and parked cars. The same seed gives the same driver and route for both kinds.
     """
     if plans not in PLAN_KINDS:
@@ -152,7 +178,7 @@ def simulate_drive(
     rng = np.random.default_rng(seed)
     times = np.arange(int(round(duration_s * FRAME_RATE))) / FRAME_RATE
     cruise = lead_speed_mph * FT_PER_S_PER_MPH
-    driver = Driver.draw(rng, cruise)
+    driver = Driver.draw(rng, cruise, np.random.default_rng([*np.atleast_1d(seed).tolist(), _STEERING_STREAM]))
     start_gap = CAR_FT + driver.equilibrium_gap(cruise)
     path = build_route(rng, start_gap + cruise * duration_s + 2 * block_ft, block_ft)
     if plans == "steady":
@@ -162,20 +188,8 @@ def simulate_drive(
     lead_s, lead_v = program.drive(path, start_gap, times)
     accel_noise = driver.accel_noise * rng.standard_normal(len(times))
     ego_s, ego_v = follow(path, driver, lead_s, lead_v, accel_noise)
+    steering = steer(path, driver, program, ego_s, ego_v)
     wander = lateral_wander(rng, times, driver.lane_offset_ft)
     jitter = noise_ft * rng.standard_normal((len(times), 2))
     others = other_traffic(rng, path, times, lead_s, ego_s) if traffic else None
-    return Drive(path, driver, program, times, lead_s, lead_v, ego_s, ego_v, accel_noise, wander, jitter, others)
-
-
-def simulate_recording(
-    seed: Seed,
-    duration_s: float = 90.0,
-    lead_speed_mph: float = 30.0,
-    traffic: bool = True,
-    block_ft: float = BLOCK_FT,
-    noise_ft: float = 0.005,
-    plans: str = "steady",
-) -> np.ndarray:
-    """``simulate_drive(...).recording()``: one seeded recording ``[T, N, 5]``; feet, 10 Hz."""
-    return simulate_drive(seed, duration_s, lead_speed_mph, traffic, block_ft, noise_ft, plans).recording()
+    return Drive(path, driver, program, times, lead_s, lead_v, ego_s, ego_v, steering, accel_noise, wander, jitter, others)

@@ -68,7 +68,11 @@ def limit_changes(s: np.ndarray, limit: np.ndarray, accel: float, brake: float) 
 
 @dataclass(frozen=True)
 class Driver:
-    """The ego driver's IDM and lane-keeping settings; feet and seconds."""
+    """The ego driver's IDM and lane-keeping settings; feet and seconds.
+
+    ``preview_s`` and ``lane_keeping`` steer it (``simulator.steering``): it looks ``preview_s`` seconds
+    of its speed ahead, and drives ``1 - lane_keeping`` of the lead's offset in the lane.
+    """
 
     desired_speed: float
     headway_s: float
@@ -79,9 +83,13 @@ class Driver:
     reaction_s: float
     lane_offset_ft: float
     accel_noise: float
+    preview_s: float
+    lane_keeping: float
 
     @classmethod
-    def draw(cls, rng: np.random.Generator, cruise: float) -> Driver:
+    def draw(cls, rng: np.random.Generator, cruise: float, steering: np.random.Generator) -> Driver:
+        """A driver for a lead cruising at ``cruise`` ft/s; its steering drawn from ``steering``, so that
+        adding it left every other draw of ``rng`` (route, noise, traffic) as it was."""
         return cls(
             desired_speed=cruise * rng.uniform(1.15, 1.35),
             headway_s=rng.uniform(2.5, 4.0),
@@ -92,6 +100,10 @@ class Driver:
             reaction_s=rng.uniform(0.3, 1.0),
             lane_offset_ft=rng.normal(0.0, 1.2),
             accel_noise=rng.uniform(0.1, 0.4),
+            # Drivers preview about a second of road when steering (0.5-1.5 s here); how far a driver follows
+            # a lead's line rather than its own lane is not measured anywhere in this project's data.
+            preview_s=steering.uniform(0.5, 1.5),
+            lane_keeping=steering.uniform(0.2, 0.8),
         )
 
     def equilibrium_gap(self, speed: float) -> float:
