@@ -3,8 +3,8 @@
 The same simulator, drivers and routes as ``synthetic`` (the same seed gives the same driver and
 route), but the lead's plan changes along the route: cruise speed changes, stops, lateral offsets
 in its lane and turns taken wider or tighter (``simulator.plans.varied_program``). The ego reacts:
-it follows the lead's path and, by IDM with a reaction lag, its speed. ``simulate_window``
-re-simulates a window under an edited plan.
+it follows the lead's speed by IDM with a reaction lag and steers along the lead's path, followed
+partly (``simulator.steering``). ``simulate_window`` re-simulates a window under an edited plan.
 """
 
 from __future__ import annotations
