@@ -26,15 +26,26 @@ from followme_core import __version__
 from followme_core.train.distributed import is_main_process, run_workers
 from followme_core.errors import CheckpointError, DataError, OptionError, PluginError
 from followme_core.scene import Batch, Scene
-from followme_core.interfaces import AnalysablePredictor, Dataset, Metric, Predictor, TrainablePredictor, TrainConfig, TrainReport
+from followme_core.interfaces import (
+    AnalysablePredictor,
+    Dataset,
+    Metric,
+    Predictor,
+    TrainablePredictor,
+    TrainConfig,
+    TrainReport,
+    metric_unit,
+)
 from followme_core.lead_plan import LeadPlan, require_plan_form
+from followme_core.metric_context import MetricContext
 from followme_core.paths import atomic_write_bytes, check_writable, write_json  # noqa: F401 (check_writable: for the CLI)
 from followme_core.plugin_system.manager import KINDS, get_plugin_manager
 from followme_core.runtime import card_path, read_scene  # noqa: F401 (for the CLI and notebooks)
 from followme_core.runtime.export import export_model  # noqa: F401 (followme export)
 from followme_core.scoring.displacement import best_of_k_ade
-from followme_core.scoring.evaluation import predict_checked
-from followme_core.scoring.reports import Evaluation, error_analysis, evaluation, fusion_analysis, predictions, score_file
+from followme_core.scoring.evaluation import evaluate as score_windows
+from followme_core.scoring.evaluation import predict_checked, split_by_context
+from followme_core.scoring.reports import Evaluation, fusion_analysis, predictions, score_file
 from followme_core.scoring.selection import select_windows, window_id
 from followme_core.whatif import Candidate, WhatIfResult
 from followme_core.whatif import optimise as optimise_plan  # noqa: F401 (followme whatif --optimise, route planners)
@@ -353,26 +364,53 @@ def evaluate(
 ) -> Evaluation:
     """``followme eval``: ``metrics`` (default: every registered metric the data has the context for;
     ``warn`` hears of the others) of ``predictor`` on ``split`` at ``horizon``; ``.report`` is the
-    ``--json`` output, ``.save_samples(path)`` the ``--save-samples`` file.
+    ``--json`` output, ``.save_samples(path)`` the ``--save-samples`` file. A metric asked for by name that the
+    data lacks the context for is an OptionError. ``progress(done, total)`` hears after each batch how many of
+    the split's windows are scored.
 
     >>> api.evaluate("kalman", "synthetic", horizon="3s").report["metrics"]["ade"]  # feet
     """
     data = _dataset(dataset)
-    return evaluation(
-        _predictor(predictor, data),
-        data,
-        create_metrics(metrics),
-        split,
-        horizon,
+    model = _predictor(predictor, data)
+    scored = create_metrics(metrics)
+    require_plan_form(model.name, model.plan_form, data.name, data.plan_forms)
+    windows = data.windows(split, horizon)
+    source = f"data set {data.name!r}"
+    context = MetricContext.from_batch(windows.batch, data.frame_rate, data.length_unit, source)
+    if metrics is None:
+        scored, skipped = split_by_context(scored, context)
+        for problem in skipped:
+            if warn is not None:
+                warn(f"skipped: {problem}")
+    total = len(windows.batch)
+    result = score_windows(
+        model,
+        windows.batch,
+        scored,
         num_samples,
         seed,
         batch_size,
-        keep_samples,
-        progress,
-        checkpoint,
-        every_metric=metrics is None,
-        warn=warn,
+        keep_samples=keep_samples,
+        progress=None if progress is None else lambda done: progress(done, total),
+        frame_rate=data.frame_rate,
+        length_unit=data.length_unit,
+        source=source,
     )
+    report = {
+        "predictor": model.describe(),
+        "checkpoint": checkpoint,
+        "dataset": data.name,
+        "split": split,
+        "horizon": horizon,
+        "num_samples": num_samples,
+        "seed": seed,
+        "n_windows": result.n_windows,
+        "protocol": windows.protocol,
+        "windows_report": windows.report.to_dict(),
+        "metrics": result.metrics,
+        "units": {name: metric_unit(metric, data.length_unit) for name, metric in scored.items()},
+    }
+    return Evaluation(report, windows, context, result.samples)
 
 
 def score(
@@ -392,10 +430,20 @@ def analyze_errors(
     seed: int = 0,
     progress: Callable[[str, int], None] | None = None,
 ) -> dict[str, Any]:
-    """``followme analyze errors``: best-of-K errors by manoeuvre, traffic and lead speed per predictor
-    (label -> predictor), in the data's unit; ``write_error_analysis`` draws them."""
+    """``followme analyze errors``: per predictor (label -> predictor), best-of-K ADE/FDE per group of windows
+    (the labels the data set attaches as ``Batch.metadata``, FollowMe's manoeuvre, traffic and lead speed) and
+    the best sample's longitudinal and lateral error, in the data's unit, under ``errors``: label -> grouping ->
+    group -> numbers; ``progress(label, windows)`` hears as each predictor starts. ``write_error_analysis`` draws them."""
+    from followme_core.scoring.analysis import error_breakdown
+
     data = _dataset(dataset)
-    numbers = error_analysis(predictors, data, split, horizon, num_samples, seed, progress)
+    batch = data.windows(split, horizon).batch
+    numbers = {}
+    for label, predictor in predictors.items():
+        if progress is not None:
+            progress(label, len(batch))
+        breakdown = error_breakdown(predictions(predictor, batch, num_samples, seed), batch)
+        numbers[label] = {grouping: {value: asdict(e) for value, e in values.items()} for grouping, values in breakdown.items()}
     return {"dataset": data.name, "split": split, "horizon": horizon, "num_samples": num_samples, "seed": seed, "errors": numbers}
 
 

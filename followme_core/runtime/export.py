@@ -232,9 +232,9 @@ def export_model(
 ) -> dict[str, Any]:
     """``followme export``: a trained run (``checkpoint``) or an untrained ``predictor`` at ``horizon``
     to the ONNX graph ``out``, scored on the test split when ``score``, and its card written once beside it. Returns the card."""
-    from followme_core.api import create_metrics, create_predictor, open_dataset, read_run
+    from followme_core.api import create_predictor, evaluate, open_dataset, read_run
+    from followme_core.plugin_system.manager import get_plugin_manager
     from followme_core.runtime import OnnxPredictor
-    from followme_core.scoring.reports import evaluation
 
     if (checkpoint is None) == (predictor is None):
         raise OptionError("export: give exactly one of a checkpoint (a run folder) or a predictor name")
@@ -263,8 +263,9 @@ def export_model(
         card_file=False,
     )
     if score:
-        metrics = create_metrics()
-        result = evaluation(OnnxPredictor(out, card=card), dataset, metrics, "test", horizon, num_samples, seed).report
+        # Every metric by name: one the data lacks the context for is an error rather than left off the card.
+        metrics = get_plugin_manager().names("metric")
+        result = evaluate(OnnxPredictor(out, card=card), dataset, "test", horizon, metrics, num_samples, seed).report
         card["test_metrics"] = {
             "split": "test",
             "n_windows": result["n_windows"],

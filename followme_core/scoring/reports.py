@@ -1,10 +1,11 @@
-"""What ``followme eval``, ``score`` and ``analyze`` compute, as JSON-ready reports; reached through ``followme_core.api``."""
+"""What ``followme eval`` returns (``Evaluation``) and what ``score`` and ``analyze fusion`` compute, as JSON-ready
+reports; reached through ``followme_core.api``."""
 
 from __future__ import annotations
 
 import io
 from collections.abc import Callable, Mapping
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -13,11 +14,10 @@ import numpy as np
 from followme_core.data.numpy_files import READ_ERRORS, read_npz
 from followme_core.errors import FollowMeError
 from followme_core.interfaces import Dataset, Metric, Predictor, Windows, metric_unit
-from followme_core.lead_plan import require_plan_form
 from followme_core.metric_context import CONTEXT_ARRAYS, MetricContext
 from followme_core.paths import atomic_write_bytes
 from followme_core.scene import Batch
-from followme_core.scoring.evaluation import evaluate, predict_checked, split_by_context
+from followme_core.scoring.evaluation import predict_checked, split_by_context
 from followme_core.validation import as_float_array
 
 #: Windows per metric update when scoring a file: bounds memory on large files without changing any score.
@@ -52,65 +52,6 @@ class Evaluation:
             **self.context.to_arrays(),
         )
         atomic_write_bytes(Path(path), buffer.getvalue())
-
-
-def evaluation(
-    predictor: Predictor,
-    dataset: Dataset,
-    metrics: Mapping[str, Metric],
-    split: str = "test",
-    horizon: str = "3s",
-    num_samples: int = 20,
-    seed: int = 0,
-    batch_size: int = 512,
-    keep_samples: bool = False,
-    progress: Callable[[int, int], None] | None = None,
-    checkpoint: str | None = None,
-    every_metric: bool = False,
-    warn: Callable[[str], None] | None = None,
-) -> Evaluation:
-    """Score ``predictor`` on ``dataset``'s ``split`` at ``horizon`` with every metric; ``progress(done, total)``
-    is called after each batch with the windows it finished and the split's total. With ``every_metric``
-    (the default set rather than metrics asked for by name), those the data lacks the context for are
-    left out, each with a line to ``warn``."""
-    require_plan_form(predictor.name, predictor.plan_form, dataset.name, dataset.plan_forms)
-    windows = dataset.windows(split, horizon)
-    source = f"data set {dataset.name!r}"
-    context = MetricContext.from_batch(windows.batch, dataset.frame_rate, dataset.length_unit, source)
-    if every_metric:
-        metrics, skipped = split_by_context(metrics, context)
-        for problem in skipped:
-            if warn is not None:
-                warn(f"skipped: {problem}")
-    total = len(windows.batch)
-    result = evaluate(
-        predictor,
-        windows.batch,
-        metrics,
-        num_samples,
-        seed,
-        batch_size,
-        keep_samples=keep_samples,
-        progress=None if progress is None else lambda done: progress(done, total),
-        frame_rate=dataset.frame_rate,
-        length_unit=dataset.length_unit,
-        source=source,
-    )
-    report = {
-        "predictor": predictor.describe(),
-        "checkpoint": checkpoint,
-        "dataset": dataset.name,
-        "split": split,
-        "horizon": horizon,
-        "num_samples": num_samples,
-        "seed": seed,
-        "n_windows": result.n_windows,
-        "protocol": windows.protocol,
-        "windows_report": windows.report.to_dict(),
-        "metrics": result.metrics,
-        "units": {name: metric_unit(metric, dataset.length_unit) for name, metric in metrics.items()},
-    }
-    return Evaluation(report, windows, context, result.samples)
 
 
 def load_predictions(file: str | Path) -> tuple[np.ndarray, np.ndarray]:
@@ -189,30 +130,6 @@ def _plain(value: float | Mapping[str, float]) -> float | dict[str, float]:
 def predictions(predictor: Predictor, batch: Batch, num_samples: int, seed: int, batch_size: int = 512) -> np.ndarray:
     """``[B, K, T_pred, 2]`` checked samples of ``predictor`` for every window of ``batch``."""
     return np.concatenate([predict_checked(predictor, part, num_samples, seed) for part in batch.batches(batch_size)])
-
-
-def error_analysis(
-    predictors: Mapping[str, Predictor],
-    dataset: Dataset,
-    split: str = "test",
-    horizon: str = "3s",
-    num_samples: int = 20,
-    seed: int = 0,
-    progress: Callable[[str, int], None] | None = None,
-) -> dict[str, Any]:
-    """Best-of-K ADE/FDE per group of windows (the labels the data set attaches as ``Batch.metadata``,
-    FollowMe's manoeuvre, traffic and lead speed), and the best sample's longitudinal and lateral
-    error: label -> grouping -> group -> numbers (what ``followme analyze errors --json`` prints under ``errors``)."""
-    from followme_core.scoring.analysis import error_breakdown
-
-    batch = dataset.windows(split, horizon).batch
-    numbers = {}
-    for label, predictor in predictors.items():
-        if progress is not None:
-            progress(label, len(batch))
-        breakdown = error_breakdown(predictions(predictor, batch, num_samples, seed), batch)
-        numbers[label] = {grouping: {value: asdict(e) for value, e in values.items()} for grouping, values in breakdown.items()}
-    return numbers
 
 
 def fusion_analysis(predictor: Any, dataset: Dataset, split: str, horizon: str, num_samples: int = 20, seed: int = 0) -> dict[str, Any]:

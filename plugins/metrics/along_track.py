@@ -4,10 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from followme_core import MetricContext, check_samples, hookimpl
+from followme_core import check_samples, hookimpl
 
-from .following import best_sample_track_errors
-from .mean import MeanMetric
+from .following import TrackErrorMetric, best_sample_track_errors
 
 
 def along_track_error(samples: np.ndarray, truth: np.ndarray, last_observed: np.ndarray) -> np.ndarray:
@@ -22,15 +21,12 @@ def along_track_error(samples: np.ndarray, truth: np.ndarray, last_observed: np.
     return np.abs(along)
 
 
-class AlongTrackError(MeanMetric):
+class AlongTrackError(TrackErrorMetric):
     """Mean absolute along-track error of the best-of-K sample over windows and steps (feet): the part of the
     error that is being early or late on the path; ``cross-track-error`` is the rest."""
 
     name = "along-track-error"
-    context_fields = ("obs",)
-
-    def update(self, samples: np.ndarray, truth: np.ndarray, context: MetricContext) -> None:
-        self.accumulate(along_track_error(samples, truth, context.last_ego_position))
+    track_error = staticmethod(along_track_error)
 
 
 @hookimpl

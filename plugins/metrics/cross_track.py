@@ -4,10 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from followme_core import MetricContext, check_samples, hookimpl
+from followme_core import check_samples, hookimpl
 
-from .following import best_sample_track_errors
-from .mean import MeanMetric
+from .following import TrackErrorMetric, best_sample_track_errors
 
 
 def cross_track_error(samples: np.ndarray, truth: np.ndarray, last_observed: np.ndarray) -> np.ndarray:
@@ -22,15 +21,12 @@ def cross_track_error(samples: np.ndarray, truth: np.ndarray, last_observed: np.
     return np.abs(across)
 
 
-class CrossTrackError(MeanMetric):
+class CrossTrackError(TrackErrorMetric):
     """Mean absolute cross-track error of the best-of-K sample over windows and steps (feet): the part of the
     error that is beside the true path; ``along-track-error`` is the rest."""
 
     name = "cross-track-error"
-    context_fields = ("obs",)
-
-    def update(self, samples: np.ndarray, truth: np.ndarray, context: MetricContext) -> None:
-        self.accumulate(cross_track_error(samples, truth, context.last_ego_position))
+    track_error = staticmethod(cross_track_error)
 
 
 @hookimpl

@@ -1,6 +1,7 @@
 """Shared pieces of the metrics of following: lengths in the data's unit, the best sample's error
-along and across the true path, and the lead's arrival time at points of its planned path (the
-projection onto it is ``followme_core.geometry.project_onto_path``).
+along and across the true path (and ``TrackErrorMetric``, the base of the metrics averaging it), and
+the lead's arrival time at points of its planned path (the projection onto it is
+``followme_core.geometry.project_onto_path``).
 
 The lead's path is the polyline of ``LeadPlan.positions`` (one point per frame, from where the
 lead passed nearest the ego's last observed position; the padding before that repeats the first
@@ -11,13 +12,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import ClassVar
 
-from followme_core import LeadPlan, Metric, OptionError, ShapeError
+from followme_core import LeadPlan, Metric, MetricContext, OptionError, ShapeError
 from followme_core.geometry import arc_lengths
 from followme_core.scoring.analysis import along_across
 from followme_core.scoring.displacement import best_sample
+
+from .mean import MeanMetric
 
 #: How many feet one length unit is.
 FEET_PER_UNIT = {"ft": 1.0, "m": 1 / 0.3048}
@@ -35,6 +38,17 @@ def best_sample_track_errors(samples: np.ndarray, truth: np.ndarray, last_observ
     of ``samples [B, K, T, 2]``: its error against ``truth [B, T, 2]`` split along the true path's local direction,
     the direction from the true position one step before (``last_observed [B, 2]`` for the first step) to this one."""
     return along_across(best_sample(samples, truth) - truth, truth, last_observed)
+
+
+class TrackErrorMetric(MeanMetric):
+    """Mean over windows and steps of the ``[B, T]`` error that ``track_error(samples, truth, last_observed)``,
+    the subclass's functional twin, gives for the ego's last observed position."""
+
+    track_error: ClassVar[Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]]
+    context_fields = ("obs",)
+
+    def update(self, samples: np.ndarray, truth: np.ndarray, context: MetricContext) -> None:
+        self.accumulate(self.track_error(samples, truth, context.last_ego_position))
 
 
 def lead_arrival_time(plan: LeadPlan, arc: np.ndarray) -> np.ndarray:
