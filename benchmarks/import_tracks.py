@@ -81,7 +81,7 @@ def main() -> None:
         out = args.dir / f"out-{rate}"
         started, cpu = time.perf_counter(), time.process_time()
         report = import_tracks("ngsim", src, out, frame_rate=rate)
-        results.append((label, report.rows_read, time.perf_counter() - started, time.process_time() - cpu))
+        results.append((label, report["rows_read"], time.perf_counter() - started, time.process_time() - cpu))
     baseline = results[0][1] / results[0][2]
     print(f"{'step':40s} {'rows':>10s} {'seconds':>8s} {'rows/s':>10s} {'vs baseline':>11s} {'CPU s':>6s} {'rows/CPU s':>11s}")
     for label, rows, seconds, cpu_seconds in results:

@@ -25,6 +25,7 @@ import numpy as np
 from followme_core import __version__
 from followme_core.train.distributed import is_main_process, run_workers
 from followme_core.errors import CheckpointError, DataError, OptionError, PluginError
+from followme_core.data.track_import import import_tracks  # noqa: F401 (followme data import)
 from followme_core.scene import Batch, Scene
 from followme_core.interfaces import (
     AnalysablePredictor,
@@ -518,20 +519,6 @@ def lead_plan_check(dataset: Dataset | str, horizon: str = "8s", splits: Sequenc
             windows.batch, recordings, data.plan_group, data.frame_rate, windows.protocol["obs_len"]
         ).to_dict()
     return {"dataset": data.name, "horizon": horizon, "checks": checks}
-
-
-def import_tracks(
-    source_format: str,
-    src: str | Path,
-    out: str | Path,
-    frame_rate: float | None = None,
-    unit: str | None = None,
-    progress: Callable[[Any], None] | None = None,
-) -> dict[str, Any]:
-    """``followme data import``: NGSIM, highD or track tables from ``src`` into the track format in ``out`` (docs/tracks.md)."""
-    from followme_core.data.track_import import import_tracks as run_import
-
-    return run_import(source_format, Path(src), Path(out), frame_rate, unit, progress=progress).to_dict()
 
 
 def load_model(path: str | Path, threads: int = 1) -> Predictor:

@@ -180,7 +180,7 @@ def test_ngsim_import_reads_its_columns_and_splits_by_location(tmp_path):
     rows = ngsim_rows() + ngsim_rows(location="i-80")
     src = write_csv(tmp_path / "trajectories.csv", NGSIM_COLUMNS, rows)
     report = import_tracks("ngsim", src, tmp_path / "out", chunk_rows=7)
-    assert report.unit == "ft" and report.frame_rate == 10.0 and report.rows_read == len(rows)
+    assert report["unit"] == "ft" and report["frame_rate"] == 10.0 and report["rows_read"] == len(rows)
     names = sorted(p.name for p in (tmp_path / "out").iterdir())
     assert names == ["trajectories-i-80.csv", "trajectories-i-80.json", "trajectories-us-101.csv", "trajectories-us-101.json"]
     tracks = read_tracks(tmp_path / "out" / "trajectories-us-101.csv")

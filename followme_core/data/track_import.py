@@ -20,8 +20,9 @@ import os
 import shutil
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -60,14 +61,7 @@ class ImportedRecording:
     seconds: float = 0.0
 
     def to_dict(self) -> dict[str, object]:
-        return {
-            "name": self.name,
-            "source": self.source,
-            "rows_read": self.rows_read,
-            "rows_written": self.rows_written,
-            "tracks": self.tracks,
-            "seconds": round(self.seconds, 3),
-        }
+        return {**asdict(self), "seconds": round(self.seconds, 3)}
 
 
 @dataclass
@@ -108,22 +102,24 @@ class _Source:
 
 
 def import_tracks(
-    format: str,
+    source_format: str,
     src: str | Path,
     out: str | Path,
     frame_rate: float | None = None,
     unit: str | None = None,
-    chunk_rows: int = CHUNK_ROWS,
     progress: Callable[[ImportedRecording], None] | None = None,
-) -> ImportReport:
-    """Import ``src`` (a file or folder in ``format``) into the track-format folder ``out``.
+    chunk_rows: int = CHUNK_ROWS,
+) -> dict[str, Any]:
+    """``followme data import``: NGSIM, highD or track tables from ``src`` (a file or folder in
+    ``source_format``) into the track format (docs/tracks.md) in the folder ``out``; returns the
+    import's report (``ImportReport.to_dict``). ``progress`` hears of each recording written.
 
     ``frame_rate`` resamples every track to that rate (linear interpolation between consecutive
     frames, never across a gap); ``unit`` converts positions to ``ft`` or ``m``. ``out`` must not
     exist or be empty; it appears only when every recording has been written.
     """
-    if format not in FORMATS:
-        raise OptionError(f"format: {format!r} is not one of {', '.join(FORMATS)}")
+    if source_format not in FORMATS:
+        raise OptionError(f"format: {source_format!r} is not one of {', '.join(FORMATS)}")
     if unit is not None and unit not in UNITS:
         raise OptionError(f"unit: {unit!r} is not one of {', '.join(UNITS)}")
     if frame_rate is not None and not frame_rate > 0:
@@ -137,7 +133,7 @@ def import_tracks(
         "ngsim": ("*.csv", "*.csv NGSIM trajectory files", _ngsim_source),
         "highd": ("*_tracks.csv", "NN_tracks.csv highD files", _highd_source),
         "tracks": ("*.csv", "*.csv track tables", _track_source),
-    }[format]
+    }[source_format]
     sources = [source_of(path, chunk_rows) for path in _input_files(src, pattern, what)]
     units = {s.info.unit for s in sources}
     rates = {s.info.frame_rate for s in sources}
@@ -146,7 +142,7 @@ def import_tracks(
     if frame_rate is None and len(rates) > 1:
         raise DataError(f"mixed frame rates: {_which(sources, lambda s: f'{s.info.frame_rate:g} Hz')}; pass --frame-rate to resample")
     target = RecordingInfo(unit or units.pop(), float(frame_rate or rates.pop()))
-    report = ImportReport(out, format, target.unit, target.frame_rate)
+    report = ImportReport(out, source_format, target.unit, target.frame_rate)
     out.parent.mkdir(parents=True, exist_ok=True)
     staging = out.parent / f".{out.name}.importing-{os.getpid()}"
     shutil.rmtree(staging, ignore_errors=True)
@@ -165,7 +161,7 @@ def import_tracks(
         os.replace(staging, out)
     finally:
         shutil.rmtree(staging, ignore_errors=True)
-    return report
+    return report.to_dict()
 
 
 def _which(sources: list[_Source], label: Callable[[_Source], str]) -> str:
