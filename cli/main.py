@@ -39,13 +39,14 @@ def cli() -> None:
 
 
 def _add_builtin_commands() -> None:
-    from . import analyze, data, evaluate, export, imports, plot, plugins, predict, score, train, whatif
+    from . import analyze, calibrate, data, evaluate, export, imports, plot, plugins, predict, score, train, whatif
 
     commands = (
         plugins.plugins,
         data.data,
         evaluate.eval_command,
         train.train,
+        calibrate.calibrate_command,
         score.score,
         export.export,
         predict.predict,

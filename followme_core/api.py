@@ -2,7 +2,7 @@
 
 Every ``followme`` command is a call here: ``train``, ``evaluate``, ``score``, ``export_model``,
 ``plot_predictions``, ``analyze_errors`` (+ ``write_error_analysis``), ``analyze_fusion`` (+
-``write_fusion_analysis``), ``lead_plan_check`` (``analyze lead-plan``), ``load_model`` +
+``write_fusion_analysis``), ``calibrate_spread`` (``calibrate``), ``lead_plan_check`` (``analyze lead-plan``), ``load_model`` +
 ``read_scene`` (``predict``), ``import_tracks`` (``data import``), ``open_dataset(...).info()``
 (``data info``), ``plugin_report`` and ``register_plugin_commands`` (``plugins``, plugin commands).
 Importing it imports no torch.
@@ -32,6 +32,7 @@ from followme_core.paths import atomic_write_bytes, check_writable, write_json  
 from followme_core.plugin_system.manager import KINDS, get_plugin_manager
 from followme_core.runtime import card_path, read_scene  # noqa: F401 (for the CLI and notebooks)
 from followme_core.runtime.export import export_model  # noqa: F401 (followme export)
+from followme_core.sample_spread import SPREAD_GRID, calibrate
 from followme_core.scoring.displacement import best_of_k_ade
 from followme_core.scoring.evaluation import predict_checked
 from followme_core.scoring.reports import Evaluation, error_analysis, evaluation, fusion_analysis, predictions, score_file
@@ -40,6 +41,8 @@ from followme_core.whatif import LANE_WIDTH_FT, Candidate, OptimiseResult, WhatI
 from followme_core.whatif import whatif as run_whatif
 
 RUN_FILE = "run.json"
+#: Where ``calibrate_spread`` records its choice, beside the checkpoint.
+CALIBRATION_FILE = "calibration.json"
 
 
 def open_dataset(name: str, **options: Any) -> Dataset:
@@ -372,6 +375,44 @@ def evaluate(
         every_metric=metrics is None,
         warn=warn,
     )
+
+
+def calibrate_spread(
+    predictor: str,
+    checkpoint: str | Path,
+    dataset: Dataset | str = "followme",
+    horizon: str = "3s",
+    grid: Sequence[float] = SPREAD_GRID,
+    num_samples: int = 20,
+    seed: int = 0,
+    batch_size: int = 512,
+    write: bool = True,
+) -> dict[str, Any]:
+    """``followme calibrate``: the sample spread (followme_core.sample_spread) of the trained
+    ``predictor`` in ``checkpoint`` with the lowest best-of-``num_samples`` ADE on the validation
+    split at ``horizon``, tried over ``grid``; with ``write``, stored in the checkpoint (the
+    weights unchanged) and the choice in its ``calibration.json``. Returns that record.
+
+    >>> api.calibrate_spread("stgcnn-plan", "runs/plan-3s", horizon="3s")["spread"]
+    """
+    data = _dataset(dataset)
+    model = create_predictor(predictor, checkpoint, data.frame_rate, data.length_unit)
+    val = data.windows("val", horizon).batch
+    choice = calibrate(model, val, num_samples, seed, grid, batch_size)
+    record = {
+        **choice.to_json(),
+        "split": "val",
+        "n_windows": len(val),
+        "num_samples": num_samples,
+        "seed": seed,
+        "horizon": horizon,
+        "dataset": data.name,
+    }
+    if write:
+        assert isinstance(model, TrainablePredictor)  # create_predictor loads only those from a checkpoint
+        model.save(Path(checkpoint))
+        write_json(Path(checkpoint) / CALIBRATION_FILE, record)
+    return record
 
 
 def score(

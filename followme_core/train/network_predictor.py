@@ -86,8 +86,15 @@ class NetworkPredictor(TrainablePredictor):
         """Write ``STEM.pt`` (state dict and settings, torch.save) and a readable ``STEM.json``."""
         from followme_core.train.loop import save_network
 
-        record = {"format": self.checkpoint_format, "recipe": self.recipe, "network": asdict(self.settings)}
+        record = {"format": self.checkpoint_format, "recipe": self.recipe, "network": asdict(self.settings), **self.record_extras()}
         save_network(path, self.checkpoint_stem, record, self.network.state_dict())
+
+    def record_extras(self) -> dict[str, Any]:
+        """What the checkpoint's record holds beyond the network's settings (JSON-ready); ``restore_extras`` reads it back."""
+        return {}
+
+    def restore_extras(self, record: Mapping[str, Any]) -> None:
+        """Apply what ``record_extras`` wrote to the freshly loaded network."""
 
     @classmethod
     def load(cls, path: Path) -> NetworkPredictor:
@@ -98,6 +105,7 @@ class NetworkPredictor(TrainablePredictor):
         try:
             predictor = cls()
             predictor.build(cls.settings_from_record(record["network"]), record["recipe"]).load_state_dict(state_dict)
+            predictor.restore_extras(record)
         except (KeyError, TypeError, ValueError, RuntimeError, OptionError) as exc:
             raise CheckpointError(
                 f"{Path(path) / f'{cls.checkpoint_stem}.pt'}: not a {cls.name} model ({type(exc).__name__}: {exc})"

@@ -17,6 +17,7 @@ import numpy as np
 from followme_core import Batch, OptionError, ValueCheckError, hookimpl
 from followme_core.interfaces import check_lead_row
 from followme_core.interfaces import AnalysablePredictor, ExportablePredictor
+from followme_core.sample_spread import check_spread
 from followme_core.train.network_predictor import NetworkPredictor
 from followme_core.seeding import standard_normal
 
@@ -170,6 +171,27 @@ class StgcnnPredictor(NetworkPredictor, ExportablePredictor, AnalysablePredictor
         self._network, provenance = import_followme_paper(file, pred_len)
         self.recipe = "paper"
         return provenance
+
+    @property
+    def sample_spread(self) -> float:
+        """The factor by which the K samples are widened about their mean (1: as trained; ``followme calibrate`` chooses it)."""
+        return self.network.sample_spread
+
+    @sample_spread.setter
+    def sample_spread(self, spread: float) -> None:
+        self.network.sample_spread = check_spread(spread)
+
+    def record_extras(self) -> dict[str, Any]:
+        return {} if self.sample_spread == 1.0 else {"sample_spread": self.sample_spread}
+
+    def restore_extras(self, record: Mapping[str, Any]) -> None:
+        self.sample_spread = record.get("sample_spread", 1.0)
+
+    def describe(self) -> dict[str, Any]:
+        described = super().describe()
+        if self._network is not None:
+            described["sample_spread"] = self.sample_spread
+        return described
 
     def _run(
         self, batch: Batch, num_samples: int, seed: int, contributors: np.ndarray | None = None

@@ -14,6 +14,7 @@ import torch
 from torch import Tensor, nn
 
 from followme_core import Batch
+from followme_core.sample_spread import widen
 from followme_plugins.predictors.stgcnn import NetworkSettings
 
 NUM_CLASSES = 3
@@ -124,6 +125,9 @@ class StgcnnNetwork(nn.Module):
         self.temporal = ResidualConv1d(t_obs, t_pred, activate=False)
         self.class_cnn = nn.Conv2d(c + NUM_CLASSES, h, (3, self.vehicle_kernel), padding=(1, pad))
         self.fusion_cnn = nn.Conv2d(t_obs + t_pred, t_pred, (3, self.vehicle_kernel), padding=(1, pad))
+        #: The factor by which the K samples are widened about their mean (followme_core.sample_spread;
+        #: 1 while training); the predictor stores it with the checkpoint.
+        self.sample_spread = 1.0
 
     @abstractmethod
     def frame(self, obs: Tensor) -> ModelFrame:
@@ -144,6 +148,10 @@ class StgcnnNetwork(nn.Module):
     def displacements(self, ego: Tensor, feats: Tensor) -> Tensor:
         """The ego's per-frame displacements ``[B, K, T_pred, 2]`` (feet, model frame) from its fused
         embedding ``ego [B, K, T_pred, H]`` and the inputs ``feats``."""
+
+    def sampled_displacements(self, ego: Tensor, feats: Tensor) -> Tensor:
+        """``displacements`` widened about their mean over the K samples by ``sample_spread``."""
+        return widen(self.displacements(ego, feats), self.sample_spread)
 
     def batch_inputs(self, batch: Batch) -> tuple[Tensor, ...]:
         """The network's inputs before the noise, from ``batch``: ``obs, classes, mask`` (``stgcnn.network_inputs``)."""
@@ -176,7 +184,7 @@ class StgcnnNetwork(nn.Module):
         parts = self.fuse(obs, classes, mask, noise)
         contributions = parts.contributions if contributors is None else parts.contributions * contributors[:, None, :, None, None]
         ego = parts.own + contributions.sum(2)  # [B, K, T_pred, H]
-        return self.displacements(ego, parts.features), parts.weights, parts.frame
+        return self.sampled_displacements(ego, parts.features), parts.weights, parts.frame
 
     def fuse(self, obs: Tensor, classes: Tensor, mask: Tensor, noise: Tensor) -> FusionParts:
         """The ego's own embedding and every vehicle's weighted contribution to it, before the output.

@@ -14,6 +14,7 @@ from followme_core import Batch, OptionError, TrainConfig, TrainReport, hookimpl
 from followme_core.train.network_predictor import RecipeTrainer
 from followme_core.train.recipe import BestOnValidation, EveryWindows, LoopSettings, Recipe
 from followme_core.paths import CHECKOUT_ROOT
+from followme_core.sample_spread import calibrate
 from followme_plugins.predictors.stgcnn import StgcnnPredictor, centred, window_noise
 
 if TYPE_CHECKING:
@@ -36,6 +37,8 @@ class ImleRecipe(Recipe):
         predictor: the predictor whose variant it builds.
         init_from: a shipped ``stgcnn`` run folder (relative to the checkout, ``{horizon}`` filled
             in) whose weights start the network (its ``warm_start``), instead of a random start.
+        calibrate_spread: after training, widen the kept model's samples by the factor with the
+            lowest validation best-of-K ADE (``followme_core.sample_spread``; the paper does not).
         per_horizon: fields above replaced at a horizon (e.g. ``{"5s": {"triplet_weight": 1e-5}}``).
     """
 
@@ -46,6 +49,7 @@ class ImleRecipe(Recipe):
     all_samples_weight: float = 0.0
     predictor: str = "stgcnn"
     init_from: str | None = None
+    calibrate_spread: bool = False
     per_horizon: dict[str, dict[str, Any]] = field(default_factory=dict)
 
     def at_horizon(self, horizon: str) -> ImleRecipe:
@@ -65,6 +69,7 @@ DEFAULT = ImleRecipe(
     loss_on="positions",
     triplet_weight=0.0,
     all_samples_weight=0.1,
+    calibrate_spread=True,
 )
 
 RECIPES: dict[str, ImleRecipe] = {
@@ -225,6 +230,7 @@ class ImleTrainer(RecipeTrainer):
             selection=recipe.selection,
             check=one_sample_loss,
         )
+        spread = calibrate(predictor, val, recipe.samples, seed).to_json() if recipe.calibrate_spread else None
         return TrainReport(
             self.name,
             {
@@ -235,6 +241,7 @@ class ImleTrainer(RecipeTrainer):
                 "resumed_from_epoch": result.resumed_from_epoch,
                 "seconds": round(result.seconds, 1),
                 "samples": recipe.samples,
+                **({"sample_spread": spread} if spread else {}),
             },
         )
 

@@ -123,7 +123,7 @@ class Network(ours.Network):
         contributions = parts.contributions if contributors is None else parts.contributions * contributors[:, None, :, None, None]
         ego = parts.own + contributions.sum(2)  # [B, K, T_pred, H]
         features = self.plan_encoder(plan, plan_valid, parts.frame)[:, None].expand(*ego.shape[:3], -1)
-        return self.displacements(torch.cat([ego, features], -1), parts.features), parts.weights, parts.frame
+        return self.sampled_displacements(torch.cat([ego, features], -1), parts.features), parts.weights, parts.frame
 
     def forward(self, obs: Tensor, classes: Tensor, mask: Tensor, plan: Tensor, plan_valid: Tensor, noise: Tensor) -> Tensor:  # type: ignore[override]
         """``[B, K, T_pred, 2]`` sampled ego positions, feet, relative to the ego's last observed position, map axes."""
