@@ -230,20 +230,9 @@ class ImleTrainer(RecipeTrainer):
             selection=recipe.selection,
             check=one_sample_loss,
         )
-        spread = calibrate(predictor, val, recipe.samples, seed).to_json() if recipe.calibrate_spread else None
-        return TrainReport(
-            self.name,
-            {
-                "recipe": self.recipe_name,
-                "epochs": len(result.history),
-                "best_epoch": result.best_epoch + 1,
-                "val_best": result.best_scores,
-                "resumed_from_epoch": result.resumed_from_epoch,
-                "seconds": round(result.seconds, 1),
-                "samples": recipe.samples,
-                **({"sample_spread": spread} if spread else {}),
-            },
-        )
+        if not recipe.calibrate_spread:
+            return self.fit_report(result, samples=recipe.samples)
+        return self.fit_report(result, samples=recipe.samples, sample_spread=calibrate(predictor, val, recipe.samples, seed).to_json())
 
 
 @hookimpl
