@@ -14,7 +14,7 @@ from .options import (
     format_table,
     horizon_option,
     json_option,
-    open_dataset_from_options,
+    open_data,
     samples_option,
     seed_option,
 )
@@ -31,7 +31,7 @@ from .options import (
 @json_option
 @dataset_options
 @expected_errors
-def calibrate_command(predictor_name, checkpoint, horizon, num_samples, seed, grid, dry_run, as_json, **data_options) -> None:
+def calibrate_command(predictor_name, checkpoint, horizon, num_samples, seed, grid, dry_run, as_json, data) -> None:
     """Widen the model's K samples about their mean by the factor (1 = as trained) with the lowest
     best-of-K ADE on the validation split, and store it with the model.
 
@@ -44,7 +44,7 @@ def calibrate_command(predictor_name, checkpoint, horizon, num_samples, seed, gr
         raise click.BadParameter(f"{grid!r} is not a comma-separated list of numbers", param_hint="--grid") from None
     click.echo(f"followme: calibrating {predictor_name} from {checkpoint} on the val split at {horizon}", err=True)
     record = api.calibrate_spread(
-        predictor_name, checkpoint, open_dataset_from_options(**data_options), horizon, factors, num_samples, seed, write=not dry_run
+        predictor_name, checkpoint, open_data(data), horizon, factors, num_samples, seed, write=not dry_run
     )
     if as_json:
         echo_json(record)

@@ -8,7 +8,8 @@ place: then RUN_DIR is NAME and the card carries the import's provenance), EVAL.
 the paper's own K). Copies the model, its log and config (not the resumable
 train_state.pt), and writes model_card.json: recipe, seed, training command, epochs, the data
 fingerprint (SHA-256 over the data files' SHA-256s, checked against the project's manifest),
-validation and test metrics with K and the protocol, and the commit.
+validation and test metrics with K and the protocol, the sample spread `followme calibrate` chose
+on validation (its calibration.json) where there is one, and the commit.
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ from followme_core.paths import file_sha256
 
 SHIPPED = ("*.pt", "*.json", "*.jsonl")
 NOT_SHIPPED = {"train_state.pt"}
-MANIFEST = Path(__file__).resolve().parents[2] / "followme_core" / "data" / "followme_data.sha256"
+MANIFEST = Path(__file__).resolve().parents[2] / "plugins" / "datasets" / "followme" / "followme_data.sha256"
 
 
 def data_fingerprint(dataset_name: str) -> dict[str, object]:
@@ -84,6 +85,9 @@ def main(run: Path, eval_json: Path, dest: Path, *more_evals: Path) -> None:
             "training_command": run_info["command"],
             "val_best": summary.get("val_best"),
         }
+    calibration = run / "calibration.json"
+    if calibration.exists():
+        origin["sample_spread"] = json.loads(calibration.read_text())
     card = {
         "model": run_info["predictor"],
         "horizon": config["horizon"],

@@ -106,7 +106,7 @@ def resolve_base_url(explicit: str | None = None) -> str:
 def read_manifest(path: Path | None = None) -> list[ManifestEntry]:
     """Parse a ``sha256sum``-style list (``<sha256>  processed/<split>/<name>``); default: the shipped one."""
     if path is None:
-        source = f"followme_core/{MANIFEST_RESOURCE}"
+        source = f"followme_plugins/datasets/followme/{MANIFEST_RESOURCE}"
         text = resources.files("followme_plugins.datasets.followme").joinpath(MANIFEST_RESOURCE).read_text(encoding="utf-8")
     else:
         source = str(path)
