@@ -43,9 +43,7 @@ def calibrate_command(predictor_name, checkpoint, horizon, num_samples, seed, gr
     except ValueError:
         raise click.BadParameter(f"{grid!r} is not a comma-separated list of numbers", param_hint="--grid") from None
     click.echo(f"followme: calibrating {predictor_name} from {checkpoint} on the val split at {horizon}", err=True)
-    record = api.calibrate_spread(
-        predictor_name, checkpoint, open_data(data), horizon, factors, num_samples, seed, write=not dry_run
-    )
+    record = api.calibrate_spread(predictor_name, checkpoint, open_data(data), horizon, factors, num_samples, seed, write=not dry_run)
     if as_json:
         echo_json(record)
         return

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import click
 
 from followme_core import api
@@ -65,6 +67,7 @@ def export(checkpoint, predictor_name, predictor_options, horizon, out, run_eval
         command_line(),
         predictor_options,
     )
-    click.echo(f"followme: wrote {out} and its card {api.card_path(out)}", err=True)
+    candidates = f", its candidate-plans graph {Path(out).parent / card['candidates']['file']}" if "candidates" in card else ""
+    click.echo(f"followme: wrote {out}{candidates} and its card {api.card_path(out)}", err=True)
     if as_json:
         echo_json(card)

@@ -30,13 +30,14 @@ SPREAD_GRID: tuple[float, ...] = tuple(round(1.0 + 0.05 * i, 2) for i in range(4
 Samples = TypeVar("Samples")
 
 
-def widen(samples: Samples, spread: float) -> Samples:
-    """``samples [B, K, T, 2]`` (positions or per-step displacements; numpy or torch) moved away
-    from their mean over the K samples by the factor ``spread`` (1: unchanged, the same object).
-    Affine in the samples, so widening displacements widens the positions they sum to."""
+def widen(samples: Samples, spread: float, axis: int = 1) -> Samples:
+    """``samples [B, K, T, 2]`` (positions or per-step displacements; numpy or torch; the K samples
+    along ``axis``) moved away from their mean over the K samples by the factor ``spread`` (1:
+    unchanged, the same object). Affine in the samples, so widening displacements widens the
+    positions they sum to."""
     if spread == 1.0:
         return samples
-    centre: Any = samples.mean(axis=1, keepdims=True)  # type: ignore[attr-defined]
+    centre: Any = samples.mean(axis=axis, keepdims=True)  # type: ignore[attr-defined]
     return centre + spread * (samples - centre)  # type: ignore[operator]
 
 

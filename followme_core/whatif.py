@@ -1,7 +1,8 @@
 """Route design: what a driver will do on each candidate lead plan (``followme whatif``).
 
 Given one observed scene and candidate lead plans, a plan-using predictor predicts the ego on each
-(all candidates in one batched ``predict`` call), and the predicted samples are summarised by how
+(all candidates in one batched call: ``predict_plans`` where the predictor has it, which does the
+scene's part of the work once, else ``predict`` of the scene repeated once per plan), and the predicted samples are summarised by how
 they follow the lead: lateral deviation from its path, time gap, closest approach, lane exits.
 These are the model's predictions, not measurements of drivers. Numpy only (no torch).
 
@@ -14,12 +15,13 @@ from __future__ import annotations
 import itertools
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from followme_core.errors import OptionError, ShapeError
-from followme_core.interfaces import Predictor
+from followme_core.interfaces import CandidatePlansPredictor, Predictor
 from followme_core.lead_plan import LeadPlan
 from followme_core.plan_edits import EDIT_ORDER, EDITS, edit_variants
 from followme_core.scene import Batch, Scene
@@ -93,26 +95,33 @@ def _moving_segments(plan: LeadPlan) -> tuple[np.ndarray, np.ndarray, np.ndarray
 
 class _Segments:
     """Segments of C paths as flat coordinate arrays, for fast gathers: start ``(ax, ay)`` and vector
-    ``(dx, dy)``, each ``[C * S]``; segment ``i`` of path ``c`` is entry ``c * S + i``."""
+    ``(dx, dy)``, each ``[C * S]``; segment ``i`` of path ``c`` is entry ``c * S + i``.
+
+    A point's fraction along a segment is ``q . e - e0`` with ``e = d / |d|^2``, and its signed offset
+    ``q . n - n0`` with ``n`` the unit left normal, so each projection gathers three numbers per
+    segment and point, not five (the constants are exact to ~1e-12 ft at map coordinates of 1e4 ft).
+    """
 
     def __init__(self, a: np.ndarray, d: np.ndarray) -> None:
         self.count = a.shape[1]
         self.ax, self.ay = a[..., 0].ravel(), a[..., 1].ravel()
         self.dx, self.dy = d[..., 0].ravel(), d[..., 1].ravel()
         self.length2 = self.dx**2 + self.dy**2
+        self.ex, self.ey = self.dx / self.length2, self.dy / self.length2
+        self.e0 = self.ax * self.ex + self.ay * self.ey
+        length = np.sqrt(self.length2)
+        self.nx, self.ny = -self.dy / length, self.dx / length
+        self.n0 = self.ax * self.nx + self.ay * self.ny
 
     def fraction(self, flat_index: np.ndarray, qx: np.ndarray, qy: np.ndarray) -> np.ndarray:
         """The unclipped fraction along each segment ``flat_index`` of the projection of ``(qx, qy)``."""
-        return (
-            (qx - self.ax.take(flat_index)) * self.dx.take(flat_index) + (qy - self.ay.take(flat_index)) * self.dy.take(flat_index)
-        ) / self.length2.take(flat_index)
+        return qx * self.ex.take(flat_index) + qy * self.ey.take(flat_index) - self.e0.take(flat_index)
 
     def project(self, flat_index: np.ndarray, qx: np.ndarray, qy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The unclipped fraction along each segment ``flat_index`` of the projection of ``(qx, qy)``,
         and the point's signed offset from the segment's line (left positive)."""
-        rx, ry = qx - self.ax.take(flat_index), qy - self.ay.take(flat_index)
-        dx, dy, length2 = self.dx.take(flat_index), self.dy.take(flat_index), self.length2.take(flat_index)
-        return (rx * dx + ry * dy) / length2, (dx * ry - dy * rx) / np.sqrt(length2)
+        lateral = qx * self.nx.take(flat_index) + qy * self.ny.take(flat_index) - self.n0.take(flat_index)
+        return self.fraction(flat_index, qx, qy), lateral
 
     def nearest(self, q: np.ndarray, index: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Of segments ``index [C, M, W]`` the nearest to each point ``q [C, M, 2]``: its fraction along
@@ -163,20 +172,23 @@ def project_onto_plan(points: np.ndarray, plan: LeadPlan, start: np.ndarray) -> 
     reached = np.take_along_axis(arc, first, 1) + u0 * np.take_along_axis(length, first, 1) + travelled
     centre_index = np.clip((arc[:, None, 1:-1] <= reached[..., None]).sum(-1), 0, segments - 1)  # [C, T]
     cx, cy = centre[..., 0], centre[..., 1]
-    centre_index = _jump(path, centre_index, offset, cx, cy, _CENTRE_JUMPS)
-    flat = points.reshape(num, samples * steps, 2)
-    qx, qy = flat[..., 0], flat[..., 1]
-    index = _jump(path, np.broadcast_to(centre_index[:, None], (num, samples, steps)).reshape(num, -1), offset, qx, qy, _JUMPS)
-    u, lateral = path.project(index + offset, qx, qy)
-    frame = plan.first_frame + np.take_along_axis(column, index, 1) + np.clip(u, 0.0, 1.0)
+    last = offset + segments - 1
+    centre_index = _jump(path, centre_index + offset, offset, last, cx, cy, _CENTRE_JUMPS)
+    qx, qy = points[..., 0].reshape(num, -1), points[..., 1].reshape(num, -1)
+    index = _jump(path, np.repeat(centre_index[:, None], samples, axis=1).reshape(num, -1), offset, last, qx, qy, _JUMPS)
+    u, lateral = path.project(index, qx, qy)
+    frame = plan.first_frame + column.ravel().take(index) + np.clip(u, 0.0, 1.0)
     return frame.reshape(num, samples, steps), lateral.reshape(num, samples, steps)
 
 
-def _jump(path: _Segments, index: np.ndarray, offset: np.ndarray, qx: np.ndarray, qy: np.ndarray, jumps: int) -> np.ndarray:
-    """``index [C, M]`` moved along the path, whole segments at a time, towards the segment each point ``(qx, qy)`` projects into."""
+def _jump(
+    path: _Segments, index: np.ndarray, first: np.ndarray, last: np.ndarray, qx: np.ndarray, qy: np.ndarray, jumps: int
+) -> np.ndarray:
+    """Flat segment indices ``index [C, M]`` moved along each path (``first .. last [C, 1]``), whole segments
+    at a time, towards the segment each point ``(qx, qy)`` projects into."""
     for _ in range(jumps):
-        u = path.fraction(index + offset, qx, qy)
-        index = np.clip(index + np.clip(np.floor(u), -_MAX_JUMP, _MAX_JUMP).astype(np.int64), 0, path.count - 1)
+        step = np.floor(np.clip(path.fraction(index, qx, qy), -_MAX_JUMP, _MAX_JUMP)).astype(np.int64)
+        index = np.minimum(np.maximum(index + step, first), last)  # np.clip with array bounds is slower
     return index
 
 
@@ -188,13 +200,14 @@ def following_measures(
     ``start [C, 2]`` is the ego's last observed position. Time gaps are in seconds at the plan's
     frame rate; a sample ahead of the lead's planned position has a negative time gap.
     """
-    num, _, steps, _ = samples.shape
+    steps = samples.shape[2]
     frame, lateral = project_onto_plan(samples, plan, start)
     gap = (np.arange(1, steps + 1) - frame) / plan.frame_rate  # [C, K, T]
-    distance = np.linalg.norm(samples - plan.future[:, None, :steps], axis=-1)  # [C, K, T]
-    closest = distance.min(axis=-1)
-    origin = np.broadcast_to(start[:, None, None], (num, samples.shape[1], 1, 2))
-    travelled = np.linalg.norm(np.diff(samples, axis=2, prepend=origin), axis=-1).sum(axis=-1)  # [C, K] ft
+    x, y = samples[..., 0], samples[..., 1]
+    lead = plan.future[:, None, :steps]
+    closest = np.hypot(x - lead[..., 0], y - lead[..., 1]).min(axis=-1)  # [C, K]
+    first_step = np.hypot(x[..., 0] - start[:, None, 0], y[..., 0] - start[:, None, 1])
+    travelled = first_step + np.hypot(np.diff(x, axis=-1), np.diff(y, axis=-1)).sum(axis=-1)  # [C, K] ft
     return {
         "lateral_deviation_ft": np.abs(lateral).mean(axis=(1, 2)),
         "lateral_spread_ft": lateral.std(axis=1).mean(axis=-1),
@@ -229,20 +242,34 @@ def _as_candidates(plans: Sequence[Candidate | LeadPlan] | LeadPlan) -> list[Can
     return candidates
 
 
+def plan_model(model: Predictor | str | Path, threads: int = 1) -> Predictor:
+    """``model`` itself, or the exported ``.onnx`` model at that path (run by onnxruntime with ``threads``, no torch)."""
+    if isinstance(model, Predictor):
+        return model
+    from followme_core.runtime import OnnxPredictor
+
+    return OnnxPredictor(model, threads)
+
+
 def whatif(
-    predictor: Predictor,
+    predictor: Predictor | str | Path,
     scene: Scene,
     plans: Sequence[Candidate | LeadPlan] | LeadPlan,
     num_samples: int = 20,
     seed: int = 0,
     lane_width_ft: float = LANE_WIDTH_FT,
+    threads: int = 1,
 ) -> list[WhatIfResult]:
-    """The ego of ``scene`` predicted on each candidate plan, with its following ``MEASURES``.
+    """The ego of ``scene`` predicted on each candidate plan, with its following ``MEASURES``
+    (``followme_core.api.whatif``).
 
     ``predictor`` must use the lead's plan (``plan_form`` not None): route-follow, idm, a plan
-    STGCNN, eager or exported (``OnnxPredictor``). Every candidate must reach the predictor's horizon
-    (``plan.pred_len``) and share one ``first_frame``; all run in one ``predict`` call.
+    STGCNN, eager or exported (``OnnxPredictor``, or the path of its ``.onnx``, run with ``threads``).
+    Every candidate must reach the predictor's horizon (``plan.pred_len``) and share one
+    ``first_frame``; all run in one call (``CandidatePlansPredictor.predict_plans`` where the
+    predictor is one, else ``predict``).
     """
+    predictor = plan_model(predictor, threads)
     if getattr(predictor, "plan_form", None) is None:
         raise OptionError(
             f"predictor {predictor.name!r} takes no lead plan, so candidate plans cannot change its prediction; use a plan-using predictor"
@@ -257,19 +284,12 @@ def whatif(
                 f"plan {candidate.label!r}: reaches frame {candidate.plan.pred_len}; the scene's future has {len(scene.future)} frames"
             )
     plan = LeadPlan.concatenate([c.plan for c in candidates])
-    count = len(candidates)
-    batch = Batch(
-        np.repeat(scene.obs[None], count, 0),
-        np.repeat(scene.classes[None], count, 0),
-        np.ones((count, scene.num_vehicles), bool),
-        plan.pred_len,
-        None,
-        (scene.source,) * count,
-        np.full(count, scene.start_frame),
-        plan,
-    )
-    samples = predictor.predict(batch, num_samples, seed)  # [C, K, T, 2]
-    measures = following_measures(samples, plan, batch.last_ego_position, lane_width_ft)
+    if isinstance(predictor, CandidatePlansPredictor):
+        samples = predictor.predict_plans(scene, plan, num_samples, seed)  # [C, K, T, 2]
+    else:
+        samples = predictor.predict(Batch.for_plans(scene, plan), num_samples, seed)
+    start = np.broadcast_to(scene.obs[-1, 0], (len(candidates), 2))
+    measures = following_measures(samples, plan, start, lane_width_ft)
     return [
         WhatIfResult(c.label, dict(c.edits), samples[i], {name: float(values[i]) for name, values in measures.items()})
         for i, c in enumerate(candidates)
@@ -333,7 +353,7 @@ class OptimiseResult:
 
 
 def optimise(
-    predictor: Predictor,
+    predictor: Predictor | str | Path,
     scene: Scene,
     base: LeadPlan,
     grid: Mapping[str, Sequence[float]],
@@ -342,16 +362,18 @@ def optimise(
     num_samples: int = 20,
     seed: int = 0,
     lane_width_ft: float = LANE_WIDTH_FT,
+    threads: int = 1,
 ) -> OptimiseResult:
-    """Exhaustive grid search: every combination of ``grid`` (edit name -> values) applied to ``base``,
-    predicted in one batched call; the best is the feasible candidate (expected smallest time gap
+    """Exhaustive grid search (``followme_core.api.optimise_plan``): every combination of ``grid`` (edit name ->
+    values, e.g. ``{"shift_lateral": [-2, 0, 2]}``) applied to ``base``, predicted in one batched call
+    (``predictor`` as ``whatif`` takes it); the best is the feasible candidate (expected smallest time gap
     ``time_gap_min_s`` at least ``min_time_gap_s``, where given) with the lowest ``objective``
     (a key of ``OBJECTIVES``); ties go to the first in grid order. Deterministic for a seed.
     """
     if objective not in OBJECTIVES:
         raise OptionError(f"objective {objective!r} is not one of {', '.join(OBJECTIVES)}")
     candidates = edited_candidates(base, grid)
-    results = whatif(predictor, scene, candidates, num_samples, seed, lane_width_ft)
+    results = whatif(predictor, scene, candidates, num_samples, seed, lane_width_ft, threads)
     recorded, edited = results[0], results[1:]
     feasible = [i for i, r in enumerate(edited) if min_time_gap_s is None or r.measures["time_gap_min_s"] >= min_time_gap_s]
     measure = OBJECTIVES[objective]

@@ -111,7 +111,9 @@ def test_onnx_export_carries_the_spread(trained_run, tmp_path):
     model = StgcnnPredictor.load(out)
     model.sample_spread = 2.5
     export_onnx(model, tmp_path / "m.onnx", "3s", windows.obs_len, windows.pred_len, 10.0)
-    np.testing.assert_allclose(OnnxPredictor(tmp_path / "m.onnx").predict(windows, 20, seed=1), model.predict(windows, 20, seed=1), atol=1e-4)
+    np.testing.assert_allclose(
+        OnnxPredictor(tmp_path / "m.onnx").predict(windows, 20, seed=1), model.predict(windows, 20, seed=1), atol=1e-4
+    )
 
 
 def test_calibrate_command_dry_run_json_and_store(trained_run, tmp_path):
