@@ -19,6 +19,7 @@ import torch
 from torch import Tensor, nn
 
 from followme_core import Batch, OptionError
+from followme_core.sample_spread import widen
 from followme_plugins.predictors.stgcnn_network import FusionParts, ModelFrame, StgcnnNetwork
 from followme_plugins.predictors.stgcnn_variants import ours
 
@@ -133,7 +134,8 @@ class Network(ours.Network):
             nn.functional.linear(ego, first.weight[:, : self.hidden], first.bias)[:, None]
             + nn.functional.linear(features, first.weight[:, self.hidden :])[:, :, None]
         )  # [B, C, K, T_pred, HEAD_HIDDEN]
-        return self.head_displacements(self.head[1:](hidden), parts.features), parts.weights, parts.frame
+        steps = widen(self.head_displacements(self.head[1:](hidden), parts.features), self.sample_spread, axis=2)
+        return steps, parts.weights, parts.frame
 
 
 class SampledPlanStgcnn(nn.Module):
