@@ -6,31 +6,20 @@ import click
 
 from followme_core import api
 
-from .options import (
-    checkpoint_option,
-    dataset_options,
-    echo_json,
-    expected_errors,
-    format_table,
-    horizon_option,
-    json_option,
-    open_data,
-    samples_option,
-    seed_option,
-)
+from . import options
 
 
 @click.command("calibrate")
 @click.option("--predictor", "predictor_name", required=True, help="Registered predictor with a sample spread (stgcnn, stgcnn-plan).")
-@checkpoint_option(required=True, help="Run folder of the trained model; the chosen spread is stored there.")
-@horizon_option()
-@samples_option
-@seed_option
+@options.checkpoint_option(required=True, help="Run folder of the trained model; the chosen spread is stored there.")
+@options.horizon_option()
+@options.samples_option
+@options.seed_option
 @click.option("--grid", default=None, help="Comma-separated factors to try; default 1 to 3 in steps of 0.05.")
 @click.option("--dry-run", is_flag=True, help="Report the choice without storing it.")
-@json_option
-@dataset_options
-@expected_errors
+@options.json_option
+@options.dataset_options
+@options.expected_errors
 def calibrate_command(predictor_name, checkpoint, horizon, num_samples, seed, grid, dry_run, as_json, data) -> None:
     """Widen the model's K samples about their mean by the factor (1 = as trained) with the lowest
     best-of-K ADE on the validation split, and store it with the model.
@@ -43,10 +32,12 @@ def calibrate_command(predictor_name, checkpoint, horizon, num_samples, seed, gr
     except ValueError:
         raise click.BadParameter(f"{grid!r} is not a comma-separated list of numbers", param_hint="--grid") from None
     click.echo(f"followme: calibrating {predictor_name} from {checkpoint} on the val split at {horizon}", err=True)
-    record = api.calibrate_spread(predictor_name, checkpoint, open_data(data), horizon, factors, num_samples, seed, write=not dry_run)
+    record = api.calibrate_spread(
+        predictor_name, checkpoint, options.open_data(data), horizon, factors, num_samples, seed, write=not dry_run
+    )
     if as_json:
-        echo_json(record)
+        options.echo_json(record)
         return
     rows = [[row["spread"], row["ade"], row["fde"], "<- chosen" if row["spread"] == record["spread"] else ""] for row in record["tried"]]
-    click.echo(format_table(["spread", "val ADE", "val FDE", ""], rows))
+    click.echo(options.format_table(["spread", "val ADE", "val FDE", ""], rows))
     click.echo(f"sample spread: {record['spread']}" + (" (not stored: --dry-run)" if dry_run else f" (stored in {checkpoint})"))

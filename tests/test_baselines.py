@@ -68,5 +68,7 @@ def test_kalman_noise_fit_finds_the_simulated_noise():
             scenes.append(Scene(obs, np.array([0, 1]), track[start + 10 : start + 40], "sim", start))
     batch = Batch.from_scenes(scenes)
     kalman = KalmanPredictor()
-    report = KalmanNoiseTrainer(accel_psd_grid=(0.5, 2.0, 8.0, 32.0, 128.0), position_std_grid=(0.01, 0.1, 1.0)).fit(kalman, batch, batch)
+    report = KalmanNoiseTrainer(grid={"accel_psd": (0.5, 2.0, 8.0, 32.0, 128.0), "position_std": (0.01, 0.1, 1.0)}).fit(
+        kalman, batch, batch
+    )
     assert report.summary["accel_psd"] == 8.0

@@ -11,7 +11,7 @@ from followme_core import Batch, LeadRoute, OptionError, hookimpl
 from followme_core.lead_plan import DEFAULT_ROUTE_POINTS, DEFAULT_SPACING_FT, SPACE_TIME
 from followme_core.seeding import standard_normal
 from followme_plugins.predictors.parameter_file import ParameterFilePredictor
-from followme_plugins.predictors.route_geometry import along_route, ego_step, route_coordinates, route_speed_at
+from followme_plugins.predictors.route_geometry import RouteSampling, along_route, ego_step, route_coordinates, route_speed_at
 
 PARAMS_FILE = "idm.json"
 #: Bumper-to-bumper gaps are centre distances less one car length (FollowMe positions are centres).
@@ -86,17 +86,14 @@ class IDMPredictor(ParameterFilePredictor):
         self, frame_rate: float = 10.0, spacing_ft: float = DEFAULT_SPACING_FT, points: int = DEFAULT_ROUTE_POINTS, **parameters: float
     ) -> None:
         self.frame_rate = float(frame_rate)
-        self.spacing_ft = float(spacing_ft)
-        self.points = int(points)
+        self.route_sampling = RouteSampling(float(spacing_ft), int(points))
         try:
             self.parameters = IDMParameters(**{k: float(v) for k, v in parameters.items()})
         except TypeError as exc:
             raise OptionError(f"idm: {exc}") from None
 
     def route_state(self, batch: Batch) -> RouteState:
-        route = batch.lead_route(self.spacing_ft, self.points)
-        if route is None:
-            raise OptionError(f"predictor {self.name!r} needs the lead's plan (space-time), which these windows do not carry")
+        route = self.route_sampling.route(batch, self.name, self.plan_form)
         step = ego_step(batch, 1)
         along, offset = route_coordinates(route, batch.last_ego_position, step)
         lead_arc = batch.lead_plan.along(batch.last_ego_position)[:, batch.lead_plan.frame_index(0) :]
@@ -141,8 +138,7 @@ class IDMPredictor(ParameterFilePredictor):
             "name": self.name,
             "plan_form": self.plan_form,
             "frame_rate": self.frame_rate,
-            "spacing_ft": self.spacing_ft,
-            "points": self.points,
+            **self.route_sampling.settings(),
             **asdict(self.parameters),
         }
 

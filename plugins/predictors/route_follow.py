@@ -9,7 +9,7 @@ import numpy as np
 from followme_core import Batch, OptionError, Predictor, hookimpl
 from followme_core.lead_plan import DEFAULT_ROUTE_POINTS, DEFAULT_SPACING_FT, ROUTE
 from followme_core.seeding import standard_normal
-from followme_plugins.predictors.route_geometry import along_route, ego_step, route_coordinates
+from followme_plugins.predictors.route_geometry import RouteSampling, along_route, ego_step, route_coordinates
 
 
 class RouteFollowPredictor(Predictor):
@@ -47,13 +47,10 @@ class RouteFollowPredictor(Predictor):
         self.speed_spread = float(speed_spread)
         self.lateral_spread_ft = float(lateral_spread_ft)
         self.keep_offset = bool(keep_offset)
-        self.spacing_ft = float(spacing_ft)
-        self.points = int(points)
+        self.route_sampling = RouteSampling(float(spacing_ft), int(points))
 
     def predict(self, batch: Batch, num_samples: int = 20, seed: int = 0) -> np.ndarray:
-        route = batch.lead_route(self.spacing_ft, self.points)
-        if route is None:
-            raise OptionError(f"predictor {self.name!r} needs the lead's plan (route), which these windows do not carry")
+        route = self.route_sampling.route(batch, self.name, self.plan_form)
         step = ego_step(batch, self.velocity_frames)  # [B, 2] ft per frame
         speed = np.linalg.norm(step, axis=-1)
         along, offset = route_coordinates(route, batch.last_ego_position, step)
@@ -74,8 +71,7 @@ class RouteFollowPredictor(Predictor):
             "speed_spread": self.speed_spread,
             "lateral_spread_ft": self.lateral_spread_ft,
             "keep_offset": self.keep_offset,
-            "spacing_ft": self.spacing_ft,
-            "points": self.points,
+            **self.route_sampling.settings(),
         }
 
 

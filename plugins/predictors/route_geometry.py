@@ -2,9 +2,31 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from typing import Any
+
 import numpy as np
 
-from followme_core import Batch, LeadRoute
+from followme_core import Batch, LeadRoute, OptionError
+
+
+@dataclass(frozen=True)
+class RouteSampling:
+    """How a route predictor reads the lead's plan: its path resampled every ``spacing_ft`` feet, ``points`` points."""
+
+    spacing_ft: float
+    points: int
+
+    def route(self, batch: Batch, predictor_name: str, plan_form: str) -> LeadRoute:
+        """``batch.lead_route``; OptionError naming ``predictor_name`` and its ``plan_form`` when the windows carry no plan."""
+        route = batch.lead_route(self.spacing_ft, self.points)
+        if route is None:
+            raise OptionError(f"predictor {predictor_name!r} needs the lead's plan ({plan_form}), which these windows do not carry")
+        return route
+
+    def settings(self) -> dict[str, Any]:
+        """``spacing_ft`` and ``points``, for the predictor's ``describe``."""
+        return {"spacing_ft": self.spacing_ft, "points": self.points}
 
 
 def ego_step(batch: Batch, frames: int) -> np.ndarray:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import itertools
+from collections.abc import Mapping, Sequence
 from dataclasses import replace
 from typing import Any
 
@@ -13,15 +13,21 @@ from followme_core.interfaces import TrainConfig
 from followme_core.seeding import standard_normal
 from followme_plugins.metrics.kde_nll import kde_nll
 from followme_plugins.predictors.idm import IDMParameters, IDMPredictor
+from followme_plugins.trainers.grid_search import grid_points
 
-#: The law's grid: desired time gap (s), maximum acceleration (ft/s^2), free-road speed / lead's planned speed.
-HEADWAY_GRID = (1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0)
-ACCEL_GRID = (0.1, 0.25, 0.5, 1.0, 2.0, 4.0)
-DESIRED_RATIO_GRID = (1.0, 1.1, 1.25)
+#: The law's grid (IDMParameters fields): desired time gap (s), maximum acceleration (ft/s^2),
+#: free-road speed / lead's planned speed.
+LAW_GRID: dict[str, tuple[float, ...]] = {
+    "headway_s": (1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0),
+    "accel": (0.1, 0.25, 0.5, 1.0, 2.0, 4.0),
+    "desired_ratio": (1.0, 1.1, 1.25),
+}
 #: The noise grid: initial speed spread (relative), acceleration offset (ft/s^2), lateral offset (ft).
-SPEED_SPREAD_GRID = (0.02, 0.05, 0.1)
-ACCEL_STD_GRID = (0.3, 0.6, 1.0, 1.5, 2.5)
-LATERAL_STD_GRID = (0.5, 1.0, 2.0)
+NOISE_GRID: dict[str, tuple[float, ...]] = {
+    "speed_spread": (0.02, 0.05, 0.1),
+    "accel_std": (0.3, 0.6, 1.0, 1.5, 2.5),
+    "lateral_std": (0.5, 1.0, 2.0),
+}
 
 
 def nominal_ade(predictor: IDMPredictor, state: Any, windows: Batch, parameters: IDMParameters) -> float:
@@ -42,16 +48,16 @@ class IDMFitTrainer(Trainer):
     def __init__(
         self,
         config: TrainConfig | None = None,
-        headway_grid: tuple[float, ...] = HEADWAY_GRID,
-        accel_grid: tuple[float, ...] = ACCEL_GRID,
-        desired_ratio_grid: tuple[float, ...] = DESIRED_RATIO_GRID,
+        law_grid: Mapping[str, Sequence[float]] = LAW_GRID,
+        noise_grid: Mapping[str, Sequence[float]] = NOISE_GRID,
         candidates: int = 5,
         num_samples: int = 20,
         noise_windows: int = 1000,
     ) -> None:
-        if not (headway_grid and accel_grid and desired_ratio_grid) or candidates < 1 or num_samples < 2:
-            raise OptionError("idm-fit: the grids must not be empty, candidates at least 1 and num_samples at least 2")
-        self.laws = [(float(h), float(a), float(r)) for h, a, r in itertools.product(headway_grid, accel_grid, desired_ratio_grid)]
+        if candidates < 1 or num_samples < 2:
+            raise OptionError("idm-fit: candidates must be at least 1 and num_samples at least 2")
+        self.laws = grid_points(self.name, law_grid)
+        self.noise_points = grid_points(self.name, noise_grid)
         self.candidates = candidates
         self.num_samples = num_samples
         self.noise_windows = noise_windows
@@ -59,34 +65,28 @@ class IDMFitTrainer(Trainer):
 
     def fit(self, predictor: IDMPredictor, train: Batch, val: Batch) -> TrainReport:
         train_state, val_state = predictor.route_state(train), predictor.route_state(val)
-        base = predictor.parameters
-        laws = {law: replace(base, headway_s=law[0], accel=law[1], desired_ratio=law[2]) for law in self.laws}
-        train_ade = {law: nominal_ade(predictor, train_state, train, p) for law, p in laws.items()}
-        shortlist = sorted(train_ade, key=train_ade.get)[: self.candidates]
-        val_ade = {law: nominal_ade(predictor, val_state, val, laws[law]) for law in shortlist}
+        laws = [replace(predictor.parameters, **law) for law in self.laws]
+        train_ade = [nominal_ade(predictor, train_state, train, p) for p in laws]
+        shortlist = sorted(range(len(laws)), key=train_ade.__getitem__)[: self.candidates]
+        val_ade = {i: nominal_ade(predictor, val_state, val, laws[i]) for i in shortlist}
         law = min(val_ade, key=val_ade.get)
         rows = np.linspace(0, len(train) - 1, min(self.noise_windows, len(train))).astype(int)
         subset = train[rows]
         subset_state = predictor.route_state(subset)
         noise = standard_normal(self.seed, subset, (self.num_samples, 3))
-        nll = {}
-        for spread, accel_std, lateral_std in itertools.product(SPEED_SPREAD_GRID, ACCEL_STD_GRID, LATERAL_STD_GRID):
-            parameters = replace(laws[law], speed_spread=spread, accel_std=accel_std, lateral_std=lateral_std)
-            samples = predictor.positions(subset_state, parameters, noise)
-            nll[spread, accel_std, lateral_std] = float(np.nanmean(kde_nll(samples, subset.future).value))
-        best = min(nll, key=nll.get)
-        predictor.set_parameters(replace(laws[law], speed_spread=best[0], accel_std=best[1], lateral_std=best[2]))
+        nll = []
+        for point in self.noise_points:
+            samples = predictor.positions(subset_state, replace(laws[law], **point), noise)
+            nll.append(float(np.nanmean(kde_nll(samples, subset.future).value)))
+        best = min(range(len(nll)), key=nll.__getitem__)
+        predictor.set_parameters(replace(laws[law], **self.noise_points[best]))
         return TrainReport(
             self.name,
             {
-                "headway_s": law[0],
-                "accel": law[1],
-                "desired_ratio": law[2],
+                **self.laws[law],
                 "train_nominal_ade": train_ade[law],
                 "val_nominal_ade": val_ade[law],
-                "speed_spread": best[0],
-                "accel_std": best[1],
-                "lateral_std": best[2],
+                **self.noise_points[best],
                 "train_kde_nll": nll[best],
                 "laws_searched": len(laws),
                 "noise_points": len(nll),

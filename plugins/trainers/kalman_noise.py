@@ -2,18 +2,22 @@
 
 from __future__ import annotations
 
-import itertools
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-from followme_core import Batch, OptionError, Trainer, TrainReport, hookimpl
+from followme_core import Batch, Trainer, TrainReport, hookimpl
 from followme_core.interfaces import TrainConfig
 from followme_plugins.predictors.kalman import KalmanPredictor
+from followme_plugins.trainers.grid_search import grid_points
 
 
-#: Five points a decade, from pedestrians (~1e-3, in m^2/s^3) to hard-braking cars (500 ft^2/s^3).
-ACCEL_PSD_GRID = tuple(0.5 * 10 ** (np.arange(-15, 16) / 5))
-POSITION_STD_GRID = (0.001, 0.003, 0.01, 0.03, 0.1, 0.3, 1.0, 3.0)
+#: accel_psd: five points a decade, from pedestrians (~1e-3, in m^2/s^3) to hard-braking cars
+#: (500 ft^2/s^3); position_std in feet (or metres).
+NOISE_GRID: dict[str, tuple[float, ...]] = {
+    "accel_psd": tuple(0.5 * 10 ** (np.arange(-15, 16) / 5)),
+    "position_std": (0.001, 0.003, 0.01, 0.03, 0.1, 0.3, 1.0, 3.0),
+}
 
 
 def forecast_nll(predictor: KalmanPredictor, windows: Batch) -> float:
@@ -31,38 +35,24 @@ class KalmanNoiseTrainer(Trainer):
 
     The validation NLL of the chosen pair is reported, not used for the choice, so it stays an
     honest held-out figure. Deterministic, so ``config`` (seed, epochs) changes nothing.
-    Args: the grids (ft^2/s^3 and ft).
+    Args: ``grid``, values of accel_psd (ft^2/s^3) and position_std (ft) to search (``NOISE_GRID``).
     """
 
     name = "kalman-noise"
 
-    def __init__(
-        self,
-        config: TrainConfig | None = None,
-        accel_psd_grid: tuple[float, ...] = ACCEL_PSD_GRID,
-        position_std_grid: tuple[float, ...] = POSITION_STD_GRID,
-    ) -> None:
-        if not accel_psd_grid or not position_std_grid:
-            raise OptionError("kalman-noise: the search grids must not be empty")
-        self.accel_psd_grid = tuple(float(a) for a in accel_psd_grid)
-        self.position_std_grid = tuple(float(s) for s in position_std_grid)
+    def __init__(self, config: TrainConfig | None = None, grid: Mapping[str, Sequence[float]] = NOISE_GRID) -> None:
+        self.points = grid_points(self.name, grid)
 
     def fit(self, predictor: KalmanPredictor, train: Batch, val: Batch) -> TrainReport:
-        scores = {}
-        for accel_psd, position_std in itertools.product(self.accel_psd_grid, self.position_std_grid):
-            predictor.set_noise(accel_psd, position_std)
-            scores[accel_psd, position_std] = forecast_nll(predictor, train)
-        best = min(scores, key=scores.get)
-        predictor.set_noise(*best)
+        scores = []
+        for point in self.points:
+            predictor.set_noise(**point)
+            scores.append(forecast_nll(predictor, train))
+        best = min(range(len(scores)), key=scores.__getitem__)
+        predictor.set_noise(**self.points[best])
         return TrainReport(
             self.name,
-            {
-                "accel_psd": best[0],
-                "position_std": best[1],
-                "train_nll": scores[best],
-                "val_nll": forecast_nll(predictor, val),
-                "grid_points": len(scores),
-            },
+            {**self.points[best], "train_nll": scores[best], "val_nll": forecast_nll(predictor, val), "grid_points": len(scores)},
         )
 
 
