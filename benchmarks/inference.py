@@ -9,7 +9,9 @@ predict path: centring, seeded noise, the session, adding the origin back), afte
 pass over the scenes, in which the runtime makes its sessions specialised to each vehicle count
 (their one-off cost is printed); "dynamic session" is the same runtime without them. Throughput:
 windows per second at batch 256. The floor is onnxruntime's fixed cost per run, measured with a
-trivial one-node graph in the same run.
+trivial one-node graph in the same run. ``--cpu-time`` times each call by this process's CPU
+time instead of the wall clock: on a machine whose cores other jobs share, that is what a call
+costs a core of its own (meaningful for the one-thread rows; two threads' spinning counts in).
 """
 
 from __future__ import annotations
@@ -27,15 +29,19 @@ def percentiles(seconds: list[float]) -> tuple[float, float]:
     return float(np.percentile(ms, 50)), float(np.percentile(ms, 99))
 
 
+#: The clock ``time_calls`` reads: the wall clock, or this process's CPU time (``--cpu-time``).
+clock = time.perf_counter
+
+
 def time_calls(call, items, repeat: int = 1) -> list[float]:
     for item in items:  # warm-up
         call(item)
     out = []
     for _ in range(repeat):
         for item in items:
-            start = time.perf_counter()
+            start = clock()
             call(item)
-            out.append(time.perf_counter() - start)
+            out.append(clock() - start)
     return out
 
 
@@ -62,7 +68,11 @@ def main() -> None:
     parser.add_argument("model", type=Path)
     parser.add_argument("--scenes", type=int, default=500)
     parser.add_argument("--samples", type=int, default=20)
+    parser.add_argument("--cpu-time", action="store_true", help="Time calls by process CPU time, not wall time.")
     args = parser.parse_args()
+    global clock
+    if args.cpu_time:
+        clock = time.process_time
 
     import torch
 
@@ -114,7 +124,8 @@ def main() -> None:
         rows.append((f"torch eager, {threads} thread{'s' if threads > 1 else ''}", *latency, 5 * len(big) / (time.perf_counter() - start)))
     floor = percentiles(trivial_session_seconds(1))
 
-    print(f"model {args.model} ({card['predictor']}, {card['horizon']}), {len(scenes)} scenes, K = {args.samples}")
+    timed_by = "process CPU time" if args.cpu_time else "wall time"
+    print(f"model {args.model} ({card['predictor']}, {card['horizon']}), {len(scenes)} scenes, K = {args.samples}, latency by {timed_by}")
     width = max(len(row[0]) for row in rows) + 2
     print(f"{'engine':<{width}}{'p50 ms/scene':>14}{'p99 ms/scene':>14}{'windows/s @256':>16}")
     for name, p50, p99, rate in rows:

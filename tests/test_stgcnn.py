@@ -264,9 +264,23 @@ def test_checkpoints_from_before_named_variants_load_as_their_variant():
     from followme_plugins.predictors.stgcnn import settings_from_flags
 
     root = __import__("pathlib").Path(__file__).resolve().parents[1] / "models_onnx" / "checkpoints"
-    for run, variant in (("stgcnn-paper-3s", "paper"), ("stgcnn-default-5s", "ours")):
-        network = json.loads((root / run / "stgcnn.json").read_text())["network"]
-        assert "variant" not in network and settings_from_flags(network).variant == variant
+    network = json.loads((root / "stgcnn-paper-3s" / "stgcnn.json").read_text())["network"]
+    assert "variant" not in network and settings_from_flags(network).variant == "paper"
+    # The record stgcnn-default-5s shipped with before its sample spread was stored (commit 0a6134d).
+    ours = {
+        "cv_residual": True,
+        "displacement_scale_ft": 5.0,
+        "ego_frame": True,
+        "head_hidden": 32,
+        "hidden": 16,
+        "noise_on_all_vehicles": False,
+        "obs_len": 10,
+        "position_scale_ft": 100.0,
+        "pred_len": 50,
+        "relative_positions": True,
+        "vehicle_kernel": 1,
+    }
+    assert settings_from_flags(ours).variant == "ours"
     with pytest.raises(OptionError, match="none of the variants"):
         settings_from_flags({"pred_len": 30, "hidden": 3})
 
