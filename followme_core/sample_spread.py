@@ -1,8 +1,9 @@
 """Sample spread: widening a model's K samples about their mean, by a factor chosen on validation.
 
 IMLE trains each window's closest sample only, so its samples come out tighter than the errors
-they make: on FollowMe validation, widening the shipped ``stgcnn`` / ``stgcnn-plan`` samples by
-1.25-1.5 lowers best-of-20 ADE and FDE and cuts KDE NLL by a quarter. The factor is a property
+they make: widening the shipped ``stgcnn`` / ``stgcnn-plan`` samples by the factors chosen on
+FollowMe validation (1.15-1.55) lowers their test best-of-20 ADE by 3-6% and KDE NLL by 11-22%
+(README, "Sample spread"). The factor is a property
 of a trained model, stored with it and applied inside its forward pass (so the ONNX export
 carries it), chosen by ``choose_spread`` on the validation split.
 
