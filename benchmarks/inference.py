@@ -29,11 +29,8 @@ def percentiles(seconds: list[float]) -> tuple[float, float]:
     return float(np.percentile(ms, 50)), float(np.percentile(ms, 99))
 
 
-#: The clock ``time_calls`` reads: the wall clock, or this process's CPU time (``--cpu-time``).
-clock = time.perf_counter
-
-
-def time_calls(call, items, repeat: int = 1) -> list[float]:
+def time_calls(call, items, clock=time.perf_counter, repeat: int = 1) -> list[float]:
+    """Seconds of each ``call(item)`` after a warm-up pass, by ``clock`` (wall, or ``time.process_time``)."""
     for item in items:  # warm-up
         call(item)
     out = []
@@ -70,9 +67,7 @@ def main() -> None:
     parser.add_argument("--samples", type=int, default=20)
     parser.add_argument("--cpu-time", action="store_true", help="Time calls by process CPU time, not wall time.")
     args = parser.parse_args()
-    global clock
-    if args.cpu_time:
-        clock = time.process_time
+    clock = time.process_time if args.cpu_time else time.perf_counter
 
     import torch
 
@@ -110,14 +105,14 @@ def main() -> None:
 
     rows = []
     for label, runtime in runtimes.items():
-        latency = percentiles(time_calls(lambda b, r=runtime: r.predict(b, args.samples), scenes))
+        latency = percentiles(time_calls(lambda b, r=runtime: r.predict(b, args.samples), scenes, clock))
         start = time.perf_counter()
         for _ in range(5):
             runtime.predict(big, args.samples)
         rows.append((f"onnxruntime, {label}", *latency, 5 * len(big) / (time.perf_counter() - start)))
     for threads in (1, 2):
         torch.set_num_threads(threads)
-        latency = percentiles(time_calls(torch_predict, scenes))
+        latency = percentiles(time_calls(torch_predict, scenes, clock))
         start = time.perf_counter()
         for _ in range(5):
             torch_predict(big)

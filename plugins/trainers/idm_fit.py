@@ -78,7 +78,7 @@ class IDMFitTrainer(Trainer):
         for point in self.noise_points:
             samples = predictor.positions(subset_state, replace(laws[law], **point), noise)
             nll.append(float(np.nanmean(kde_nll(samples, subset.future).value)))
-        best = min(range(len(nll)), key=nll.__getitem__)
+        best = int(np.argmin(nll))  # the first of equals, as the grid orders them
         predictor.set_parameters(replace(laws[law], **self.noise_points[best]))
         return TrainReport(
             self.name,

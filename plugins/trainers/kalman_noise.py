@@ -48,7 +48,7 @@ class KalmanNoiseTrainer(Trainer):
         for point in self.points:
             predictor.set_noise(**point)
             scores.append(forecast_nll(predictor, train))
-        best = min(range(len(scores)), key=scores.__getitem__)
+        best = int(np.argmin(scores))  # the first of equals, as the grid orders them
         predictor.set_noise(**self.points[best])
         return TrainReport(
             self.name,
