@@ -13,6 +13,7 @@ from typing import TYPE_CHECKING, Any, ClassVar
 import numpy as np
 
 from followme_core import Batch, OptionError, hookimpl
+from followme_core.sample_spread import check_route_snap
 from followme_plugins.predictors.stgcnn import NetworkSettings, StgcnnPredictor, centred, network_inputs, window_noise
 
 if TYPE_CHECKING:
@@ -85,6 +86,29 @@ class StgcnnPlanPredictor(StgcnnPredictor):
     @classmethod
     def settings_from_record(cls, network: dict[str, Any]) -> PlanNetworkSettings:
         return PlanNetworkSettings(**network)
+
+    @property
+    def route_snap(self) -> float:
+        """The fraction (0 to 1) of the samples' offset from the route-follow line that they are moved
+        towards it (``stgcnn_variants.plan.RouteAnchor``; 0: as trained; ``followme calibrate`` chooses it)."""
+        return self.network.route_snap
+
+    @route_snap.setter
+    def route_snap(self, snap: float) -> None:
+        self.network.route_snap = check_route_snap(snap)
+
+    def record_extras(self) -> dict[str, Any]:
+        return {**super().record_extras(), **({"route_snap": self.route_snap} if self.route_snap else {})}
+
+    def restore_extras(self, record: Mapping[str, Any]) -> None:
+        super().restore_extras(record)
+        self.route_snap = record.get("route_snap", 0.0)
+
+    def describe(self) -> dict[str, Any]:
+        described = super().describe()
+        if self._network is not None:
+            described["route_snap"] = self.route_snap
+        return described
 
     def network_settings(self, variant: str, batch: Batch) -> PlanNetworkSettings:
         """As ``StgcnnPredictor.network_settings``, reading plans from the first frame of ``batch``'s."""

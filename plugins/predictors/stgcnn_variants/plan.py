@@ -8,11 +8,19 @@ the ego's fused embedding. The plan features are computed once per window, not p
 samples differ only by the noise entering through the ego's input, as in ``ours``. So for C
 candidate plans of one window (``followme whatif``) the scene's part runs once and only the plan
 encoder and the head run per candidate (``Network.candidate_steps``).
+
+Route snap: the samples' offset across the lead's path can be pulled towards the line
+``route-follow`` would drive (the ego going on along the lead's path at its current speed, keeping
+its current offset from it) by a fraction ``route_snap`` (0: as the network predicts, 1: on that
+line), the along-path part untouched. It is 0 while training; ``followme calibrate`` chooses it on
+validation, like the sample spread, and the network applies it in every forward pass, so the ONNX
+graphs carry it. On FollowMe the network's own lateral predictions are noisier than the lead's
+path: the snap lowers the 8 s cross-track error by about a third (README, "Route snap").
 """
 
 from __future__ import annotations
 
-from dataclasses import fields
+from dataclasses import dataclass, fields
 from typing import TYPE_CHECKING
 
 import torch
@@ -34,6 +42,76 @@ PLAN_HIDDEN = 64
 PLAN_FEATURES = 8
 #: Feet per unit of the plan's positions.
 PLAN_SCALE_FT = 100.0
+#: The direction of the lead's path at its ends is that of its first and last this many feet.
+END_DIRECTION_FT = 5.0
+
+
+def unit_or(vectors: Tensor, fallback: Tensor) -> Tensor:
+    """``vectors [..., 2]`` scaled to length 1; ``fallback`` (broadcast) where they are shorter than 1e-6 ft."""
+    length = vectors.norm(dim=-1, keepdim=True)
+    return torch.where(length > 1e-6, vectors / length.clamp_min(1e-6), fallback)
+
+
+def along_path(path: Tensor, arc: Tensor) -> tuple[Tensor, Tensor]:
+    """Points ``[M, Q, 2]`` at arc lengths ``arc [M, Q]`` (feet) along the polylines ``path [M, P, 2]``
+    (feet; repeated points, e.g. a plan's padding, allowed), continued straight along their end
+    directions before the start and past the end; and the start direction ``[M, 2]`` (the model
+    frame's x axis, the ego's heading, for a path that does not move)."""
+    segments = path[:, 1:] - path[:, :-1]
+    length = segments.norm(dim=-1)  # [M, P - 1]
+    start = torch.cumsum(length, 1) - length
+    total = length.sum(1, keepdim=True)
+    base = total.clamp(max=END_DIRECTION_FT)
+    queries = torch.cat([arc.clamp(min=0.0).minimum(total), base, total - base, total], 1)
+    # Piecewise linear interpolation without a search: every segment contributes the part of it
+    # lying before the queried arc.
+    fraction = ((queries[..., None] - start[:, None]) / length.clamp_min(1e-6)[:, None]).clamp(0.0, 1.0)
+    inside = path[:, :1] + torch.einsum("mqs,msd->mqd", fraction, segments)
+    count = arc.shape[1]
+    x_axis = torch.stack([torch.ones_like(total[:, 0]), torch.zeros_like(total[:, 0])], -1)
+    first = unit_or(inside[:, count] - path[:, 0], x_axis)
+    last = unit_or(inside[:, count + 2] - inside[:, count + 1], first)
+    before, beyond = arc.clamp(max=0.0)[..., None], (arc - total).clamp(min=0.0)[..., None]
+    return inside[:, :count] + before * first[:, None] + beyond * last[:, None], first
+
+
+@dataclass(frozen=True)
+class RouteAnchor:
+    """The line ``route-follow`` drives on each candidate plan, per predicted frame: the lead's path
+    at the arc the ego reaches going on at its current speed, ``centre [B, C, T_pred, 2]`` (feet,
+    model frame), the path's left normal there ``normal [B, C, T_pred, 2]``, and the ego's current
+    offset from the path ``offset [B, C]`` (feet, left positive), which the line keeps."""
+
+    centre: Tensor
+    normal: Tensor
+    offset: Tensor
+
+    @classmethod
+    def of(cls, plans: Tensor, speed: Tensor, pred_len: int) -> RouteAnchor:
+        """From ``plans [B, C, P, 2]`` (feet relative to the ego, model frame, padded with their first
+        valid point) and the ego's speed ``speed [B]`` (feet per frame)."""
+        batch, count = plans.shape[:2]
+        path = plans.flatten(0, 1)
+        _, direction = along_path(path, torch.zeros_like(path[:, :1, 0]))
+        ego = -path[:, 0]  # the ego, at the origin, from the path's first point
+        along = (ego * direction).sum(-1)
+        offset = direction[:, 0] * ego[:, 1] - direction[:, 1] * ego[:, 0]
+        frames = torch.arange(pred_len + 1, dtype=plans.dtype, device=plans.device)
+        arc = along[:, None] + speed.repeat_interleave(count)[:, None] * frames
+        centre, _ = along_path(path, arc)  # [B * C, T_pred + 1, 2]
+        tangent = unit_or(centre[:, 1:] - centre[:, :-1], direction[:, None])
+        normal = torch.stack([-tangent[..., 1], tangent[..., 0]], -1)
+        return cls(
+            centre[:, 1:].reshape(batch, count, pred_len, 2), normal.reshape(batch, count, pred_len, 2), offset.reshape(batch, count)
+        )
+
+    def snapped_steps(self, steps: Tensor, snap: float) -> Tensor:
+        """``steps [B, C, K, T_pred, 2]`` (per-frame displacements, feet, model frame) whose positions have
+        moved ``snap`` of their offset from this line towards it, along the path's normal."""
+        centre, normal = self.centre[:, :, None], self.normal[:, :, None]
+        across = ((torch.cumsum(steps, 3) - centre) * normal).sum(-1, keepdim=True) - self.offset[:, :, None, None, None]
+        correction = -snap * across * normal
+        return steps + correction - torch.cat([torch.zeros_like(correction[..., :1, :]), correction[..., :-1, :]], 3)
 
 
 def kept_frames(plan_frames: int) -> list[int]:
@@ -71,6 +149,9 @@ class Network(ours.Network):
         super().__init__(settings)
         self.plan_encoder = PlanEncoder(settings.plan_frames, settings.pred_len)
         self.head = nn.Sequential(nn.Linear(self.hidden + PLAN_FEATURES, ours.HEAD_HIDDEN), nn.ReLU(), nn.Linear(ours.HEAD_HIDDEN, 2))
+        #: The fraction of the samples' offset from the route-follow line they are moved towards it
+        #: (``RouteAnchor``; 0 while training); the predictor stores it with the checkpoint.
+        self.route_snap = 0.0
 
     def warm_start(self, plan_free: StgcnnNetwork) -> None:
         """Start from a trained ``ours`` network: its weights copied, the head's columns for the plan
@@ -135,6 +216,10 @@ class Network(ours.Network):
             + nn.functional.linear(features, first.weight[:, self.hidden :])[:, :, None]
         )  # [B, C, K, T_pred, HEAD_HIDDEN]
         steps = widen(self.head_displacements(self.head[1:](hidden), parts.features), self.sample_spread, axis=2)
+        if self.route_snap:
+            local = torch.einsum("bij,bcmj->bcmi", parts.frame.rotation, plans)
+            speed = parts.features[:, -1, 0, :2].norm(dim=-1) * ours.DISPLACEMENT_SCALE_FT
+            steps = RouteAnchor.of(local, speed, self.settings.pred_len).snapped_steps(steps, self.route_snap)
         return steps, parts.weights, parts.frame
 
 
