@@ -20,7 +20,8 @@ every candidate re-simulated; printed:
 Spearman's rank correlation (``followme_core.whatif.spearman``) between the predicted and the true
 mean lateral deviation and time gap (and the ego's mean offset from the recorded plan's path: where
 it drives, rather than how it follows), over all edited plans pooled and within scenes (mean over
-scenes), with the spread of each across a scene's candidates, and how far the candidate ``optimise``'s rule picks (lowest predicted lateral deviation,
+scenes), with the spread of each across a scene's candidates, the same within scenes for each edit
+varied alone (the other two fixed at each of their grid values), and how far the candidate ``optimise``'s rule picks (lowest predicted lateral deviation,
 expected smallest time gap >= 1 s) is from the truly best one among the same candidates.
 
 rule: the README study (item 5); see ``rule_study``.
@@ -196,6 +197,14 @@ def synthetic_study(args) -> None:
             f"  {name:22s} {pooled:16.3f} {np.nanmean(within[name]):21.3f} {np.mean([t.std() for t in true[name]]):16.3f} "
             f"{np.mean([p.std() for p in predicted[name]]):21.3f}"
         )
+    # Each edit varied alone: within a scene, the candidates sharing the other edits' values (the grid is the same in every scene).
+    edits = [c.edits for c in candidates]
+    print("  one edit varied, the others fixed (Spearman within scenes, mean over scenes and the others' values):")
+    for edit in grid:
+        others = [tuple(v for k, v in e.items() if k != edit) for e in edits]
+        groups = [np.flatnonzero([o == key for o in others]) for key in dict.fromkeys(others)]
+        rho = {m: [spearman(p[g], t[g]) for p, t in zip(predicted[m], true[m]) for g in groups] for m in compared[:2]}
+        print(f"    {edit:20s} " + "  ".join(f"{m} {np.nanmean(r):6.3f}" for m, r in rho.items()))
     print(
         f"optimise (lowest predicted lateral deviation, expected smallest time gap >= {args.min_time_gap:g} s) against the truly best "
         f"of the same grid, over {len(regret)} scenes: the true best in {np.mean(hit):.0%}, true lateral deviation "

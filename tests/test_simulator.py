@@ -9,6 +9,8 @@ import pytest
 
 from followme_core import LeadPlan, OptionError
 from followme_core.api import open_dataset
+from followme_core.plan_edits import find_turns, scale_turn_radius
+from followme_core.whatif import following_measures
 from followme_plugins.datasets.simulator.drive import project_to_lane, simulate_drive
 from followme_plugins.datasets.simulator.roads import Path2D
 from followme_plugins.datasets.simulator.steering import pursue
@@ -110,6 +112,30 @@ def test_a_driver_who_keeps_no_lane_of_its_own_follows_the_whole_shift(varied):
         if change is not None:
             changes.append(change)
     assert len(changes) >= 4 and np.median(changes) == pytest.approx(3.0, abs=0.3)
+
+
+def test_a_turn_edited_where_the_lead_has_already_driven_it_changes_the_re_simulated_ego():
+    # The plan starts where the lead passed the ego, so a turn can lie wholly in its frames before 0: the ego has it ahead.
+    dataset = open_dataset("synthetic-plans", num_recordings=(1, 1, 1))
+    batch = dataset.windows("test", "8s").batch
+    frames = np.arange(batch.lead_plan.first_frame, batch.pred_len + 1)
+    for i in range(len(batch)):
+        plan = batch.lead_plan.select(np.array([i]))
+        if not find_turns(plan.positions[0, plan.valid[0]]):
+            continue
+        tighter = scale_turn_radius(plan, 0.7)
+        moved = np.linalg.norm(tighter.positions[0] - plan.positions[0], axis=-1)
+        if moved[frames >= 0].max() < 1e-6 and moved.max() > 3.0:
+            break
+    else:
+        pytest.fail("no window whose lead completed a turn before frame 0")
+    source, start, last = batch.sources[i], int(batch.start_frames[i]), batch.last_ego_position[i : i + 1]
+    original = dataset.simulate_window(source, start, batch.pred_len, plan)
+    edited = dataset.simulate_window(source, start, batch.pred_len, tighter)
+    assert np.linalg.norm(edited - original, axis=-1).max() > 2.0
+    # It steers towards the tighter line: nearer the edited plan's path than the original ego.
+    deviation = [following_measures(ego[None, None], tighter, last)["lateral_deviation_ft"][0] for ego in (original, edited)]
+    assert deviation[1] < deviation[0] - 0.5, deviation
 
 
 def hand_made_left_turn(radius_ft: float, straight_ft: float = 600.0) -> Path2D:

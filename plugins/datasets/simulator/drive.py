@@ -76,11 +76,14 @@ class Drive:
         """The ego's positions ``[pred_len, 2]`` (feet) after recording frame ``last_frame`` when the lead drives ``plan``
         (one window; frame 0 of the plan is ``last_frame``).
 
-        The ego's past is kept; from ``last_frame`` on it re-runs with the same driver and noise, reacting to the
-        edited lead with its reaction lag and steering from where it was towards its line along the edited
-        path where the lead's path was changed (``steer``). Plan
-        frames equal to the recorded ones (all, for the original plan) keep their recorded values, so the
-        original plan reproduces the recorded window exactly.
+        The plan is the route as designed in advance: every valid plan frame inside the recording counts, those
+        before frame 0 too (the road between the ego and the lead, which the lead has driven and the ego has
+        ahead), so a turn edited there changes the ego's line. The ego's past is kept; from ``last_frame`` on it
+        re-runs with the same driver and noise, reacting to the edited lead with its reaction lag (over its first
+        reaction time it sees the edited lead of frames just before ``last_frame``: the lead drove the designed
+        route, only the ego's own past is not re-run) and steering from where it was towards its line along the
+        lead's edited offsets (``steer``). Plan frames equal to the recorded ones (all, for the original plan)
+        keep their recorded values, so the original plan reproduces the recorded window exactly.
         """
         if len(plan) != 1:
             raise OptionError(f"resimulate: expected a one-window plan, got {len(plan)} windows")
