@@ -17,25 +17,42 @@ from . import options
 @options.samples_option
 @options.seed_option
 @click.option("--grid", default=None, help="Comma-separated factors to try; default 1 to 3 in steps of 0.05.")
-@click.option("--snap-grid", default=None, help="Comma-separated route snaps to try (plan models); default 0 to 1 in steps of 0.05.")
+@click.option("--snap-grid", default=None, help="Comma-separated route snaps to try (plan models); default 0 to 1 in steps of 0.1.")
+@click.option(
+    "--lateral-scale-grid", default=None, help="Comma-separated lateral scales to try (plan models); default 0.5 to 2 in steps of 0.1."
+)
 @click.option("--dry-run", is_flag=True, help="Report the choice without storing it.")
 @options.json_option
 @options.dataset_options
 @options.expected_errors
-def calibrate_command(predictor_name, checkpoint, horizon, num_samples, seed, grid, snap_grid, dry_run, as_json, data) -> None:
+def calibrate_command(
+    predictor_name, checkpoint, horizon, num_samples, seed, grid, snap_grid, lateral_scale_grid, dry_run, as_json, data
+) -> None:
     """Widen the model's K samples about their mean by the factor (1 = as trained) with the lowest
     best-of-K ADE on the validation split, and store it with the model. A model that reads the
-    lead's plan (stgcnn-plan) then also gets the route snap (0 = as trained, 1 = every sample on
-    the route-follow line across the lead's path) with the lowest ADE at that spread.
+    lead's plan (stgcnn-plan) is then calibrated across the lead's path at that spread: the route
+    snap (how far the samples' mean moves onto the line route-follow drives; 0 = as trained) and
+    the lateral scale (of their spread across it; 1 = as trained) with the lowest ADE among the
+    pairs that do not raise the validation KDE NLL.
 
     IMLE-trained samples come out tighter than the errors they make; both are chosen on
     validation only, and `followme export` carries them into the ONNX graph.
     """
     factors = api.SPREAD_GRID if grid is None else numbers(grid, "--grid")
     snaps = api.ROUTE_SNAP_GRID if snap_grid is None else numbers(snap_grid, "--snap-grid")
+    scales = api.LATERAL_SCALE_GRID if lateral_scale_grid is None else numbers(lateral_scale_grid, "--lateral-scale-grid")
     click.echo(f"followme: calibrating {predictor_name} from {checkpoint} on the val split at {horizon}", err=True)
     record = api.calibrate_spread(
-        predictor_name, checkpoint, options.open_data(data), horizon, factors, num_samples, seed, write=not dry_run, route_snap_grid=snaps
+        predictor_name,
+        checkpoint,
+        options.open_data(data),
+        horizon,
+        factors,
+        num_samples,
+        seed,
+        write=not dry_run,
+        route_snap_grid=snaps,
+        lateral_scale_grid=scales,
     )
     if as_json:
         options.echo_json(record)
@@ -44,11 +61,26 @@ def calibrate_command(predictor_name, checkpoint, horizon, num_samples, seed, gr
     click.echo(options.format_table(["spread", "val ADE", "val FDE", ""], rows))
     stored = " (not stored: --dry-run)" if dry_run else f" (stored in {checkpoint})"
     click.echo(f"sample spread: {record['spread']}" + stored)
-    if "route_snap" in record:
-        snap = record["route_snap"]
-        rows = [[row["snap"], row["ade"], row["fde"], "<- chosen" if row["snap"] == snap["snap"] else ""] for row in snap["tried"]]
-        click.echo(options.format_table(["route snap", "val ADE", "val FDE", ""], rows))
-        click.echo(f"route snap: {snap['snap']}" + stored)
+    if "across_path" in record:
+        across = record["across_path"]
+        chosen = (across["route_snap"], across["lateral_scale"])
+        checked = sorted((row for row in across["tried"] if "kde_nll" in row), key=lambda row: row["ade"])
+        rows = [
+            [
+                row["route_snap"],
+                row["lateral_scale"],
+                row["ade"],
+                row["fde"],
+                row["kde_nll"],
+                "<- chosen" if (row["route_snap"], row["lateral_scale"]) == chosen else "",
+            ]
+            for row in checked
+        ]
+        click.echo(
+            f"across the lead's path ({len(across['tried'])} pairs; those checked for KDE NLL, {across['kde_nll_with_neither']:.3f} with neither):"
+        )
+        click.echo(options.format_table(["route snap", "lateral scale", "val ADE", "val FDE", "val KDE NLL", ""], rows))
+        click.echo(f"route snap: {chosen[0]}, lateral scale: {chosen[1]}" + stored)
 
 
 def numbers(text: str, option: str) -> list[float]:

@@ -43,7 +43,7 @@ from followme_core.paths import atomic_write_bytes, check_writable, write_json  
 from followme_core.plugin_system.manager import KINDS, get_plugin_manager
 from followme_core.runtime import card_path, read_scene  # noqa: F401 (for the CLI and notebooks)
 from followme_core.runtime.export import export_model  # noqa: F401 (followme export)
-from followme_core.sample_spread import ROUTE_SNAP_GRID, SPREAD_GRID, calibrate
+from followme_core.sample_spread import LATERAL_SCALE_GRID, ROUTE_SNAP_GRID, SPREAD_GRID, calibrate
 from followme_core.scoring.displacement import best_of_k_ade
 from followme_core.scoring.evaluation import evaluate as score_windows
 from followme_core.scoring.evaluation import predict_checked, split_by_context
@@ -428,20 +428,22 @@ def calibrate_spread(
     batch_size: int = 512,
     write: bool = True,
     route_snap_grid: Sequence[float] = ROUTE_SNAP_GRID,
+    lateral_scale_grid: Sequence[float] = LATERAL_SCALE_GRID,
 ) -> dict[str, Any]:
     """``followme calibrate``: the sample spread (followme_core.sample_spread) of the trained
     ``predictor`` in ``checkpoint`` with the lowest best-of-``num_samples`` ADE on the validation
-    split at ``horizon``, tried over ``grid``, and for a model with a route snap (``stgcnn-plan``)
-    the snap of ``route_snap_grid`` with the lowest ADE at that spread; with ``write``, stored in
+    split at ``horizon``, tried over ``grid``, and for a model that reads the lead's plan
+    (``stgcnn-plan``) the route snap and lateral scale (pairs of ``route_snap_grid`` and
+    ``lateral_scale_grid``, ``sample_spread.choose_across``) at that spread; with ``write``, stored in
     the checkpoint (the weights unchanged) and the choice in its ``calibration.json``. Returns that
-    record (``route_snap`` under its own key).
+    record (the pair under ``across_path``).
 
     >>> api.calibrate_spread("stgcnn-plan", "runs/plan-3s", horizon="3s")["spread"]
     """
     data = _dataset(dataset)
     model = create_predictor(predictor, checkpoint, data.frame_rate, data.length_unit)
     val = data.windows("val", horizon).batch
-    choice = calibrate(model, val, num_samples, seed, grid, batch_size, route_snap_grid)
+    choice = calibrate(model, val, num_samples, seed, grid, batch_size, route_snap_grid, lateral_scale_grid)
     record = {
         **choice.to_json(),
         "split": "val",

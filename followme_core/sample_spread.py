@@ -6,16 +6,18 @@ FollowMe validation (1.15-1.55) lowers their test best-of-20 ADE by 3-6% and KDE
 (README, "Sample spread"). The factor is a property
 of a trained model, stored with it and applied inside its forward pass (so the ONNX export
 carries it), chosen by ``choose_spread`` on the validation split. A model that reads the lead's
-plan (``stgcnn-plan``) also has a route snap, the fraction by which its samples' offset across the
-lead's path is pulled towards the line route-follow drives (``stgcnn_variants/plan.py``), chosen
-after the spread, at that spread, by the same rule.
+plan (``stgcnn-plan``) is then calibrated across the lead's path (``across_correction``, applied
+in its forward pass like the spread): its samples' mean offset from the line route-follow drives
+(``stgcnn_variants/plan.py``) is pulled ``route_snap`` of the way onto it, and their spread across
+it scaled by ``lateral_scale``, the pair chosen at that spread by ``choose_across``: lowest ADE
+among the pairs that do not raise the KDE NLL.
 
 Works on numpy arrays and torch tensors alike (``widen`` uses only what both share).
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, TypeVar
 
@@ -30,8 +32,10 @@ if TYPE_CHECKING:
 
 #: Factors ``choose_spread`` tries by default: 1 (the model as trained) to 3 in steps of 0.05.
 SPREAD_GRID: tuple[float, ...] = tuple(round(1.0 + 0.05 * i, 2) for i in range(41))
-#: Route snaps ``calibrate`` tries, after the spread, for a model that has one: 0 (as trained) to 1 in steps of 0.05.
-ROUTE_SNAP_GRID: tuple[float, ...] = tuple(round(0.05 * i, 2) for i in range(21))
+#: Route snaps and lateral scales ``calibrate`` tries (every pair), after the spread, for a model that
+#: reads the lead's plan: 0 (as trained) to 1 in steps of 0.1, and 0.5 to 2 in steps of 0.1.
+ROUTE_SNAP_GRID: tuple[float, ...] = tuple(round(0.1 * i, 1) for i in range(11))
+LATERAL_SCALE_GRID: tuple[float, ...] = tuple(round(0.5 + 0.1 * i, 1) for i in range(16))
 
 Samples = TypeVar("Samples")
 
@@ -71,8 +75,37 @@ def check_route_snap(snap: float) -> float:
     return value
 
 
+def check_lateral_scale(scale: float) -> float:
+    """``scale`` as a float; OptionError unless it is finite and positive."""
+    value = float(scale)
+    if not np.isfinite(value) or value <= 0:
+        raise OptionError(f"lateral scale: must be a finite number above 0, got {scale!r}")
+    return value
+
+
+def across_correction(samples: Samples, line: Any, normal: Any, snap: float, lateral_scale: float, axis: int = 1) -> Samples:
+    """What to add to ``samples [B, K, T, 2]`` (positions, feet; numpy or torch) so that their offsets
+    across a line, through points ``line`` with unit normals ``normal`` (both ``[B, 1, T, 2]``, broadcast
+    over the K samples on ``axis``), change: their mean over the samples moves ``snap`` of the way onto
+    the line (0: stays, 1: on it), and each sample's offset from that mean is scaled by
+    ``lateral_scale``. Nothing moves along the line."""
+    offset: Any = ((samples - line) * normal).sum(axis=-1, keepdims=True)  # type: ignore[operator]
+    mean = offset.mean(axis=axis, keepdims=True)
+    return (lateral_scale - 1.0) * (offset - mean) * normal - snap * mean * normal  # type: ignore[return-value]
+
+
 def _scores(samples: np.ndarray, truth: np.ndarray) -> dict[str, float]:
     return {"ade": float(best_of_k_ade(samples, truth).mean()), "fde": float(best_of_k_fde(samples, truth).mean())}
+
+
+def mean_kde_nll(samples: np.ndarray, truth: np.ndarray) -> float:
+    """The registered ``kde-nll`` metric's value (nats) for ``samples [B, K, T, 2]`` against ``truth [B, T, 2]``."""
+    from followme_core.plugin_system.manager import get_plugin_manager
+
+    metric = get_plugin_manager().create("metric", "kde-nll")
+    metric.update(samples, truth)
+    value = metric.compute()
+    return float(value["value"] if isinstance(value, dict) else value)
 
 
 @dataclass(frozen=True)
@@ -88,22 +121,36 @@ class SpreadChoice:
 
 
 @dataclass(frozen=True)
+class AcrossChoice:
+    """What ``choose_across`` found: the route snap and lateral scale it set and, per pair tried,
+    the best-of-K ADE and FDE (feet), with the KDE NLL (nats) of the pairs it checked."""
+
+    route_snap: float
+    lateral_scale: float
+    baseline_kde_nll: float
+    tried: list[dict[str, float]]
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "route_snap": self.route_snap,
+            "lateral_scale": self.lateral_scale,
+            "chosen_by": "lowest best-of-K ADE among the pairs whose KDE NLL is no higher than with neither (route snap 0, lateral scale 1)",
+            "kde_nll_with_neither": self.baseline_kde_nll,
+            "tried": self.tried,
+        }
+
+
+@dataclass(frozen=True)
 class Calibration:
-    """What ``calibrate`` set: the sample spread and, for a model that has one, the route snap with, per
-    snap tried (at the chosen spread), the best-of-K ADE and FDE (feet)."""
+    """What ``calibrate`` set: the sample spread and, for a model that reads the lead's plan, the route snap and lateral scale."""
 
     spread: SpreadChoice
-    route_snap: float | None = None
-    route_snap_tried: list[dict[str, float]] | None = None
+    across: AcrossChoice | None = None
 
     def to_json(self) -> dict[str, Any]:
         record = self.spread.to_json()
-        if self.route_snap is not None:
-            record["route_snap"] = {
-                "snap": self.route_snap,
-                "chosen_by": "lowest best-of-K ADE at the chosen spread",
-                "tried": self.route_snap_tried,
-            }
+        if self.across is not None:
+            record["across_path"] = self.across.to_json()
         return record
 
 
@@ -118,6 +165,43 @@ def choose_spread(samples: np.ndarray, truth: np.ndarray, grid: Sequence[float] 
     return SpreadChoice(best["spread"], sorted(tried, key=lambda row: row["spread"]))
 
 
+def choose_across(
+    samples: np.ndarray,
+    truth: np.ndarray,
+    line: np.ndarray,
+    normal: np.ndarray,
+    snaps: Sequence[float] = ROUTE_SNAP_GRID,
+    scales: Sequence[float] = LATERAL_SCALE_GRID,
+    likelihood: Callable[[np.ndarray, np.ndarray], float] = mean_kde_nll,
+) -> AcrossChoice:
+    """The route snap of ``snaps`` and lateral scale of ``scales`` (``across_correction`` about the line
+    ``line``/``normal [B, 1, T, 2]``) with the lowest best-of-K ADE of ``samples [B, K, T, 2]`` against
+    ``truth [B, T, 2]`` (feet) among the pairs whose KDE NLL (``likelihood``) is no higher than with neither: a tighter
+    spread across the path always helps the one sample best-of-K scores, and would otherwise be
+    bought with samples less likely than before. Pairs are checked for KDE NLL in order of ADE until
+    one passes (ties in ADE go to the pair nearest (0, 1)); (0, 1) itself always passes."""
+    pairs = [(check_route_snap(a), check_lateral_scale(b)) for a in sorted(set(snaps)) for b in sorted(set(scales))]
+    if not pairs:
+        raise OptionError("route snap / lateral scale: the grid of pairs to try is empty")
+    if (0.0, 1.0) not in pairs:
+        pairs.append((0.0, 1.0))
+
+    def corrected(snap: float, scale: float) -> np.ndarray:
+        return samples + across_correction(samples, line, normal, snap, scale)
+
+    tried = [{"route_snap": a, "lateral_scale": b, **_scores(corrected(a, b), truth)} for a, b in pairs]
+    baseline = likelihood(samples, truth)
+    for row in sorted(tried, key=lambda r: (r["ade"], r["route_snap"] + abs(r["lateral_scale"] - 1.0))):
+        row["kde_nll"] = (
+            baseline
+            if (row["route_snap"], row["lateral_scale"]) == (0.0, 1.0)
+            else likelihood(corrected(row["route_snap"], row["lateral_scale"]), truth)
+        )
+        if row["kde_nll"] <= baseline:
+            return AcrossChoice(row["route_snap"], row["lateral_scale"], baseline, tried)
+    raise AssertionError("unreachable: the pair (0, 1) has the baseline KDE NLL")
+
+
 def calibrate(
     predictor: Predictor,
     windows: Batch,
@@ -126,11 +210,12 @@ def calibrate(
     grid: Sequence[float] = SPREAD_GRID,
     batch_size: int = 512,
     route_snap_grid: Sequence[float] = ROUTE_SNAP_GRID,
+    lateral_scale_grid: Sequence[float] = LATERAL_SCALE_GRID,
 ) -> Calibration:
     """Set the ``sample_spread`` of ``predictor`` (a model that has one) to the factor ``choose_spread``
     picks for its ``num_samples`` samples of ``windows`` (validation windows, with futures); then, for a
-    model with a ``route_snap`` (``stgcnn-plan``), that of ``route_snap_grid`` with the lowest best-of-K
-    ADE at that spread (ties to the smallest). Returns what it set."""
+    model that reads the lead's plan (it has ``route_snap``, ``lateral_scale`` and ``samples_and_route_lines``),
+    the pair ``choose_across`` picks at that spread. Returns what it set."""
     from followme_core.scoring.evaluation import predict_checked
 
     if not hasattr(predictor, "sample_spread"):
@@ -138,24 +223,18 @@ def calibrate(
     if windows.future is None:
         raise OptionError("sample spread: the windows it is chosen on need the ego's future")
     grid = checked_grid(grid)
-    snaps = sorted({check_route_snap(snap) for snap in route_snap_grid})
-    if hasattr(predictor, "route_snap") and not snaps:
-        raise OptionError("route snap: the grid of snaps to try is empty")
-
-    def samples() -> np.ndarray:
-        return np.concatenate([predict_checked(predictor, part, num_samples, seed) for part in windows.batches(batch_size)])
+    across = hasattr(predictor, "route_snap")
 
     predictor.sample_spread = 1.0
-    if hasattr(predictor, "route_snap"):
-        predictor.route_snap = 0.0
-    choice = choose_spread(samples(), windows.future, grid)
+    if across:
+        predictor.route_snap, predictor.lateral_scale = 0.0, 1.0
+    samples = np.concatenate([predict_checked(predictor, part, num_samples, seed) for part in windows.batches(batch_size)])
+    choice = choose_spread(samples, windows.future, grid)
     predictor.sample_spread = choice.spread
-    if not hasattr(predictor, "route_snap"):
+    if not across:
         return Calibration(choice)
-    tried = []
-    for snap in snaps:
-        predictor.route_snap = snap
-        tried.append({"snap": snap, **_scores(samples(), windows.future)})
-    best = min(tried, key=lambda row: row["ade"])
-    predictor.route_snap = best["snap"]
-    return Calibration(choice, best["snap"], tried)
+    parts = [predictor.samples_and_route_lines(part, num_samples, seed) for part in windows.batches(batch_size)]  # type: ignore[attr-defined]
+    plain, line, normal = (np.concatenate([part[i] for part in parts]) for i in range(3))
+    pair = choose_across(plain, windows.future, line[:, None], normal[:, None], route_snap_grid, lateral_scale_grid)
+    predictor.route_snap, predictor.lateral_scale = pair.route_snap, pair.lateral_scale
+    return Calibration(choice, pair)

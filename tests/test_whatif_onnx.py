@@ -48,12 +48,12 @@ def test_whatif_through_the_onnx_plan_model_matches_eager_and_the_per_candidate_
 @pytest.fixture(scope="module")
 def exported(tmp_path_factory):
     """An untrained plan model (its plan encoder scaled up) at 3 s, eager and exported, and a scene with candidates.
-    Its samples are widened (sample spread 1.6) and snapped towards the route-follow line (route snap 0.6), so each
+    Its samples are widened (sample spread 1.6) and moved across the route-follow line (route snap 0.6, lateral scale 1.3), so each
     path below must do both the same way."""
     windows = open_dataset("synthetic", num_recordings=(1, 1, 1), duration_s=40.0).windows("test", HORIZON).batch
     predictor = built(windows[:4])
     predictor.sample_spread = 1.6
-    predictor.route_snap = 0.6
+    predictor.route_snap, predictor.lateral_scale = 0.6, 1.3
     model = tmp_path_factory.mktemp("whatif") / "stgcnn-plan-3s.onnx"
     export_onnx(predictor, model, HORIZON, windows.obs_len, windows.pred_len, 10.0)
     scene = replace(windows.scene(len(windows) // 2), future=None, lead_future=None)

@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING, Any, ClassVar
 import numpy as np
 
 from followme_core import Batch, OptionError, hookimpl
-from followme_core.sample_spread import check_route_snap
+from followme_core.sample_spread import check_lateral_scale, check_route_snap
 from followme_plugins.predictors.stgcnn import NetworkSettings, StgcnnPredictor, centred, network_inputs, window_noise
 
 if TYPE_CHECKING:
@@ -89,26 +89,55 @@ class StgcnnPlanPredictor(StgcnnPredictor):
 
     @property
     def route_snap(self) -> float:
-        """The fraction (0 to 1) of the samples' offset from the route-follow line that they are moved
-        towards it (``stgcnn_variants.plan.RouteAnchor``; 0: as trained; ``followme calibrate`` chooses it)."""
+        """How far (0 to 1) the samples' mean offset across the lead's path moves onto the route-follow line
+        (``stgcnn_variants.plan.RouteLine``; 0: as trained; ``followme calibrate`` chooses it)."""
         return self.network.route_snap
 
     @route_snap.setter
     def route_snap(self, snap: float) -> None:
         self.network.route_snap = check_route_snap(snap)
 
+    @property
+    def lateral_scale(self) -> float:
+        """The factor on the samples' spread across the route-follow line (1: as trained; ``followme calibrate`` chooses it)."""
+        return self.network.lateral_scale
+
+    @lateral_scale.setter
+    def lateral_scale(self, scale: float) -> None:
+        self.network.lateral_scale = check_lateral_scale(scale)
+
     def record_extras(self) -> dict[str, Any]:
-        return {**super().record_extras(), **({"route_snap": self.route_snap} if self.route_snap else {})}
+        record = super().record_extras()
+        if (self.route_snap, self.lateral_scale) != (0.0, 1.0):
+            record.update(route_snap=self.route_snap, lateral_scale=self.lateral_scale)
+        return record
 
     def restore_extras(self, record: Mapping[str, Any]) -> None:
         super().restore_extras(record)
         self.route_snap = record.get("route_snap", 0.0)
+        self.lateral_scale = record.get("lateral_scale", 1.0)
 
     def describe(self) -> dict[str, Any]:
         described = super().describe()
         if self._network is not None:
-            described["route_snap"] = self.route_snap
+            described.update(route_snap=self.route_snap, lateral_scale=self.lateral_scale)
         return described
+
+    def samples_and_route_lines(self, batch: Batch, num_samples: int = 20, seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """What ``followme calibrate`` moves across the lead's path: the ``predict`` samples ``[B, K, T_pred, 2]``
+        without that move (at the sample spread), and the line route-follow keeps across the path near
+        their mean, points ``[B, T_pred, 2]`` and the path's unit left normals there ``[B, T_pred, 2]``
+        (feet, map frame; ``stgcnn_variants.plan.RouteLine``)."""
+        import torch
+
+        self.check_lengths(batch.obs_len, batch.pred_len)
+        network = self.network
+        network.eval()
+        with torch.no_grad():
+            noise = window_noise(batch, num_samples, network.input_channels, seed)
+            samples, line, normal = network.samples_and_route_lines(*network.batch_inputs(batch), noise)
+        origin = batch.last_ego_position
+        return samples.double().numpy() + origin[:, None, None], line.double().numpy() + origin[:, None], normal.double().numpy()
 
     def network_settings(self, variant: str, batch: Batch) -> PlanNetworkSettings:
         """As ``StgcnnPredictor.network_settings``, reading plans from the first frame of ``batch``'s."""

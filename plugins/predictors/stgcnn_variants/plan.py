@@ -9,13 +9,12 @@ samples differ only by the noise entering through the ego's input, as in ``ours`
 candidate plans of one window (``followme whatif``) the scene's part runs once and only the plan
 encoder and the head run per candidate (``Network.candidate_steps``).
 
-Route snap: the samples' offset across the lead's path can be pulled towards the line
-``route-follow`` would drive (the ego going on along the lead's path at its current speed, keeping
-its current offset from it) by a fraction ``route_snap`` (0: as the network predicts, 1: on that
-line), the along-path part untouched. It is 0 while training; ``followme calibrate`` chooses it on
-validation, like the sample spread, and the network applies it in every forward pass, so the ONNX
-graphs carry it. On FollowMe the network's own lateral predictions are noisier than the lead's
-path: the snap lowers the 8 s cross-track error by about a third (README, "Route snap").
+Across the lead's path, the samples can be moved relative to the line ``route-follow`` would drive
+(the ego going on along the lead's path at its current speed, keeping its current offset from it,
+``RouteLine``): their mean ``route_snap`` of the way onto it and their spread across it scaled by
+``lateral_scale`` (``followme_core.sample_spread.across_correction``), nothing along it. Both are
+neutral (0, 1) while training; ``followme calibrate`` chooses them on validation after the sample
+spread, and the network applies them in every forward pass, so the ONNX graphs carry them.
 """
 
 from __future__ import annotations
@@ -27,7 +26,7 @@ import torch
 from torch import Tensor, nn
 
 from followme_core import Batch, OptionError
-from followme_core.sample_spread import widen
+from followme_core.sample_spread import across_correction, widen
 from followme_plugins.predictors.stgcnn_network import FusionParts, ModelFrame, StgcnnNetwork
 from followme_plugins.predictors.stgcnn_variants import ours
 
@@ -42,8 +41,6 @@ PLAN_HIDDEN = 64
 PLAN_FEATURES = 8
 #: Feet per unit of the plan's positions.
 PLAN_SCALE_FT = 100.0
-#: The direction of the lead's path at its ends is that of its first and last this many feet.
-END_DIRECTION_FT = 5.0
 
 
 def unit_or(vectors: Tensor, fallback: Tensor) -> Tensor:
@@ -54,64 +51,68 @@ def unit_or(vectors: Tensor, fallback: Tensor) -> Tensor:
 
 def along_path(path: Tensor, arc: Tensor) -> tuple[Tensor, Tensor]:
     """Points ``[M, Q, 2]`` at arc lengths ``arc [M, Q]`` (feet) along the polylines ``path [M, P, 2]``
-    (feet; repeated points, e.g. a plan's padding, allowed), continued straight along their end
-    directions before the start and past the end; and the start direction ``[M, 2]`` (the model
-    frame's x axis, the ego's heading, for a path that does not move)."""
+    (feet; repeated points, e.g. a plan's padding or a stop, allowed), continued straight along their
+    first and last directions before the start and past the end; and the path's unit direction there
+    ``[M, Q, 2]`` (that of the last segment of non-zero length started at or before the point; the
+    model frame's x axis, the ego's heading, for a path that does not move)."""
     segments = path[:, 1:] - path[:, :-1]
     length = segments.norm(dim=-1)  # [M, P - 1]
     start = torch.cumsum(length, 1) - length
     total = length.sum(1, keepdim=True)
-    base = total.clamp(max=END_DIRECTION_FT)
-    queries = torch.cat([arc.clamp(min=0.0).minimum(total), base, total - base, total], 1)
-    # Piecewise linear interpolation without a search: every segment contributes the part of it
-    # lying before the queried arc.
-    fraction = ((queries[..., None] - start[:, None]) / length.clamp_min(1e-6)[:, None]).clamp(0.0, 1.0)
-    inside = path[:, :1] + torch.einsum("mqs,msd->mqd", fraction, segments)
     count = arc.shape[1]
+    queries = torch.cat([arc.clamp(min=0.0).minimum(total), torch.zeros_like(total), total], 1)
+    # Gather the one segment each query lies on (counting and a maximum are exact in float32):
+    # summing every segment's share instead would carry the rounding of hundreds of feet into each
+    # point, differently in ONNX Runtime's kernels and torch's.
+    index = torch.arange(segments.shape[1], device=path.device)
+    started = (queries[..., None] >= start[:, None]) & (length[:, None] > 1e-6)
+    segment = (index * started).amax(-1)  # [M, Q + 2]
+    pick = segment[..., None].expand(*segment.shape, 2)
+    step = torch.gather(segments, 1, pick)
+    fraction = ((queries - torch.gather(start, 1, segment)) / torch.gather(length, 1, segment).clamp_min(1e-6)).clamp(0.0, 1.0)
+    points = torch.gather(path[:, :-1], 1, pick) + fraction[..., None] * step
     x_axis = torch.stack([torch.ones_like(total[:, 0]), torch.zeros_like(total[:, 0])], -1)
-    first = unit_or(inside[:, count] - path[:, 0], x_axis)
-    last = unit_or(inside[:, count + 2] - inside[:, count + 1], first)
+    directions = unit_or(step, x_axis[:, None])
+    first, last = directions[:, count : count + 1], directions[:, count + 1 :]
     before, beyond = arc.clamp(max=0.0)[..., None], (arc - total).clamp(min=0.0)[..., None]
-    return inside[:, :count] + before * first[:, None] + beyond * last[:, None], first
+    directions = torch.where(before < 0, first, torch.where(beyond > 0, last, directions[:, :count]))
+    return points[:, :count] + before * first + beyond * last, directions
+
+
+#: Times the arc of the samples' mean on the lead's path is refined (a step along the tangent each).
+PROJECTION_STEPS = 2
 
 
 @dataclass(frozen=True)
-class RouteAnchor:
-    """The line ``route-follow`` drives on each candidate plan, per predicted frame: the lead's path
-    at the arc the ego reaches going on at its current speed, ``centre [B, C, T_pred, 2]`` (feet,
-    model frame), the path's left normal there ``normal [B, C, T_pred, 2]``, and the ego's current
-    offset from the path ``offset [B, C]`` (feet, left positive), which the line keeps."""
+class RouteLine:
+    """The line ``route-follow`` keeps across the lead's path on each candidate plan: the path offset
+    by the ego's current offset from it, per predicted frame at the point nearest the samples' mean
+    then. ``line [B, C, T_pred, 2]`` its points (feet relative to the ego, model frame) and
+    ``normal [B, C, T_pred, 2]`` the path's unit left normal there."""
 
-    centre: Tensor
+    line: Tensor
     normal: Tensor
-    offset: Tensor
 
     @classmethod
-    def of(cls, plans: Tensor, speed: Tensor, pred_len: int) -> RouteAnchor:
+    def of(cls, plans: Tensor, speed: Tensor, mean: Tensor) -> RouteLine:
         """From ``plans [B, C, P, 2]`` (feet relative to the ego, model frame, padded with their first
-        valid point) and the ego's speed ``speed [B]`` (feet per frame)."""
-        batch, count = plans.shape[:2]
+        valid point), the ego's speed ``speed [B]`` (feet per frame; where on the path to start looking)
+        and the samples' mean ``mean [B, C, T_pred, 2]`` (feet, model frame)."""
+        batch, count, pred_len = mean.shape[:3]
         path = plans.flatten(0, 1)
-        _, direction = along_path(path, torch.zeros_like(path[:, :1, 0]))
-        ego = -path[:, 0]  # the ego, at the origin, from the path's first point
-        along = (ego * direction).sum(-1)
-        offset = direction[:, 0] * ego[:, 1] - direction[:, 1] * ego[:, 0]
-        frames = torch.arange(pred_len + 1, dtype=plans.dtype, device=plans.device)
-        arc = along[:, None] + speed.repeat_interleave(count)[:, None] * frames
-        centre, _ = along_path(path, arc)  # [B * C, T_pred + 1, 2]
-        tangent = unit_or(centre[:, 1:] - centre[:, :-1], direction[:, None])
-        normal = torch.stack([-tangent[..., 1], tangent[..., 0]], -1)
-        return cls(
-            centre[:, 1:].reshape(batch, count, pred_len, 2), normal.reshape(batch, count, pred_len, 2), offset.reshape(batch, count)
-        )
-
-    def snapped_steps(self, steps: Tensor, snap: float) -> Tensor:
-        """``steps [B, C, K, T_pred, 2]`` (per-frame displacements, feet, model frame) whose positions have
-        moved ``snap`` of their offset from this line towards it, along the path's normal."""
-        centre, normal = self.centre[:, :, None], self.normal[:, :, None]
-        across = ((torch.cumsum(steps, 3) - centre) * normal).sum(-1, keepdim=True) - self.offset[:, :, None, None, None]
-        correction = -snap * across * normal
-        return steps + correction - torch.cat([torch.zeros_like(correction[..., :1, :]), correction[..., :-1, :]], 3)
+        _, direction = along_path(path, torch.zeros_like(path[:, :1, 0]))  # [B * C, 1, 2]
+        ego = -path[:, :1]  # the ego, at the origin, from the path's first point
+        offset = direction[..., 0] * ego[..., 1] - direction[..., 1] * ego[..., 0]  # [B * C, 1]
+        frames = torch.arange(1, pred_len + 1, dtype=plans.dtype, device=plans.device)
+        arc = (ego * direction).sum(-1) + speed.repeat_interleave(count)[:, None] * frames  # [B * C, T_pred]
+        target = mean.flatten(0, 1)
+        for _ in range(PROJECTION_STEPS):
+            point, direction = along_path(path, arc)
+            arc = arc + ((target - point) * direction).sum(-1)
+        point, direction = along_path(path, arc)
+        normal = torch.stack([-direction[..., 1], direction[..., 0]], -1)
+        line = point + offset[..., None] * normal
+        return cls(line.reshape(batch, count, pred_len, 2), normal.reshape(batch, count, pred_len, 2))
 
 
 def kept_frames(plan_frames: int) -> list[int]:
@@ -149,9 +150,11 @@ class Network(ours.Network):
         super().__init__(settings)
         self.plan_encoder = PlanEncoder(settings.plan_frames, settings.pred_len)
         self.head = nn.Sequential(nn.Linear(self.hidden + PLAN_FEATURES, ours.HEAD_HIDDEN), nn.ReLU(), nn.Linear(ours.HEAD_HIDDEN, 2))
-        #: The fraction of the samples' offset from the route-follow line they are moved towards it
-        #: (``RouteAnchor``; 0 while training); the predictor stores it with the checkpoint.
+        #: How the samples are moved across the route-follow line (``RouteLine``,
+        #: ``followme_core.sample_spread.across_correction``): their mean this fraction onto it, their
+        #: spread across it scaled by ``lateral_scale`` (0 and 1 while training); the predictor stores both.
         self.route_snap = 0.0
+        self.lateral_scale = 1.0
 
     def warm_start(self, plan_free: StgcnnNetwork) -> None:
         """Start from a trained ``ours`` network: its weights copied, the head's columns for the plan
@@ -195,7 +198,7 @@ class Network(ours.Network):
         return steps[:, 0], weights, frame
 
     def candidate_steps(
-        self, parts: FusionParts, plans: Tensor, plans_valid: Tensor, contributors: Tensor | None = None
+        self, parts: FusionParts, plans: Tensor, plans_valid: Tensor, contributors: Tensor | None = None, across: bool = True
     ) -> tuple[Tensor, Tensor, ModelFrame]:
         """The ego's per-frame displacements ``[B, C, K, T_pred, 2]`` (feet, model frame) on each of C candidate
         plans ``plans [B, C, P, 2]`` (``plans_valid [B, C, P]``) of every window whose scene ``fuse`` made
@@ -203,7 +206,9 @@ class Network(ours.Network):
 
         The scene's part (everything up to the fused ego embedding) runs once per window, the plan
         encoder once per candidate, and the head's first layer is split into its embedding and plan
-        columns, so only an add, a ReLU and the last layer run per (candidate, sample, frame).
+        columns, so only an add, a ReLU and the last layer run per (candidate, sample, frame). Then,
+        with ``across`` and a route snap or lateral scale set, the samples move across the lead's path
+        (``RouteLine``, ``across_correction``).
         """
         contributions = parts.contributions if contributors is None else parts.contributions * contributors[:, None, :, None, None]
         ego = parts.own + contributions.sum(2)  # [B, K, T_pred, H]
@@ -216,11 +221,34 @@ class Network(ours.Network):
             + nn.functional.linear(features, first.weight[:, self.hidden :])[:, :, None]
         )  # [B, C, K, T_pred, HEAD_HIDDEN]
         steps = widen(self.head_displacements(self.head[1:](hidden), parts.features), self.sample_spread, axis=2)
-        if self.route_snap:
-            local = torch.einsum("bij,bcmj->bcmi", parts.frame.rotation, plans)
-            speed = parts.features[:, -1, 0, :2].norm(dim=-1) * ours.DISPLACEMENT_SCALE_FT
-            steps = RouteAnchor.of(local, speed, self.settings.pred_len).snapped_steps(steps, self.route_snap)
+        if across and (self.route_snap or self.lateral_scale != 1.0):
+            positions = torch.cumsum(steps, 3)
+            route = self.route_line(plans, parts.features, parts.frame, positions.mean(2))
+            correction = across_correction(
+                positions, route.line[:, :, None], route.normal[:, :, None], self.route_snap, self.lateral_scale, axis=2
+            )
+            steps = steps + correction - torch.cat([torch.zeros_like(correction[..., :1, :]), correction[..., :-1, :]], 3)
         return steps, parts.weights, parts.frame
+
+    def route_line(self, plans: Tensor, features: Tensor, frame: ModelFrame, mean: Tensor) -> RouteLine:
+        """The route-follow line on ``plans [B, C, P, 2]`` (feet relative to the ego, map axes) near the samples'
+        mean ``mean [B, C, T_pred, 2]`` (model frame) for the ego whose inputs are ``features`` (its last
+        observed displacement gives its speed), in the model ``frame``."""
+        local = torch.einsum("bij,bcmj->bcmi", frame.rotation, plans)
+        speed = features[:, -1, 0, :2].norm(dim=-1) * ours.DISPLACEMENT_SCALE_FT
+        return RouteLine.of(local, speed, mean)
+
+    def samples_and_route_lines(
+        self, obs: Tensor, classes: Tensor, mask: Tensor, plan: Tensor, plan_valid: Tensor, noise: Tensor
+    ) -> tuple[Tensor, Tensor, Tensor]:
+        """The samples before any move across the lead's path (at the sample spread), positions ``[B, K, T_pred, 2]``,
+        and the route-follow line near their mean, points ``[B, T_pred, 2]`` and unit normals ``[B, T_pred, 2]``;
+        feet, map axes (relative to the centred inputs' origin), from ``batch_inputs`` and the noise."""
+        parts = self.fuse(obs, classes, mask, noise)
+        steps, _, frame = self.candidate_steps(parts, plan[:, None], plan_valid[:, None], across=False)
+        positions = torch.cumsum(steps[:, 0], 2)
+        route = self.route_line(plan[:, None], parts.features, frame, positions.mean(1)[:, None])
+        return frame.to_map(positions), frame.to_map(route.line[:, 0]), frame.vectors_to_map(route.normal[:, 0])
 
 
 class SampledPlanStgcnn(nn.Module):
