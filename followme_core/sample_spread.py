@@ -91,7 +91,9 @@ def across_correction(samples: Samples, line: Any, normal: Any, snap: float, lat
     ``lateral_scale``. Nothing moves along the line."""
     offset: Any = ((samples - line) * normal).sum(axis=-1, keepdims=True)  # type: ignore[operator]
     mean = offset.mean(axis=axis, keepdims=True)
-    return (lateral_scale - 1.0) * (offset - mean) * normal - snap * mean * normal  # type: ignore[return-value]
+    if lateral_scale == 1.0:  # fewer operations in an exported graph
+        return -snap * mean * normal  # type: ignore[no-any-return]
+    return ((lateral_scale - 1.0) * (offset - mean) - snap * mean) * normal  # type: ignore[no-any-return]
 
 
 def _scores(samples: np.ndarray, truth: np.ndarray) -> dict[str, float]:

@@ -16,7 +16,7 @@ from followme_core import OptionError  # noqa: E402
 from followme_core.runtime import OnnxPredictor  # noqa: E402
 from followme_core.sample_spread import across_correction, calibrate, check_lateral_scale, check_route_snap, choose_across  # noqa: E402
 from followme_plugins.predictors.stgcnn_plan import StgcnnPlanPredictor  # noqa: E402
-from followme_plugins.predictors.stgcnn_variants.plan import RouteLine, along_path  # noqa: E402
+from followme_plugins.predictors.stgcnn_variants.plan import Polyline, RouteLine  # noqa: E402
 from tests.test_stgcnn_plan import HORIZON, built, windows  # noqa: E402, F401
 
 RADIUS = 50.0
@@ -37,25 +37,29 @@ def quarter_turn() -> torch.Tensor:
     return torch.cat([arc, exit_line])[None, None]
 
 
-def test_along_path_interpolates_and_goes_on_straight_past_both_ends():
+def test_polyline_interpolates_and_goes_on_straight_past_both_ends():
     path = straight(0.0)[0]
-    points, direction = along_path(path, torch.tensor([[-5.0, 0.0, 6.0, 236.0, 250.0]], dtype=torch.float64))
+    points, direction = Polyline(path).at(torch.tensor([[-5.0, 0.0, 6.0, 236.0, 250.0]], dtype=torch.float64))
     np.testing.assert_allclose(points[0].numpy(), [[-15.0, 0.0], [-10.0, 0.0], [-4.0, 0.0], [226.0, 0.0], [240.0, 0.0]], atol=1e-9)
     np.testing.assert_allclose(direction.numpy(), [[[1.0, 0.0]] * 5])
 
 
-def test_along_path_takes_the_direction_before_a_stop_and_stays_at_it():
+def test_polyline_takes_the_direction_before_a_stop_and_stays_at_it():
     path = torch.tensor([[[0.0, 0.0], [0.0, 4.0], [0.0, 4.0], [0.0, 4.0], [3.0, 4.0]]], dtype=torch.float64)
-    points, direction = along_path(path, torch.tensor([[2.0, 3.9, 5.5]], dtype=torch.float64))
+    points, direction = Polyline(path).at(torch.tensor([[2.0, 3.9, 5.5]], dtype=torch.float64))
     np.testing.assert_allclose(points[0].numpy(), [[0.0, 2.0], [0.0, 3.9], [1.5, 4.0]])
     np.testing.assert_allclose(direction[0].numpy(), [[0.0, 1.0], [0.0, 1.0], [1.0, 0.0]])
 
 
-def test_a_path_that_does_not_move_points_along_the_ego_heading():
-    path = torch.zeros((1, 5, 2), dtype=torch.float64)
-    points, direction = along_path(path, torch.tensor([[0.0, 3.0]], dtype=torch.float64))
-    np.testing.assert_allclose(direction.numpy(), [[[1.0, 0.0]] * 2])
-    np.testing.assert_allclose(points[0].numpy(), [[0.0, 0.0], [3.0, 0.0]])
+def test_a_lead_that_does_not_move_gives_no_line_to_move_the_samples_to():
+    path = torch.full((1, 1, 5, 2), 7.0, dtype=torch.float64)
+    points, direction = Polyline(path[0]).at(torch.tensor([[0.0, 3.0]], dtype=torch.float64))
+    np.testing.assert_allclose(direction.numpy(), 0.0)
+    np.testing.assert_allclose(points[0].numpy(), [[7.0, 7.0], [7.0, 7.0]])
+    samples = torch.randn((1, 1, 4, 3, 2), dtype=torch.float64, generator=torch.Generator().manual_seed(2))
+    route = RouteLine.of(path, torch.tensor([2.0], dtype=torch.float64), samples.mean(2))
+    correction = across_correction(samples, route.line[:, :, None], route.normal[:, :, None], 0.8, 0.5, axis=2)
+    np.testing.assert_array_equal(correction.numpy(), 0.0)
 
 
 def test_on_a_straight_road_the_line_keeps_the_egos_offset_beside_the_samples_mean():
@@ -68,13 +72,15 @@ def test_on_a_straight_road_the_line_keeps_the_egos_offset_beside_the_samples_me
 
 
 def test_on_a_turn_the_line_point_is_the_arcs_point_nearest_the_mean():
-    angle = np.radians([10.0, 30.0, 60.0, 85.0])
-    # Means 3 ft outside the arc; the ego's speed (1 ft per frame) starts the search far behind them.
+    angle = np.radians([10.0, 20.0, 30.0, 40.0])
+    # Means 3 ft outside the arc, 8.7 ft further along it each frame; the ego's speed (7 ft per frame)
+    # starts the search up to 7 ft short of them.
     mean = np.stack([(RADIUS + 3.0) * np.sin(angle), RADIUS - (RADIUS + 3.0) * np.cos(angle)], -1)
-    route = RouteLine.of(quarter_turn(), torch.tensor([1.0], dtype=torch.float64), torch.from_numpy(mean)[None, None])
+    route = RouteLine.of(quarter_turn(), torch.tensor([7.0], dtype=torch.float64), torch.from_numpy(mean)[None, None])
     line = route.line[0, 0].numpy()
     np.testing.assert_allclose(np.linalg.norm(line - [0.0, RADIUS], axis=-1), RADIUS, atol=0.02)
-    np.testing.assert_allclose(np.arctan2(line[:, 0], RADIUS - line[:, 1]), angle, atol=0.02)
+    # One step along the tangent lands within 0.01 rad (0.5 ft along the arc) of the nearest point.
+    np.testing.assert_allclose(np.arctan2(line[:, 0], RADIUS - line[:, 1]), angle, atol=0.01)
     # The left normal points at the turn's centre.
     inward = ([0.0, RADIUS] - line) / RADIUS
     assert (route.normal[0, 0].numpy() * inward).sum(-1).min() > 0.99

@@ -43,44 +43,42 @@ PLAN_FEATURES = 8
 PLAN_SCALE_FT = 100.0
 
 
-def unit_or(vectors: Tensor, fallback: Tensor) -> Tensor:
-    """``vectors [..., 2]`` scaled to length 1; ``fallback`` (broadcast) where they are shorter than 1e-6 ft."""
-    length = vectors.norm(dim=-1, keepdim=True)
-    return torch.where(length > 1e-6, vectors / length.clamp_min(1e-6), fallback)
+class Polyline:
+    """Polylines ``path [M, P, 2]`` (feet; repeated points, e.g. a plan's padding or a stop, allowed),
+    continued straight along their first and last directions before the start and past the end; the
+    per-segment numbers are worked out once for every ``at``. A path that does not move has no
+    direction: zero vectors."""
 
+    def __init__(self, path: Tensor) -> None:
+        segments = path[:, 1:] - path[:, :-1]
+        length = segments.norm(dim=-1)  # [M, P - 1]
+        self.start = torch.cumsum(length, 1) - length
+        self.total = length.sum(1, keepdim=True)
+        self.moving = length > 1e-6
+        self.index = torch.arange(segments.shape[1], device=path.device)
+        directions = segments / length.clamp_min(1e-6)[..., None]  # zero where the segment is a stop
+        self.first = self._pick((self.moving & (self.start <= 0))[:, None], directions)  # [M, 1, 2]
+        self.last = self._pick(self.moving[:, None], directions)
+        self.table = torch.cat([path[:, :-1], directions, self.start[..., None], length[..., None]], -1)  # [M, P - 1, 6]
 
-def along_path(path: Tensor, arc: Tensor) -> tuple[Tensor, Tensor]:
-    """Points ``[M, Q, 2]`` at arc lengths ``arc [M, Q]`` (feet) along the polylines ``path [M, P, 2]``
-    (feet; repeated points, e.g. a plan's padding or a stop, allowed), continued straight along their
-    first and last directions before the start and past the end; and the path's unit direction there
-    ``[M, Q, 2]`` (that of the last segment of non-zero length started at or before the point; the
-    model frame's x axis, the ego's heading, for a path that does not move)."""
-    segments = path[:, 1:] - path[:, :-1]
-    length = segments.norm(dim=-1)  # [M, P - 1]
-    start = torch.cumsum(length, 1) - length
-    total = length.sum(1, keepdim=True)
-    count = arc.shape[1]
-    queries = torch.cat([arc.clamp(min=0.0).minimum(total), torch.zeros_like(total), total], 1)
-    # Gather the one segment each query lies on (counting and a maximum are exact in float32):
-    # summing every segment's share instead would carry the rounding of hundreds of feet into each
-    # point, differently in ONNX Runtime's kernels and torch's.
-    index = torch.arange(segments.shape[1], device=path.device)
-    started = (queries[..., None] >= start[:, None]) & (length[:, None] > 1e-6)
-    segment = (index * started).amax(-1)  # [M, Q + 2]
-    pick = segment[..., None].expand(*segment.shape, 2)
-    step = torch.gather(segments, 1, pick)
-    fraction = ((queries - torch.gather(start, 1, segment)) / torch.gather(length, 1, segment).clamp_min(1e-6)).clamp(0.0, 1.0)
-    points = torch.gather(path[:, :-1], 1, pick) + fraction[..., None] * step
-    x_axis = torch.stack([torch.ones_like(total[:, 0]), torch.zeros_like(total[:, 0])], -1)
-    directions = unit_or(step, x_axis[:, None])
-    first, last = directions[:, count : count + 1], directions[:, count + 1 :]
-    before, beyond = arc.clamp(max=0.0)[..., None], (arc - total).clamp(min=0.0)[..., None]
-    directions = torch.where(before < 0, first, torch.where(beyond > 0, last, directions[:, :count]))
-    return points[:, :count] + before * first + beyond * last, directions
+    def _pick(self, candidates: Tensor, values: Tensor) -> Tensor:
+        """``values [M, P - 1, D]`` of the last segment where ``candidates [M, ..., P - 1]`` holds (the first
+        segment where none does): ``[M, ..., D]``. A one-hot product, so exact in float32, unlike the
+        sum over every segment's share, which would carry the rounding of hundreds of feet into
+        each point, differently in ONNX Runtime's kernels and torch's."""
+        last = (self.index * candidates).amax(-1, keepdim=True)
+        return (self.index == last).to(values.dtype) @ values
 
-
-#: Times the arc of the samples' mean on the lead's path is refined (a step along the tangent each).
-PROJECTION_STEPS = 2
+    def at(self, arc: Tensor) -> tuple[Tensor, Tensor]:
+        """Points ``[M, Q, 2]`` at arc lengths ``arc [M, Q]`` (feet) and the path's unit direction there
+        ``[M, Q, 2]`` (that of the last segment of non-zero length started at or before the point)."""
+        inside = arc.clamp(min=0.0).minimum(self.total)
+        picked = self._pick((inside[..., None] >= self.start[:, None]) & self.moving[:, None], self.table)
+        base, direction, start, length = picked[..., :2], picked[..., 2:4], picked[..., 4], picked[..., 5]
+        outside = arc - inside  # negative before the start, positive past the end
+        ends = torch.where(outside[..., None] < 0, self.first, self.last)
+        point = base + (inside - start).minimum(length)[..., None] * direction + outside[..., None] * ends
+        return point, torch.where(outside[..., None] != 0, ends, direction)
 
 
 @dataclass(frozen=True)
@@ -100,16 +98,16 @@ class RouteLine:
         and the samples' mean ``mean [B, C, T_pred, 2]`` (feet, model frame)."""
         batch, count, pred_len = mean.shape[:3]
         path = plans.flatten(0, 1)
-        _, direction = along_path(path, torch.zeros_like(path[:, :1, 0]))  # [B * C, 1, 2]
+        polyline = Polyline(path)
+        direction = polyline.first  # [B * C, 1, 2]
         ego = -path[:, :1]  # the ego, at the origin, from the path's first point
         offset = direction[..., 0] * ego[..., 1] - direction[..., 1] * ego[..., 0]  # [B * C, 1]
         frames = torch.arange(1, pred_len + 1, dtype=plans.dtype, device=plans.device)
         arc = (ego * direction).sum(-1) + speed.repeat_interleave(count)[:, None] * frames  # [B * C, T_pred]
-        target = mean.flatten(0, 1)
-        for _ in range(PROJECTION_STEPS):
-            point, direction = along_path(path, arc)
-            arc = arc + ((target - point) * direction).sum(-1)
-        point, direction = along_path(path, arc)
+        # Where the ego's speed takes it, then one step along the path's tangent to the point level
+        # with the samples' mean (a second step changes val ADE by under 0.3%).
+        point, direction = polyline.at(arc)
+        point, direction = polyline.at(arc + ((mean.flatten(0, 1) - point) * direction).sum(-1))
         normal = torch.stack([-direction[..., 1], direction[..., 0]], -1)
         line = point + offset[..., None] * normal
         return cls(line.reshape(batch, count, pred_len, 2), normal.reshape(batch, count, pred_len, 2))
@@ -234,7 +232,7 @@ class Network(ours.Network):
         """The route-follow line on ``plans [B, C, P, 2]`` (feet relative to the ego, map axes) near the samples'
         mean ``mean [B, C, T_pred, 2]`` (model frame) for the ego whose inputs are ``features`` (its last
         observed displacement gives its speed), in the model ``frame``."""
-        local = torch.einsum("bij,bcmj->bcmi", frame.rotation, plans)
+        local = plans @ frame.rotation.transpose(1, 2)[:, None]
         speed = features[:, -1, 0, :2].norm(dim=-1) * ours.DISPLACEMENT_SCALE_FT
         return RouteLine.of(local, speed, mean)
 
