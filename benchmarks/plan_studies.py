@@ -23,6 +23,13 @@ of windows where the edited-plan prediction is.
 
     python benchmarks/plan_studies.py counterfactual --checkpoint RUN --horizon 8s
 
+``across``: what the shipped plan model's move across the lead's path (its calibrated route snap
+and lateral scale) does on FollowMe test windows: the largest move of any sample per window
+(percentiles), and best-of-20 ADE with and without the move, over the windows moved more than
+``--far-ft`` feet and over the rest.
+
+    python benchmarks/plan_studies.py across --checkpoint models_onnx/checkpoints/stgcnn-plan-8s --horizon 8s
+
 ``table``: test-split rows for the README's results table of issue 17 (``followme eval``'s scores
 for each predictor and horizon, every metric including the following ones, in one table).
 
@@ -202,6 +209,28 @@ def table(args: argparse.Namespace) -> None:
             print(f"| {spec} | {predictor.plan_form or 'none'} | {horizon} | {cells} |", flush=True)
 
 
+def across(args: argparse.Namespace) -> None:
+    windows = open_dataset("followme").windows("test", args.horizon).batch
+    predictor = create_predictor("stgcnn-plan", args.checkpoint)
+    pair = predictor.route_snap, predictor.lateral_scale
+    moved = np.concatenate([predictor.predict(part, SAMPLES, SEED) for part in windows.batches(512)])
+    predictor.route_snap, predictor.lateral_scale = 0.0, 1.0
+    plain = np.concatenate([predictor.predict(part, SAMPLES, SEED) for part in windows.batches(512)])
+    largest = np.linalg.norm(moved - plain, axis=-1).max(axis=(1, 2))  # [B] feet
+    far = largest > args.far_ft
+    print(
+        f"followme test at {args.horizon}, {len(windows)} windows, K = {SAMPLES}, seed {SEED}; route snap {pair[0]}, lateral scale {pair[1]}"
+    )
+    print(
+        "largest move of a sample per window, ft: "
+        + ", ".join(f"p{q} {v:.2f}" for q, v in zip((50, 90, 99, 100), np.percentile(largest, [50, 90, 99, 100])))
+    )
+    print(f"{'windows':<28}{'count':>7}{'ADE without':>13}{'ADE with':>10}")
+    for label, rows in ((f"moved over {args.far_ft:g} ft", far), ("the rest", ~far)):
+        before, after = scores(plain[rows], windows[rows]), scores(moved[rows], windows[rows])
+        print(f"{label:<28}{int(rows.sum()):>7}{before['ade']:>13.2f}{after['ade']:>10.2f}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     commands = parser.add_subparsers(dest="command", required=True)
@@ -221,6 +250,10 @@ def main() -> None:
     cf.add_argument("--windows", default="intersections", choices=["intersections", "all"])
     cf.add_argument("--max-windows", type=int, default=300)
     cf.add_argument("--factors", type=float, nargs="+", default=[0.5, 0.75])
+    ac = commands.add_parser("across")
+    ac.add_argument("--checkpoint", required=True)
+    ac.add_argument("--horizon", default="8s")
+    ac.add_argument("--far-ft", type=float, default=10.0)
     tb = commands.add_parser("table")
     tb.add_argument("predictors", nargs="+", help="NAME or NAME@CHECKPOINT ({horizon} is filled in)")
     tb.add_argument("--dataset", default="followme")
@@ -231,7 +264,7 @@ def main() -> None:
     )
     tb.add_argument("--out", default=None, help="append one JSON line per row here")
     args = parser.parse_args()
-    {"table": table, "substitute": substitute, "twins": twins, "counterfactual": counterfactual}[args.command](args)
+    {"table": table, "substitute": substitute, "twins": twins, "counterfactual": counterfactual, "across": across}[args.command](args)
 
 
 if __name__ == "__main__":
