@@ -83,17 +83,22 @@ def check_lateral_scale(scale: float) -> float:
     return value
 
 
-def across_correction(samples: Samples, line: Any, normal: Any, snap: float, lateral_scale: float, axis: int = 1) -> Samples:
-    """What to add to ``samples [B, K, T, 2]`` (positions, feet; numpy or torch) so that their offsets
-    across a line, through points ``line`` with unit normals ``normal`` (both ``[B, 1, T, 2]``, broadcast
-    over the K samples on ``axis``), change: their mean over the samples moves ``snap`` of the way onto
-    the line (0: stays, 1: on it), and each sample's offset from that mean is scaled by
-    ``lateral_scale``. Nothing moves along the line."""
-    offset: Any = ((samples - line) * normal).sum(axis=-1, keepdims=True)  # type: ignore[operator]
+def across_correction(
+    samples: Samples, line: Any, normal: Any, snap: float, lateral_scale: float, axis: int = 1
+) -> tuple[Samples, Samples]:
+    """The x and y parts (``[B, K, T, 1]`` each, feet) of what to add to ``samples [B, K, T, 2]`` (positions;
+    numpy or torch) so that their offsets across a line, through points ``line`` with unit normals
+    ``normal`` (both ``[B, 1, T, 2]``, broadcast over the K samples on ``axis``), change: their mean
+    over the samples moves ``snap`` of the way onto the line (0: stays, 1: on it), and each sample's
+    offset from that mean is scaled by ``lateral_scale``. Nothing moves along the line.
+
+    Worked one coordinate at a time, so that nothing broadcasts along the last axis: ONNX Runtime
+    does that element by element (at 100 candidate plans it cost 10 ms of a 30 ms graph)."""
+    normal_x, normal_y = normal[..., :1], normal[..., 1:]
+    offset: Any = (samples[..., :1] - line[..., :1]) * normal_x + (samples[..., 1:] - line[..., 1:]) * normal_y  # type: ignore[index]
     mean = offset.mean(axis=axis, keepdims=True)
-    if lateral_scale == 1.0:  # fewer operations in an exported graph
-        return -snap * mean * normal  # type: ignore[no-any-return]
-    return ((lateral_scale - 1.0) * (offset - mean) - snap * mean) * normal  # type: ignore[no-any-return]
+    move = -snap * mean if lateral_scale == 1.0 else (lateral_scale - 1.0) * (offset - mean) - snap * mean
+    return move * normal_x, move * normal_y
 
 
 def _scores(samples: np.ndarray, truth: np.ndarray) -> dict[str, float]:
@@ -189,7 +194,7 @@ def choose_across(
         pairs.append((0.0, 1.0))
 
     def corrected(snap: float, scale: float) -> np.ndarray:
-        return samples + across_correction(samples, line, normal, snap, scale)
+        return samples + np.concatenate(across_correction(samples, line, normal, snap, scale), axis=-1)
 
     tried = [{"route_snap": a, "lateral_scale": b, **_scores(corrected(a, b), truth)} for a, b in pairs]
     baseline = likelihood(samples, truth)

@@ -57,26 +57,26 @@ def test_a_lead_that_does_not_move_gives_no_line_to_move_the_samples_to():
     np.testing.assert_allclose(direction.numpy(), 0.0)
     np.testing.assert_allclose(points[0].numpy(), [[7.0, 7.0], [7.0, 7.0]])
     samples = torch.randn((1, 1, 4, 3, 2), dtype=torch.float64, generator=torch.Generator().manual_seed(2))
-    route = RouteLine.of(path, torch.tensor([2.0], dtype=torch.float64), samples.mean(2))
-    correction = across_correction(samples, route.line[:, :, None], route.normal[:, :, None], 0.8, 0.5, axis=2)
-    np.testing.assert_array_equal(correction.numpy(), 0.0)
+    route = RouteLine.of(path, samples.mean(2))
+    for part in across_correction(samples, route.line[:, :, None], route.normal[:, :, None], 0.8, 0.5, axis=2):
+        np.testing.assert_array_equal(part.numpy(), 0.0)
 
 
 def test_on_a_straight_road_the_line_keeps_the_egos_offset_beside_the_samples_mean():
     mean = torch.tensor([[[[3.0 * t, 1.0 + 0.1 * t] for t in range(1, 6)]]], dtype=torch.float64)
-    route = RouteLine.of(straight(2.0), torch.tensor([7.0], dtype=torch.float64), mean)
+    route = RouteLine.of(straight(2.0), mean)
     # The path runs 2 ft right of the ego; the line keeps that offset (the ego's own line, y = 0), found
-    # level with the samples' mean whatever the ego's speed says.
+    # level with the samples' mean, which also drifts left.
     np.testing.assert_allclose(route.line[0, 0].numpy(), [[3.0 * t, 0.0] for t in range(1, 6)], atol=1e-9)
     np.testing.assert_allclose(route.normal[0, 0].numpy(), [[0.0, 1.0]] * 5, atol=1e-12)
 
 
 def test_on_a_turn_the_line_point_is_the_arcs_point_nearest_the_mean():
     angle = np.radians([10.0, 20.0, 30.0, 40.0])
-    # Means 3 ft outside the arc, 8.7 ft further along it each frame; the ego's speed (7 ft per frame)
-    # starts the search up to 7 ft short of them.
+    # Means 3 ft outside the arc, 8.7 ft further along it each frame: their own travel (6% longer
+    # than the arc's, outside it) starts the search past them.
     mean = np.stack([(RADIUS + 3.0) * np.sin(angle), RADIUS - (RADIUS + 3.0) * np.cos(angle)], -1)
-    route = RouteLine.of(quarter_turn(), torch.tensor([7.0], dtype=torch.float64), torch.from_numpy(mean)[None, None])
+    route = RouteLine.of(quarter_turn(), torch.from_numpy(mean)[None, None])
     line = route.line[0, 0].numpy()
     np.testing.assert_allclose(np.linalg.norm(line - [0.0, RADIUS], axis=-1), RADIUS, atol=0.02)
     # One step along the tangent lands within 0.01 rad (0.5 ft along the arc) of the nearest point.
@@ -94,7 +94,7 @@ def test_the_correction_moves_the_mean_onto_the_line_and_scales_the_spread_acros
     normal = np.broadcast_to([0.0, 1.0], line.shape).copy()
     arrays = (samples, line, normal) if backend == "numpy" else tuple(torch.from_numpy(a) for a in (samples, line, normal))
     for snap, scale in ((0.0, 1.0), (0.4, 1.0), (1.0, 0.5), (0.5, 1.6)):
-        moved = np.asarray(arrays[0] + across_correction(*arrays, snap, scale))
+        moved = samples + np.concatenate([np.asarray(part) for part in across_correction(*arrays, snap, scale)], axis=-1)
         np.testing.assert_allclose(moved[..., 0], samples[..., 0], atol=1e-12)
         mean = samples[..., 1].mean(axis=1, keepdims=True)
         np.testing.assert_allclose(moved[..., 1], (1 - snap) * mean + scale * (samples[..., 1] - mean), atol=1e-12)
@@ -146,7 +146,7 @@ def test_the_pair_is_stored_with_the_model_and_matches_the_correction(windows, t
     predictor.route_snap, predictor.lateral_scale = 0.7, 1.4
     moved = predictor.predict(windows, 8, seed=1)
     assert np.abs(moved - plain).max() > 1e-3
-    expected = plain + across_correction(plain, line[:, None], normal[:, None], 0.7, 1.4)
+    expected = plain + np.concatenate(across_correction(plain, line[:, None], normal[:, None], 0.7, 1.4), axis=-1)
     np.testing.assert_allclose(moved, expected, atol=1e-3)
     predictor.save(tmp_path)
     record = json.loads((tmp_path / "stgcnn-plan.json").read_text())

@@ -43,6 +43,10 @@ PLAN_FEATURES = 8
 PLAN_SCALE_FT = 100.0
 
 
+#: ``vector @ TO_LEFT`` turns a vector a quarter turn to the left: (x, y) -> (-y, x).
+TO_LEFT = torch.tensor([[0.0, 1.0], [-1.0, 0.0]])
+
+
 class Polyline:
     """Polylines ``path [M, P, 2]`` (feet; repeated points, e.g. a plan's padding or a stop, allowed),
     continued straight along their first and last directions before the start and past the end; the
@@ -52,33 +56,34 @@ class Polyline:
     def __init__(self, path: Tensor) -> None:
         segments = path[:, 1:] - path[:, :-1]
         length = segments.norm(dim=-1)  # [M, P - 1]
-        self.start = torch.cumsum(length, 1) - length
+        start = torch.cumsum(length, 1) - length
         self.total = length.sum(1, keepdim=True)
-        self.moving = length > 1e-6
-        self.index = torch.arange(segments.shape[1], device=path.device)
-        directions = segments / length.clamp_min(1e-6)[..., None]  # zero where the segment is a stop
-        self.first = self._pick((self.moving & (self.start <= 0))[:, None], directions)  # [M, 1, 2]
-        self.last = self._pick(self.moving[:, None], directions)
-        self.table = torch.cat([path[:, :-1], directions, self.start[..., None], length[..., None]], -1)  # [M, P - 1, 6]
+        # A stop (a segment of zero length) is never the segment a point lies on: it starts "at infinity",
+        # and the moving segments, whose starts strictly increase, come first in ``order``.
+        self.start = torch.where(length > 1e-6, start, torch.inf)
+        self.order = torch.argsort(self.start, dim=1)
+        directions = segments / length.clamp_min(1e-6)[..., None]
+        self.table = torch.cat([path[:, :-1], directions, start[..., None], length[..., None]], -1)  # [M, P - 1, 6]
+        self.first = self._row(torch.zeros_like(self.order[:, :1]))[..., 2:4]  # [M, 1, 2]
 
-    def _pick(self, candidates: Tensor, values: Tensor) -> Tensor:
-        """``values [M, P - 1, D]`` of the last segment where ``candidates [M, ..., P - 1]`` holds (the first
-        segment where none does): ``[M, ..., D]``. A one-hot product, so exact in float32, unlike the
-        sum over every segment's share, which would carry the rounding of hundreds of feet into
-        each point, differently in ONNX Runtime's kernels and torch's."""
-        last = (self.index * candidates).amax(-1, keepdim=True)
-        return (self.index == last).to(values.dtype) @ values
+    def _row(self, rank: Tensor) -> Tensor:
+        """``table`` rows ``[M, Q, 6]`` of the moving segments of ``rank [M, Q]`` (0: the first). Gathered, so
+        exact in float32, unlike a sum over every segment's share, which would carry the rounding of
+        hundreds of feet into each point, differently in ONNX Runtime's kernels and torch's."""
+        segment = torch.gather(self.order, 1, rank)
+        return torch.gather(self.table, 1, segment[..., None].expand(*segment.shape, self.table.shape[-1]))
 
     def at(self, arc: Tensor) -> tuple[Tensor, Tensor]:
         """Points ``[M, Q, 2]`` at arc lengths ``arc [M, Q]`` (feet) and the path's unit direction there
-        ``[M, Q, 2]`` (that of the last segment of non-zero length started at or before the point)."""
+        ``[M, Q, 2]`` (that of the last segment of non-zero length started at or before the point:
+        before the start the first, past the end the last, which the path goes on along)."""
         inside = arc.clamp(min=0.0).minimum(self.total)
-        picked = self._pick((inside[..., None] >= self.start[:, None]) & self.moving[:, None], self.table)
+        # How many moving segments have started: counted in floats (exact below 2^24), which ONNX Runtime sums far faster than integers.
+        started = (inside[..., None] >= self.start[:, None]).to(arc.dtype).sum(-1)  # [M, Q]
+        picked = self._row((started - 1).clamp(min=0).long())
         base, direction, start, length = picked[..., :2], picked[..., 2:4], picked[..., 4], picked[..., 5]
-        outside = arc - inside  # negative before the start, positive past the end
-        ends = torch.where(outside[..., None] < 0, self.first, self.last)
-        point = base + (inside - start).minimum(length)[..., None] * direction + outside[..., None] * ends
-        return point, torch.where(outside[..., None] != 0, ends, direction)
+        along = (inside - start).minimum(length) + arc - inside  # arc - inside: how far before the start or past the end
+        return base + along[..., None] * direction, direction
 
 
 @dataclass(frozen=True)
@@ -92,25 +97,24 @@ class RouteLine:
     normal: Tensor
 
     @classmethod
-    def of(cls, plans: Tensor, speed: Tensor, mean: Tensor) -> RouteLine:
+    def of(cls, plans: Tensor, mean: Tensor) -> RouteLine:
         """From ``plans [B, C, P, 2]`` (feet relative to the ego, model frame, padded with their first
-        valid point), the ego's speed ``speed [B]`` (feet per frame; where on the path to start looking)
-        and the samples' mean ``mean [B, C, T_pred, 2]`` (feet, model frame)."""
+        valid point) and the samples' mean ``mean [B, C, T_pred, 2]`` (feet, model frame)."""
         batch, count, pred_len = mean.shape[:3]
         path = plans.flatten(0, 1)
         polyline = Polyline(path)
-        direction = polyline.first  # [B * C, 1, 2]
+        left = TO_LEFT.to(path.dtype)
         ego = -path[:, :1]  # the ego, at the origin, from the path's first point
-        offset = direction[..., 0] * ego[..., 1] - direction[..., 1] * ego[..., 0]  # [B * C, 1]
-        frames = torch.arange(1, pred_len + 1, dtype=plans.dtype, device=plans.device)
-        arc = (ego * direction).sum(-1) + speed.repeat_interleave(count)[:, None] * frames  # [B * C, T_pred]
-        # Where the ego's speed takes it, then one step along the path's tangent to the point level
-        # with the samples' mean (a second step changes val ADE by under 0.3%).
+        offset = ((polyline.first @ left) * ego).sum(-1, keepdim=True)  # [B * C, 1, 1] feet left of the path
+        # Where the mean's own travel takes it along the path, then one step along the path's
+        # tangent to the point level with the mean (a second step changes val ADE by under 0.3%).
+        target = mean.flatten(0, 1)
+        travel = torch.cumsum(torch.cat([target[:, :1], target[:, 1:] - target[:, :-1]], 1).norm(dim=-1), 1)
+        arc = (ego * polyline.first).sum(-1) + travel  # [B * C, T_pred]
         point, direction = polyline.at(arc)
-        point, direction = polyline.at(arc + ((mean.flatten(0, 1) - point) * direction).sum(-1))
-        normal = torch.stack([-direction[..., 1], direction[..., 0]], -1)
-        line = point + offset[..., None] * normal
-        return cls(line.reshape(batch, count, pred_len, 2), normal.reshape(batch, count, pred_len, 2))
+        point, direction = polyline.at(arc + ((target - point) * direction).sum(-1))
+        normal = direction @ left
+        return cls((point + offset * normal).reshape(batch, count, pred_len, 2), normal.reshape(batch, count, pred_len, 2))
 
 
 def kept_frames(plan_frames: int) -> list[int]:
@@ -221,20 +225,18 @@ class Network(ours.Network):
         steps = widen(self.head_displacements(self.head[1:](hidden), parts.features), self.sample_spread, axis=2)
         if across and (self.route_snap or self.lateral_scale != 1.0):
             positions = torch.cumsum(steps, 3)
-            route = self.route_line(plans, parts.features, parts.frame, positions.mean(2))
-            correction = across_correction(
-                positions, route.line[:, :, None], route.normal[:, :, None], self.route_snap, self.lateral_scale, axis=2
+            route = self.route_line(plans, parts.frame, positions.mean(2))
+            correction = torch.cat(
+                across_correction(positions, route.line[:, :, None], route.normal[:, :, None], self.route_snap, self.lateral_scale, axis=2),
+                -1,
             )
             steps = steps + correction - torch.cat([torch.zeros_like(correction[..., :1, :]), correction[..., :-1, :]], 3)
         return steps, parts.weights, parts.frame
 
-    def route_line(self, plans: Tensor, features: Tensor, frame: ModelFrame, mean: Tensor) -> RouteLine:
+    def route_line(self, plans: Tensor, frame: ModelFrame, mean: Tensor) -> RouteLine:
         """The route-follow line on ``plans [B, C, P, 2]`` (feet relative to the ego, map axes) near the samples'
-        mean ``mean [B, C, T_pred, 2]`` (model frame) for the ego whose inputs are ``features`` (its last
-        observed displacement gives its speed), in the model ``frame``."""
-        local = plans @ frame.rotation.transpose(1, 2)[:, None]
-        speed = features[:, -1, 0, :2].norm(dim=-1) * ours.DISPLACEMENT_SCALE_FT
-        return RouteLine.of(local, speed, mean)
+        mean ``mean [B, C, T_pred, 2]`` (the model ``frame``)."""
+        return RouteLine.of(plans @ frame.rotation.transpose(1, 2)[:, None], mean)
 
     def samples_and_route_lines(
         self, obs: Tensor, classes: Tensor, mask: Tensor, plan: Tensor, plan_valid: Tensor, noise: Tensor
@@ -245,7 +247,7 @@ class Network(ours.Network):
         parts = self.fuse(obs, classes, mask, noise)
         steps, _, frame = self.candidate_steps(parts, plan[:, None], plan_valid[:, None], across=False)
         positions = torch.cumsum(steps[:, 0], 2)
-        route = self.route_line(plan[:, None], parts.features, frame, positions.mean(1)[:, None])
+        route = self.route_line(plan[:, None], frame, positions.mean(1)[:, None])
         return frame.to_map(positions), frame.to_map(route.line[:, 0]), frame.vectors_to_map(route.normal[:, 0])
 
 
