@@ -7,7 +7,7 @@ Importing this module is cheap: torch is imported only when a network is built, 
 from __future__ import annotations
 
 import importlib
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, ClassVar
@@ -126,6 +126,25 @@ def window_noise(batch: Batch, num_samples: int, channels: int, seed: int, strea
     return torch.from_numpy(standard_normal(seed, batch, (num_samples, channels), stream).astype(np.float32))
 
 
+class OutputSetting:
+    """A setting of a trained network's outputs that ``followme calibrate`` chooses (the sample spread,
+    a plan model's move across the lead's path): a predictor attribute kept on its network, which
+    applies it in every forward pass, ``check``-ed on the way in and stored with the checkpoint
+    unless it is ``neutral`` (the network as trained)."""
+
+    def __init__(self, check: Callable[[float], float], neutral: float, doc: str) -> None:
+        self.check, self.neutral, self.__doc__ = check, neutral, doc
+
+    def __set_name__(self, owner: type, name: str) -> None:
+        self.name = name
+
+    def __get__(self, predictor: Any, owner: type | None = None) -> Any:
+        return self if predictor is None else getattr(predictor.network, self.name)
+
+    def __set__(self, predictor: Any, value: float) -> None:
+        setattr(predictor.network, self.name, self.check(value))
+
+
 class StgcnnPredictor(NetworkPredictor, ExportablePredictor, AnalysablePredictor):
     """FollowMe-STGCNN; K samples are K noise draws through the lead-conditioned input.
 
@@ -172,25 +191,27 @@ class StgcnnPredictor(NetworkPredictor, ExportablePredictor, AnalysablePredictor
         self.recipe = "paper"
         return provenance
 
-    @property
-    def sample_spread(self) -> float:
-        """The factor by which the K samples are widened about their mean (1: as trained; ``followme calibrate`` chooses it)."""
-        return self.network.sample_spread
+    sample_spread = OutputSetting(
+        check_spread,
+        1.0,
+        "The factor by which the K samples are widened about their mean (1: as trained; ``followme calibrate`` chooses it).",
+    )
 
-    @sample_spread.setter
-    def sample_spread(self, spread: float) -> None:
-        self.network.sample_spread = check_spread(spread)
+    def output_settings(self) -> list[OutputSetting]:
+        """This model's ``OutputSetting`` attributes, its class's and its bases'."""
+        return [value for cls in type(self).__mro__ for value in vars(cls).values() if isinstance(value, OutputSetting)]
 
     def record_extras(self) -> dict[str, Any]:
-        return {} if self.sample_spread == 1.0 else {"sample_spread": self.sample_spread}
+        return {s.name: getattr(self, s.name) for s in self.output_settings() if getattr(self, s.name) != s.neutral}
 
     def restore_extras(self, record: Mapping[str, Any]) -> None:
-        self.sample_spread = record.get("sample_spread", 1.0)
+        for setting in self.output_settings():
+            setattr(self, setting.name, record.get(setting.name, setting.neutral))
 
     def describe(self) -> dict[str, Any]:
         described = super().describe()
         if self._network is not None:
-            described["sample_spread"] = self.sample_spread
+            described.update({s.name: getattr(self, s.name) for s in self.output_settings()})
         return described
 
     def _run(

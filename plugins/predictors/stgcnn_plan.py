@@ -14,7 +14,7 @@ import numpy as np
 
 from followme_core import Batch, OptionError, hookimpl
 from followme_core.sample_spread import check_lateral_scale, check_route_snap
-from followme_plugins.predictors.stgcnn import NetworkSettings, StgcnnPredictor, centred, network_inputs, window_noise
+from followme_plugins.predictors.stgcnn import NetworkSettings, OutputSetting, StgcnnPredictor, centred, network_inputs, window_noise
 
 if TYPE_CHECKING:
     import torch
@@ -87,41 +87,17 @@ class StgcnnPlanPredictor(StgcnnPredictor):
     def settings_from_record(cls, network: dict[str, Any]) -> PlanNetworkSettings:
         return PlanNetworkSettings(**network)
 
-    @property
-    def route_snap(self) -> float:
-        """How far (0 to 1) the samples' mean offset across the lead's path moves onto the route-follow line
-        (``stgcnn_variants.plan.RouteLine``; 0: as trained; ``followme calibrate`` chooses it)."""
-        return self.network.route_snap
-
-    @route_snap.setter
-    def route_snap(self, snap: float) -> None:
-        self.network.route_snap = check_route_snap(snap)
-
-    @property
-    def lateral_scale(self) -> float:
-        """The factor on the samples' spread across the route-follow line (1: as trained; ``followme calibrate`` chooses it)."""
-        return self.network.lateral_scale
-
-    @lateral_scale.setter
-    def lateral_scale(self, scale: float) -> None:
-        self.network.lateral_scale = check_lateral_scale(scale)
-
-    def record_extras(self) -> dict[str, Any]:
-        record = super().record_extras()
-        if (self.route_snap, self.lateral_scale) != (0.0, 1.0):
-            record.update(route_snap=self.route_snap, lateral_scale=self.lateral_scale)
-        return record
-
-    def restore_extras(self, record: Mapping[str, Any]) -> None:
-        super().restore_extras(record)
-        self.route_snap = record.get("route_snap", 0.0)
-        self.lateral_scale = record.get("lateral_scale", 1.0)
-
-    def describe(self) -> dict[str, Any]:
-        described = super().describe()
-        if self._network is not None:
-            described.update(route_snap=self.route_snap, lateral_scale=self.lateral_scale)
-        return described
+    route_snap = OutputSetting(
+        check_route_snap,
+        0.0,
+        "How far (0 to 1) the samples' mean offset across the lead's path moves onto the route-follow line "
+        "(``stgcnn_variants.plan.RouteLine``; 0: as trained; ``followme calibrate`` chooses it).",
+    )
+    lateral_scale = OutputSetting(
+        check_lateral_scale,
+        1.0,
+        "The factor on the samples' spread across the route-follow line (1: as trained; ``followme calibrate`` chooses it).",
+    )
 
     def samples_and_route_lines(self, batch: Batch, num_samples: int = 20, seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """What ``followme calibrate`` moves across the lead's path: the ``predict`` samples ``[B, K, T_pred, 2]``
