@@ -7,12 +7,12 @@ FollowMe validation (1.15-1.55) lowers their test best-of-20 ADE by 3-6% and KDE
 of a trained model, stored with it and applied inside its forward pass (so the ONNX export
 carries it), chosen by ``choose_spread`` on the validation split. A model that reads the lead's
 plan (``stgcnn-plan``) is then calibrated across the lead's path (``across_correction``, applied
-in its forward pass like the spread): its samples' mean offset from the line route-follow drives
+in its forward pass like the spread): its samples' mean offset from the line route-follow keeps
 (``stgcnn_variants/plan.py``) is pulled ``route_snap`` of the way onto it, and their spread across
 it scaled by ``lateral_scale``, the pair chosen at that spread by ``choose_across``: lowest ADE
 among the pairs that do not raise the KDE NLL.
 
-Works on numpy arrays and torch tensors alike (``widen`` uses only what both share).
+Works on numpy arrays and torch tensors alike (``widen`` and ``across_correction`` use only what both share).
 """
 
 from __future__ import annotations

@@ -9,9 +9,9 @@ samples differ only by the noise entering through the ego's input, as in ``ours`
 candidate plans of one window (``followme whatif``) the scene's part runs once and only the plan
 encoder and the head run per candidate (``Network.candidate_steps``).
 
-Across the lead's path, the samples can be moved relative to the line ``route-follow`` would drive
-(the ego going on along the lead's path at its current speed, keeping its current offset from it,
-``RouteLine``): their mean ``route_snap`` of the way onto it and their spread across it scaled by
+Across the lead's path, the samples can be moved relative to the line ``route-follow`` keeps (the
+lead's path moved sideways by the ego's current offset from it, at each frame level with the
+samples' mean, ``RouteLine``): their mean ``route_snap`` of the way onto it and their spread across it scaled by
 ``lateral_scale`` (``followme_core.sample_spread.across_correction``), nothing along it. Both are
 neutral (0, 1) while training; ``followme calibrate`` chooses them on validation after the sample
 spread, and the network applies them in every forward pass, so the ONNX graphs carry them.
@@ -89,7 +89,7 @@ class Polyline:
 @dataclass(frozen=True)
 class RouteLine:
     """The line ``route-follow`` keeps across the lead's path on each candidate plan: the path offset
-    by the ego's current offset from it, per predicted frame at the point nearest the samples' mean
+    by the ego's current offset from it, per predicted frame at the point level with the samples' mean
     then. ``line [B, C, T_pred, 2]`` its points (feet relative to the ego, model frame) and
     ``normal [B, C, T_pred, 2]`` the path's unit left normal there."""
 
