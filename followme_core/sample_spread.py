@@ -172,6 +172,15 @@ def choose_spread(samples: np.ndarray, truth: np.ndarray, grid: Sequence[float] 
     return SpreadChoice(best["spread"], sorted(tried, key=lambda row: row["spread"]))
 
 
+def checked_pairs(snaps: Sequence[float], scales: Sequence[float]) -> list[tuple[float, float]]:
+    """Every (route snap, lateral scale) of ``snaps`` x ``scales``, each checked, and (0, 1), neither, which
+    ``choose_across`` measures against; OptionError when there are none."""
+    pairs = [(check_route_snap(a), check_lateral_scale(b)) for a in sorted(set(snaps)) for b in sorted(set(scales))]
+    if not pairs:
+        raise OptionError("route snap / lateral scale: the grid of pairs to try is empty")
+    return pairs if (0.0, 1.0) in pairs else [*pairs, (0.0, 1.0)]
+
+
 def choose_across(
     samples: np.ndarray,
     truth: np.ndarray,
@@ -187,11 +196,7 @@ def choose_across(
     spread across the path always helps the one sample best-of-K scores, and would otherwise be
     bought with samples less likely than before. Pairs are checked for KDE NLL in order of ADE until
     one passes (ties in ADE go to the pair nearest (0, 1)); (0, 1) itself always passes."""
-    pairs = [(check_route_snap(a), check_lateral_scale(b)) for a in sorted(set(snaps)) for b in sorted(set(scales))]
-    if not pairs:
-        raise OptionError("route snap / lateral scale: the grid of pairs to try is empty")
-    if (0.0, 1.0) not in pairs:
-        pairs.append((0.0, 1.0))
+    pairs = checked_pairs(snaps, scales)
 
     def corrected(snap: float, scale: float) -> np.ndarray:
         return samples + np.concatenate(across_correction(samples, line, normal, snap, scale), axis=-1)
@@ -231,6 +236,8 @@ def calibrate(
         raise OptionError("sample spread: the windows it is chosen on need the ego's future")
     grid = checked_grid(grid)
     across = hasattr(predictor, "route_snap")
+    if across:
+        checked_pairs(route_snap_grid, lateral_scale_grid)  # refused before any prediction runs
 
     predictor.sample_spread = 1.0
     if across:

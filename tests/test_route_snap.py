@@ -181,3 +181,41 @@ def test_onnx_export_carries_the_pair(windows, tmp_path):  # noqa: F811
     np.testing.assert_allclose(
         OnnxPredictor(tmp_path / "m.onnx").predict(windows, 20, seed=2), predictor.predict(windows, 20, seed=2), atol=1e-4
     )
+
+
+@pytest.fixture(scope="module")
+def saved_plan_run(windows, tmp_path_factory):  # noqa: F811
+    out = tmp_path_factory.mktemp("plan-run")
+    built(windows).save(out)
+    return out
+
+
+def test_calibrate_command_prints_the_pair_and_its_checks(saved_plan_run):
+    from click.testing import CliRunner
+
+    from followme_cli.main import cli
+
+    base = ["calibrate", "--predictor", "stgcnn-plan", "--checkpoint", str(saved_plan_run), "--dataset", "synthetic", "--horizon", HORIZON]
+    result = CliRunner().invoke(cli, [*base, "--grid", "1", "--snap-grid", "0,1", "--lateral-scale-grid", "0.5,1", "--dry-run"])
+    assert result.exit_code == 0, result.output
+    assert "across the lead's path (4 pairs" in result.stdout and "route snap: " in result.stdout and "not stored" in result.stdout
+    as_json = CliRunner().invoke(cli, [*base, "--grid", "1", "--snap-grid", "0,1", "--lateral-scale-grid", "1", "--dry-run", "--json"])
+    assert json.loads(as_json.stdout)["across_path"]["kde_nll_with_neither"] > 0
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        (["--snap-grid", "0,2"], "route snap: must be a number from 0 to 1"),
+        (["--lateral-scale-grid", "0"], "lateral scale: must be a finite number"),
+    ],
+)
+def test_calibrate_command_refuses_bad_pair_grids_before_predicting(saved_plan_run, extra, message):
+    from click.testing import CliRunner
+
+    from followme_cli.main import cli
+
+    result = CliRunner().invoke(
+        cli, ["calibrate", "--predictor", "stgcnn-plan", "--checkpoint", str(saved_plan_run), "--dataset", "synthetic", *extra]
+    )
+    assert result.exit_code != 0 and message in result.output
