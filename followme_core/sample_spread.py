@@ -93,7 +93,7 @@ def across_correction(
     offset from that mean is scaled by ``lateral_scale``. Nothing moves along the line.
 
     Worked one coordinate at a time, so that nothing broadcasts along the last axis: ONNX Runtime
-    does that element by element (at 100 candidate plans it cost 10 ms of a 30 ms graph)."""
+    does that element by element (at 100 candidate plans two such products took 4.7 ms of a 29 ms graph)."""
     normal_x, normal_y = normal[..., :1], normal[..., 1:]
     offset: Any = (samples[..., :1] - line[..., :1]) * normal_x + (samples[..., 1:] - line[..., 1:]) * normal_y  # type: ignore[index]
     mean = offset.mean(axis=axis, keepdims=True)
