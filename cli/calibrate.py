@@ -86,6 +86,6 @@ def calibrate_command(
 def numbers(text: str, option: str) -> list[float]:
     """The comma-separated numbers of option ``option``'s value ``text``; BadParameter when one is not a number."""
     try:
-        return [float(part) for part in text.split(",") if part.strip()]
+        return [float(part) for part in options.split_names(text) or []]
     except ValueError:
         raise click.BadParameter(f"{text!r} is not a comma-separated list of numbers", param_hint=option) from None

@@ -8,10 +8,12 @@ import json
 
 import numpy as np
 import pytest
+from click.testing import CliRunner
 
 torch = pytest.importorskip("torch")
 pytest.importorskip("onnx", reason="export needs the train extra: pip install -e '.[train]'")
 
+from followme_cli.main import cli  # noqa: E402
 from followme_core import OptionError  # noqa: E402
 from followme_core.runtime import OnnxPredictor  # noqa: E402
 from followme_core.sample_spread import across_correction, calibrate, check_lateral_scale, check_route_snap, choose_across  # noqa: E402
@@ -191,10 +193,6 @@ def saved_plan_run(windows, tmp_path_factory):  # noqa: F811
 
 
 def test_calibrate_command_prints_the_pair_and_its_checks(saved_plan_run):
-    from click.testing import CliRunner
-
-    from followme_cli.main import cli
-
     base = ["calibrate", "--predictor", "stgcnn-plan", "--checkpoint", str(saved_plan_run), "--dataset", "synthetic", "--horizon", HORIZON]
     result = CliRunner().invoke(cli, [*base, "--grid", "1", "--snap-grid", "0,1", "--lateral-scale-grid", "0.5,1", "--dry-run"])
     assert result.exit_code == 0, result.output
@@ -211,10 +209,6 @@ def test_calibrate_command_prints_the_pair_and_its_checks(saved_plan_run):
     ],
 )
 def test_calibrate_command_refuses_bad_pair_grids_before_predicting(saved_plan_run, extra, message):
-    from click.testing import CliRunner
-
-    from followme_cli.main import cli
-
     result = CliRunner().invoke(
         cli, ["calibrate", "--predictor", "stgcnn-plan", "--checkpoint", str(saved_plan_run), "--dataset", "synthetic", *extra]
     )
