@@ -1,7 +1,7 @@
 """How far ``whatif``'s predictions can be trusted, where data can check them (issue 18, item 4).
 
     python benchmarks/whatif_validation.py followme --predictor route-follow [--split test --horizon 8s]
-    python benchmarks/whatif_validation.py synthetic --predictor route-follow [--scenes 25]
+    python benchmarks/whatif_validation.py synthetic --predictor route-follow [--scenes 25] [--predictor-option lane_keeping=0.5]
     python benchmarks/whatif_validation.py ... --model models_onnx/stgcnn-plan-8s.onnx      # an exported plan model
 
 followme: the data's only plan variation is the lead's speed (30 against 40 mph runs over the same
@@ -42,10 +42,13 @@ MIN_PATH_FT = 100.0
 
 
 def load_model(args):
+    from followme_cli.options import parse_predictor_options
     from followme_core.api import create_predictor
     from followme_core.runtime import OnnxPredictor
 
-    return OnnxPredictor(args.model, threads=1) if args.model else create_predictor(args.predictor, args.checkpoint, frame_rate=10.0)
+    if args.model:
+        return OnnxPredictor(args.model, threads=1)
+    return create_predictor(args.predictor, args.checkpoint, frame_rate=10.0, **parse_predictor_options(tuple(args.predictor_option), args.predictor))
 
 
 def measures_of(predictor, batch, plan, num_samples: int, seed: int) -> dict[str, np.ndarray]:
@@ -116,6 +119,7 @@ def main() -> None:
     parser.add_argument("study", choices=["followme", "synthetic", "rule"])
     parser.add_argument("--predictor", default="route-follow")
     parser.add_argument("--checkpoint", default=None, help="Run folder of a trained predictor.")
+    parser.add_argument("--predictor-option", action="append", default=[], metavar="KEY=VALUE", help="As followme's; repeatable.")
     parser.add_argument("--model", default=None, help="An exported plan model (.onnx) instead of --predictor.")
     parser.add_argument("--split", default="test")
     parser.add_argument("--horizon", default="8s")

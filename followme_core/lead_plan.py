@@ -13,7 +13,7 @@ import copy
 import json
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -74,12 +74,18 @@ class LeadPlan:
             path starts ahead of the ego: the plan is truncated there.
         first_frame: frame of ``positions[:, 0]``, at most 0 (e.g. -120: 12 s back at 10 Hz).
         frame_rate: frames per second (10 for FollowMe), to turn steps into speeds.
+        lane: ``[B, P, 2]`` feet, or None: the centre of the lane the plan is laid in, one point per
+            plan frame (the planned position less the lead's planned offset in its lane), read as a
+            path. None means the plan drives its lane's centre (FollowMe's lead; ``lane_positions``
+            is then the plan's own path). An edit of the plan moves the route, not the road, so
+            ``with_positions`` keeps it (see there).
     """
 
     positions: np.ndarray
     valid: np.ndarray
     first_frame: int
     frame_rate: float = 10.0
+    lane: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.first_frame, (int, np.integer)) or self.first_frame > 0:
@@ -99,6 +105,9 @@ class LeadPlan:
         object.__setattr__(self, "frame_rate", float(self.frame_rate))
         object.__setattr__(self, "positions", _pad_with_first_valid(positions, valid))
         object.__setattr__(self, "valid", valid)
+        if self.lane is not None:
+            lane = as_float_array("lead_plan.lane", self.lane, ("B", "P", 2), sizes)
+            object.__setattr__(self, "lane", _pad_with_first_valid(lane, valid))
 
     @classmethod
     def from_frames(
@@ -132,32 +141,47 @@ class LeadPlan:
         """Column of ``positions`` holding ``frame`` (relative to the ego's last observed frame)."""
         return frame - self.first_frame
 
+    @property
+    def lane_positions(self) -> np.ndarray:
+        """``[B, P, 2]`` the lane's centre under each plan frame: ``lane``, or the plan's own positions without one."""
+        return self.positions if self.lane is None else self.lane
+
+    def lane_plan(self) -> LeadPlan:
+        """The lane as a plan of its own (``lane_positions``, same frames and mask), to measure offsets from the road."""
+        return LeadPlan(self.lane_positions, self.valid, self.first_frame, self.frame_rate)
+
     def with_positions(self, positions: np.ndarray) -> LeadPlan:
         """This plan's frames and valid mask with other ``positions [B, P, 2]`` (finite; the invalid leading
-        entries re-padded). The mask's checks, which hold already, are not repeated: the edits
-        (``followme_core.plan_edits``) make hundreds of variants of one plan this way."""
+        entries re-padded), laid in the same lane: ``lane``, or where this plan has none its own positions
+        (the road the route lies on stays where it was). The mask's checks, which hold already, are not
+        repeated: the edits (``followme_core.plan_edits``) make hundreds of variants of one plan this way."""
         positions = np.asarray(positions, float)
         if positions.shape != self.positions.shape or not np.isfinite(positions).all():
             raise ValueCheckError(f"lead_plan.positions: expected finite positions of shape {self.positions.shape}, got {positions.shape}")
         plan = copy.copy(self)
         object.__setattr__(plan, "positions", _pad_with_first_valid(positions, self.valid))
+        object.__setattr__(plan, "lane", self.lane_positions)
         return plan
 
     def select(self, rows: np.ndarray) -> LeadPlan:
         """The plans of windows ``rows``."""
-        return LeadPlan(self.positions[rows], self.valid[rows], self.first_frame, self.frame_rate)
+        lane = None if self.lane is None else self.lane[rows]
+        return LeadPlan(self.positions[rows], self.valid[rows], self.first_frame, self.frame_rate, lane)
 
     @classmethod
     def concatenate(cls, plans: Sequence[LeadPlan]) -> LeadPlan:
-        """One plan of all windows of ``plans`` (same first_frame, horizon and frame rate)."""
+        """One plan of all windows of ``plans`` (same first_frame, horizon and frame rate); where some carry
+        a lane, those without one take their own path as their lane (``lane_positions``)."""
         layouts = {(p.first_frame, p.positions.shape[1], p.frame_rate) for p in plans}
         if len(layouts) != 1:
             raise ShapeError(f"lead_plan: cannot batch plans of different (first_frame, frames, frame_rate) {sorted(layouts)}")
+        lane = None if all(p.lane is None for p in plans) else np.concatenate([p.lane_positions for p in plans])
         return cls(
             np.concatenate([p.positions for p in plans]),
             np.concatenate([p.valid for p in plans]),
             plans[0].first_frame,
             plans[0].frame_rate,
+            lane,
         )
 
     def along(self, start: np.ndarray) -> np.ndarray:
@@ -283,7 +307,8 @@ def load_plan_file(path: str | Path, pred_len: int | None = None, frame_rate: fl
     """Read a plan file (JSON) as a one-window ``LeadPlan`` or ``LeadRoute``.
 
     Space-time form: ``{"frame_rate": 10, "first_frame": -120, "positions": [[x, y], ...]}`` with one
-    row per frame from first_frame to the horizon's last frame, optional ``"valid": [bool, ...]``.
+    row per frame from first_frame to the horizon's last frame, optional ``"valid": [bool, ...]`` and
+    ``"lane": [[x, y], ...]`` (the lane's centre under each frame, see ``LeadPlan.lane``).
     Route form: ``{"spacing": 5.0, "path": [[x, y], ...], "speed": [ft/s, ...]}``, optional ``"valid"``.
     ``pred_len`` (the model's horizon in frames) and ``frame_rate`` are checked where given.
     Errors are one line naming the file and the problem (DataError, ShapeError, ValueCheckError).
@@ -315,9 +340,10 @@ def plan_from_dict(content: Any, pred_len: int | None = None, frame_rate: float 
             raise ValueCheckError(f"first_frame: must be an integer, got {first!r}")
         positions = as_float_array("positions", _array(content, "positions"), (None, 2))[None]
         valid = _mask(content, positions.shape[1])
+        lane = as_float_array("lane", _array(content, "lane"), (positions.shape[1], 2))[None] if "lane" in content else None
         if pred_len is not None:
-            return LeadPlan.from_frames(positions, pred_len, first, valid, rate)
-        return LeadPlan(positions, valid, first, rate)
+            return replace(LeadPlan.from_frames(positions, pred_len, first, valid, rate), lane=lane)
+        return LeadPlan(positions, valid, first, rate, lane)
     if "path" in content:
         _require(content, ("spacing", "path", "speed"), "route")
         route_path = as_float_array("path", _array(content, "path"), (None, 2))
@@ -329,12 +355,13 @@ def plan_from_dict(content: Any, pred_len: int | None = None, frame_rate: float 
 def plan_to_dict(plan: LeadPlan | LeadRoute, window: int = 0) -> dict[str, Any]:
     """The JSON-ready plan-file object of one window of ``plan`` (inverse of ``plan_from_dict``)."""
     if isinstance(plan, LeadPlan):
-        return {
+        content = {
             "frame_rate": plan.frame_rate,
             "first_frame": plan.first_frame,
             "positions": plan.positions[window].tolist(),
             "valid": plan.valid[window].tolist(),
         }
+        return content if plan.lane is None else {**content, "lane": plan.lane[window].tolist()}
     return {
         "spacing": plan.spacing,
         "path": plan.path[window].tolist(),

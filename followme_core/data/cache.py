@@ -2,7 +2,7 @@
 
 An entry is a folder of ``.npy`` arrays (``obs``, ``classes``, ``mask``, ``future``,
 ``start_frames``, ``source_index``, ``source_names``, and where the windows have them
-``lead_plan_positions``, ``lead_plan_valid``, ``lead_future``) and ``meta.json``. Loading memory-maps the
+``lead_plan_positions``, ``lead_plan_valid``, ``lead_plan_lane``, ``lead_future``) and ``meta.json``. Loading memory-maps the
 arrays (``mmap_mode="r"``, ``allow_pickle=False``: a cache received from someone else cannot run
 code), so a million windows cost address space, not resident memory, and data-parallel workers
 share the same pages. Entries are written part by part into a temporary folder that is renamed
@@ -166,6 +166,8 @@ def _part_arrays(part: Batch, names: dict[str, int]) -> dict[str, np.ndarray]:
     }
     if part.lead_plan is not None:
         arrays.update(lead_plan_positions=part.lead_plan.positions, lead_plan_valid=part.lead_plan.valid)
+        if part.lead_plan.lane is not None:
+            arrays["lead_plan_lane"] = part.lead_plan.lane
     if part.lead_future is not None:
         arrays["lead_future"] = part.lead_future
     return arrays
@@ -210,7 +212,9 @@ def load_windows(path: Path) -> Windows:
     lead_plan = (
         None
         if plan is None
-        else LeadPlan(arrays["lead_plan_positions"], arrays["lead_plan_valid"], plan["first_frame"], plan["frame_rate"])
+        else LeadPlan(
+            arrays["lead_plan_positions"], arrays["lead_plan_valid"], plan["first_frame"], plan["frame_rate"], arrays.get("lead_plan_lane")
+        )
     )
     batch = Batch.trusted(
         arrays["obs"],

@@ -19,7 +19,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from followme_core import LeadPlan, hookimpl
+from followme_core import Batch, LeadPlan, hookimpl
 from followme_core.data.windows import WindowProtocol, cut_lead_plans, windows_from_recordings
 from followme_core.errors import OptionError
 from followme_core.data.tracks import NO_LEAD, RecordingInfo, Tracks, write_recording
@@ -134,7 +134,7 @@ class SyntheticDataset(LeadPlanDataset):
             partial(intersection_filter, obs_len=protocol.obs_len, block_ft=self.block_ft) if self.window_mode == "intersections" else None
         )
         windows = windows_from_recordings(self.recordings(split), protocol, window_filter, self.skip_bad_files)
-        batch = windows.batch
+        batch = replace(windows.batch, lead_plan=self._with_lanes(split, windows.batch))
         conditions = {
             name: (speed, traffic) for name, speed, traffic in (self._conditions(split, i) for i in range(self.num_recordings[split]))
         }
@@ -144,6 +144,17 @@ class SyntheticDataset(LeadPlanDataset):
             "lead speed": np.array([f"{conditions[name][0]} mph" for name in batch.sources]),
         }
         return replace(windows, batch=batch.with_metadata(metadata))
+
+    def _with_lanes(self, split: str, batch: Batch) -> LeadPlan:
+        """``batch.lead_plan`` with the lane the lead drives in under each plan frame (``LeadPlan.lane``), from the drives."""
+        plan = batch.lead_plan
+        frames = batch.start_frames[:, None] + batch.obs_len - 1 + np.arange(plan.first_frame, batch.pred_len + 1)
+        lane = np.zeros(plan.positions.shape)
+        drives = self.drives(split)
+        for source in dict.fromkeys(batch.sources):
+            rows = np.flatnonzero(np.asarray(batch.sources) == source)
+            lane[rows] = drives[source].lane_xy(np.maximum(frames[rows], 0))
+        return replace(plan, lane=lane)
 
     def info(self) -> dict[str, Any]:
         splits: dict[str, Any] = {}

@@ -11,7 +11,14 @@ from followme_core import Batch, LeadRoute, OptionError, hookimpl
 from followme_core.lead_plan import DEFAULT_ROUTE_POINTS, DEFAULT_SPACING_FT, SPACE_TIME
 from followme_core.seeding import standard_normal
 from followme_plugins.predictors.parameter_file import ParameterFilePredictor
-from followme_plugins.predictors.route_geometry import RouteSampling, along_route, ego_step, route_coordinates, route_speed_at
+from followme_plugins.predictors.route_geometry import (
+    RouteSampling,
+    along_route,
+    ego_step,
+    lane_kept_offset,
+    route_coordinates,
+    route_speed_at,
+)
 
 PARAMS_FILE = "idm.json"
 #: Bumper-to-bumper gaps are centre distances less one car length (FollowMe positions are centres).
@@ -26,7 +33,10 @@ class IDMParameters:
     its desired time gap, ``min_gap_ft`` its standstill gap; the free-road speed is
     ``desired_ratio`` times the lead's planned speed at the ego's place on the route. Sample noise:
     a log-normal spread ``speed_spread`` of the initial speed, a constant acceleration offset of
-    std ``accel_std`` (ft/s^2) and a lateral offset of std ``lateral_std`` (ft).
+    std ``accel_std`` (ft/s^2) and a lateral offset of std ``lateral_std`` (ft). Laterally the ego
+    keeps its offset from the lead's path, less ``lane_keeping`` (0 to 1) of the lead's own moves
+    within its lane where the plan names the lane (``LeadPlan.lane``): 0 drives the lead's line,
+    1 the lane's centre.
     """
 
     headway_s: float = 3.0
@@ -37,12 +47,19 @@ class IDMParameters:
     speed_spread: float = 0.05
     accel_std: float = 0.3
     lateral_std: float = 1.0
+    lane_keeping: float = 0.0
 
     def __post_init__(self) -> None:
         values = asdict(self)
-        bad = {k: v for k, v in values.items() if not np.isfinite(v) or v < 0 or (v == 0 and k in ("accel", "brake", "desired_ratio"))}
+        bad = {
+            k: v
+            for k, v in values.items()
+            if not np.isfinite(v) or v < 0 or (v == 0 and k in ("accel", "brake", "desired_ratio")) or (k == "lane_keeping" and v > 1)
+        }
         if bad:
-            raise OptionError(f"idm: parameters must be finite, at least 0, and accel, brake, desired_ratio above 0; got {bad}")
+            raise OptionError(
+                f"idm: parameters must be finite, at least 0, accel, brake, desired_ratio above 0 and lane_keeping at most 1; got {bad}"
+            )
 
 
 @dataclass(frozen=True)
@@ -51,7 +68,8 @@ class RouteState:
 
     Attributes: route; ``start`` ``[B]`` the ego's arc (ft, at most 0); ``offset`` ``[B]`` ft left of the
     route; ``speed`` ``[B]`` ft/s; ``lead_arc`` ``[B, T_pred + 1]`` the lead's arc at frames 0..T_pred (ft);
-    ``heading`` ``[B, 2]`` the ego's last step (fallback direction).
+    ``heading`` ``[B, 2]`` the ego's last step (fallback direction); ``lane_offset`` ``[B, S]`` the route's
+    offset from the lane (ft left, ``lane_offsets``), None where the plan names no lane.
     """
 
     route: LeadRoute
@@ -60,12 +78,14 @@ class RouteState:
     speed: np.ndarray
     lead_arc: np.ndarray
     heading: np.ndarray
+    lane_offset: np.ndarray | None = None
 
 
 class IDMPredictor(ParameterFilePredictor):
     """The ego drives along the lead's route (its path ahead, from the point nearest the ego) under
     the intelligent driver model: longitudinal from the gap to the lead's planned position and
-    the lead's planned speed, free-road speed from the route's speed profile, lateral offset held.
+    the lead's planned speed, free-road speed from the route's speed profile, lateral offset held
+    (less ``lane_keeping`` of the lead's moves in its lane, where the plan names the lane).
 
     Sample k draws its initial speed, acceleration offset and lateral offset from the noise of
     ``IDMParameters`` (standard normals keyed to (seed, window)). `followme train --predictor idm`
@@ -98,7 +118,7 @@ class IDMPredictor(ParameterFilePredictor):
         along, offset = route_coordinates(route, batch.last_ego_position, step)
         lead_arc = batch.lead_plan.along(batch.last_ego_position)[:, batch.lead_plan.frame_index(0) :]
         speed = np.linalg.norm(step, axis=-1) * self.frame_rate
-        return RouteState(route, np.minimum(along, 0.0), offset, speed, lead_arc, step)
+        return RouteState(route, np.minimum(along, 0.0), offset, speed, lead_arc, step, self.route_sampling.lane_offsets(batch, route))
 
     def simulate(self, state: RouteState, parameters: IDMParameters, noise: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Arc ``[B, K, T]`` (ft) and lateral offset ``[B, K, T]`` (ft) of K samples; ``noise`` ``[B, K, 3]`` standard normal."""
@@ -120,7 +140,7 @@ class IDMPredictor(ParameterFilePredictor):
             v = v_next
             arcs[..., t] = s
         lateral = state.offset[:, None] + p.lateral_std * noise[..., 2]
-        return arcs, np.repeat(lateral[..., None], steps, axis=-1)
+        return arcs, lane_kept_offset(lateral, state.lane_offset, state.route, state.start, arcs, p.lane_keeping)
 
     def positions(self, state: RouteState, parameters: IDMParameters, noise: np.ndarray) -> np.ndarray:
         """``[B, K, T, 2]`` absolute feet of ``simulate``'s samples."""
@@ -144,7 +164,8 @@ class IDMPredictor(ParameterFilePredictor):
 
     @classmethod
     def from_parameters(cls, params: dict[str, Any]) -> IDMPredictor:
-        fields = {k: params[k] for k in IDMParameters.__dataclass_fields__}
+        # Parameter files written before lane_keeping existed drive the lead's line (its default, 0).
+        fields = {k: params[k] for k in IDMParameters.__dataclass_fields__ if k in params or k != "lane_keeping"}
         return cls(float(params["frame_rate"]), float(params["spacing_ft"]), int(params["points"]), **fields)
 
 

@@ -24,6 +24,14 @@ class RouteSampling:
             raise OptionError(f"predictor {predictor_name!r} needs the lead's plan ({plan_form}), which these windows do not carry")
         return route
 
+    def lane_offsets(self, batch: Batch, route: LeadRoute) -> np.ndarray | None:
+        """``[B, S]`` feet left of the lane of each point of ``route`` (``lane_offsets``), or None where the
+        plan names no lane (``LeadPlan.lane``: the plan drives its lane's centre)."""
+        plan = batch.lead_plan
+        if plan is None or plan.lane is None:
+            return None
+        return lane_offsets(route, plan.lane_plan().route(self.spacing_ft, self.points, start=batch.last_ego_position))
+
     def settings(self) -> dict[str, Any]:
         """``spacing_ft`` and ``points``, for the predictor's ``describe``."""
         return {"spacing_ft": self.spacing_ft, "points": self.points}
@@ -96,8 +104,9 @@ def route_coordinates(route: LeadRoute, point: np.ndarray, fallback_heading: np.
     return (offset * tangent).sum(-1), tangent[:, 0] * offset[:, 1] - tangent[:, 1] * offset[:, 0]
 
 
-def route_speed_at(route: LeadRoute, arc: np.ndarray) -> np.ndarray:
-    """The lead's planned speed (ft/s) at arc lengths ``arc [B, ...]`` (feet), held past the route's end."""
+def route_profile_at(route: LeadRoute, values: np.ndarray, arc: np.ndarray) -> np.ndarray:
+    """``values [B, S]`` given at the route's points, interpolated at arc lengths ``arc [B, ...]`` (feet);
+    held before its start and past its end."""
     batch = len(route)
     flat = arc.reshape(batch, -1)
     count = route.valid.sum(axis=1)
@@ -106,5 +115,62 @@ def route_speed_at(route: LeadRoute, arc: np.ndarray) -> np.ndarray:
     high = np.minimum(low + 1, (count - 1)[:, None])
     rows = np.arange(batch)[:, None]
     fraction = position - low
-    speed = route.speed[rows, low] * (1 - fraction) + route.speed[rows, high] * fraction
-    return speed.reshape(arc.shape)
+    return (values[rows, low] * (1 - fraction) + values[rows, high] * fraction).reshape(arc.shape)
+
+
+def route_speed_at(route: LeadRoute, arc: np.ndarray) -> np.ndarray:
+    """The lead's planned speed (ft/s) at arc lengths ``arc [B, ...]`` (feet), held past the route's end."""
+    return route_profile_at(route, route.speed, arc)
+
+
+#: Lane points looked at either side of a route point's own index: a route and the lane it is laid in
+#: run side by side from the ego on, so their arcs part only by what a turn taken wider or tighter
+#: adds (tens of feet; 32 points are 160 ft at the default spacing).
+LANE_SEARCH_POINTS = 32
+#: Windows measured at once, to bound the memory of the search.
+_LANE_CHUNK = 256
+
+
+def lane_offsets(route: LeadRoute, lane: LeadRoute) -> np.ndarray:
+    """``[B, S]`` feet left of the lane of each point of ``route``: its signed distance from the line of the
+    nearest segment of ``lane`` (the lane's centre resampled like the route, from the ego on), searched
+    ``LANE_SEARCH_POINTS`` either side; past the lane's end, from its last segment's line drawn on."""
+    if lane.path.shape != route.path.shape or lane.spacing != route.spacing:
+        raise OptionError(f"lane: expected a lane resampled like the route {route.path.shape}, got {lane.path.shape}")
+    width = route.path.shape[1]
+    band = np.arange(-LANE_SEARCH_POINTS, LANE_SEARCH_POINTS + 1)
+    segment = np.clip(np.arange(width)[:, None] + band[None], 0, width - 2)  # [S, W]
+    offsets = np.empty(route.path.shape[:2])
+    for begin in range(0, len(route), _LANE_CHUNK):
+        rows = slice(begin, begin + _LANE_CHUNK)
+        start, stop = lane.path[rows][:, segment], lane.path[rows][:, segment + 1]  # [b, S, W, 2]
+        step = stop - start
+        length2 = (step**2).sum(-1)
+        point = route.path[rows][:, :, None] - start
+        fraction = np.clip((point * step).sum(-1) / np.maximum(length2, 1e-12), 0.0, 1.0)
+        distance = np.linalg.norm(point - fraction[..., None] * step, axis=-1)
+        # Segments past the lane's end are points repeated: never the nearest while a real one is in reach.
+        distance = np.where(lane.valid[rows][:, segment + 1] & (length2 > 1e-12), distance, np.inf)
+        nearest = np.argmin(distance, axis=-1)[..., None]
+        chosen_step = np.take_along_axis(step, nearest[..., None], axis=2)[:, :, 0]
+        chosen_point = np.take_along_axis(point, nearest[..., None], axis=2)[:, :, 0]
+        norm = np.maximum(np.linalg.norm(chosen_step, axis=-1), 1e-12)
+        offsets[rows] = (chosen_step[..., 0] * chosen_point[..., 1] - chosen_step[..., 1] * chosen_point[..., 0]) / norm
+    return offsets
+
+
+def lane_kept_offset(
+    offset: np.ndarray, lane_offset: np.ndarray | None, route: LeadRoute, start: np.ndarray, arc: np.ndarray, lane_keeping: float
+) -> np.ndarray:
+    """The ego's offset (ft left of the route) at arcs ``arc [B, ...]`` (feet) for a driver that keeps
+    ``lane_keeping`` (0 to 1) of its lane rather than the lead's line: ``offset`` (its own at arc
+    ``start [B]``, shaped like the leading axes of ``arc``, e.g. ``[B, K]``) less ``lane_keeping`` of the
+    change in the lead's offset from the lane (``lane_offset [B, S]``) between ``start`` and ``arc``.
+    Without a lane, or with ``lane_keeping`` 0, ``offset`` held along every arc."""
+    offset = np.asarray(offset, float)
+    held = np.broadcast_to(offset.reshape(offset.shape + (1,) * (arc.ndim - offset.ndim)), arc.shape)
+    if lane_offset is None or lane_keeping == 0:
+        return held.copy()
+    here = route_profile_at(route, lane_offset, np.maximum(start, 0.0))
+    there = route_profile_at(route, lane_offset, np.maximum(arc, 0.0))
+    return held - lane_keeping * (there - here.reshape((-1,) + (1,) * (arc.ndim - 1)))

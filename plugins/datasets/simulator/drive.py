@@ -53,6 +53,10 @@ class Drive:
         arc = self.lead_s[frames]
         return self.path.at(arc, self.program.offset_at(self.path, arc))
 
+    def lane_xy(self, frames: np.ndarray) -> np.ndarray:
+        """The centre of the lead's lane under it in ``frames`` (``[..., 2]`` feet): where it would drive without its planned offset."""
+        return self.path.at(self.lead_s[frames])
+
     def ego_xy(self, ego_s: np.ndarray, frames: np.ndarray, steering: SteeringTrack) -> np.ndarray:
         """The ego at arcs ``ego_s`` in ``frames``: on the line it steers (``steering``) plus its own sway and jitter."""
         lateral = steering.offset_at(ego_s) + self.wander[frames]
