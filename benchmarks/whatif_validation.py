@@ -2,6 +2,7 @@
 
     python benchmarks/whatif_validation.py followme --predictor route-follow [--split test --horizon 8s]
     python benchmarks/whatif_validation.py synthetic --predictor route-follow [--scenes 25] [--predictor-option lane_keeping=0.5]
+    python benchmarks/whatif_validation.py synthetic --predictor idm --checkpoint RUN --test-recordings 12 --scenes 100   # more scenes
     python benchmarks/whatif_validation.py ... --model models_onnx/stgcnn-plan-8s.onnx      # an exported plan model
 
 followme: the data's only plan variation is the lead's speed (30 against 40 mph runs over the same
@@ -131,6 +132,12 @@ def main() -> None:
     )
     parser.add_argument("--figure", default=None, help="rule: draw the turn where the rule matters most here (.png).")
     parser.add_argument("--scenes", type=int, default=25)
+    parser.add_argument(
+        "--test-recordings",
+        type=int,
+        default=None,
+        help="synthetic: simulate this many test recordings (the data set's default 3); the train and val ones stay as they are.",
+    )
     parser.add_argument("--min-time-gap", type=float, default=1.0)
     args = parser.parse_args()
     if args.study == "followme":
@@ -150,7 +157,8 @@ def synthetic_study(args) -> None:
     from followme_core.whatif import edited_candidates, following_measures, optimise, project_onto_plan, spearman
 
     predictor = load_model(args)
-    dataset = open_dataset(args.dataset)
+    options = {} if args.test_recordings is None else {"num_recordings": (6, 2, args.test_recordings)}
+    dataset = open_dataset(args.dataset, **options)
     batch = dataset.windows("test", args.horizon).batch
     moving = np.linalg.norm(np.diff(batch.lead_plan.positions, axis=1), axis=-1).sum(axis=1) > MIN_PATH_FT
     turning = np.array(

@@ -180,3 +180,14 @@ def test_simulate_window_refuses_an_unknown_window_or_a_plan_of_another_horizon(
         dataset.simulate_window("nope.npy", 0, 50)
     with pytest.raises(OptionError, match="horizon is 30"):
         dataset.simulate_window(batch.sources[0], int(batch.start_frames[0]), 30, batch.lead_plan.select(np.array([0])))
+
+
+def test_a_drive_whose_lead_starts_faster_than_the_driver_likes_still_simulates():
+    """Varied plans can start the lead above the ego's desired speed, where IDM has no steady gap: the ego
+    then starts at START_SPEED_RATIO of its desired speed, behind the steady gap at that speed."""
+    from followme_plugins.datasets.simulator.driving import START_SPEED_RATIO
+
+    drive = simulate_drive((0, 2, 9), 90.0, 40.0, plans="varied")  # test recording 9 of synthetic-plans: its lead starts at 1.04 x
+    assert drive.lead_v[0] > drive.driver.desired_speed
+    assert drive.ego_v[0] == pytest.approx(START_SPEED_RATIO * drive.driver.desired_speed)
+    assert np.isfinite(drive.ego_s).all() and (drive.lead_s - drive.ego_s > 0).all()

@@ -1,4 +1,5 @@
-"""Fits the IDM predictor: the car-following law by nominal ADE on train, chosen on val; its noise by KDE NLL on train."""
+"""Fits the IDM predictor: the car-following law by nominal ADE on train, chosen on val; where the plans name
+their lane, how far the ego keeps to it by nominal ADE on train; its noise by KDE NLL on train."""
 
 from __future__ import annotations
 
@@ -29,6 +30,10 @@ NOISE_GRID: dict[str, tuple[float, ...]] = {
     "lateral_std": (0.5, 1.0, 2.0),
 }
 
+#: How much of the lead's moves in its lane the ego does not follow (``IDMParameters.lane_keeping``); searched
+#: only where the training plans name their lane (``LeadPlan.lane``), as the synthetic ones do.
+LANE_KEEPING_GRID: tuple[float, ...] = tuple(round(0.1 * i, 1) for i in range(11))
+
 
 def nominal_ade(predictor: IDMPredictor, state: Any, windows: Batch, parameters: IDMParameters) -> float:
     """Mean displacement (ft) of the noise-free trajectory from the true future."""
@@ -38,7 +43,9 @@ def nominal_ade(predictor: IDMPredictor, state: Any, windows: Batch, parameters:
 
 class IDMFitTrainer(Trainer):
     """Grid search: the ``candidates`` laws of lowest nominal ADE on train, of which the lowest on val
-    is kept; then the noise of lowest KDE NLL (K = ``num_samples``) on up to ``noise_windows`` train windows.
+    is kept; then, where the train windows' plans name their lane, the ``lane_keeping`` of lowest nominal
+    ADE on train (elsewhere it has no effect and keeps its value); then the noise of lowest KDE NLL
+    (K = ``num_samples``) on up to ``noise_windows`` train windows.
 
     Deterministic (the noise draws use ``config.seed``). Args: the grids, feet and seconds.
     """
@@ -50,6 +57,7 @@ class IDMFitTrainer(Trainer):
         config: TrainConfig | None = None,
         law_grid: Mapping[str, Sequence[float]] = LAW_GRID,
         noise_grid: Mapping[str, Sequence[float]] = NOISE_GRID,
+        lane_keeping_grid: Sequence[float] = LANE_KEEPING_GRID,
         candidates: int = 5,
         num_samples: int = 20,
         noise_windows: int = 1000,
@@ -58,6 +66,7 @@ class IDMFitTrainer(Trainer):
             raise OptionError("idm-fit: candidates must be at least 1 and num_samples at least 2")
         self.laws = grid_points(self.name, law_grid)
         self.noise_points = grid_points(self.name, noise_grid)
+        self.lane_points = grid_points(self.name, {"lane_keeping": lane_keeping_grid})
         self.candidates = candidates
         self.num_samples = num_samples
         self.noise_windows = noise_windows
@@ -70,22 +79,30 @@ class IDMFitTrainer(Trainer):
         shortlist = sorted(range(len(laws)), key=train_ade.__getitem__)[: self.candidates]
         val_ade = {i: nominal_ade(predictor, val_state, val, laws[i]) for i in shortlist}
         law = min(val_ade, key=val_ade.get)
+        chosen, lane_ade = laws[law], None
+        if train.lead_plan is not None and train.lead_plan.lane is not None:
+            keeping = [replace(chosen, **point) for point in self.lane_points]
+            lane_ade = [nominal_ade(predictor, train_state, train, p) for p in keeping]
+            chosen = keeping[int(np.argmin(lane_ade))]
         rows = np.linspace(0, len(train) - 1, min(self.noise_windows, len(train))).astype(int)
         subset = train[rows]
         subset_state = predictor.route_state(subset)
         noise = standard_normal(self.seed, subset, (self.num_samples, 3))
         nll = []
         for point in self.noise_points:
-            samples = predictor.positions(subset_state, replace(laws[law], **point), noise)
+            samples = predictor.positions(subset_state, replace(chosen, **point), noise)
             nll.append(float(np.nanmean(kde_nll(samples, subset.future).value)))
         best = int(np.argmin(nll))  # the first of equals, as the grid orders them
-        predictor.set_parameters(replace(laws[law], **self.noise_points[best]))
+        predictor.set_parameters(replace(chosen, **self.noise_points[best]))
         return TrainReport(
             self.name,
             {
                 **self.laws[law],
                 "train_nominal_ade": train_ade[law],
                 "val_nominal_ade": val_ade[law],
+                "lane_keeping": chosen.lane_keeping,
+                "lane_keeping_fit": lane_ade is not None,
+                **({} if lane_ade is None else {"train_nominal_ade_lane_kept": min(lane_ade)}),
                 **self.noise_points[best],
                 "train_kde_nll": nll[best],
                 "laws_searched": len(laws),
@@ -97,4 +114,8 @@ class IDMFitTrainer(Trainer):
 
 @hookimpl
 def register_trainers(register):
-    register("idm-fit", IDMFitTrainer, description="IDM law by nominal ADE on train (chosen on val), noise by KDE NLL on train")
+    register(
+        "idm-fit",
+        IDMFitTrainer,
+        description="IDM law by nominal ADE on train (chosen on val), lane keeping where plans name their lane, noise by KDE NLL on train",
+    )

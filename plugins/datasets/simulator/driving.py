@@ -66,6 +66,10 @@ def limit_changes(s: np.ndarray, limit: np.ndarray, accel: float, brake: float) 
     return v
 
 
+#: The ego's speed at the start of a drive is at most this fraction of its desired speed.
+START_SPEED_RATIO = 0.95
+
+
 @dataclass(frozen=True)
 class Driver:
     """The ego driver's IDM and lane-keeping settings; feet and seconds.
@@ -107,7 +111,7 @@ class Driver:
         )
 
     def equilibrium_gap(self, speed: float) -> float:
-        """IDM's steady bumper-to-bumper gap in feet behind a leader at ``speed`` ft/s."""
+        """IDM's steady bumper-to-bumper gap in feet behind a leader at ``speed`` ft/s (below ``desired_speed``)."""
         return (self.min_gap_ft + speed * self.headway_s) / math.sqrt(1 - (speed / self.desired_speed) ** 4)
 
 
@@ -132,7 +136,8 @@ def follow(
     root_ab = 2 * math.sqrt(driver.accel * driver.brake)
     if prefix is None:
         s, v = np.empty(len(lead_s)), np.empty(len(lead_s))
-        v[0] = float(lead_v[0])
+        # It starts at the lead's speed, but below its own desired speed: at or above it IDM has no steady gap.
+        v[0] = min(float(lead_v[0]), START_SPEED_RATIO * driver.desired_speed)
         s[0] = float(lead_s[0]) - CAR_FT - driver.equilibrium_gap(v[0])
     else:
         s, v = prefix[0].copy(), prefix[1].copy()
