@@ -49,7 +49,9 @@ def load_model(args):
 
     if args.model:
         return OnnxPredictor(args.model, threads=1)
-    return create_predictor(args.predictor, args.checkpoint, frame_rate=10.0, **parse_predictor_options(tuple(args.predictor_option), args.predictor))
+    return create_predictor(
+        args.predictor, args.checkpoint, frame_rate=10.0, **parse_predictor_options(tuple(args.predictor_option), args.predictor)
+    )
 
 
 def measures_of(predictor, batch, plan, num_samples: int, seed: int) -> dict[str, np.ndarray]:

@@ -199,12 +199,13 @@ def test_synthetic_windows_carry_plans_that_start_where_the_lead_passed_the_ego(
     assert np.median(gap) < 5.0
 
 
-def test_the_window_cache_carries_plans_and_lead_futures(tmp_path):
+def test_the_window_cache_carries_plans_their_lanes_and_lead_futures(tmp_path):
     from followme_core.data.cache import load_windows, save_windows
 
-    windows = open_dataset("synthetic", num_recordings=(1, 1, 1), duration_s=40.0).windows("test", "3s")
+    windows = open_dataset("synthetic-plans", num_recordings=(1, 1, 1), duration_s=40.0).windows("test", "3s")
     save_windows(tmp_path / "w.npz", windows)
     loaded = load_windows(tmp_path / "w.npz").batch
     assert np.array_equal(loaded.lead_plan.positions, windows.batch.lead_plan.positions)
     assert np.array_equal(loaded.lead_plan.valid, windows.batch.lead_plan.valid) and loaded.lead_plan.first_frame == -120
+    assert np.array_equal(loaded.lead_plan.lane, windows.batch.lead_plan.lane)
     assert np.array_equal(loaded.lead_future, windows.batch.lead_future)
