@@ -27,9 +27,10 @@ from followme_core.plan_edits import EDIT_ORDER, EDITS, edit_variants
 from followme_core.scene import Batch, Scene
 from followme_core.validation import check_shape
 
-#: Lane width assumed for lane exits: 12 ft (the US standard lane, and the synthetic scenes'), with the
-#: lead's path as the lane's centre line; a sample leaves the lane when its centre is more than half a
-#: lane from that path.
+#: Lane width assumed for lane exits: 12 ft (the US standard lane, and the synthetic scenes'), about the
+#: lane the plan is laid in (``LeadPlan.lane``: an edited plan's is the recorded route's, the road not
+#: moving with the route), or the lead's path where the plan names none; a sample leaves the lane when
+#: its centre is more than half a lane from that centre line.
 LANE_WIDTH_FT = 12.0
 
 #: The per-candidate summaries, name -> description (unit in the name).
@@ -41,7 +42,7 @@ MEASURES = {
     "time_gap_min_s": "expected smallest time gap of a sample over the horizon",
     "closest_approach_ft": "expected smallest distance of a sample to the lead's planned position (centre to centre)",
     "closest_approach_min_ft": "smallest distance of any sample to the lead's planned position",
-    "lane_exit_fraction": "fraction of samples whose centre leaves the lane (|offset| > lane width / 2) at some step",
+    "lane_exit_fraction": "fraction of samples whose centre leaves the lane (|offset from its centre| > lane width / 2) at some step",
     "speed_ft_s": "expected mean speed of the ego over the horizon (distance travelled / time)",
 }
 
@@ -202,6 +203,7 @@ def following_measures(
     """
     steps = samples.shape[2]
     frame, lateral = project_onto_plan(samples, plan, start)
+    from_lane = lateral if plan.lane is None else project_onto_plan(samples, plan.lane_plan(), start)[1]
     gap = (np.arange(1, steps + 1) - frame) / plan.frame_rate  # [C, K, T]
     x, y = samples[..., 0], samples[..., 1]
     lead = plan.future[:, None, :steps]
@@ -216,7 +218,7 @@ def following_measures(
         "time_gap_min_s": gap.min(axis=-1).mean(axis=-1),
         "closest_approach_ft": closest.mean(axis=-1),
         "closest_approach_min_ft": closest.min(axis=-1),
-        "lane_exit_fraction": (np.abs(lateral) > lane_width_ft / 2).any(axis=-1).mean(axis=-1),
+        "lane_exit_fraction": (np.abs(from_lane) > lane_width_ft / 2).any(axis=-1).mean(axis=-1),
         "speed_ft_s": travelled.mean(axis=-1) * plan.frame_rate / steps,
     }
 

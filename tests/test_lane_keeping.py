@@ -138,3 +138,15 @@ def test_an_idm_parameter_file_from_before_lane_keeping_still_loads():
     described = IDMPredictor().describe()
     del described["lane_keeping"]
     assert IDMPredictor.from_parameters(described).parameters.lane_keeping == 0.0
+
+
+def test_lane_exits_are_counted_from_the_lane_not_from_a_route_moved_within_it():
+    from followme_core.whatif import following_measures
+
+    batch = straight_window()
+    x = 3.0 * np.arange(1, PRED + 1)
+    samples = np.stack([x, lead_y(x) + 3.0], axis=-1)[None, None]  # 3 ft left of the lead's line: 7 ft from the lane's centre
+    on_lane = following_measures(samples, batch.lead_plan, batch.last_ego_position)
+    assert on_lane["lane_exit_fraction"][0] == 1.0 and on_lane["lateral_deviation_ft"][0] < 3.0 + 1e-9
+    laneless = following_measures(samples, straight_window(False).lead_plan, batch.last_ego_position)
+    assert laneless["lane_exit_fraction"][0] == 0.0

@@ -112,13 +112,17 @@ class IDMPredictor(ParameterFilePredictor):
         except TypeError as exc:
             raise OptionError(f"idm: {exc}") from None
 
-    def route_state(self, batch: Batch) -> RouteState:
+    def route_state(self, batch: Batch, with_lane: bool | None = None) -> RouteState:
+        """``batch``'s ``RouteState``; the route's offsets from the lane only ``with_lane`` (None: where this
+        predictor's ``lane_keeping`` uses them; the fit asks for them to search it)."""
         route = self.route_sampling.route(batch, self.name, self.plan_form)
         step = ego_step(batch, 1)
         along, offset = route_coordinates(route, batch.last_ego_position, step)
         lead_arc = batch.lead_plan.along(batch.last_ego_position)[:, batch.lead_plan.frame_index(0) :]
         speed = np.linalg.norm(step, axis=-1) * self.frame_rate
-        return RouteState(route, np.minimum(along, 0.0), offset, speed, lead_arc, step, self.route_sampling.lane_offsets(batch, route))
+        with_lane = self.parameters.lane_keeping > 0 if with_lane is None else with_lane
+        lane_offset = self.route_sampling.lane_offsets(batch, route) if with_lane else None
+        return RouteState(route, np.minimum(along, 0.0), offset, speed, lead_arc, step, lane_offset)
 
     def simulate(self, state: RouteState, parameters: IDMParameters, noise: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Arc ``[B, K, T]`` (ft) and lateral offset ``[B, K, T]`` (ft) of K samples; ``noise`` ``[B, K, 3]`` standard normal."""

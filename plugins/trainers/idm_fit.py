@@ -73,7 +73,7 @@ class IDMFitTrainer(Trainer):
         self.seed = 0 if config is None else config.seed
 
     def fit(self, predictor: IDMPredictor, train: Batch, val: Batch) -> TrainReport:
-        train_state, val_state = predictor.route_state(train), predictor.route_state(val)
+        train_state, val_state = predictor.route_state(train, with_lane=True), predictor.route_state(val)
         laws = [replace(predictor.parameters, **law) for law in self.laws]
         train_ade = [nominal_ade(predictor, train_state, train, p) for p in laws]
         shortlist = sorted(range(len(laws)), key=train_ade.__getitem__)[: self.candidates]
@@ -86,7 +86,7 @@ class IDMFitTrainer(Trainer):
             chosen = keeping[int(np.argmin(lane_ade))]
         rows = np.linspace(0, len(train) - 1, min(self.noise_windows, len(train))).astype(int)
         subset = train[rows]
-        subset_state = predictor.route_state(subset)
+        subset_state = predictor.route_state(subset, with_lane=True)
         noise = standard_normal(self.seed, subset, (self.num_samples, 3))
         nll = []
         for point in self.noise_points:
