@@ -19,6 +19,8 @@ from .options import (
     json_option,
     model_option,
     model_sampling_options,
+    parse_predictor_options,
+    predictor_option_values,
 )
 
 EDIT_OPTIONS = {"shift_lateral": "--shift-lateral", "speed_scale": "--speed-scale", "turn_radius_scale": "--turn-radius-scale"}
@@ -59,13 +61,15 @@ def _rows(results: list[Any]) -> list[list[Any]]:
     return [[r.label, *(r.measures[key] for _, key in TABLE)] for r in results]
 
 
-def _load_model(model_path: str | None, predictor_spec: str | None, threads: int) -> Any:
+def _load_model(model_path: str | None, predictor_spec: str | None, option_values: tuple[str, ...], threads: int) -> Any:
     if (model_path is None) == (predictor_spec is None):
         raise click.UsageError("give the model: --model FILE.onnx or --predictor NAME[@RUN_DIR] (one of them)")
     if model_path is not None:
+        if option_values:
+            raise click.UsageError("--predictor-option applies to --predictor; an exported model's settings are in its graph")
         return api.load_model(model_path, threads)
     name, _, run = predictor_spec.partition("@")
-    return api.create_predictor(name, run or None, frame_rate=10.0)
+    return api.create_predictor(name, run or None, frame_rate=10.0, **parse_predictor_options(option_values, name))
 
 
 def _horizon_frames(predictor: Any, horizon: str | None, frame_rate: float) -> int | None:
@@ -90,6 +94,7 @@ def _horizon_frames(predictor: Any, horizon: str | None, frame_rate: float) -> i
     default=None,
     help="Or a registered plan-using predictor, NAME[@RUN_DIR] (route-follow, idm, stgcnn-plan@runs/x).",
 )
+@predictor_option_values
 @file_option("--input", "input_path", help="Observed scene: scene.npy ([T_obs, N, 5], the data set's layout) or scene.json; needs --plan.")
 @file_option(
     "--recording", "recording_path", help="Or a recording ([T, N, 5] .npy): its window starting at --frame, with its recorded lead plan."
@@ -133,7 +138,7 @@ def _horizon_frames(predictor: Any, horizon: str | None, frame_rate: float) -> i
     type=click.FloatRange(min=0, min_open=True),
     default=12.0,
     show_default=True,
-    help="Lane width (ft) for lane exits; the lead's path is taken as the lane's centre.",
+    help="Lane width (ft) for lane exits, about the plan's lane (an edited plan's is the recorded one's), else the lead's path.",
 )
 @json_option
 @click.option(
@@ -143,6 +148,7 @@ def _horizon_frames(predictor: Any, horizon: str | None, frame_rate: float) -> i
 def whatif(
     model_path,
     predictor_spec,
+    option_values,
     input_path,
     recording_path,
     start_frame,
@@ -169,7 +175,7 @@ def whatif(
     --turn-radius-scale values. All run through the model in one batched call. The measures are the
     model's prediction, not a measurement of drivers.
     """
-    predictor = _load_model(model_path, predictor_spec, threads)
+    predictor = _load_model(model_path, predictor_spec, option_values, threads)
     if getattr(predictor, "plan_form", None) is None:
         raise OptionError(
             f"{model_path or predictor_spec} takes no lead plan, so candidate plans cannot change its prediction; use a plan-using model"

@@ -16,6 +16,8 @@ from followme_core.api import scene_from_recording
 from followme_plugins.datasets.simulator.drive import simulate_drive
 
 FRAME = 300
+#: A window whose lead turns ahead of the ego within 8 s (the recording of the fixture).
+TURN_FRAME = 240
 
 
 class LaggedPlan(Predictor):
@@ -171,6 +173,7 @@ def test_optimise_reports_the_best_candidate(recording):
         ),
         (["--predictor", "lagged-plan", "--plan", "PLAN"], "PLAN_SHORT"),
         (["--predictor", "lagged-plan", "--plan", "NAN"], "non-finite"),
+        (["--predictor", "route-follow", "--predictor-option", "lane_keeping=2"], "lane_keeping from 0 to 1"),
     ],
 )
 def test_bad_input_is_one_line(recording, tmp_path, args, message):
@@ -184,3 +187,18 @@ def test_bad_input_is_one_line(recording, tmp_path, args, message):
     assert result.exit_code != 0
     assert message in result.output, result.output
     assert len(result.output.strip().splitlines()) == 1 and "Traceback" not in result.output
+
+
+def test_predictor_options_reach_the_predictor_and_a_turn_taken_wider_moves_a_lane_keeping_driver_less(recording):
+    """route-follow keeping half its lane follows half of the lead's widened turn: its lateral deviation from
+    that turn grows, where a driver keeping none traces the new turn."""
+
+    def lateral(*options):
+        args = ["--predictor", "route-follow", *options, "--recording", str(recording), "--frame", str(TURN_FRAME)]
+        result = run(*args, "--horizon", "8s", "--turn-radius-scale", "1.5", "--samples", "4", "--json")
+        assert result.exit_code == 0, result.output
+        return {c["label"]: c["measures"]["lateral_deviation_ft"] for c in json.loads(result.stdout)["candidates"]}
+
+    tracing, keeping = lateral(), lateral("--predictor-option", "lane_keeping=0.5")
+    assert keeping["recorded"] == pytest.approx(tracing["recorded"])  # the recorded plan drives its lane's centre
+    assert keeping["turn_radius_scale=1.5"] > tracing["turn_radius_scale=1.5"] + 0.5
