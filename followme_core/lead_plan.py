@@ -340,10 +340,12 @@ def plan_from_dict(content: Any, pred_len: int | None = None, frame_rate: float 
             raise ValueCheckError(f"first_frame: must be an integer, got {first!r}")
         positions = as_float_array("positions", _array(content, "positions"), (None, 2))[None]
         valid = _mask(content, positions.shape[1])
-        lane = as_float_array("lane", _array(content, "lane"), (positions.shape[1], 2))[None] if "lane" in content else None
-        if pred_len is not None:
-            return replace(LeadPlan.from_frames(positions, pred_len, first, valid, rate), lane=lane)
-        return LeadPlan(positions, valid, first, rate, lane)
+        plan = (
+            LeadPlan(positions, valid, first, rate) if pred_len is None else LeadPlan.from_frames(positions, pred_len, first, valid, rate)
+        )
+        if "lane" not in content:
+            return plan
+        return replace(plan, lane=as_float_array("lane", _array(content, "lane"), (positions.shape[1], 2))[None])
     if "path" in content:
         _require(content, ("spacing", "path", "speed"), "route")
         route_path = as_float_array("path", _array(content, "path"), (None, 2))
