@@ -72,6 +72,17 @@ DEFAULT = ImleRecipe(
     calibrate_spread=True,
 )
 
+# `plan` started from the shipped `default` model of the same horizon (the plan's share of the
+# head zero, so training starts from `default`'s predictions) and trained 20 epochs at a tenth
+# of its learning rate: what fitted a shared 2-core machine, where 120 epochs from scratch did not.
+PLAN_FINETUNE = replace(
+    DEFAULT,
+    loop=replace(DEFAULT.loop, epochs=20, lr=3e-4),
+    variant="plan",
+    predictor="stgcnn-plan",
+    init_from="models_onnx/checkpoints/stgcnn-default-{horizon}",
+)
+
 RECIPES: dict[str, ImleRecipe] = {
     # The paper's train.py: SGD, lr 0.001 x 0.1 every 40 epochs, 120 epochs of 128 windows, K = 20;
     # it keeps the model whose one-sample validation loss is 3% below the kept one's, checked
@@ -87,16 +98,12 @@ RECIPES: dict[str, ImleRecipe] = {
     "default": DEFAULT,
     # `default`'s training for `stgcnn-plan` (variant `plan`: `ours` plus the plan encoder).
     "plan": replace(DEFAULT, variant="plan", predictor="stgcnn-plan"),
-    # `plan` started from the shipped `default` model of the same horizon (the plan's share of the
-    # head zero, so training starts from `default`'s predictions) and trained 20 epochs at a tenth
-    # of its learning rate: what fitted a shared 2-core machine, where 120 epochs from scratch did not.
-    "plan-finetune": replace(
-        DEFAULT,
-        loop=replace(DEFAULT.loop, epochs=20, lr=3e-4),
-        variant="plan",
-        predictor="stgcnn-plan",
-        init_from="models_onnx/checkpoints/stgcnn-default-{horizon}",
-    ),
+    "plan-finetune": PLAN_FINETUNE,
+    # `plan-finetune` at a third of `default`'s learning rate over 30 epochs, on an idle machine (the
+    # first try at 1e-3 was stopped after one epoch on a loaded one). At 5 s, of the learning rates
+    # 3e-4 (20 epochs, `plan-finetune`), 6e-4, 1e-3 and 2e-3 (30), it has the lowest validation ADE
+    # among those whose validation KDE NLL beats the Kalman filter's (README, "What ships").
+    "plan-finetune-hi-lr": replace(PLAN_FINETUNE, loop=replace(PLAN_FINETUNE.loop, epochs=30, lr=1e-3)),
 }
 
 #: Stream 0 is prediction's; training epoch e draws from stream TRAIN_STREAM + e.
