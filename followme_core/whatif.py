@@ -159,6 +159,16 @@ def project_onto_plan(points: np.ndarray, plan: LeadPlan, start: np.ndarray) -> 
         signed distance in feet, positive to the left of the lead's direction of travel.
     """
     num, samples, steps, _ = points.shape
+    path, index, u, lateral, column = _project(points, plan, start)
+    frame = plan.first_frame + column.ravel().take(index) + np.clip(u, 0.0, 1.0)
+    return frame.reshape(num, samples, steps), lateral.reshape(num, samples, steps)
+
+
+def _project(points: np.ndarray, plan: LeadPlan, start: np.ndarray) -> tuple[_Segments, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``project_onto_plan``'s search: the plan's moving segments, the flat index of each point's segment
+    ``[C, K * T]``, the point's fraction along it and its signed offset (left positive; both ``[C, K * T]``),
+    and the plan column each segment starts at ``[C, S]``."""
+    num, samples, steps, _ = points.shape
     check_shape("plan", plan.positions, (num, None, 2))
     a, d, column = _moving_segments(plan)
     path = _Segments(a, d)
@@ -171,15 +181,40 @@ def project_onto_plan(points: np.ndarray, plan: LeadPlan, start: np.ndarray) -> 
     centre = points.mean(axis=1)  # [C, T, 2]
     travelled = np.cumsum(np.linalg.norm(np.diff(centre, axis=1, prepend=start[:, None]), axis=-1), axis=1)  # [C, T]
     reached = np.take_along_axis(arc, first, 1) + u0 * np.take_along_axis(length, first, 1) + travelled
-    centre_index = np.clip((arc[:, None, 1:-1] <= reached[..., None]).sum(-1), 0, segments - 1)  # [C, T]
+    centre_index = np.clip(_count_at_most(arc[:, 1:-1], reached), 0, segments - 1)  # [C, T]
     cx, cy = centre[..., 0], centre[..., 1]
     last = offset + segments - 1
     centre_index = _jump(path, centre_index + offset, offset, last, cx, cy, _CENTRE_JUMPS)
     qx, qy = points[..., 0].reshape(num, -1), points[..., 1].reshape(num, -1)
     index = _jump(path, np.repeat(centre_index[:, None], samples, axis=1).reshape(num, -1), offset, last, qx, qy, _JUMPS)
     u, lateral = path.project(index, qx, qy)
-    frame = plan.first_frame + column.ravel().take(index) + np.clip(u, 0.0, 1.0)
-    return frame.reshape(num, samples, steps), lateral.reshape(num, samples, steps)
+    return path, index, u, lateral, column
+
+
+def _count_at_most(rows: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """``[C, M]``: how many entries of each sorted row of ``rows [C, N]`` are at most each of ``values [C, M]``
+    (one ``searchsorted`` over all rows at once, each row shifted past the one before it)."""
+    shift = (np.abs(rows).max(initial=0.0) + np.abs(values).max(initial=0.0) + 1.0) * 2.0 * np.arange(len(rows))[:, None]
+    found = np.searchsorted((rows + shift).ravel(), (values + shift).ravel(), side="right").reshape(values.shape)
+    return found - rows.shape[1] * np.arange(len(rows))[:, None]
+
+
+def _offsets_from_lane(points: np.ndarray, plan: LeadPlan, start: np.ndarray, path: _Segments, index: np.ndarray) -> np.ndarray:
+    """``[C, K, T]`` feet left of the plan's lane (``LeadPlan.lane_positions``) of ``points [C, K, T, 2]``, which
+    ``_project`` placed on the plan's segments ``index`` (``path``): each point's signed distance from the line of
+    the lane segment nearest its plan segment's midpoint. Only the plan's segments are searched for on the
+    lane, not every point: over one segment (a frame's travel) the lane turns by a few degrees at most, so
+    the line differs from the point's own nearest lane segment by hundredths of a foot (on edited synthetic
+    plans, 99% of points within 0.07 ft of a search of every point). A point past the plan's end is
+    measured from the lane's line at the plan's end drawn on, as its offset from the plan is from the
+    plan's last segment drawn on; where the lane goes on further (a plan slowed down) and turns there,
+    that differs from the lane itself."""
+    num = len(plan)
+    middle = np.stack([path.ax + path.dx / 2, path.ay + path.dy / 2], axis=-1).reshape(num, 1, path.count, 2)
+    lane, lane_index, _, _, _ = _project(middle, plan.lane_plan(), start)  # [C, S] flat lane segments
+    qx, qy = points[..., 0].reshape(num, -1), points[..., 1].reshape(num, -1)
+    nx, ny, n0 = (v.take(lane_index).ravel().take(index) for v in (lane.nx, lane.ny, lane.n0))
+    return (qx * nx + qy * ny - n0).reshape(points.shape[:3])
 
 
 def _jump(
@@ -201,9 +236,11 @@ def following_measures(
     ``start [C, 2]`` is the ego's last observed position. Time gaps are in seconds at the plan's
     frame rate; a sample ahead of the lead's planned position has a negative time gap.
     """
-    steps = samples.shape[2]
-    frame, lateral = project_onto_plan(samples, plan, start)
-    from_lane = lateral if plan.lane is None else project_onto_plan(samples, plan.lane_plan(), start)[1]
+    num, count, steps, _ = samples.shape
+    path, index, u, flat_lateral, column = _project(samples, plan, start)
+    frame = (plan.first_frame + column.ravel().take(index) + np.clip(u, 0.0, 1.0)).reshape(num, count, steps)
+    lateral = flat_lateral.reshape(num, count, steps)
+    from_lane = lateral if plan.lane is None else _offsets_from_lane(samples, plan, start, path, index)
     gap = (np.arange(1, steps + 1) - frame) / plan.frame_rate  # [C, K, T]
     x, y = samples[..., 0], samples[..., 1]
     lead = plan.future[:, None, :steps]
