@@ -79,19 +79,19 @@ class WhatIfResult:
         return out
 
 
-def _moving_segments(plan: LeadPlan) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The plan's path as segments between consecutive frames where the lead moves: starts ``[C, S, 2]``,
+def _moving_segments(positions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The path of plan positions ``[C, P, 2]`` as segments between consecutive frames where the lead moves: starts ``[C, S, 2]``,
     vectors ``[C, S, 2]`` and the plan column each starts at ``[C, S]``; rows padded with their last
     moving segment. Dropping the standing-still segments makes a point at a stop belong to the frame
     the lead got there."""
-    d = np.diff(plan.positions, axis=1)
+    d = np.diff(positions, axis=1)
     moving = (d**2).sum(-1) > 1e-12
     if not moving.any(axis=1).all():
         raise OptionError(f"plan: the lead does not move in window {int(np.argmin(moving.any(axis=1)))}, so it has no path to follow")
     order = np.argsort(~moving, axis=1, kind="stable")
     count = moving.sum(axis=1)
     order = np.take_along_axis(order, np.minimum(np.arange(d.shape[1]), count[:, None] - 1), axis=1)
-    return np.take_along_axis(plan.positions[:, :-1], order[..., None], 1), np.take_along_axis(d, order[..., None], 1), order
+    return np.take_along_axis(positions[:, :-1], order[..., None], 1), np.take_along_axis(d, order[..., None], 1), order
 
 
 class _Segments:
@@ -170,7 +170,7 @@ def _project(points: np.ndarray, plan: LeadPlan, start: np.ndarray) -> tuple[_Se
     and the plan column each segment starts at ``[C, S]``."""
     num, samples, steps, _ = points.shape
     check_shape("plan", plan.positions, (num, None, 2))
-    a, d, column = _moving_segments(plan)
+    a, d, column = _moving_segments(plan.positions)
     path = _Segments(a, d)
     segments = path.count
     offset = segments * np.arange(num)[:, None]
@@ -199,24 +199,6 @@ def _count_at_most(rows: np.ndarray, values: np.ndarray) -> np.ndarray:
     return found - rows.shape[1] * np.arange(len(rows))[:, None]
 
 
-def _offsets_from_lane(points: np.ndarray, plan: LeadPlan, start: np.ndarray, path: _Segments, index: np.ndarray) -> np.ndarray:
-    """``[C, K, T]`` feet left of the plan's lane (``LeadPlan.lane_positions``) of ``points [C, K, T, 2]``, which
-    ``_project`` placed on the plan's segments ``index`` (``path``): each point's signed distance from the line of
-    the lane segment nearest its plan segment's midpoint. Only the plan's segments are searched for on the
-    lane, not every point: over one segment (a frame's travel) the lane turns by a few degrees at most, so
-    the line differs from the point's own nearest lane segment by hundredths of a foot (on edited synthetic
-    plans, 99% of points within 0.07 ft of a search of every point). A point past the plan's end is
-    measured from the lane's line at the plan's end drawn on, as its offset from the plan is from the
-    plan's last segment drawn on; where the lane goes on further (a plan slowed down) and turns there,
-    that differs from the lane itself."""
-    num = len(plan)
-    middle = np.stack([path.ax + path.dx / 2, path.ay + path.dy / 2], axis=-1).reshape(num, 1, path.count, 2)
-    lane, lane_index, _, _, _ = _project(middle, plan.lane_plan(), start)  # [C, S] flat lane segments
-    qx, qy = points[..., 0].reshape(num, -1), points[..., 1].reshape(num, -1)
-    nx, ny, n0 = (v.take(lane_index).ravel().take(index) for v in (lane.nx, lane.ny, lane.n0))
-    return (qx * nx + qy * ny - n0).reshape(points.shape[:3])
-
-
 def _jump(
     path: _Segments, index: np.ndarray, first: np.ndarray, last: np.ndarray, qx: np.ndarray, qy: np.ndarray, jumps: int
 ) -> np.ndarray:
@@ -224,7 +206,10 @@ def _jump(
     at a time, towards the segment each point ``(qx, qy)`` projects into."""
     for _ in range(jumps):
         step = np.floor(np.clip(path.fraction(index, qx, qy), -_MAX_JUMP, _MAX_JUMP)).astype(np.int64)
-        index = np.minimum(np.maximum(index + step, first), last)  # np.clip with array bounds is slower
+        moved = np.minimum(np.maximum(index + step, first), last)  # np.clip with array bounds is slower
+        if np.array_equal(moved, index):  # settled: every later jump would stay too
+            break
+        index = moved
     return index
 
 
@@ -240,7 +225,7 @@ def following_measures(
     path, index, u, flat_lateral, column = _project(samples, plan, start)
     frame = (plan.first_frame + column.ravel().take(index) + np.clip(u, 0.0, 1.0)).reshape(num, count, steps)
     lateral = flat_lateral.reshape(num, count, steps)
-    from_lane = lateral if plan.lane is None else _offsets_from_lane(samples, plan, start, path, index)
+    from_lane = lateral if plan.lane is None else _project(samples, plan.lane_plan(), start)[3].reshape(num, count, steps)
     gap = (np.arange(1, steps + 1) - frame) / plan.frame_rate  # [C, K, T]
     x, y = samples[..., 0], samples[..., 1]
     lead = plan.future[:, None, :steps]
