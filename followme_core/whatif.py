@@ -79,19 +79,19 @@ class WhatIfResult:
         return out
 
 
-def _moving_segments(positions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The path of plan positions ``[C, P, 2]`` as segments between consecutive frames where the lead moves: starts ``[C, S, 2]``,
+def _moving_segments(plan: LeadPlan) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The plan's path as segments between consecutive frames where the lead moves: starts ``[C, S, 2]``,
     vectors ``[C, S, 2]`` and the plan column each starts at ``[C, S]``; rows padded with their last
     moving segment. Dropping the standing-still segments makes a point at a stop belong to the frame
     the lead got there."""
-    d = np.diff(positions, axis=1)
+    d = np.diff(plan.positions, axis=1)
     moving = (d**2).sum(-1) > 1e-12
     if not moving.any(axis=1).all():
         raise OptionError(f"plan: the lead does not move in window {int(np.argmin(moving.any(axis=1)))}, so it has no path to follow")
     order = np.argsort(~moving, axis=1, kind="stable")
     count = moving.sum(axis=1)
     order = np.take_along_axis(order, np.minimum(np.arange(d.shape[1]), count[:, None] - 1), axis=1)
-    return np.take_along_axis(positions[:, :-1], order[..., None], 1), np.take_along_axis(d, order[..., None], 1), order
+    return np.take_along_axis(plan.positions[:, :-1], order[..., None], 1), np.take_along_axis(d, order[..., None], 1), order
 
 
 class _Segments:
@@ -159,18 +159,8 @@ def project_onto_plan(points: np.ndarray, plan: LeadPlan, start: np.ndarray) -> 
         signed distance in feet, positive to the left of the lead's direction of travel.
     """
     num, samples, steps, _ = points.shape
-    path, index, u, lateral, column = _project(points, plan, start)
-    frame = plan.first_frame + column.ravel().take(index) + np.clip(u, 0.0, 1.0)
-    return frame.reshape(num, samples, steps), lateral.reshape(num, samples, steps)
-
-
-def _project(points: np.ndarray, plan: LeadPlan, start: np.ndarray) -> tuple[_Segments, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """``project_onto_plan``'s search: the plan's moving segments, the flat index of each point's segment
-    ``[C, K * T]``, the point's fraction along it and its signed offset (left positive; both ``[C, K * T]``),
-    and the plan column each segment starts at ``[C, S]``."""
-    num, samples, steps, _ = points.shape
     check_shape("plan", plan.positions, (num, None, 2))
-    a, d, column = _moving_segments(plan.positions)
+    a, d, column = _moving_segments(plan)
     path = _Segments(a, d)
     segments = path.count
     offset = segments * np.arange(num)[:, None]
@@ -188,7 +178,8 @@ def _project(points: np.ndarray, plan: LeadPlan, start: np.ndarray) -> tuple[_Se
     qx, qy = points[..., 0].reshape(num, -1), points[..., 1].reshape(num, -1)
     index = _jump(path, np.repeat(centre_index[:, None], samples, axis=1).reshape(num, -1), offset, last, qx, qy, _JUMPS)
     u, lateral = path.project(index, qx, qy)
-    return path, index, u, lateral, column
+    frame = plan.first_frame + column.ravel().take(index) + np.clip(u, 0.0, 1.0)
+    return frame.reshape(num, samples, steps), lateral.reshape(num, samples, steps)
 
 
 def _count_at_most(rows: np.ndarray, values: np.ndarray) -> np.ndarray:
@@ -221,11 +212,9 @@ def following_measures(
     ``start [C, 2]`` is the ego's last observed position. Time gaps are in seconds at the plan's
     frame rate; a sample ahead of the lead's planned position has a negative time gap.
     """
-    num, count, steps, _ = samples.shape
-    path, index, u, flat_lateral, column = _project(samples, plan, start)
-    frame = (plan.first_frame + column.ravel().take(index) + np.clip(u, 0.0, 1.0)).reshape(num, count, steps)
-    lateral = flat_lateral.reshape(num, count, steps)
-    from_lane = lateral if plan.lane is None else _project(samples, plan.lane_plan(), start)[3].reshape(num, count, steps)
+    steps = samples.shape[2]
+    frame, lateral = project_onto_plan(samples, plan, start)
+    from_lane = lateral if plan.lane is None else project_onto_plan(samples, plan.lane_plan(), start)[1]
     gap = (np.arange(1, steps + 1) - frame) / plan.frame_rate  # [C, K, T]
     x, y = samples[..., 0], samples[..., 1]
     lead = plan.future[:, None, :steps]
