@@ -92,13 +92,14 @@ def across_correction(
     over the samples moves ``snap`` of the way onto the line (0: stays, 1: on it), and each sample's
     offset from that mean is scaled by ``lateral_scale``. Nothing moves along the line.
 
-    Worked one coordinate at a time, so that nothing broadcasts along the last axis: ONNX Runtime
-    does that element by element (at 100 candidate plans two such products took 4.7 ms of a 29 ms graph)."""
-    normal_x, normal_y = normal[..., :1], normal[..., 1:]
-    offset: Any = (samples[..., :1] - line[..., :1]) * normal_x + (samples[..., 1:] - line[..., 1:]) * normal_y  # type: ignore[index]
+    Worked one coordinate at a time on ``[B, K, T]`` parts (``axis`` counted from the front), so that
+    nothing broadcasts along a last axis of 1 or 2: ONNX Runtime does that element by element (at 100
+    candidate plans, two such products took 4.7 ms of a 29 ms graph, and a product by a number 4.3 ms)."""
+    normal_x, normal_y = normal[..., 0], normal[..., 1]  # type: ignore[index]
+    offset: Any = (samples[..., 0] - line[..., 0]) * normal_x + (samples[..., 1] - line[..., 1]) * normal_y  # type: ignore[index]
     mean = offset.mean(axis=axis, keepdims=True)
     move = -snap * mean if lateral_scale == 1.0 else (lateral_scale - 1.0) * (offset - mean) - snap * mean
-    return move * normal_x, move * normal_y
+    return (move * normal_x)[..., None], (move * normal_y)[..., None]
 
 
 def _scores(samples: np.ndarray, truth: np.ndarray) -> dict[str, float]:

@@ -53,6 +53,9 @@ OBJECTIVES = {"lateral-deviation": "lateral_deviation_ft", "lateral-spread": "la
 #: segment, and the most segments per jump (a plan segment is one frame of the lead's travel, 4-6 ft at 30-40 mph).
 _CENTRE_JUMPS, _JUMPS, _MAX_JUMP = 3, 2, 8
 
+#: Sample points projected at a time: 256 kB per float64 temporary.
+_POINTS_PER_CHUNK = 32768
+
 
 @dataclass(frozen=True)
 class Candidate:
@@ -79,50 +82,51 @@ class WhatIfResult:
         return out
 
 
-def _moving_segments(plan: LeadPlan) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The plan's path as segments between consecutive frames where the lead moves: starts ``[C, S, 2]``,
-    vectors ``[C, S, 2]`` and the plan column each starts at ``[C, S]``; rows padded with their last
-    moving segment. Dropping the standing-still segments makes a point at a stop belong to the frame
-    the lead got there."""
-    d = np.diff(plan.positions, axis=1)
-    moving = (d**2).sum(-1) > 1e-12
+def _moving_segments(plan: LeadPlan) -> tuple[_Segments, np.ndarray]:
+    """The plan's path as segments between consecutive frames where the lead moves, and the plan column
+    each starts at ``[C, S]``; rows padded with their last moving segment. Dropping the standing-still
+    segments makes a point at a stop belong to the frame the lead got there."""
+    x, y = plan.positions[..., 0], plan.positions[..., 1]
+    dx, dy = np.diff(x, axis=1), np.diff(y, axis=1)
+    moving = dx * dx + dy * dy > 1e-12
     if not moving.any(axis=1).all():
         raise OptionError(f"plan: the lead does not move in window {int(np.argmin(moving.any(axis=1)))}, so it has no path to follow")
-    order = np.argsort(~moving, axis=1, kind="stable")
+    num, segments = moving.shape
     count = moving.sum(axis=1)
-    order = np.take_along_axis(order, np.minimum(np.arange(d.shape[1]), count[:, None] - 1), axis=1)
-    return np.take_along_axis(plan.positions[:, :-1], order[..., None], 1), np.take_along_axis(d, order[..., None], 1), order
+    kept = np.flatnonzero(moving)  # the moving segments' flat indices, row by row
+    row_start = np.cumsum(count) - count
+    flat = kept[row_start[:, None] + np.minimum(np.arange(segments), count[:, None] - 1)]  # [C, S]
+    start = (flat + np.arange(num)[:, None]).ravel()  # a row of positions is one longer than its row of segments
+    path = _Segments(segments, x.ravel().take(start), y.ravel().take(start), dx.ravel().take(flat.ravel()), dy.ravel().take(flat.ravel()))
+    return path, flat - segments * np.arange(num)[:, None]
 
 
 class _Segments:
-    """Segments of C paths as flat coordinate arrays, for fast gathers: start ``(ax, ay)`` and vector
-    ``(dx, dy)``, each ``[C * S]``; segment ``i`` of path ``c`` is entry ``c * S + i``.
+    """Segments of C paths of S segments each as flat coordinate arrays, for fast gathers: start
+    ``(ax, ay)`` and vector ``(dx, dy)``, each ``[C * S]``; segment ``i`` of path ``c`` is entry ``c * S + i``.
 
     A point's fraction along a segment is ``q . e - e0`` with ``e = d / |d|^2``, and its signed offset
     ``q . n - n0`` with ``n`` the unit left normal, so each projection gathers three numbers per
     segment and point, not five (the constants are exact to ~1e-12 ft at map coordinates of 1e4 ft).
     """
 
-    def __init__(self, a: np.ndarray, d: np.ndarray) -> None:
-        self.count = a.shape[1]
-        self.ax, self.ay = a[..., 0].ravel(), a[..., 1].ravel()
-        self.dx, self.dy = d[..., 0].ravel(), d[..., 1].ravel()
-        self.length2 = self.dx**2 + self.dy**2
-        self.ex, self.ey = self.dx / self.length2, self.dy / self.length2
-        self.e0 = self.ax * self.ex + self.ay * self.ey
+    def __init__(self, count: int, ax: np.ndarray, ay: np.ndarray, dx: np.ndarray, dy: np.ndarray) -> None:
+        self.count = count
+        self.ax, self.ay, self.dx, self.dy = ax, ay, dx, dy
+        self.length2 = dx * dx + dy * dy
+        self.ex, self.ey = dx / self.length2, dy / self.length2
+        self.e0 = ax * self.ex + ay * self.ey
         length = np.sqrt(self.length2)
-        self.nx, self.ny = -self.dy / length, self.dx / length
-        self.n0 = self.ax * self.nx + self.ay * self.ny
+        self.nx, self.ny = -dy / length, dx / length
+        self.n0 = ax * self.nx + ay * self.ny
 
     def fraction(self, flat_index: np.ndarray, qx: np.ndarray, qy: np.ndarray) -> np.ndarray:
         """The unclipped fraction along each segment ``flat_index`` of the projection of ``(qx, qy)``."""
         return qx * self.ex.take(flat_index) + qy * self.ey.take(flat_index) - self.e0.take(flat_index)
 
-    def project(self, flat_index: np.ndarray, qx: np.ndarray, qy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The unclipped fraction along each segment ``flat_index`` of the projection of ``(qx, qy)``,
-        and the point's signed offset from the segment's line (left positive)."""
-        lateral = qx * self.nx.take(flat_index) + qy * self.ny.take(flat_index) - self.n0.take(flat_index)
-        return self.fraction(flat_index, qx, qy), lateral
+    def lateral(self, flat_index: np.ndarray, qx: np.ndarray, qy: np.ndarray) -> np.ndarray:
+        """The signed offset (left positive) of each point ``(qx, qy)`` from the line of its segment ``flat_index``."""
+        return qx * self.nx.take(flat_index) + qy * self.ny.take(flat_index) - self.n0.take(flat_index)
 
     def nearest(self, q: np.ndarray, index: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Of segments ``index [C, M, W]`` the nearest to each point ``q [C, M, 2]``: its fraction along
@@ -142,6 +146,48 @@ class _Segments:
         return pick(u), (pick(dx) * pick(ry) - pick(dy) * pick(rx)) / length, pick(index)
 
 
+class _Projector:
+    """``project_onto_plan``'s search made ready for ``points [C, K, T, 2]``: each window's path as segments and
+    each step's centre segment, so that the points themselves are projected a few windows at a time
+    (``rows``), their temporaries staying in cache."""
+
+    def __init__(self, points: np.ndarray, plan: LeadPlan, start: np.ndarray) -> None:
+        num = points.shape[0]
+        check_shape("plan", plan.positions, (num, None, 2))
+        self.path, self.column = _moving_segments(plan)
+        self.first_frame = plan.first_frame
+        segments = self.path.count
+        self.first = segments * np.arange(num)[:, None]
+        self.last = self.first + segments - 1
+        everything = np.broadcast_to(np.arange(segments), (num, 1, segments))
+        u0, _, nearest = self.path.nearest(start[:, None], everything)  # [C, 1]
+        length = np.sqrt(self.path.length2).reshape(num, segments)
+        arc = np.concatenate([np.zeros((num, 1)), np.cumsum(length, axis=1)], axis=1)  # [C, S + 1] at segment starts
+        centre = points.mean(axis=1)  # [C, T, 2]
+        travelled = np.cumsum(np.linalg.norm(np.diff(centre, axis=1, prepend=start[:, None]), axis=-1), axis=1)  # [C, T]
+        reached = np.take_along_axis(arc, nearest, 1) + u0 * np.take_along_axis(length, nearest, 1) + travelled
+        centre_index = np.clip(_count_at_most(arc[:, 1:-1], reached), 0, segments - 1) + self.first  # [C, T]
+        self.centre_index = _jump(self.path, centre_index, self.first, self.last, centre[..., 0], centre[..., 1], _CENTRE_JUMPS)
+
+    def project(self, rows: slice, qx: np.ndarray, qy: np.ndarray, with_frame: bool = True) -> tuple[np.ndarray | None, np.ndarray]:
+        """``frame`` (None unless ``with_frame``) and ``lateral``, each ``[c, K, T]``, of the points ``(qx, qy)``
+        (``[c, K, T]`` each) of windows ``rows``; every sample of a step starts from its centre's segment."""
+        index, fraction = _place_points(self.path, self.centre_index[rows, None], self.first[rows, None], self.last[rows, None], qx, qy)
+        frame = self.first_frame + self.column.ravel().take(index) + np.clip(fraction, 0.0, 1.0) if with_frame else None
+        return frame, self.path.lateral(index, qx, qy)
+
+
+def _chunks(num: int, points_per_window: int) -> list[slice]:
+    """Slices of ``num`` windows of about ``_POINTS_PER_CHUNK`` points each (at least one window)."""
+    size = max(1, _POINTS_PER_CHUNK // points_per_window)
+    return [slice(i, i + size) for i in range(0, num, size)]
+
+
+def _coordinates(points: np.ndarray, rows: slice) -> tuple[np.ndarray, np.ndarray]:
+    """The x and y of ``points [C, K, T, 2]``'s windows ``rows``, each contiguous ``[c, K, T]``."""
+    return np.ascontiguousarray(points[rows, ..., 0]), np.ascontiguousarray(points[rows, ..., 1])
+
+
 def project_onto_plan(points: np.ndarray, plan: LeadPlan, start: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Nearest points of each window's planned path to ``points [C, K, T, 2]`` (feet, one trajectory per ``[c, k]``).
 
@@ -158,28 +204,11 @@ def project_onto_plan(points: np.ndarray, plan: LeadPlan, start: np.ndarray) -> 
         planned to be there, relative to the ego's last observed frame; lateral ``[C, K, T]``: the
         signed distance in feet, positive to the left of the lead's direction of travel.
     """
-    num, samples, steps, _ = points.shape
-    check_shape("plan", plan.positions, (num, None, 2))
-    a, d, column = _moving_segments(plan)
-    path = _Segments(a, d)
-    segments = path.count
-    offset = segments * np.arange(num)[:, None]
-    everything = np.broadcast_to(np.arange(segments), (num, 1, segments))
-    u0, _, first = path.nearest(start[:, None], everything)  # [C, 1]
-    length = np.sqrt(path.length2).reshape(num, segments)
-    arc = np.concatenate([np.zeros((num, 1)), np.cumsum(length, axis=1)], axis=1)  # [C, S + 1] at segment starts
-    centre = points.mean(axis=1)  # [C, T, 2]
-    travelled = np.cumsum(np.linalg.norm(np.diff(centre, axis=1, prepend=start[:, None]), axis=-1), axis=1)  # [C, T]
-    reached = np.take_along_axis(arc, first, 1) + u0 * np.take_along_axis(length, first, 1) + travelled
-    centre_index = np.clip(_count_at_most(arc[:, 1:-1], reached), 0, segments - 1)  # [C, T]
-    cx, cy = centre[..., 0], centre[..., 1]
-    last = offset + segments - 1
-    centre_index = _jump(path, centre_index + offset, offset, last, cx, cy, _CENTRE_JUMPS)
-    qx, qy = points[..., 0].reshape(num, -1), points[..., 1].reshape(num, -1)
-    index = _jump(path, np.repeat(centre_index[:, None], samples, axis=1).reshape(num, -1), offset, last, qx, qy, _JUMPS)
-    u, lateral = path.project(index, qx, qy)
-    frame = plan.first_frame + column.ravel().take(index) + np.clip(u, 0.0, 1.0)
-    return frame.reshape(num, samples, steps), lateral.reshape(num, samples, steps)
+    projector = _Projector(points, plan, start)
+    frame, lateral = np.empty(points.shape[:-1]), np.empty(points.shape[:-1])
+    for rows in _chunks(len(points), points.shape[1] * points.shape[2]):
+        frame[rows], lateral[rows] = projector.project(rows, *_coordinates(points, rows))
+    return frame, lateral
 
 
 def _count_at_most(rows: np.ndarray, values: np.ndarray) -> np.ndarray:
@@ -190,18 +219,48 @@ def _count_at_most(rows: np.ndarray, values: np.ndarray) -> np.ndarray:
     return found - rows.shape[1] * np.arange(len(rows))[:, None]
 
 
+def _jumped(index: np.ndarray, fraction: np.ndarray, first: np.ndarray, last: np.ndarray) -> np.ndarray:
+    """Flat segment indices ``index`` moved along each path (``first .. last``), whole segments at a time
+    (at most ``_MAX_JUMP``), by the unclipped ``fraction`` of a point's projection along them."""
+    step = np.floor(np.clip(fraction, -_MAX_JUMP, _MAX_JUMP)).astype(np.int64)
+    return np.minimum(np.maximum(index + step, first), last)  # np.clip with array bounds is slower
+
+
 def _jump(
     path: _Segments, index: np.ndarray, first: np.ndarray, last: np.ndarray, qx: np.ndarray, qy: np.ndarray, jumps: int
 ) -> np.ndarray:
-    """Flat segment indices ``index [C, M]`` moved along each path (``first .. last [C, 1]``), whole segments
-    at a time, towards the segment each point ``(qx, qy)`` projects into."""
+    """Flat segment indices ``index [C, M]`` moved along each path (``first .. last [C, 1]``), ``jumps`` times,
+    towards the segment each point ``(qx, qy)`` projects into."""
     for _ in range(jumps):
-        step = np.floor(np.clip(path.fraction(index, qx, qy), -_MAX_JUMP, _MAX_JUMP)).astype(np.int64)
-        moved = np.minimum(np.maximum(index + step, first), last)  # np.clip with array bounds is slower
+        moved = _jumped(index, path.fraction(index, qx, qy), first, last)
         if np.array_equal(moved, index):  # settled: every later jump would stay too
             break
         index = moved
     return index
+
+
+def _place_points(
+    path: _Segments, centre_index: np.ndarray, first: np.ndarray, last: np.ndarray, qx: np.ndarray, qy: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Each point's segment (flat) after ``_JUMPS`` (2) jumps from its step's centre segment ``centre_index [c, 1, T]``,
+    and the unclipped fraction along it, each ``[c, K, T]``. The first jump reads the centre's segment once
+    per step, broadcast over the samples; the second's fractions are kept where it moves nothing, which
+    is most points, so only the moved ones are projected again."""
+    index = _jumped(centre_index, path.fraction(centre_index, qx, qy), first, last)
+    fraction = path.fraction(index, qx, qy)
+    moved = _jumped(index, fraction, first, last)
+    again = np.flatnonzero(moved != index)
+    if again.size:
+        fraction.ravel()[again] = path.fraction(moved.ravel()[again], qx.ravel()[again], qy.ravel()[again])
+    return moved, fraction
+
+
+def _norm(dx: np.ndarray, dy: np.ndarray) -> np.ndarray:
+    """``sqrt(dx^2 + dy^2)``, several times faster than ``np.hypot`` (which guards against overflow no
+    distance in feet comes near)."""
+    out = dx * dx
+    out += dy * dy
+    return np.sqrt(out, out=out)
 
 
 def following_measures(
@@ -210,28 +269,35 @@ def following_measures(
     """``MEASURES`` of ``samples [C, K, T, 2]`` (feet) against each window's plan (C windows); each ``[C]``.
 
     ``start [C, 2]`` is the ego's last observed position. Time gaps are in seconds at the plan's
-    frame rate; a sample ahead of the lead's planned position has a negative time gap.
+    frame rate; a sample ahead of the lead's planned position has a negative time gap. Worked a few
+    windows at a time (``_chunks``), so that every temporary stays in cache.
     """
-    steps = samples.shape[2]
-    frame, lateral = project_onto_plan(samples, plan, start)
-    from_lane = lateral if plan.lane is None else project_onto_plan(samples, plan.lane_plan(), start)[1]
-    gap = (np.arange(1, steps + 1) - frame) / plan.frame_rate  # [C, K, T]
-    x, y = samples[..., 0], samples[..., 1]
-    lead = plan.future[:, None, :steps]
-    closest = np.hypot(x - lead[..., 0], y - lead[..., 1]).min(axis=-1)  # [C, K]
-    first_step = np.hypot(x[..., 0] - start[:, None, 0], y[..., 0] - start[:, None, 1])
-    travelled = first_step + np.hypot(np.diff(x, axis=-1), np.diff(y, axis=-1)).sum(axis=-1)  # [C, K] ft
-    return {
-        "lateral_deviation_ft": np.abs(lateral).mean(axis=(1, 2)),
-        "lateral_spread_ft": lateral.std(axis=1).mean(axis=-1),
-        "lateral_offset_ft": lateral.mean(axis=(1, 2)),
-        "time_gap_s": gap.mean(axis=(1, 2)),
-        "time_gap_min_s": gap.min(axis=-1).mean(axis=-1),
-        "closest_approach_ft": closest.mean(axis=-1),
-        "closest_approach_min_ft": closest.min(axis=-1),
-        "lane_exit_fraction": (np.abs(from_lane) > lane_width_ft / 2).any(axis=-1).mean(axis=-1),
-        "speed_ft_s": travelled.mean(axis=-1) * plan.frame_rate / steps,
-    }
+    num, _, steps, _ = samples.shape
+    on_plan = _Projector(samples, plan, start)
+    on_lane = None if plan.lane is None else _Projector(samples, plan.lane_plan(), start)
+    lead = plan.future[:, None, :steps]  # [C, 1, T, 2]
+    measures = {name: np.empty(num) for name in MEASURES}
+    for rows in _chunks(num, samples.shape[1] * steps):
+        x, y = _coordinates(samples, rows)
+        frame, lateral = on_plan.project(rows, x, y)
+        from_lane = lateral if on_lane is None else on_lane.project(rows, x, y, with_frame=False)[1]
+        gap = (np.arange(1, steps + 1) - frame) / plan.frame_rate  # [c, K, T]
+        closest = _norm(x - lead[rows, ..., 0], y - lead[rows, ..., 1]).min(axis=-1)  # [c, K]
+        first_step = _norm(x[..., 0] - start[rows, None, 0], y[..., 0] - start[rows, None, 1])
+        travelled = first_step + _norm(np.diff(x, axis=-1), np.diff(y, axis=-1)).sum(axis=-1)  # [c, K] ft
+        for name, value in (
+            ("lateral_deviation_ft", np.abs(lateral).mean(axis=(1, 2))),
+            ("lateral_spread_ft", lateral.std(axis=1).mean(axis=-1)),
+            ("lateral_offset_ft", lateral.mean(axis=(1, 2))),
+            ("time_gap_s", gap.mean(axis=(1, 2))),
+            ("time_gap_min_s", gap.min(axis=-1).mean(axis=-1)),
+            ("closest_approach_ft", closest.mean(axis=-1)),
+            ("closest_approach_min_ft", closest.min(axis=-1)),
+            ("lane_exit_fraction", (np.abs(from_lane) > lane_width_ft / 2).any(axis=-1).mean(axis=-1)),
+            ("speed_ft_s", travelled.mean(axis=-1) * plan.frame_rate / steps),
+        ):
+            measures[name][rows] = value
+    return measures
 
 
 def _as_candidates(plans: Sequence[Candidate | LeadPlan] | LeadPlan) -> list[Candidate]:

@@ -50,10 +50,17 @@ class Network(StgcnnNetwork):
         return ego, embedding, self.fusion_weights(embedding, class_emb, mask)
 
     def displacements(self, ego: Tensor, feats: Tensor) -> Tensor:
-        return self.head_displacements(self.head(ego), feats)
+        return self.head_displacements(self.head[0](ego), feats)
 
-    def head_displacements(self, head_out: Tensor, feats: Tensor) -> Tensor:
-        """The head's output ``[B, ..., 2]`` as displacements in feet: a residual over the ego's last
-        observed displacement in ``feats`` (constant velocity)."""
-        last = feats[:, -1, 0, :2]
-        return (head_out + last.reshape(last.shape[0], *([1] * (head_out.ndim - 2)), 2)) * DISPLACEMENT_SCALE_FT
+    def head_displacements(self, hidden: Tensor, feats: Tensor) -> Tensor:
+        """The head after its first layer, on ``hidden [B, ..., T_pred, HEAD_HIDDEN]``, as displacements in feet
+        ``[B, ..., T_pred, 2]``: a residual over the ego's last observed displacement in ``feats`` (constant velocity).
+
+        The last layer's bias and that displacement are added as one ``[B, 1.., T_pred, 2]`` tensor: ONNX
+        Runtime adds a tensor broadcast along the last two axes element by element (at 100 candidate
+        plans, the bias and the displacement took 10 ms of a 40 ms graph that way)."""
+        last = self.head[2]
+        offset = feats[:, -1, 0, :2] + last.bias  # [B, 2]
+        frames = hidden.shape[-2]
+        offset = offset[:, None].expand(-1, frames, -1).reshape(offset.shape[0], *([1] * (hidden.ndim - 3)), frames, 2)
+        return (torch.relu(hidden) @ last.weight.T + offset) * DISPLACEMENT_SCALE_FT

@@ -222,7 +222,7 @@ class Network(ours.Network):
             nn.functional.linear(ego, first.weight[:, : self.hidden], first.bias)[:, None]
             + nn.functional.linear(features, first.weight[:, self.hidden :])[:, :, None]
         )  # [B, C, K, T_pred, HEAD_HIDDEN]
-        steps = widen(self.head_displacements(self.head[1:](hidden), parts.features), self.sample_spread, axis=2)
+        steps = widen(self.head_displacements(hidden, parts.features), self.sample_spread, axis=2)
         if across and (self.route_snap or self.lateral_scale != 1.0):
             positions = torch.cumsum(steps, 3)
             route = self.route_line(plans, parts.frame, positions.mean(2))
