@@ -242,17 +242,20 @@ def _jump(
 def _place_points(
     path: _Segments, centre_index: np.ndarray, first: np.ndarray, last: np.ndarray, qx: np.ndarray, qy: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Each point's segment (flat) after ``_JUMPS`` (2) jumps from its step's centre segment ``centre_index [c, 1, T]``,
+    """Each point's segment (flat) after ``_JUMPS`` jumps from its step's centre segment ``centre_index [c, 1, T]``,
     and the unclipped fraction along it, each ``[c, K, T]``. The first jump reads the centre's segment once
-    per step, broadcast over the samples; the second's fractions are kept where it moves nothing, which
-    is most points, so only the moved ones are projected again."""
+    per step, broadcast over the samples; after each later one only the points it moved are projected
+    again (on the whatif benchmark's turning scene, the second jump moves about 10% of them)."""
     index = _jumped(centre_index, path.fraction(centre_index, qx, qy), first, last)
     fraction = path.fraction(index, qx, qy)
-    moved = _jumped(index, fraction, first, last)
-    again = np.flatnonzero(moved != index)
-    if again.size:
+    for _ in range(_JUMPS - 1):
+        moved = _jumped(index, fraction, first, last)
+        again = np.flatnonzero(moved != index)
+        if not again.size:
+            break
         fraction.ravel()[again] = path.fraction(moved.ravel()[again], qx.ravel()[again], qy.ravel()[again])
-    return moved, fraction
+        index = moved
+    return index, fraction
 
 
 def _norm(dx: np.ndarray, dy: np.ndarray) -> np.ndarray:

@@ -16,7 +16,7 @@ from followme_core.train import loop as training  # noqa: E402
 from followme_core.api import open_dataset  # noqa: E402
 from followme_core.errors import OutputError  # noqa: E402
 from followme_plugins.predictors.stgcnn import NetworkSettings, StgcnnPredictor  # noqa: E402
-from followme_plugins.trainers.imle import ImleTrainer, imle_loss  # noqa: E402
+from followme_plugins.trainers.imle import ImleTrainer, across_true_path, imle_loss  # noqa: E402
 
 from .helpers import straight_recording  # noqa: E402
 
@@ -121,6 +121,25 @@ def test_imle_loss_on_a_hand_made_case():
     loss, parts = imle_loss(samples, truth, triplet_weight=0.0, all_samples_weight=0.1)
     assert parts["all_samples"] == pytest.approx(3.5)
     assert float(loss) == pytest.approx(0.5 + 0.35)
+
+
+def test_across_weight_counts_the_error_beside_the_true_path_more():
+    # The ego drives along +x, then stands still: across is +y, then no direction.
+    truth = torch.tensor([[[5.0, 0.0], [5.0, 0.0]]])
+    assert across_true_path(truth).tolist() == [[[0.0, 1.0], [0.0, 0.0]]]
+    beside = torch.tensor([[[[5.0, 2.0], [5.0, 0.0]]]])  # 2 ft beside the path at the first step
+    ahead = torch.tensor([[[[7.0, 0.0], [5.0, 0.0]]]])  # 2 ft ahead of it
+    across = across_true_path(truth)
+    for samples in (beside, ahead):
+        assert imle_loss(samples, truth, 0.0, across=across, across_weight=1.0)[1]["fit"] == pytest.approx(1.0)  # 4 / (T x 2)
+    assert imle_loss(beside, truth, 0.0, across=across, across_weight=3.0)[1]["fit"] == pytest.approx(3.0)
+    assert imle_loss(ahead, truth, 0.0, across=across, across_weight=3.0)[1]["fit"] == pytest.approx(1.0)
+    # Where the ego stands still the loss stays plain MSE, whatever the weight.
+    still = torch.tensor([[[[5.0, 0.0], [5.0, 2.0]]]])
+    assert imle_loss(still, truth, 0.0, across=across, across_weight=3.0)[1]["fit"] == pytest.approx(1.0)
+    # The closest sample is chosen by the weighted error: 1.5 ft beside loses to 2 ft ahead.
+    both = torch.cat([torch.tensor([[[[5.0, 1.5], [5.0, 0.0]]]]), ahead], 1)
+    assert imle_loss(both, truth, 0.0, across=across, across_weight=3.0)[1]["fit"] == pytest.approx(1.0)
 
 
 def test_wrong_horizon_and_untrained_model_are_clear_errors():

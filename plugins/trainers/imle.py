@@ -37,6 +37,9 @@ class ImleRecipe(Recipe):
         predictor: the predictor whose variant it builds.
         init_from: a shipped ``stgcnn`` run folder (relative to the checkout, ``{horizon}`` filled
             in) whose weights start the network (its ``warm_start``), instead of a random start.
+        across_weight: weight of the error across the true path against the error along it (1: plain
+            MSE), in choosing the closest sample and in its loss; across is the normal of the true
+            path's direction at each step, as ``cross-track-error`` measures it.
         calibrate_spread: after training, widen the kept model's samples by the factor with the
             lowest validation best-of-K ADE (``followme_core.sample_spread``; the paper does not).
         per_horizon: fields above replaced at a horizon (e.g. ``{"5s": {"triplet_weight": 1e-5}}``).
@@ -47,6 +50,7 @@ class ImleRecipe(Recipe):
     loss_on: str = "displacements"
     triplet_weight: float = 1e-4
     all_samples_weight: float = 0.0
+    across_weight: float = 1.0
     predictor: str = "stgcnn"
     init_from: str | None = None
     calibrate_spread: bool = False
@@ -105,21 +109,34 @@ RECIPES: dict[str, ImleRecipe] = {
     # among those whose validation KDE NLL beats the Kalman filter's (README, "What ships").
     "plan-finetune-hi-lr": replace(PLAN_FINETUNE, loop=replace(PLAN_FINETUNE.loop, epochs=30, lr=1e-3)),
 }
+# `plan-finetune-hi-lr` with the error across the true path weighted more (issue 17's cross-track target).
+for _weight in (3, 8):
+    RECIPES[f"plan-finetune-across-{_weight}"] = replace(RECIPES["plan-finetune-hi-lr"], across_weight=float(_weight))
 
 #: Stream 0 is prediction's; training epoch e draws from stream TRAIN_STREAM + e.
 TRAIN_STREAM = 1
 
 
 def imle_loss(
-    samples: torch.Tensor, truth: torch.Tensor, triplet_weight: float, all_samples_weight: float = 0.0
+    samples: torch.Tensor,
+    truth: torch.Tensor,
+    triplet_weight: float,
+    all_samples_weight: float = 0.0,
+    across: torch.Tensor | None = None,
+    across_weight: float = 1.0,
 ) -> tuple[torch.Tensor, dict[str, float]]:
     """The lead-conditioned IMLE loss of ``samples [B, K, T, 2]`` against ``truth [B, T, 2]``, mean over windows.
 
-    MSE is the mean over the T x 2 coordinates (squared feet when both are in feet).
+    MSE is the mean over the T x 2 coordinates (squared feet when both are in feet). With unit
+    vectors ``across [B, T, 2]`` (zero where there is no direction) and ``across_weight``, the part of
+    each error along them counts ``across_weight`` times.
     """
     import torch
 
-    error = (samples - truth[:, None]).pow(2).mean((2, 3))  # [B, K]
+    difference = samples - truth[:, None]
+    error = difference.pow(2).mean((2, 3))  # [B, K]
+    if across is not None and across_weight != 1.0:
+        error = error + (across_weight - 1.0) * (difference * across[:, None]).sum(-1).pow(2).mean(2) / 2
     order = torch.argsort(error, dim=1)
     rows = torch.arange(samples.shape[0])
     closest, second, furthest = samples[rows, order[:, 0]], samples[rows, order[:, min(1, order.shape[1] - 1)]], samples[rows, order[:, -1]]
@@ -137,6 +154,18 @@ def displacements(positions: torch.Tensor) -> torch.Tensor:
     import torch
 
     return torch.diff(positions, dim=-2, prepend=torch.zeros_like(positions[..., :1, :]))
+
+
+def across_true_path(truth: torch.Tensor) -> torch.Tensor:
+    """Unit left normals ``[B, T, 2]`` of the true path ``truth [B, T, 2]`` (positions relative to the last
+    observed one): of its direction from the position before each step to the step's; zero where the
+    ego moves under 0.01 ft in a step, so that there the loss stays plain MSE."""
+    import torch
+
+    step = displacements(truth)
+    length = step.norm(dim=-1, keepdim=True)
+    direction = torch.where(length > 0.01, step / length.clamp_min(0.01), torch.zeros_like(step))
+    return torch.stack([-direction[..., 1], direction[..., 0]], -1)
 
 
 class ImleTrainer(RecipeTrainer):
@@ -176,9 +205,10 @@ class ImleTrainer(RecipeTrainer):
         import torch
 
         truth = frame.to_local(torch.from_numpy(centred(batch.future, batch).astype("float32")))
+        across = across_true_path(truth) if self.recipe.across_weight != 1.0 else None
         if self.recipe.loss_on == "displacements":
             local, truth = displacements(local), displacements(truth)
-        return imle_loss(local, truth, self.recipe.triplet_weight, self.recipe.all_samples_weight)
+        return imle_loss(local, truth, self.recipe.triplet_weight, self.recipe.all_samples_weight, across, self.recipe.across_weight)
 
     def fit(self, predictor: StgcnnPredictor, train: Batch, val: Batch) -> TrainReport:
         import torch
