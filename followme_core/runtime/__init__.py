@@ -349,9 +349,16 @@ class OnnxPredictor(Predictor):
 
 def relative_positions(card: dict[str, Any], future: np.ndarray) -> np.ndarray:
     """The graph's ``future [B, K, T, 2]`` (or the candidates graph's ``[B, C, K, T, 2]``, with its section of the
-    card) as float64 positions relative to the last observed ego position."""
-    future = future.astype(np.float64)
-    return np.cumsum(future, axis=-2) if card["outputs"][OUTPUT].get("kind", "positions") == "displacements" else future
+    card) as float64 positions relative to the last observed ego position.
+
+    Displacements are summed with each coordinate's frames contiguous (numpy sums along an axis whose
+    elements lie two apart about three times slower), so the positions come back in that layout: a
+    view ``[..., T, 2]`` of ``[..., 2, T]``, whose x and y are each contiguous for the measures."""
+    if card["outputs"][OUTPUT].get("kind", "positions") != "displacements":
+        return future.astype(np.float64)
+    positions = np.ascontiguousarray(np.swapaxes(future, -1, -2), dtype=np.float64)
+    np.cumsum(positions, axis=-1, out=positions)
+    return np.swapaxes(positions, -1, -2)
 
 
 def read_scene(path: str | Path) -> Scene:
