@@ -87,6 +87,8 @@ PLAN_FINETUNE = replace(
     init_from="models_onnx/checkpoints/stgcnn-default-{horizon}",
 )
 
+PLAN_FINETUNE_HI_LR = replace(PLAN_FINETUNE, loop=replace(PLAN_FINETUNE.loop, epochs=30, lr=1e-3))
+
 RECIPES: dict[str, ImleRecipe] = {
     # The paper's train.py: SGD, lr 0.001 x 0.1 every 40 epochs, 120 epochs of 128 windows, K = 20;
     # it keeps the model whose one-sample validation loss is 3% below the kept one's, checked
@@ -107,11 +109,13 @@ RECIPES: dict[str, ImleRecipe] = {
     # first try at 1e-3 was stopped after one epoch on a loaded one). At 5 s, of the learning rates
     # 3e-4 (20 epochs, `plan-finetune`), 6e-4, 1e-3 and 2e-3 (30), it has the lowest validation ADE
     # among those whose validation KDE NLL beats the Kalman filter's (README, "What ships").
-    "plan-finetune-hi-lr": replace(PLAN_FINETUNE, loop=replace(PLAN_FINETUNE.loop, epochs=30, lr=1e-3)),
+    "plan-finetune-hi-lr": PLAN_FINETUNE_HI_LR,
+    # `plan-finetune-hi-lr` with the error across the true path counted 3 or 8 times, for the 5 s
+    # cross-track target: validation cross-track unchanged (0.726 against 0.725), KDE NLL lower (4.85,
+    # 4.70 against 5.49), ADE 2% higher; not shipped (README, "What ships").
+    "plan-finetune-across-3": replace(PLAN_FINETUNE_HI_LR, across_weight=3.0),
+    "plan-finetune-across-8": replace(PLAN_FINETUNE_HI_LR, across_weight=8.0),
 }
-# `plan-finetune-hi-lr` with the error across the true path weighted more (issue 17's cross-track target).
-for _weight in (3, 8):
-    RECIPES[f"plan-finetune-across-{_weight}"] = replace(RECIPES["plan-finetune-hi-lr"], across_weight=float(_weight))
 
 #: Stream 0 is prediction's; training epoch e draws from stream TRAIN_STREAM + e.
 TRAIN_STREAM = 1
