@@ -276,7 +276,7 @@ class OnnxPredictor(Predictor):
             feeds["plan"], feeds["plan_valid"] = self._plan_feeds(getattr(batch, "lead_plan", None), batch.last_ego_position)
         feeds = self._typed(feeds)
         (future,) = self._session_for(feeds).run([OUTPUT], feeds)
-        return relative_positions(self.card, future) + batch.last_ego_position[:, None, None]
+        return absolute_positions(self.card, future, batch.last_ego_position)
 
     def predict_plans(self, scene: Scene, plans: LeadPlan, num_samples: int = 20, seed: int = 0) -> np.ndarray:
         """``[C, K, T_pred, 2]`` absolute positions in feet of ``scene``'s ego on each of the C windows of
@@ -291,7 +291,7 @@ class OnnxPredictor(Predictor):
         feeds = self._scene_feeds(batch, num_samples, seed)
         plan, valid = self._plan_feeds(plans, batch.last_ego_position)
         (future,) = session.run([OUTPUT], self._typed({**feeds, "plan": plan[None], "plan_valid": valid[None]}))
-        return relative_positions(self.card["candidates"], future)[0] + batch.last_ego_position[:, None, None]
+        return absolute_positions(self.card["candidates"], future, batch.last_ego_position[:, None])[0]
 
     def _candidates(self) -> Any:
         """The candidate-plans graph's session, made and checked against the card on first use; None without one."""
@@ -347,9 +347,18 @@ class OnnxPredictor(Predictor):
         return self.predict(Batch.from_scenes([scene], pred_len=self.pred_len), num_samples, seed)[0]
 
 
+def absolute_positions(card: dict[str, Any], future: np.ndarray, origin: np.ndarray) -> np.ndarray:
+    """The graph's ``future [B, K, T, 2]`` (or the candidates graph's ``[B, C, K, T, 2]``, with its section of the
+    card) as float64 positions in the map frame: ``relative_positions`` plus the last observed ego positions
+    ``origin [B, 2]`` (``[B, 1, 2]`` for the candidates graph), added in place."""
+    positions = relative_positions(card, future)
+    positions += origin[..., None, None, :]
+    return positions
+
+
 def relative_positions(card: dict[str, Any], future: np.ndarray) -> np.ndarray:
     """The graph's ``future [B, K, T, 2]`` (or the candidates graph's ``[B, C, K, T, 2]``, with its section of the
-    card) as float64 positions relative to the last observed ego position.
+    card) as float64 positions relative to the last observed ego position, in a new array.
 
     Displacements are summed with each coordinate's frames contiguous (numpy sums along an axis whose
     elements lie two apart about three times slower), so the positions come back in that layout: a
