@@ -148,7 +148,24 @@ class LeadPlan:
 
     def lane_plan(self) -> LeadPlan:
         """The lane as a plan of its own (``lane_positions``, same frames and mask), to measure offsets from the road."""
-        return LeadPlan(self.lane_positions, self.valid, self.first_frame, self.frame_rate)
+        return LeadPlan._of_checked(self.lane_positions, self.valid, self.first_frame, self.frame_rate, None)
+
+    @classmethod
+    def _of_checked(
+        cls, positions: np.ndarray, valid: np.ndarray, first_frame: int, frame_rate: float, lane: np.ndarray | None
+    ) -> LeadPlan:
+        """A plan made of the parts of checked plans (all their rows, or their lane), which are not checked again:
+        ``whatif`` batches hundreds of candidate plans."""
+        plan = object.__new__(cls)
+        for name, value in (
+            ("positions", positions),
+            ("valid", valid),
+            ("first_frame", first_frame),
+            ("frame_rate", frame_rate),
+            ("lane", lane),
+        ):
+            object.__setattr__(plan, name, value)
+        return plan
 
     def with_positions(self, positions: np.ndarray) -> LeadPlan:
         """This plan's frames and valid mask with other ``positions [B, P, 2]`` (finite; the invalid leading
@@ -176,7 +193,7 @@ class LeadPlan:
         if len(layouts) != 1:
             raise ShapeError(f"lead_plan: cannot batch plans of different (first_frame, frames, frame_rate) {sorted(layouts)}")
         lane = None if all(p.lane is None for p in plans) else np.concatenate([p.lane_positions for p in plans])
-        return cls(
+        return cls._of_checked(
             np.concatenate([p.positions for p in plans]),
             np.concatenate([p.valid for p in plans]),
             plans[0].first_frame,
