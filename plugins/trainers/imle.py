@@ -131,9 +131,9 @@ def imle_loss(
 ) -> tuple[torch.Tensor, dict[str, float]]:
     """The lead-conditioned IMLE loss of ``samples [B, K, T, 2]`` against ``truth [B, T, 2]``, mean over windows.
 
-    MSE is the mean over the T x 2 coordinates (squared feet when both are in feet). With unit
-    vectors ``across [B, T, 2]`` (zero where there is no direction) and ``across_weight``, the part of
-    each error along them counts ``across_weight`` times.
+    MSE is the mean over the T x 2 coordinates (squared feet when both are in feet). Given the true
+    path's unit normals ``across [B, T, 2]`` (zero where it has no direction), the part of each error
+    across the path counts ``across_weight`` times, in choosing the closest sample as in its loss.
     """
     import torch
 

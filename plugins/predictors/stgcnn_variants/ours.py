@@ -58,7 +58,7 @@ class Network(StgcnnNetwork):
 
         The last layer's bias and that displacement are added as one ``[B, 1.., T_pred, 2]`` tensor: ONNX
         Runtime adds a tensor broadcast along the last two axes element by element (at 100 candidate
-        plans, the bias and the displacement took 10 ms of a 40 ms graph that way)."""
+        plans, the bias and the displacement took 10 ms of a 47 ms graph that way, by its profiler)."""
         last = self.head[2]
         offset = feats[:, -1, 0, :2] + last.bias  # [B, 2]
         frames = hidden.shape[-2]
