@@ -30,6 +30,12 @@ and lateral scale) does on FollowMe test windows: the largest move of any sample
 
     python benchmarks/plan_studies.py across --checkpoint models_onnx/checkpoints/stgcnn-plan-8s --horizon 8s
 
+``lateral``: where the cross-track error of the best-of-20 sample comes from, on a split (validation
+by default): the ``cross-track-error`` metric (the sample with the lowest ADE), the same error of
+the sample closest across the path alone, and of the samples' mean.
+
+    python benchmarks/plan_studies.py lateral stgcnn-plan@models_onnx/checkpoints/stgcnn-plan-5s --horizon 5s
+
 ``table``: test-split rows for the README's results table of issue 17 (``followme eval``'s scores
 for each predictor and horizon, every metric including the following ones, in one table).
 
@@ -231,6 +237,25 @@ def across(args: argparse.Namespace) -> None:
         print(f"{label:<28}{int(rows.sum()):>7}{before['ade']:>13.2f}{after['ade']:>10.2f}")
 
 
+def lateral(args: argparse.Namespace) -> None:
+    from followme_core.scoring.analysis import along_across
+
+    windows = open_dataset("followme").windows(args.split, args.horizon).batch
+    truth, last = windows.future, windows.last_ego_position
+    print(
+        f"followme {args.split} at {args.horizon}, {len(windows)} windows, K = {SAMPLES}, seed {SEED}; mean |error across the true path|, ft"
+    )
+    print(f"{'predictor':<60}{'lowest-ADE sample':>19}{'closest across':>16}{'samples mean':>14}")
+    for spec in args.predictors:
+        name, _, checkpoint = spec.partition("@")
+        predictor = create_predictor(name, checkpoint or None)
+        samples = np.concatenate([predictor.predict(part, SAMPLES, SEED) for part in windows.batches(512)])  # [B, K, T, 2]
+        across = np.stack([along_across(samples[:, k] - truth, truth, last)[1] for k in range(samples.shape[1])], 1)  # [B, K, T]
+        closest_across = np.abs(across).mean(-1).min(-1).mean()
+        of_mean = np.abs(along_across(samples.mean(1) - truth, truth, last)[1]).mean()
+        print(f"{spec:<60}{cross_track_error(samples, truth, last).mean():>19.3f}{closest_across:>16.3f}{of_mean:>14.3f}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     commands = parser.add_subparsers(dest="command", required=True)
@@ -254,6 +279,10 @@ def main() -> None:
     ac.add_argument("--checkpoint", required=True)
     ac.add_argument("--horizon", default="8s")
     ac.add_argument("--far-ft", type=float, default=10.0)
+    la = commands.add_parser("lateral")
+    la.add_argument("predictors", nargs="+", help="NAME or NAME@CHECKPOINT")
+    la.add_argument("--horizon", default="5s")
+    la.add_argument("--split", default="val")
     tb = commands.add_parser("table")
     tb.add_argument("predictors", nargs="+", help="NAME or NAME@CHECKPOINT ({horizon} is filled in)")
     tb.add_argument("--dataset", default="followme")
@@ -264,7 +293,9 @@ def main() -> None:
     )
     tb.add_argument("--out", default=None, help="append one JSON line per row here")
     args = parser.parse_args()
-    {"table": table, "substitute": substitute, "twins": twins, "counterfactual": counterfactual, "across": across}[args.command](args)
+    {"table": table, "substitute": substitute, "twins": twins, "counterfactual": counterfactual, "across": across, "lateral": lateral}[
+        args.command
+    ](args)
 
 
 if __name__ == "__main__":
