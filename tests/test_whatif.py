@@ -176,3 +176,21 @@ def test_expected_speed_is_distance_travelled_over_time():
     samples[0, 0, :, 0] = 4.0 * steps  # 40 ft/s at 10 Hz
     samples[0, 1, :, 0] = 5.0 * steps  # 50 ft/s
     assert following_measures(samples, plan, start)["speed_ft_s"][0] == pytest.approx(45.0)
+
+
+def test_measures_of_many_windows_at_once_equal_those_of_each_alone(monkeypatch):
+    """The measures work a few windows at a time: a chunk boundary changes nothing, lane or no lane."""
+    import followme_core.whatif as whatif_module
+    from followme_core.testing import following_batch
+
+    batch = following_batch(num_windows=7, pred_len=30)
+    samples = batch.future[:, None] + np.random.default_rng(1).normal(0.0, 2.0, (len(batch), 6, batch.pred_len, 2))
+    start = batch.last_ego_position
+    laned = batch.lead_plan.with_positions(batch.lead_plan.positions + [0.0, 1.5])  # the recorded path becomes the lane
+    monkeypatch.setattr(whatif_module, "_POINTS_PER_CHUNK", 3 * 6 * 30)  # three windows a chunk: chunks of 3, 3 and 1
+    for plan in (batch.lead_plan, laned):
+        together = following_measures(samples, plan, start)
+        for i in range(len(batch)):
+            alone = following_measures(samples[i : i + 1], plan.select(np.array([i])), start[i : i + 1])
+            for name in together:
+                assert together[name][i] == pytest.approx(alone[name][0], abs=1e-9), name
