@@ -15,7 +15,7 @@ def test_displacements_sum_to_the_same_positions_in_either_layout():
     positions = relative_positions(DISPLACEMENTS, future)
     np.testing.assert_array_equal(positions, np.cumsum(future.astype(np.float64), axis=-2))
     assert positions.dtype == np.float64
-    assert positions[..., 0].flags.c_contiguous  # each coordinate's frames together, for the measures
+    assert positions[..., 0].strides[-1] == 8  # each coordinate's frames side by side
     np.testing.assert_array_equal(relative_positions(POSITIONS, future), future.astype(np.float64))
 
 

@@ -362,7 +362,7 @@ def relative_positions(card: dict[str, Any], future: np.ndarray) -> np.ndarray:
 
     Displacements are summed with each coordinate's frames contiguous (numpy sums along an axis whose
     elements lie two apart about three times slower), so the positions come back in that layout: a
-    view ``[..., T, 2]`` of ``[..., 2, T]``, whose x and y are each contiguous for the measures."""
+    view ``[..., T, 2]`` of ``[..., 2, T]``."""
     if card["outputs"][OUTPUT].get("kind", "positions") != "displacements":
         return future.astype(np.float64)
     positions = np.ascontiguousarray(np.swapaxes(future, -1, -2), dtype=np.float64)
