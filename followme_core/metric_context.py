@@ -41,6 +41,7 @@ CONTEXT_ARRAYS = (
     "lead_plan_valid",
     "lead_plan_first_frame",
     "lead_plan_frame_rate",
+    "lead_plan_lane",
     "frame_rate",
     "length_unit",
 )
@@ -147,6 +148,8 @@ class MetricContext:
                 lead_plan_first_frame=np.array(self.lead_plan.first_frame),
                 lead_plan_frame_rate=np.array(self.lead_plan.frame_rate),
             )
+            if self.lead_plan.lane is not None:
+                arrays["lead_plan_lane"] = self.lead_plan.lane
         if self.frame_rate is not None:
             arrays["frame_rate"] = np.array(self.frame_rate)
         arrays["length_unit"] = np.array(self.length_unit)
@@ -165,6 +168,7 @@ class MetricContext:
                 arrays["lead_plan_valid"],
                 int(arrays["lead_plan_first_frame"]),
                 float(arrays["lead_plan_frame_rate"]),
+                arrays.get("lead_plan_lane"),
             )
         frame_rate = float(arrays["frame_rate"]) if "frame_rate" in arrays else None
         unit = length_unit or (str(arrays["length_unit"]) if "length_unit" in arrays else "ft")

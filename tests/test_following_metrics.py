@@ -248,3 +248,16 @@ def test_path_projection_matches_a_search_over_every_segment():
     rows = np.arange(len(best))
     np.testing.assert_allclose(arc[0], before[best] + along[rows, best] * length[best], atol=1e-9)
     np.testing.assert_allclose(np.abs(offset[0]), np.linalg.norm(gap[rows, best], axis=-1), atol=1e-9)
+
+
+def test_a_saved_context_keeps_the_plans_lane(tmp_path):
+    from followme_core.scoring.reports import load_context
+
+    plan = following_batch().lead_plan
+    laned = plan.with_positions(plan.positions + [0.0, 2.0])  # the route 2 ft left of its lane
+    for lead_plan, lane in ((laned, plan.positions), (plan, None)):
+        path = tmp_path / "context.npz"
+        np.savez(path, **MetricContext(lead_plan=lead_plan).to_arrays())
+        loaded = load_context(path, None).lead_plan
+        np.testing.assert_array_equal(loaded.positions, lead_plan.positions)
+        assert (loaded.lane is None) if lane is None else np.array_equal(loaded.lane, lane)
