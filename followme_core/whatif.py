@@ -116,8 +116,8 @@ class _Segments:
         self.length2 = dx * dx + dy * dy
         self.ex, self.ey = dx / self.length2, dy / self.length2
         self.e0 = ax * self.ex + ay * self.ey
-        length = np.sqrt(self.length2)
-        self.nx, self.ny = -dy / length, dx / length
+        self.length = np.sqrt(self.length2)
+        self.nx, self.ny = -dy / self.length, dx / self.length
         self.n0 = ax * self.nx + ay * self.ny
 
     def fraction(self, flat_index: np.ndarray, qx: np.ndarray, qy: np.ndarray) -> np.ndarray:
@@ -161,7 +161,7 @@ class _Projector:
         self.last = self.first + segments - 1
         everything = np.broadcast_to(np.arange(segments), (num, 1, segments))
         u0, _, nearest = self.path.nearest(start[:, None], everything)  # [C, 1]
-        length = np.sqrt(self.path.length2).reshape(num, segments)
+        length = self.path.length.reshape(num, segments)
         arc = np.concatenate([np.zeros((num, 1)), np.cumsum(length, axis=1)], axis=1)  # [C, S + 1] at segment starts
         centre = points.mean(axis=1)  # [C, T, 2]
         travelled = np.cumsum(np.linalg.norm(np.diff(centre, axis=1, prepend=start[:, None]), axis=-1), axis=1)  # [C, T]
