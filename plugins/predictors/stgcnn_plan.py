@@ -31,9 +31,12 @@ class PlanNetworkSettings(NetworkSettings):
     Attributes:
         plan_first_frame: the plan's first frame relative to the ego's last observed one (<= 0;
             ``LeadPlan.first_frame`` of the data the model was trained on).
+        lateral_head: whether the network has a lateral head, which moves the line its samples are
+            snapped towards across the lead's path (``stgcnn_variants.plan.LateralHead``).
     """
 
     plan_first_frame: int = 0
+    lateral_head: bool = False
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -41,6 +44,8 @@ class PlanNetworkSettings(NetworkSettings):
             raise OptionError(
                 f"plan_first_frame: must be 0 or negative (frames before the ego's last observed one), got {self.plan_first_frame}"
             )
+        if not isinstance(self.lateral_head, bool):
+            raise OptionError(f"lateral_head: must be true or false, got {self.lateral_head!r}")
 
     @property
     def plan_frames(self) -> int:
@@ -90,8 +95,9 @@ class StgcnnPlanPredictor(StgcnnPredictor):
     route_snap = OutputSetting(
         check_route_snap,
         0.0,
-        "How far (0 to 1) the samples' mean offset across the lead's path moves onto the route-follow line "
-        "(``stgcnn_variants.plan.RouteLine``; 0: as trained; ``followme calibrate`` chooses it).",
+        "How far (0 to 1) the samples' mean offset across the lead's path moves onto the route-follow line, "
+        "moved by the lateral head's offset where the network has one (``stgcnn_variants.plan.Network.route_line``; "
+        "0: as trained; ``followme calibrate`` chooses it).",
     )
     lateral_scale = OutputSetting(
         check_lateral_scale,
@@ -101,9 +107,9 @@ class StgcnnPlanPredictor(StgcnnPredictor):
 
     def samples_and_route_lines(self, batch: Batch, num_samples: int = 20, seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """What ``followme calibrate`` moves across the lead's path: the ``predict`` samples ``[B, K, T_pred, 2]``
-        without that move (at the sample spread), and the line route-follow keeps across the path near
-        their mean, points ``[B, T_pred, 2]`` and the path's unit left normals there ``[B, T_pred, 2]``
-        (feet, map frame; ``stgcnn_variants.plan.RouteLine``)."""
+        without that move (at the sample spread), and the line they are snapped towards near their mean
+        (route-follow's, moved by the lateral head where there is one), points ``[B, T_pred, 2]`` and the
+        path's unit left normals there ``[B, T_pred, 2]`` (feet, map frame; ``stgcnn_variants.plan.Network.route_line``)."""
         import torch
 
         self.check_lengths(batch.obs_len, batch.pred_len)

@@ -16,6 +16,7 @@ from followme_core.train.recipe import BestOnValidation, EveryWindows, LoopSetti
 from followme_core.paths import CHECKOUT_ROOT
 from followme_core.sample_spread import calibrate
 from followme_plugins.predictors.stgcnn import StgcnnPredictor, centred, window_noise
+from followme_plugins.trainers.lateral_head import fit_lateral_head
 
 if TYPE_CHECKING:
     import torch
@@ -40,6 +41,8 @@ class ImleRecipe(Recipe):
         across_weight: weight of the error across the true path against the error along it (1: plain
             MSE), in choosing the closest sample and in its loss; across is the normal of the true
             path's direction at each step, as ``cross-track-error`` measures it.
+        lateral_head: build the plan network with a lateral head and, after IMLE, fit it on the train
+            split (``followme_plugins.trainers.lateral_head``; ``plan`` variant only).
         calibrate_spread: after training, widen the kept model's samples by the factor with the
             lowest validation best-of-K ADE (``followme_core.sample_spread``; the paper does not).
         per_horizon: fields above replaced at a horizon (e.g. ``{"5s": {"triplet_weight": 1e-5}}``).
@@ -53,6 +56,7 @@ class ImleRecipe(Recipe):
     across_weight: float = 1.0
     predictor: str = "stgcnn"
     init_from: str | None = None
+    lateral_head: bool = False
     calibrate_spread: bool = False
     per_horizon: dict[str, dict[str, Any]] = field(default_factory=dict)
 
@@ -115,6 +119,10 @@ RECIPES: dict[str, ImleRecipe] = {
     # 4.70 against 5.49), ADE 2% higher; not shipped (README, "What ships").
     "plan-finetune-across-3": replace(PLAN_FINETUNE_HI_LR, across_weight=3.0),
     "plan-finetune-across-8": replace(PLAN_FINETUNE_HI_LR, across_weight=8.0),
+    # `plan-finetune` and `plan-finetune-hi-lr`, then the lateral head fit on train (the same IMLE run:
+    # the head's weights are drawn apart from the network's): README, "What ships".
+    "plan-finetune-lateral": replace(PLAN_FINETUNE, lateral_head=True),
+    "plan-finetune-hi-lr-lateral": replace(PLAN_FINETUNE_HI_LR, lateral_head=True),
 }
 
 #: Stream 0 is prediction's; training epoch e draws from stream TRAIN_STREAM + e.
@@ -229,7 +237,8 @@ class ImleTrainer(RecipeTrainer):
         # to ten times slower and carry no signal; flushing them is process-wide and deterministic.
         torch.set_flush_denormal(True)
         torch.manual_seed(seed)
-        network = predictor.build(predictor.network_settings(recipe.variant, train), self.recipe_name)
+        settings = predictor.network_settings(recipe.variant, train)
+        network = predictor.build(replace(settings, lateral_head=True) if recipe.lateral_head else settings, self.recipe_name)
         if recipe.init_from is not None:
             network.warm_start(StgcnnPredictor.load(CHECKOUT_ROOT / recipe.init_from.format(horizon=self.config.horizon)).network)
         channels = network.input_channels
@@ -271,9 +280,12 @@ class ImleTrainer(RecipeTrainer):
             selection=recipe.selection,
             check=one_sample_loss,
         )
-        if not recipe.calibrate_spread:
-            return self.fit_report(result, samples=recipe.samples)
-        return self.fit_report(result, samples=recipe.samples, sample_spread=calibrate(predictor, val, recipe.samples, seed).to_json())
+        details: dict[str, Any] = {"samples": recipe.samples}
+        if recipe.lateral_head:
+            details["lateral_head"] = fit_lateral_head(network, train, val, recipe.samples, seed).to_json()
+        if recipe.calibrate_spread:
+            details["sample_spread"] = calibrate(predictor, val, recipe.samples, seed).to_json()
+        return self.fit_report(result, **details)
 
 
 @hookimpl

@@ -43,6 +43,10 @@ class Network(StgcnnNetwork):
         displacement = self.displacement_features(local) / DISPLACEMENT_SCALE_FT
         return torch.cat([displacement, local / POSITION_SCALE_FT], -1) * mask[:, None, :, None]
 
+    def observed_ego(self, feats: Tensor) -> Tensor:
+        """The ego's observed positions ``[B, T_obs, 2]`` (feet, model frame, relative to its last) in ``feats``."""
+        return feats[:, :, 0, 2:4] * POSITION_SCALE_FT
+
     def embed_conditioned(self, feats: Tensor, condition: Tensor, class_emb: Tensor, mask: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         # The others' embeddings and (with a one-row kernel) weights do not see the noise: computed once, not K times.
         embedding = self.embed(feats[:, None], mask)  # [B, 1, N, T_pred, H]

@@ -15,6 +15,12 @@ samples' mean, ``RouteLine``): their mean ``route_snap`` of the way onto it and 
 ``lateral_scale`` (``followme_core.sample_spread.across_correction``), nothing along it. Both are
 neutral (0, 1) while training; ``followme calibrate`` chooses them on validation after the sample
 spread, and the network applies them in every forward pass, so the ONNX graphs carry them.
+
+A network built with a lateral head (``PlanNetworkSettings.lateral_head``) moves that line first, by
+the offset across it that the head predicts drivers keep (``LateralHead``), so the snap pulls the
+samples' mean towards the head's line instead. IMLE trains the one sample closest to the truth, not
+a mean across the path; the head is fit after it, on the train split
+(``followme_plugins.trainers.lateral_head``).
 """
 
 from __future__ import annotations
@@ -41,6 +47,8 @@ PLAN_HIDDEN = 64
 PLAN_FEATURES = 8
 #: Feet per unit of the plan's positions.
 PLAN_SCALE_FT = 100.0
+#: Width of the lateral head's two hidden layers.
+LATERAL_HIDDEN = 128
 
 
 #: ``vector @ TO_LEFT`` turns a vector a quarter turn to the left: (x, y) -> (-y, x).
@@ -116,6 +124,14 @@ class RouteLine:
         normal = direction @ left
         return cls((point + offset * normal).reshape(batch, count, pred_len, 2), normal.reshape(batch, count, pred_len, 2))
 
+    def moved(self, offset: Tensor) -> RouteLine:
+        """The line moved across the path by ``offset [B, C, T_pred]`` (feet, to the left)."""
+        return RouteLine(self.line + offset[..., None] * self.normal, self.normal)
+
+    def offsets(self, points: Tensor) -> Tensor:
+        """How far left of the line ``points [B, C, T_pred, 2]`` (feet, model frame) lie, ``[B, C, T_pred]`` feet."""
+        return ((points - self.line) * self.normal).sum(-1)
+
 
 def kept_frames(plan_frames: int) -> list[int]:
     """Indices into the P plan frames that the encoder reads: every ``PLAN_STRIDE``-th, the last included."""
@@ -145,6 +161,48 @@ class PlanEncoder(nn.Module):
         return self.mlp(torch.relu(self.conv(x)).flatten(1)).reshape(plan.shape[0], self.pred_len, PLAN_FEATURES)
 
 
+class LateralHead(nn.Module):
+    """The offset across the route-follow line (``RouteLine``) that the samples' mean should keep,
+    ``[B, C, T_pred]`` feet to the left, from what the network has there (``inputs``): how the lead's
+    path turns from the first predicted frame (the sine and one minus the cosine of its heading
+    change) and the samples' mean offset from the line, both at every ``PLAN_STRIDE``-th predicted
+    frame (the last included), and the ego's observed positions along and across the path at the
+    first predicted frame. The inputs are standardised by ``centre`` and ``scale``, set from the
+    train split when the head is fit (``followme_plugins.trainers.lateral_head``)."""
+
+    def __init__(self, obs_len: int, pred_len: int) -> None:
+        super().__init__()
+        kept = kept_frames(pred_len)
+        self.register_buffer("kept", torch.tensor(kept, dtype=torch.int64), persistent=False)
+        width = 3 * len(kept) + 2 * obs_len
+        self.register_buffer("centre", torch.zeros(width))
+        self.register_buffer("scale", torch.ones(width))
+        self.mlp = nn.Sequential(
+            nn.Linear(width, LATERAL_HIDDEN),
+            nn.ReLU(),
+            nn.Linear(LATERAL_HIDDEN, LATERAL_HIDDEN),
+            nn.ReLU(),
+            nn.Linear(LATERAL_HIDDEN, pred_len),
+        )
+
+    def inputs(self, route: RouteLine, mean: Tensor, observed: Tensor) -> Tensor:
+        """The head's inputs ``[B, C, 3 T' + 2 T_obs]`` before standardising, from the route-follow line
+        ``route`` (``[B, C, T_pred, 2]``), the samples' mean ``mean [B, C, T_pred, 2]`` and the ego's
+        observed positions ``observed [B, T_obs, 2]`` (feet, model frame, relative to its last)."""
+        first = route.normal[:, :, :1]  # [B, C, 1, 2]
+        normal = route.normal[:, :, self.kept]
+        sine = first[..., 0] * normal[..., 1] - first[..., 1] * normal[..., 0]
+        cosine = (first * normal).sum(-1)
+        offset = ((mean - route.line)[:, :, self.kept] * normal).sum(-1)
+        tangent = torch.stack([first[..., 1], -first[..., 0]], -1)  # the left normal's quarter turn to the right
+        along, across = (observed[:, None] * tangent).sum(-1), (observed[:, None] * first).sum(-1)  # [B, C, T_obs]
+        return torch.cat([sine, 1.0 - cosine, offset, along, across], -1)
+
+    def forward(self, inputs: Tensor) -> Tensor:
+        """Offsets ``[B, C, T_pred]`` (feet, to the left of the line) from ``inputs`` (``LateralHead.inputs``)."""
+        return self.mlp((inputs - self.centre) / self.scale)
+
+
 class Network(ours.Network):
     settings: PlanNetworkSettings
 
@@ -152,6 +210,10 @@ class Network(ours.Network):
         super().__init__(settings)
         self.plan_encoder = PlanEncoder(settings.plan_frames, settings.pred_len)
         self.head = nn.Sequential(nn.Linear(self.hidden + PLAN_FEATURES, ours.HEAD_HIDDEN), nn.ReLU(), nn.Linear(ours.HEAD_HIDDEN, 2))
+        # Drawn from a copy of torch's generator, so that a network with a head draws every other
+        # weight, and trains, exactly as one without; the head's fit sets its own start.
+        with torch.random.fork_rng(devices=[]):
+            self.lateral_head = LateralHead(settings.obs_len, settings.pred_len) if settings.lateral_head else None
         #: How the samples are moved across the route-follow line (``RouteLine``,
         #: ``followme_core.sample_spread.across_correction``): their mean this fraction onto it, their
         #: spread across it scaled by ``lateral_scale`` (0 and 1 while training); the predictor stores both.
@@ -170,7 +232,7 @@ class Network(ours.Network):
             raise OptionError(f"warm start: needs an `ours` network of this horizon, got {plan_free.settings}")
         state = {k: v for k, v in plan_free.state_dict().items() if not k.startswith("head.0.")}
         missing, unexpected = self.load_state_dict(state, strict=False)
-        if unexpected or any(not k.startswith(("plan_encoder.", "head.0.")) for k in missing):
+        if unexpected or any(not k.startswith(("plan_encoder.", "head.0.", "lateral_head.")) for k in missing):
             raise OptionError(f"warm start: parameters do not match (missing {missing}, unexpected {unexpected})")
         with torch.no_grad():
             self.head[0].weight.zero_()
@@ -210,7 +272,7 @@ class Network(ours.Network):
         encoder once per candidate, and the head's first layer is split into its embedding and plan
         columns, so only an add, a ReLU and the last layer run per (candidate, sample, frame). Then,
         with ``across`` and a route snap or lateral scale set, the samples move across the lead's path
-        (``RouteLine``, ``across_correction``).
+        (``route_line``, ``across_correction``).
         """
         contributions = parts.contributions if contributors is None else parts.contributions * contributors[:, None, :, None, None]
         ego = parts.own + contributions.sum(2)  # [B, K, T_pred, H]
@@ -225,7 +287,7 @@ class Network(ours.Network):
         steps = widen(self.head_displacements(hidden, parts.features), self.sample_spread, axis=2)
         if across and (self.route_snap or self.lateral_scale != 1.0):
             positions = torch.cumsum(steps, 3)
-            route = self.route_line(plans, parts.frame, positions.mean(2))
+            route = self.route_line(plans, parts, positions.mean(2))
             correction = torch.cat(
                 across_correction(positions, route.line[:, :, None], route.normal[:, :, None], self.route_snap, self.lateral_scale, axis=2),
                 -1,
@@ -233,10 +295,38 @@ class Network(ours.Network):
             steps = steps + correction - torch.cat([torch.zeros_like(correction[..., :1, :]), correction[..., :-1, :]], 3)
         return steps, parts.weights, parts.frame
 
-    def route_line(self, plans: Tensor, frame: ModelFrame, mean: Tensor) -> RouteLine:
+    def route_line(self, plans: Tensor, parts: FusionParts, mean: Tensor) -> RouteLine:
+        """The line the samples' mean is snapped towards on ``plans [B, C, P, 2]`` (feet relative to the ego,
+        map axes), near the samples' mean ``mean [B, C, T_pred, 2]`` (the model frame of ``parts``): the
+        route-follow line, moved by the lateral head's offset where the network has one."""
+        route = self.route_follow_line(plans, parts.frame, mean)
+        if self.lateral_head is None:
+            return route
+        return route.moved(self.lateral_head(self.head_inputs(route, mean, parts)))
+
+    def route_follow_line(self, plans: Tensor, frame: ModelFrame, mean: Tensor) -> RouteLine:
         """The route-follow line on ``plans [B, C, P, 2]`` (feet relative to the ego, map axes) near the samples'
         mean ``mean [B, C, T_pred, 2]`` (the model ``frame``)."""
         return RouteLine.of(plans @ frame.rotation.transpose(1, 2)[:, None], mean)
+
+    def lateral_examples(
+        self, obs: Tensor, classes: Tensor, mask: Tensor, plan: Tensor, plan_valid: Tensor, noise: Tensor, future: Tensor
+    ) -> tuple[Tensor, Tensor, Tensor]:
+        """What the lateral head is fit on: its inputs ``[B, F]`` (``LateralHead.inputs``, before standardising),
+        and the offsets from the route-follow line ``[B, T_pred]`` (feet, to the left) of the true future and
+        of the samples' mean, from ``batch_inputs``, the noise and ``future [B, T_pred, 2]`` (feet, map axes,
+        centred as the inputs)."""
+        parts = self.fuse(obs, classes, mask, noise)
+        steps, _, frame = self.candidate_steps(parts, plan[:, None], plan_valid[:, None], across=False)
+        mean = torch.cumsum(steps, 3).mean(2)  # [B, 1, T_pred, 2]
+        route = self.route_follow_line(plan[:, None], frame, mean)
+        return self.head_inputs(route, mean, parts)[:, 0], route.offsets(frame.to_local(future)[:, None])[:, 0], route.offsets(mean)[:, 0]
+
+    def head_inputs(self, route: RouteLine, mean: Tensor, parts: FusionParts) -> Tensor:
+        """``LateralHead.inputs`` on the route-follow line ``route``, the samples' ``mean`` and the ego's observation in ``parts``."""
+        if self.lateral_head is None:
+            raise OptionError("lateral head: this network has none (built without PlanNetworkSettings.lateral_head)")
+        return self.lateral_head.inputs(route, mean, self.observed_ego(parts.features))
 
     def samples_and_route_lines(
         self, obs: Tensor, classes: Tensor, mask: Tensor, plan: Tensor, plan_valid: Tensor, noise: Tensor
@@ -247,7 +337,7 @@ class Network(ours.Network):
         parts = self.fuse(obs, classes, mask, noise)
         steps, _, frame = self.candidate_steps(parts, plan[:, None], plan_valid[:, None], across=False)
         positions = torch.cumsum(steps[:, 0], 2)
-        route = self.route_line(plan[:, None], frame, positions.mean(1)[:, None])
+        route = self.route_line(plan[:, None], parts, positions.mean(1)[:, None])
         return frame.to_map(positions), frame.to_map(route.line[:, 0]), frame.vectors_to_map(route.normal[:, 0])
 
 
