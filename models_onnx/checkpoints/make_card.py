@@ -8,8 +8,9 @@ place: then RUN_DIR is NAME and the card carries the import's provenance), EVAL.
 the paper's own K). Copies the model, its log and config (not the resumable
 train_state.pt), and writes model_card.json: recipe, seed, training command, epochs, the data
 fingerprint (SHA-256 over the data files' SHA-256s, checked against the project's manifest),
-validation and test metrics with K and the protocol, the sample spread `followme calibrate` chose
-on validation (its calibration.json) where there is one, and the commit.
+validation and test metrics with K and the protocol, the sample spread chosen on validation (by
+`followme calibrate`, its calibration.json, else by the training run itself) where there is one, a plan
+model's lateral-head fit where it has one, and the commit.
 """
 
 from __future__ import annotations
@@ -88,6 +89,10 @@ def main(run: Path, eval_json: Path, dest: Path, *more_evals: Path) -> None:
     calibration = run / "calibration.json"
     if calibration.exists():
         origin["sample_spread"] = json.loads(calibration.read_text())
+    elif "sample_spread" in summary:
+        origin["sample_spread"] = summary["sample_spread"]
+    if "lateral_head" in summary:
+        origin["lateral_head"] = summary["lateral_head"]
     card = {
         "model": run_info["predictor"],
         "horizon": config["horizon"],
