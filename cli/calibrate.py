@@ -31,9 +31,9 @@ def calibrate_command(
     """Widen the model's K samples about their mean by the factor (1 = as trained) with the lowest
     best-of-K ADE on the validation split, and store it with the model. A model that reads the
     lead's plan (stgcnn-plan) is then calibrated across the lead's path at that spread: the route
-    snap (how far the samples' mean moves onto the line route-follow drives; 0 = as trained) and
-    the lateral scale (of their spread across it; 1 = as trained) with the lowest ADE among the
-    pairs that do not raise the validation KDE NLL.
+    snap (how far the samples' mean moves onto the line route-follow drives, moved by the model's
+    lateral head where it has one; 0 = as trained) and the lateral scale (of their spread across
+    it; 1 = as trained) with the lowest ADE among the pairs that do not raise the validation KDE NLL.
 
     IMLE-trained samples come out tighter than the errors they make; both are chosen on
     validation only, and `followme export` carries them into the ONNX graph.

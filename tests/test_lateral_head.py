@@ -133,3 +133,19 @@ def test_both_onnx_graphs_carry_the_head(windows, tmp_path):  # noqa: F811
 def test_the_lateral_recipes_are_their_plan_recipes_with_the_head():
     for name, base in [("plan-finetune-lateral", "plan-finetune"), ("plan-finetune-hi-lr-lateral", "plan-finetune-hi-lr")]:
         assert RECIPES[name] == replace(RECIPES[base], lateral_head=True)
+
+
+def test_a_lateral_recipe_trains_then_fits_the_head_then_calibrates_and_saves_it(tmp_path):
+    from followme_core import TrainConfig
+    from followme_plugins.trainers.imle import ImleTrainer
+
+    data = open_dataset("synthetic-plans", num_recordings=(2, 1, 1), duration_s=40.0)
+    train, val = data.windows("train", HORIZON).batch, data.windows("val", HORIZON).batch
+    predictor = StgcnnPlanPredictor()
+    config = TrainConfig(out_dir=tmp_path, horizon=HORIZON, epochs=1, recipe="plan-finetune-lateral")
+    summary = ImleTrainer(config).fit(predictor, train, val).summary
+    assert predictor.settings.lateral_head and summary["lateral_head"]["train_windows"] == len(train)
+    assert summary["sample_spread"]["across_path"]["route_snap"] == predictor.route_snap
+    predictor.save(tmp_path)
+    loaded = StgcnnPlanPredictor.load(tmp_path)
+    np.testing.assert_array_equal(loaded.predict(val, 6, seed=1), predictor.predict(val, 6, seed=1))

@@ -291,5 +291,7 @@ class ImleTrainer(RecipeTrainer):
 @hookimpl
 def register_trainers(register):
     register(
-        "imle", ImleTrainer, description="lead-conditioned IMLE for stgcnn (recipes: paper, default) and stgcnn-plan (plan, plan-finetune)"
+        "imle",
+        ImleTrainer,
+        description="lead-conditioned IMLE for stgcnn (recipes: paper, default) and stgcnn-plan (plan, plan-finetune, plan-finetune-lateral, ...)",
     )

@@ -16,6 +16,7 @@ from dataclasses import asdict, dataclass
 from typing import TYPE_CHECKING, Any
 
 from followme_core import Batch, OptionError
+from followme_core.errors import TrainingDivergedError
 from followme_plugins.predictors.stgcnn import centred, window_noise
 
 if TYPE_CHECKING:
@@ -87,10 +88,11 @@ def fit_lateral_head(network: Network, train: Batch, val: Batch, num_samples: in
     with torch.no_grad():
         head.centre.copy_(x_train.mean(0))
         head.scale.copy_(x_train.std(0).clamp_min(1e-6))
-    torch.manual_seed(seed)
-    for layer in head.mlp:
-        if isinstance(layer, torch.nn.Linear):
-            layer.reset_parameters()
+    with torch.random.fork_rng(devices=[]):  # the caller's generator is left as it was
+        torch.manual_seed(seed)
+        for layer in head.mlp:
+            if isinstance(layer, torch.nn.Linear):
+                layer.reset_parameters()
     optimizer = torch.optim.AdamW(head.parameters(), lr=LR, weight_decay=WEIGHT_DECAY)
 
     def val_error() -> float:
@@ -99,7 +101,6 @@ def fit_lateral_head(network: Network, train: Batch, val: Batch, num_samples: in
 
     best_error, best_epoch, best_state = float("inf"), 0, None
     for epoch in range(EPOCHS):
-        head.train()
         order = torch.from_numpy(epoch_order(len(x_train), seed, epoch))
         for start in range(0, len(order), BATCH_SIZE):
             rows = order[start : start + BATCH_SIZE]
@@ -107,10 +108,10 @@ def fit_lateral_head(network: Network, train: Batch, val: Batch, num_samples: in
             optimizer.zero_grad()
             loss.backward()
             optimizer.step()
-        head.eval()
         if (epoch + 1) % VALIDATE_EVERY == 0 and (error := val_error()) < best_error:
             best_error, best_epoch, best_state = error, epoch + 1, {k: v.clone() for k, v in head.state_dict().items()}
-    assert best_state is not None  # EPOCHS >= VALIDATE_EVERY
+    if best_state is None:
+        raise TrainingDivergedError("lateral head: its validation error was not a finite number at any check")
     head.load_state_dict(best_state)
     return LateralFit(
         EPOCHS,
