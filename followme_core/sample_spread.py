@@ -8,7 +8,7 @@ of a trained model, stored with it and applied inside its forward pass (so the O
 carries it), chosen by ``choose_spread`` on the validation split. A model that reads the lead's
 plan (``stgcnn-plan``) is then calibrated across the lead's path (``across_correction``, applied
 in its forward pass like the spread): its samples' mean offset from the line route-follow keeps
-(``stgcnn_variants/plan.py``) is pulled ``route_snap`` of the way onto it, and their spread across
+(``stgcnn_variants/plan.py``; moved by the model's lateral head where it has one) is pulled ``route_snap`` of the way onto it, and their spread across
 it scaled by ``lateral_scale``, the pair chosen at that spread by ``choose_across``: lowest ADE
 among the pairs that do not raise the KDE NLL.
 

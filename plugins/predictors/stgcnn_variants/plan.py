@@ -214,8 +214,8 @@ class Network(ours.Network):
         # weight, and trains, exactly as one without; the head's fit sets its own start.
         with torch.random.fork_rng(devices=[]):
             self.lateral_head = LateralHead(settings.obs_len, settings.pred_len) if settings.lateral_head else None
-        #: How the samples are moved across the route-follow line (``RouteLine``,
-        #: ``followme_core.sample_spread.across_correction``): their mean this fraction onto it, their
+        #: How the samples are moved across the line of ``route_line`` (route-follow's, moved by the lateral head
+        #: where there is one; ``followme_core.sample_spread.across_correction``): their mean this fraction onto it, their
         #: spread across it scaled by ``lateral_scale`` (0 and 1 while training); the predictor stores both.
         self.route_snap = 0.0
         self.lateral_scale = 1.0
@@ -332,7 +332,7 @@ class Network(ours.Network):
         self, obs: Tensor, classes: Tensor, mask: Tensor, plan: Tensor, plan_valid: Tensor, noise: Tensor
     ) -> tuple[Tensor, Tensor, Tensor]:
         """The samples before any move across the lead's path (at the sample spread), positions ``[B, K, T_pred, 2]``,
-        and the route-follow line near their mean, points ``[B, T_pred, 2]`` and unit normals ``[B, T_pred, 2]``;
+        and the line of ``route_line`` near their mean, points ``[B, T_pred, 2]`` and unit normals ``[B, T_pred, 2]``;
         feet, map axes (relative to the centred inputs' origin), from ``batch_inputs`` and the noise."""
         parts = self.fuse(obs, classes, mask, noise)
         steps, _, frame = self.candidate_steps(parts, plan[:, None], plan_valid[:, None], across=False)
