@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import click
 
@@ -56,4 +57,11 @@ def train(
         echo_json({"out": str(out), "trainer": run["trainer"], "summary": run["summary"]})
     else:
         for key, value in run["summary"].items():
-            click.echo(f"{key}: {value}")
+            click.echo(f"{key}: {without_tried(value)}")
+
+
+def without_tried(value: Any) -> Any:
+    """``value`` with every ``tried`` list of a calibration dropped (hundreds of grid rows; ``--json`` keeps them)."""
+    if isinstance(value, dict):
+        return {k: without_tried(v) for k, v in value.items() if k != "tried"}
+    return value

@@ -97,3 +97,11 @@ def test_data_info_reports_files_minutes_and_filtered_windows(real_data):
     assert [splits[s]["files"] for s in ("train", "val", "test")] == [26, 9, 15]
     test_3s = splits["test"]["windows"]["3s"]
     assert test_3s == {"candidates": 4686, "removed": {"intersections": 1319}, "kept": 3367, "skipped_files": {}}
+
+
+def test_train_prints_calibrations_without_their_grids():
+    from followme_cli.train import without_tried
+
+    summary = {"spread": 1.5, "tried": [{"spread": 1.0}], "across_path": {"route_snap": 0.9, "tried": [{}]}}
+    assert without_tried(summary) == {"spread": 1.5, "across_path": {"route_snap": 0.9}}
+    assert without_tried(20) == 20
