@@ -316,11 +316,11 @@ class Network(ours.Network):
         and the offsets from the route-follow line ``[B, T_pred]`` (feet, to the left) of the true future and
         of the samples' mean, from ``batch_inputs``, the noise and ``future [B, T_pred, 2]`` (feet, map axes,
         centred as the inputs)."""
-        parts = self.fuse(obs, classes, mask, noise)
-        steps, _, frame = self.candidate_steps(parts, plan[:, None], plan_valid[:, None], across=False)
-        mean = torch.cumsum(steps, 3).mean(2)  # [B, 1, T_pred, 2]
-        route = self.route_follow_line(plan[:, None], frame, mean)
-        return self.head_inputs(route, mean, parts)[:, 0], route.offsets(frame.to_local(future)[:, None])[:, 0], route.offsets(mean)[:, 0]
+        positions, parts = self.unmoved_positions(obs, classes, mask, plan, plan_valid, noise)
+        mean = positions.mean(1)[:, None]  # [B, 1, T_pred, 2]
+        route = self.route_follow_line(plan[:, None], parts.frame, mean)
+        local_future = parts.frame.to_local(future)[:, None]
+        return self.head_inputs(route, mean, parts)[:, 0], route.offsets(local_future)[:, 0], route.offsets(mean)[:, 0]
 
     def head_inputs(self, route: RouteLine, mean: Tensor, parts: FusionParts) -> Tensor:
         """``LateralHead.inputs`` on the route-follow line ``route``, the samples' ``mean`` and the ego's observation in ``parts``."""
@@ -334,11 +334,19 @@ class Network(ours.Network):
         """The samples before any move across the lead's path (at the sample spread), positions ``[B, K, T_pred, 2]``,
         and the line of ``route_line`` near their mean, points ``[B, T_pred, 2]`` and unit normals ``[B, T_pred, 2]``;
         feet, map axes (relative to the centred inputs' origin), from ``batch_inputs`` and the noise."""
-        parts = self.fuse(obs, classes, mask, noise)
-        steps, _, frame = self.candidate_steps(parts, plan[:, None], plan_valid[:, None], across=False)
-        positions = torch.cumsum(steps[:, 0], 2)
+        positions, parts = self.unmoved_positions(obs, classes, mask, plan, plan_valid, noise)
         route = self.route_line(plan[:, None], parts, positions.mean(1)[:, None])
+        frame = parts.frame
         return frame.to_map(positions), frame.to_map(route.line[:, 0]), frame.vectors_to_map(route.normal[:, 0])
+
+    def unmoved_positions(
+        self, obs: Tensor, classes: Tensor, mask: Tensor, plan: Tensor, plan_valid: Tensor, noise: Tensor
+    ) -> tuple[Tensor, FusionParts]:
+        """The samples before any move across the lead's path (at the sample spread), positions ``[B, K, T_pred, 2]``
+        (feet, model frame), and the fusion parts they came from (their frame, the ego's observation)."""
+        parts = self.fuse(obs, classes, mask, noise)
+        steps, _, _ = self.candidate_steps(parts, plan[:, None], plan_valid[:, None], across=False)
+        return torch.cumsum(steps[:, 0], 2), parts
 
 
 class SampledPlanStgcnn(nn.Module):
