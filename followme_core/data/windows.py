@@ -64,20 +64,27 @@ def cut_windows(recording: np.ndarray, protocol: WindowProtocol, starts: np.ndar
         future ``[W, pred_len, 2]`` of the ego; feet.
     """
     frames = starts[:, None] + np.arange(protocol.obs_len)
-    obs = recording[frames, :, :2]  # [W, T_obs, N, 2]
+    obs, mask = nearby_rows(recording[frames, :, :2], protocol)
+    future_frames = starts[:, None] + protocol.obs_len + np.arange(protocol.pred_len)
+    future = recording[future_frames, 0, :2]
+    return obs, mask, future
+
+
+def nearby_rows(obs: np.ndarray, protocol: WindowProtocol) -> tuple[np.ndarray, np.ndarray]:
+    """The rows of observed windows ``obs [W, obs_len, N, 2]`` (feet, row 0 the ego) that a window keeps:
+    the ``fixed_rows``, and every other whose mean distance to the ego over the observed frames is below
+    ``neighbour_radius``; kept rows first in their order, then zero padding, as ``[W, obs_len, N_max, 2]``
+    with mask ``[W, N_max]``. The closed-loop simulation keeps its windows' rows with this too."""
     mean_distance = np.linalg.norm(obs - obs[:, :, :1], axis=-1).mean(axis=1)  # [W, N]
     keep = mean_distance < protocol.neighbour_radius
     keep[:, : protocol.fixed_rows] = True
     # Stable sort moves the kept rows to the front, in their recorded order.
     order = np.argsort(~keep, axis=1, kind="stable")
-    num = max(int(keep.sum(1).max()), 1) if len(starts) else 1
+    num = max(int(keep.sum(1).max()), 1) if len(obs) else 1
     order = order[:, :num]
     obs = np.take_along_axis(obs, order[:, None, :, None], axis=2)
     mask = np.take_along_axis(keep, order, axis=1)
-    obs = np.where(mask[:, None, :, None], obs, 0.0)
-    future_frames = starts[:, None] + protocol.obs_len + np.arange(protocol.pred_len)
-    future = recording[future_frames, 0, :2]
-    return obs, mask, future
+    return np.where(mask[:, None, :, None], obs, 0.0), mask
 
 
 def cut_lead_plans(recording: np.ndarray, protocol: WindowProtocol, starts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -91,16 +98,25 @@ def cut_lead_plans(recording: np.ndarray, protocol: WindowProtocol, starts: np.n
     Returns:
         positions ``[W, P, 2]`` feet, valid ``[W, P]`` bool, lead_future ``[W, pred_len, 2]`` feet.
     """
-    first = protocol.lead_plan_from
-    assert first is not None
+    assert protocol.lead_plan_from is not None
     last = starts + protocol.obs_len - 1
-    frames = last[:, None] + np.arange(first, protocol.pred_len + 1)  # [W, P]
-    positions = recording[np.maximum(frames, 0), 1, :2]
-    distance = np.linalg.norm(positions - recording[last, 0, None, :2], axis=-1)
+    positions, valid = plan_rows(recording[:, 1, :2], recording[last, 0, :2], last, protocol.lead_plan_from, protocol.pred_len)
+    return positions, valid, positions[:, -protocol.pred_len :]
+
+
+def plan_rows(lead: np.ndarray, ego_last: np.ndarray, last: np.ndarray, first: int, pred_len: int) -> tuple[np.ndarray, np.ndarray]:
+    """Plan windows cut from the lead's track ``lead [F, 2]`` (feet, one row per recording frame) for windows
+    whose last observed frame is ``last [W]`` and whose ego was then at ``ego_last [W, 2]``: positions
+    ``[W, P, 2]`` of frames ``last + first .. last + pred_len`` and valid ``[W, P]`` from the frame, at most
+    ``last``, where the lead passed nearest ``ego_last`` (``cut_lead_plans``' definition, which the
+    closed-loop simulation shares so that a plan model sees there what it saw in training)."""
+    frames = last[:, None] + np.arange(first, pred_len + 1)  # [W, P]
+    positions = lead[np.maximum(frames, 0)]
+    distance = np.linalg.norm(positions - ego_last[:, None, :], axis=-1)
     searched = (frames >= 0) & (np.arange(frames.shape[1]) <= -first)
     nearest = np.where(searched, distance, np.inf).argmin(axis=1)
     valid = np.arange(frames.shape[1]) >= nearest[:, None]
-    return positions, valid, positions[:, -protocol.pred_len :]
+    return positions, valid
 
 
 def build_windows(

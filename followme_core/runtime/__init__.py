@@ -271,7 +271,17 @@ class OnnxPredictor(Predictor):
 
     def predict(self, batch: Batch, num_samples: int = 20, seed: int = 0) -> np.ndarray:
         """``[B, K, T_pred, 2]`` absolute positions in feet for ``batch``."""
-        feeds = self._scene_feeds(batch, num_samples, seed)
+        return self.predict_with_noise(batch, standard_normal(seed, batch, (num_samples, *self.noise_dims)))
+
+    def predict_with_noise(self, batch: Batch, noise: np.ndarray) -> np.ndarray:
+        """``[B, K, T_pred, 2]`` absolute positions in feet for ``batch`` on the given standard normal draws
+        ``noise [B, K, *noise_dims]`` (K samples per window): ``predict`` with noise the caller draws, as the
+        closed-loop simulation does from each driver's own stream."""
+        noise = np.asarray(noise)
+        if noise.ndim != 2 + len(self.noise_dims) or noise.shape[0] != len(batch) or tuple(noise.shape[2:]) != self.noise_dims:
+            dims = ", ".join(str(d) for d in self.noise_dims)
+            raise ShapeError(f"noise: {self.path.name} reads noise [{len(batch)}, K{', ' if dims else ''}{dims}], got shape {noise.shape}")
+        feeds = self._scene_feeds(batch, noise)
         if self.plan_form is not None:
             feeds["plan"], feeds["plan_valid"] = self._plan_feeds(getattr(batch, "lead_plan", None), batch.last_ego_position)
         feeds = self._typed(feeds)
@@ -288,7 +298,7 @@ class OnnxPredictor(Predictor):
         if session is None:
             return self.predict(Batch.for_plans(scene, plans), num_samples, seed)
         batch = Batch.from_scenes([replace(scene, future=None, lead_plan=None, lead_future=None)], plans.pred_len)
-        feeds = self._scene_feeds(batch, num_samples, seed)
+        feeds = self._scene_feeds(batch, standard_normal(seed, batch, (num_samples, *self.noise_dims)))
         plan, valid = self._plan_feeds(plans, batch.last_ego_position)
         (future,) = session.run([OUTPUT], self._typed({**feeds, "plan": plan[None], "plan_valid": valid[None]}))
         return absolute_positions(self.card["candidates"], future, batch.last_ego_position[:, None])[0]
@@ -302,8 +312,8 @@ class OnnxPredictor(Predictor):
             self._candidates_session = session
         return self._candidates_session
 
-    def _scene_feeds(self, batch: Batch, num_samples: int, seed: int) -> dict[str, np.ndarray]:
-        """The graph's inputs but the plan for ``batch`` (float64), after checking that the model can predict it."""
+    def _scene_feeds(self, batch: Batch, noise: np.ndarray) -> dict[str, np.ndarray]:
+        """The graph's inputs but the plan for ``batch`` and ``noise`` (float64), after checking that the model can predict it."""
         if batch.pred_len != self.pred_len:
             raise OptionError(f"{self.path.name}: predicts {self.pred_len} frames ({self.horizon}); the windows ask for {batch.pred_len}")
         if batch.obs_len != self.obs_len:
@@ -314,7 +324,7 @@ class OnnxPredictor(Predictor):
             "obs": (batch.obs - batch.last_ego_position[:, None, None]) * batch.mask[:, None, :, None],
             "classes": batch.classes,
             "mask": batch.mask,
-            "noise": standard_normal(seed, batch, (num_samples, *self.noise_dims)),
+            "noise": noise,
         }
 
     def _typed(self, feeds: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
