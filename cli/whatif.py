@@ -21,6 +21,7 @@ from .options import (
     model_sampling_options,
     parse_predictor_options,
     predictor_option_values,
+    stacked,
 )
 
 EDIT_OPTIONS = {"shift_lateral": "--shift-lateral", "speed_scale": "--speed-scale", "turn_radius_scale": "--turn-radius-scale"}
@@ -61,7 +62,7 @@ def _rows(results: list[Any]) -> list[list[Any]]:
     return [[r.label, *(r.measures[key] for _, key in TABLE)] for r in results]
 
 
-def _load_model(model_path: str | None, predictor_spec: str | None, option_values: tuple[str, ...], threads: int) -> Any:
+def load_plan_model(model_path: str | None, predictor_spec: str | None, option_values: tuple[str, ...], threads: int) -> Any:
     if (model_path is None) == (predictor_spec is None):
         raise click.UsageError("give the model: --model FILE.onnx or --predictor NAME[@RUN_DIR] (one of them)")
     if model_path is not None:
@@ -86,6 +87,33 @@ def _horizon_frames(predictor: Any, horizon: str | None, frame_rate: float) -> i
     return frames
 
 
+#: The plan edits, as ``shifts``, ``speeds`` and ``radii`` (each a tuple of values; ``edit_values`` reads them).
+edit_options = stacked(
+    click.option(
+        "--shift-lateral",
+        "shifts",
+        type=float,
+        multiple=True,
+        help="Edit: move the lead's path FT feet sideways (left positive); repeatable.",
+    ),
+    click.option(
+        "--speed-scale", "speeds", type=float, multiple=True, help="Edit: the lead drives X times as fast from now on; repeatable."
+    ),
+    click.option(
+        "--turn-radius-scale",
+        "radii",
+        type=float,
+        multiple=True,
+        help="Edit: the lead takes its turns with X times their radius; repeatable.",
+    ),
+)
+
+
+def edit_values(shifts: tuple[float, ...], speeds: tuple[float, ...], radii: tuple[float, ...]) -> dict[str, list[float]]:
+    """The edit options' values as edit name -> values, leaving out the edits not given."""
+    return {name: list(values) for name, values in zip(EDIT_OPTIONS, (shifts, speeds, radii)) if values}
+
+
 @click.command("whatif")
 @model_option(help="An exported .onnx model that reads the lead's plan (its card beside it).")
 @click.option(
@@ -107,13 +135,7 @@ def _horizon_frames(predictor: Any, horizon: str | None, frame_rate: float) -> i
     multiple=True,
     help="A candidate plan file (space-time JSON form); repeat for more. With --input the first is the plan edits apply to.",
 )
-@click.option(
-    "--shift-lateral", "shifts", type=float, multiple=True, help="Edit: move the lead's path FT feet sideways (left positive); repeatable."
-)
-@click.option("--speed-scale", "speeds", type=float, multiple=True, help="Edit: the lead drives X times as fast from now on; repeatable.")
-@click.option(
-    "--turn-radius-scale", "radii", type=float, multiple=True, help="Edit: the lead takes its turns with X times their radius; repeatable."
-)
+@edit_options
 @click.option("--optimise", is_flag=True, help="Grid search over --grid for the best candidate (exhaustive, deterministic).")
 @click.option(
     "--grid", "grid_specs", multiple=True, help="With --optimise: NAME=LOW:HIGH:COUNT, e.g. shift-lateral=-6:6:13; repeat per edit."
@@ -175,7 +197,7 @@ def whatif(
     --turn-radius-scale values. All run through the model in one batched call. The measures are the
     model's prediction, not a measurement of drivers.
     """
-    predictor = _load_model(model_path, predictor_spec, option_values, threads)
+    predictor = load_plan_model(model_path, predictor_spec, option_values, threads)
     if getattr(predictor, "plan_form", None) is None:
         raise OptionError(
             f"{model_path or predictor_spec} takes no lead plan, so candidate plans cannot change its prediction; use a plan-using model"
@@ -197,7 +219,7 @@ def whatif(
             raise click.UsageError("--input needs at least one --plan FILE (the scene file holds no lead plan)")
         scene = api.read_scene(input_path)
         base, plans = plans[0], plans[1:]
-    edits = {name: list(values) for name, values in zip(EDIT_OPTIONS, (shifts, speeds, radii)) if values}
+    edits = edit_values(shifts, speeds, radii)
     if optimise:
         if edits:
             raise click.UsageError("--optimise searches --grid; give edit values there (NAME=LOW:HIGH:COUNT), not as --shift-lateral etc.")

@@ -651,3 +651,79 @@ def plot_whatif(scene: Scene, plans: Sequence[LeadPlan], results: Sequence[WhatI
     from followme_core.scoring.plotting import plot_whatif as draw
 
     draw(scene, plans, results, Path(out), title)
+
+
+def default_simulator(threads: int = 1) -> Predictor:
+    """The shipped simulator model (``models_onnx/simulator.onnx`` with its card), run by onnxruntime."""
+    from followme_core.simulation.rollout import DEFAULT_SIMULATOR
+
+    if not DEFAULT_SIMULATOR.is_file():
+        raise CheckpointError(
+            f"{DEFAULT_SIMULATOR}: the default simulator model is not installed; pass --model FILE.onnx or --predictor NAME[@RUN]"
+        )
+    return load_model(DEFAULT_SIMULATOR, threads)
+
+
+def simulate(
+    recording: str | Path,
+    model: Predictor | str | Path | None = None,
+    *,
+    start_frame: int = 0,
+    edits: Mapping[str, Sequence[float]] | None = None,
+    drivers: int = 32,
+    replan_s: float = 1.0,
+    seed: int = 0,
+    threads: int = 1,
+    lane_width_ft: float = 12.0,
+    frame_rate: float = 10.0,
+) -> Any:
+    """Closed-loop rollouts of ``drivers`` simulated drivers over the route of ``recording`` (``[T, N, 5]`` .npy,
+    row 1 the lead) with their route-level measures (``followme simulate``): a ``simulation.measures.Simulation``.
+
+    Candidates: the recorded plan, then the whole-route plan edited by every combination of ``edits``
+    (edit name -> values, as ``whatif``'s). ``model``: a plan-reading predictor, an exported ``.onnx``,
+    or None for the shipped simulator (``default_simulator``). See ``simulation.rollout.simulate``.
+    """
+    from followme_core.data.recordings import load_recording
+    from followme_core.simulation.measures import Simulation, recorded_driver_measures, rollout_measures
+    from followme_core.simulation.rollout import simulate as roll_out
+    from followme_core.whatif import edit_grid
+
+    path = Path(recording)
+    array = load_recording(path)
+    predictor = default_simulator(threads) if model is None else model
+    candidates = [{}, *(edit_grid(edits) if edits else [])]
+    rollouts = roll_out(
+        predictor,
+        array,
+        path.stem,
+        drivers=drivers,
+        start_frame=start_frame,
+        replan_s=replan_s,
+        seed=seed,
+        edits=candidates,
+        frame_rate=frame_rate,
+        threads=threads,
+    )
+    return Simulation(
+        rollouts,
+        rollout_measures(rollouts, array, lane_width_ft),
+        recorded_driver_measures(rollouts, array, lane_width_ft),
+        array[:, 1, :2],
+        lane_width_ft,
+        seed,
+    )
+
+
+def save_rollouts(rollouts: Any, path: str | Path) -> None:
+    """``followme simulate --save``: the rollouts as ``.npz`` (``ego``, ``frames``, ``lead``, ``labels``; no pickle)."""
+    from followme_core.simulation.rollout import save_rollouts as write
+
+    write(rollouts, path)
+
+
+def plot_rollouts(simulation: Any, out: str | Path) -> None:
+    """``followme simulate --plot``: the route with every driver's path and the lead's, one panel per candidate."""
+    from followme_core.simulation.plotting import plot_rollouts as draw
+
+    draw(simulation.rollouts, simulation.route, Path(out))

@@ -2,8 +2,7 @@
 
 Two rectangles overlap unless one of their four edge directions separates them (the separating
 axis theorem); touching counts as overlap. A vehicle whose heading is unknown (NaN: one that never
-moved, or a replayed "other" row, which the FollowMe recordings re-sort by distance every frame, so
-that its differences are not a vehicle's motion) is taken as the disc that circumscribes its box,
+moved, or a replayed "other" standing still; ``replayed_others``) is taken as the disc that circumscribes its box,
 which overlaps whatever its box could in any heading. Numpy only.
 """
 
@@ -66,17 +65,33 @@ def _disc_meets_box(
     return out_l * out_l + out_w * out_w <= radius * radius
 
 
-def replayed_headings(xy: np.ndarray, frame_rate: float) -> np.ndarray:
-    """``[T, M]`` headings (radians) of replayed rows ``xy [T, M, 2]`` (feet), NaN where a row is not one vehicle
-    moving: where it jumps more than ``MAX_STEP_FT`` from the frame before or after, or stands still."""
-    step = np.linalg.norm(np.diff(xy, axis=0), axis=-1)  # [T-1, M]
-    jump = step > MAX_STEP_FT
-    broken = np.zeros(xy.shape[:2], bool)
-    broken[1:] |= jump
-    broken[:-1] |= jump
-    heading = headings(np.swapaxes(xy, 0, 1), frame_rate).T  # held through stops; NaN where it never moved
-    speed = np.linalg.norm(np.gradient(xy, 1.0 / frame_rate, axis=0), axis=-1) if len(xy) > 1 else np.zeros(xy.shape[:2])
-    return np.where(broken | (speed < HEADING_MIN_SPEED_FT_S), np.nan, heading)
+def replayed_others(xy: np.ndarray, frame_rate: float) -> tuple[np.ndarray, np.ndarray]:
+    """Headings ``[T, M]`` (radians) and presence ``[T, M]`` of the replayed others ``xy [T, M, 2]`` (feet), whose
+    rows the recordings re-sort every frame: each position is matched to the nearest other position of the
+    frames before and after (within ``MAX_STEP_FT``), and its velocity is the central difference of those
+    (one-sided where only one matches). The heading is NaN where the vehicle stands still (its box is then a
+    disc). A position matched to neither frame is not a vehicle (the recordings hold one-frame ghosts, some
+    a few feet from the ego): not present, so it collides with nothing."""
+    frames = len(xy)
+    before = np.full(xy.shape, np.nan)
+    after = np.full(xy.shape, np.nan)
+    if frames > 1:
+        distance = np.linalg.norm(xy[1:, :, None] - xy[:-1, None], axis=-1)  # [T-1, M now, M before]
+        match = distance.argmin(-1)
+        close = np.take_along_axis(distance, match[..., None], -1)[..., 0] <= MAX_STEP_FT
+        before[1:] = np.where(close[..., None], np.take_along_axis(xy[:-1], match[..., None], 1), np.nan)
+        match = distance.argmin(-2)  # [T-1, M before]: its nearest of the frame after
+        close = np.take_along_axis(distance, match[:, None], -2)[:, 0] <= MAX_STEP_FT
+        after[:-1] = np.where(close[..., None], np.take_along_axis(xy[1:], match[..., None], 1), np.nan)
+    has_before, has_after = np.isfinite(before[..., 0]), np.isfinite(after[..., 0])
+    start = np.where(has_before[..., None], before, xy)
+    end = np.where(has_after[..., None], after, xy)
+    steps = has_before.astype(float) + has_after.astype(float)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        velocity = (end - start) * frame_rate / steps[..., None]
+    speed = np.hypot(velocity[..., 0], velocity[..., 1])
+    heading = np.arctan2(velocity[..., 1], velocity[..., 0])
+    return np.where(speed >= HEADING_MIN_SPEED_FT_S, heading, np.nan), steps > 0
 
 
 def collisions(
@@ -87,12 +102,12 @@ def collisions(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Per frame, whether the ego traces ``ego [..., T, 2]`` (feet) overlap the lead ``lead [T, 2]`` and any of the
     replayed ``others [T, M, 2]`` (None: none); ``bool [..., T]`` each. Headings come from the traces
-    (``features.headings``), the others' from ``replayed_headings``."""
+    (``features.headings``), the others' and which of them are there from ``replayed_others``."""
     ego_heading = headings(ego, frame_rate)
     with_lead = boxes_overlap(ego, ego_heading, lead, headings(lead, frame_rate))
     with_other = np.zeros(ego.shape[:-1], bool)
     if others is not None and others.shape[1]:
-        other_heading = replayed_headings(others, frame_rate)
+        other_heading, present = replayed_others(others, frame_rate)
         for m in range(others.shape[1]):
-            with_other |= boxes_overlap(ego, ego_heading, others[:, m], other_heading[:, m])
+            with_other |= boxes_overlap(ego, ego_heading, others[:, m], other_heading[:, m]) & present[:, m]
     return with_lead, with_other

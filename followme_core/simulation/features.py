@@ -160,7 +160,9 @@ def trace_features(
     progress, lateral = project_onto_route(ego, lead)
     lead_progress = arc_lengths(lead)
     nearest = (
-        np.full(ego.shape[:-1], np.inf) if others is None or others.shape[1] == 0 else nearest_distance(ego, np.asarray(others, float), others_valid)
+        np.full(ego.shape[:-1], np.inf)
+        if others is None or others.shape[1] == 0
+        else nearest_distance(ego, np.asarray(others, float), others_valid)
     )
     return {
         "speed_ft_s": speed,

@@ -25,6 +25,7 @@ Feet, seconds, numpy only.
 
 from __future__ import annotations
 
+import io
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -37,10 +38,13 @@ from followme_core.data.windows import WindowProtocol, nearby_rows, plan_rows
 from followme_core.errors import DataError, OptionError, ShapeError
 from followme_core.interfaces import Predictor
 from followme_core.lead_plan import LeadPlan, plan_first_frame
+from followme_core.paths import CHECKOUT_ROOT, atomic_write_bytes
 from followme_core.plan_edits import apply_edits
 from followme_core.scene import Batch, VehicleClass
 from followme_core.whatif import edit_label, plan_model
 
+#: The simulator model ``followme simulate`` runs when given none (shipped with its card beside it).
+DEFAULT_SIMULATOR = CHECKOUT_ROOT / "models_onnx" / "simulator.onnx"
 DEFAULT_REPLAN_S = 1.0
 DEFAULT_DRIVERS = 32
 #: Most memory (bytes) the rollouts of one call and their measures may take; checked before allocating.
@@ -296,7 +300,9 @@ def _drive(
             draw = noise[:, 0 if window.held else step]  # [D, *dims]
             future = model.predict_with_noise(batch, np.tile(draw, (count,) + (1,) * (draw.ndim - 1))[:, None])
         if future.shape != (windows, 1, pred_len, 2):
-            raise ShapeError(f"{getattr(model, 'name', 'model')}: predicted shape {future.shape} for {windows} windows, expected {(windows, 1, pred_len, 2)}")
+            raise ShapeError(
+                f"{getattr(model, 'name', 'model')}: predicted shape {future.shape} for {windows} windows, expected {(windows, 1, pred_len, 2)}"
+            )
         until = schedule[step + 1] if step + 1 < len(schedule) else frames - 1
         ego[:, :, now + 1 : until + 1] = future[:, 0, : until - now].reshape(count, drivers, until - now, 2)
     if not np.isfinite(ego).all():
@@ -311,5 +317,16 @@ def _driver_noise(window: ModelWindow, seed: int, drivers: int, predictions: int
         return None
     draws = 1 if window.held else predictions
     return np.stack(
-        [np.random.Generator(np.random.PCG64(np.random.SeedSequence([seed, d]))).standard_normal((draws, *window.noise_dims)) for d in range(drivers)]
+        [
+            np.random.Generator(np.random.PCG64(np.random.SeedSequence([seed, d]))).standard_normal((draws, *window.noise_dims))
+            for d in range(drivers)
+        ]
     )
+
+
+def save_rollouts(rollouts: Rollouts, path: str | Path) -> None:
+    """Write ``rollouts`` to ``path`` (.npz, no pickled objects): ``ego [C, D, T, 2]``, ``frames [T]``, ``lead [C, T, 2]``
+    (float64 feet, map frame) and ``labels [C]`` (unicode)."""
+    buffer = io.BytesIO()
+    np.savez(buffer, ego=rollouts.ego, frames=rollouts.frames, lead=rollouts.lead, labels=np.array(rollouts.labels, dtype=str))
+    atomic_write_bytes(Path(path), buffer.getvalue())
