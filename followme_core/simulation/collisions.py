@@ -76,7 +76,8 @@ def replayed_others(xy: np.ndarray, frame_rate: float) -> tuple[np.ndarray, np.n
     before = np.full(xy.shape, np.nan)
     after = np.full(xy.shape, np.nan)
     if frames > 1:
-        distance = np.linalg.norm(xy[1:, :, None] - xy[:-1, None], axis=-1)  # [T-1, M now, M before]
+        gap = xy[1:, :, None] - xy[:-1, None]
+        distance = np.hypot(gap[..., 0], gap[..., 1])  # [T-1, M now, M before]
         match = distance.argmin(-1)
         close = np.take_along_axis(distance, match[..., None], -1)[..., 0] <= MAX_STEP_FT
         before[1:] = np.where(close[..., None], np.take_along_axis(xy[:-1], match[..., None], 1), np.nan)
@@ -99,15 +100,22 @@ def collisions(
     lead: np.ndarray,
     others: np.ndarray | None,
     frame_rate: float,
+    replayed: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Per frame, whether the ego traces ``ego [..., T, 2]`` (feet) overlap the lead ``lead [T, 2]`` and any of the
     replayed ``others [T, M, 2]`` (None: none); ``bool [..., T]`` each. Headings come from the traces
-    (``features.headings``), the others' and which of them are there from ``replayed_others``."""
+    (``features.headings``), the others' and which of them are there from ``replayed_others`` (or
+    ``replayed``, its result where the caller has it). Only pairs within two circumscribed radii are tested."""
     ego_heading = headings(ego, frame_rate)
     with_lead = boxes_overlap(ego, ego_heading, lead, headings(lead, frame_rate))
     with_other = np.zeros(ego.shape[:-1], bool)
     if others is not None and others.shape[1]:
-        other_heading, present = replayed_others(others, frame_rate)
+        other_heading, present = replayed_others(others, frame_rate) if replayed is None else replayed
+        reach = 2 * float(np.hypot(VEHICLE_LENGTH_FT / 2, VEHICLE_WIDTH_FT / 2))
+        frames = np.broadcast_to(np.arange(ego.shape[-2]), ego.shape[:-1])
         for m in range(others.shape[1]):
-            with_other |= boxes_overlap(ego, ego_heading, others[:, m], other_heading[:, m]) & present[:, m]
+            close = (np.hypot(ego[..., 0] - others[:, m, 0], ego[..., 1] - others[:, m, 1]) <= reach) & present[:, m]
+            if close.any():
+                t = frames[close]
+                with_other[close] |= boxes_overlap(ego[close], ego_heading[close], others[t, m], other_heading[t, m])
     return with_lead, with_other

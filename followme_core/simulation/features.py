@@ -20,8 +20,8 @@ SPEED_FLOOR_FT_S = 5.0
 #: Below this speed (ft/s) a trace has no heading of its own: the heading it last had is held.
 HEADING_MIN_SPEED_FT_S = 1.0
 #: The path projection first finds the nearest of every ``COARSE_STRIDE``-th path vertex, then the
-#: nearest segment within ``COARSE_STRIDE`` segments of it.
-COARSE_STRIDE = 16
+#: nearest vertex within ``COARSE_STRIDE`` of it.
+COARSE_STRIDE = 8
 #: Points x coarse vertices compared at once in the projection (bounds its memory to ~16 MB).
 _PROJECTION_CHUNK = 2_000_000
 
@@ -67,50 +67,59 @@ def project_onto_route(points: np.ndarray, path: np.ndarray) -> tuple[np.ndarray
     path's direction positive).
 
     Repeated vertices (a lead standing still) are dropped. The search is coarse to fine: the nearest
-    of every ``COARSE_STRIDE``-th vertex, then the nearest segment within ``COARSE_STRIDE`` segments of
-    it; exact unless another part of the path comes about as near the point (a FollowMe route never
-    comes back within 400 ft of itself). The first and last segments extend straight beyond the path's
-    ends, so a point behind its start has a negative arc length. Costs O(points x P / stride), not
-    O(points x P) as ``geometry.project_onto_path`` does (a whole route has thousands of vertices).
+    of every ``COARSE_STRIDE``-th vertex, the nearest vertex within ``COARSE_STRIDE`` of it, then the
+    nearest point of the segments beside that vertex (``geometry.project_onto_path``'s rule, with its
+    guarantee: exact unless another part of the path comes about as near the point; a FollowMe route
+    never comes back within 400 ft of itself). The first and last segments extend straight beyond the
+    path's ends, so a point behind its start has a negative arc length. Costs O(points x P / stride),
+    where ``project_onto_path`` costs O(points x P) (a whole route has thousands of vertices).
     """
     path = np.asarray(path, float)
     if path.ndim != 2 or path.shape[1] != 2:
         raise ShapeError(f"path: expected [P, 2], got shape {path.shape}")
-    keep = np.concatenate([[True], np.linalg.norm(np.diff(path, axis=0), axis=1) > 1e-9])
+    keep = np.concatenate([[True], np.hypot(*np.diff(path, axis=0).T) > 1e-9])
     path = path[keep]
     if len(path) < 2:
         raise ValueCheckError("path: the lead does not move, so it has no path to measure along")
     origin = path[0]
     path = path - origin  # map coordinates of thousands of feet lose digits in squared distances
-    flat = points.reshape(-1, 2) - origin
-    step = np.diff(path, axis=0)  # [S, 2]
-    length = np.linalg.norm(step, axis=1)
-    arc_at_start = np.concatenate([[0.0], np.cumsum(length)[:-1]])
-    coarse_index = np.unique(np.concatenate([np.arange(0, len(path), COARSE_STRIDE), [len(path) - 1]]))
-    coarse = path[coarse_index]
-    nearest = np.empty(len(flat), np.int64)
-    rows = max(1, _PROJECTION_CHUNK // len(coarse))
+    qx, qy = (points[..., 0] - origin[0]).ravel(), (points[..., 1] - origin[1]).ravel()
+    vertices = len(path)
+    coarse_index = np.unique(np.concatenate([np.arange(0, vertices, COARSE_STRIDE), [vertices - 1]]))
+    # |q - c|^2 - |q|^2 = |c|^2 - 2 q.c, in float32: it only picks the coarse vertex the exact search starts from.
+    coarse = path[coarse_index].astype(np.float32)
     coarse_norm = (coarse**2).sum(1)
-    for lo in range(0, len(flat), rows):
-        chunk = flat[lo : lo + rows]
-        nearest[lo : lo + rows] = (coarse_norm[None] - 2 * chunk @ coarse.T).argmin(axis=1)
+    nearest = np.empty(len(qx), np.int64)
+    rows = max(1, _PROJECTION_CHUNK // len(coarse))
+    for lo in range(0, len(qx), rows):
+        chunk = np.stack([qx[lo : lo + rows], qy[lo : lo + rows]], axis=1).astype(np.float32)
+        squared = chunk @ (-2 * coarse.T)
+        squared += coarse_norm
+        nearest[lo : lo + rows] = squared.argmin(axis=1)
+    # The nearest vertex near the nearest coarse one.
+    window = np.clip(coarse_index[nearest][:, None] + np.arange(-COARSE_STRIDE, COARSE_STRIDE + 1), 0, vertices - 1)
+    vx, vy = path[window, 0] - qx[:, None], path[window, 1] - qy[:, None]
+    vertex = np.take_along_axis(window, (vx * vx + vy * vy).argmin(axis=1)[:, None], axis=1)[:, 0]
+    # The segments beside it: segment i joins vertices i and i + 1.
+    step = np.diff(path, axis=0)
+    length = np.hypot(step[:, 0], step[:, 1])
+    arc_at_start = np.concatenate([[0.0], np.cumsum(length)[:-1]])
     segments = len(step)
-    segment = np.clip(coarse_index[nearest][:, None] + np.arange(-COARSE_STRIDE, COARSE_STRIDE + 1), 0, segments - 1)  # [M, W]
-    seg_step, seg_length = step[segment], length[segment]
-    rel = flat[:, None] - path[segment]
+    segment = np.clip(vertex[:, None] + np.arange(-2, 2), 0, segments - 1)  # [M, 4]
+    dx, dy, seg_length = step[segment, 0], step[segment, 1], length[segment]
+    rx, ry = qx[:, None] - path[segment, 0], qy[:, None] - path[segment, 1]
     lower = np.where(segment == 0, -np.inf, 0.0)
     upper = np.where(segment == segments - 1, np.inf, 1.0)
-    along = np.clip((rel * seg_step).sum(-1) / seg_length**2, lower, upper)
-    gap = rel - along[..., None] * seg_step
-    squared = (gap**2).sum(-1)
-    best = squared.argmin(-1)[:, None]
+    along = np.clip((rx * dx + ry * dy) / seg_length**2, lower, upper)
+    gx, gy = rx - along * dx, ry - along * dy
+    squared = gx * gx + gy * gy
+    best = squared.argmin(axis=1)[:, None]
 
     def pick(values: np.ndarray) -> np.ndarray:
         return np.take_along_axis(values, best, axis=1)[:, 0]
 
     arc = pick(arc_at_start[segment] + along * seg_length)
-    cross = seg_step[..., 0] * gap[..., 1] - seg_step[..., 1] * gap[..., 0]
-    offset = np.sign(pick(cross)) * np.sqrt(pick(squared))
+    offset = np.sign(pick(dx * gy - dy * gx)) * np.sqrt(pick(squared))
     return arc.reshape(points.shape[:-1]), offset.reshape(points.shape[:-1])
 
 

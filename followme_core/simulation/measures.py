@@ -96,9 +96,9 @@ def driver_measures(
     the per-turn lateral deviation of the lead's turns."""
     if ego.ndim != 3 or lead.shape != ego.shape[1:]:
         raise ShapeError(f"driver measures: expected ego [D, T, 2] and lead [T, 2], got {ego.shape} and {lead.shape}")
-    present = None if others is None else replayed_others(others, frame_rate)[1]
-    features = trace_features(ego, lead, others, present, frame_rate)
-    with_lead, with_other = collisions(ego, lead, others, frame_rate)
+    replayed = None if others is None else replayed_others(others, frame_rate)
+    features = trace_features(ego, lead, others, None if replayed is None else replayed[1], frame_rate)
+    with_lead, with_other = collisions(ego, lead, others, frame_rate, replayed)
     _, from_lane = project_onto_route(ego, lane)
     sim = slice(warm_frames, None)
     distance = np.hypot(ego[..., 0] - lead[:, 0], ego[..., 1] - lead[:, 1])[:, sim]
