@@ -116,6 +116,7 @@ def simulate(
         api.check_writable(save_path, "--save")
     if plot_path is not None:
         api.check_writable(plot_path, "--plot")
+        api.check_plotting()
     replan_s = parse_seconds(replan, "--replan")
     if model_path is None and predictor_spec is None:
         if option_values:

@@ -722,6 +722,13 @@ def save_rollouts(rollouts: Any, path: str | Path) -> None:
     write(rollouts, path)
 
 
+def check_plotting() -> None:
+    """A one-line MissingDependencyError unless the plot extra (matplotlib) is installed."""
+    from followme_core.simulation.plotting import check_plotting as check
+
+    check()
+
+
 def plot_rollouts(simulation: Any, out: str | Path) -> None:
     """``followme simulate --plot``: the route with every driver's path and the lead's, one panel per candidate."""
     from followme_core.simulation.plotting import plot_rollouts as draw

@@ -454,6 +454,17 @@ def test_cli_plots_one_panel_per_candidate(recording_file, tmp_path):
     assert out.stat().st_size > 1000
 
 
+def test_cli_plot_without_matplotlib_is_one_line_before_any_rollout(recording_file, tmp_path, monkeypatch):
+    import sys
+
+    for name in [m for m in sys.modules if m == "matplotlib" or m.startswith("matplotlib.")]:
+        monkeypatch.delitem(sys.modules, name)
+    monkeypatch.setitem(sys.modules, "matplotlib", None)
+    monkeypatch.setattr(rollout, "_drive", lambda *a, **k: pytest.fail("simulated before the plot check"))
+    result = run("--recording", str(recording_file), "--predictor", "drifting-plan", "--plot", str(tmp_path / "x.png"))
+    assert result.exit_code == 1 and "followme[plot]" in result.output and len(result.output.strip().splitlines()) == 1
+
+
 def test_simulate_runs_without_torch(drive, tmp_path):
     from tests.helpers import assert_runs_without
 

@@ -17,6 +17,14 @@ from followme_core.simulation.rollout import Rollouts
 PANELS_PER_ROW = 3
 
 
+def check_plotting() -> None:
+    """MissingDependencyError (one line, naming the extra) unless matplotlib can be imported: checked before a
+    rollout, so that a missing extra does not cost the simulation first."""
+    from followme_core.scoring.plotting import new_figure
+
+    new_figure((1.0, 1.0))
+
+
 def plot_rollouts(rollouts: Rollouts, route: np.ndarray, out: Path) -> Any:
     """Draw each candidate's lead path (as driven), the recorded route (the lead's recorded path) and every
     simulated driver's path (map frame, feet) to ``out``; ``route [F, 2]`` is the lead's recorded path. The warm
