@@ -369,6 +369,13 @@ def test_a_memory_estimate_comes_before_any_allocation(drive, monkeypatch):
         simulate(DriftingPlan(), drive, "syn", drivers=10**6)
 
 
+def test_a_plan_free_baseline_drives_when_asked_to(drive):
+    from followme_core.api import create_predictor
+
+    out = simulate(create_predictor("constant-velocity"), drive, "syn", drivers=2, require_plan=False)
+    assert np.isfinite(out.ego).all() and out.model["name"] == "constant-velocity"
+
+
 def test_a_straight_recording_without_traffic_runs():
     recording = straight_recording(frames=60, others=0)
     out = simulate(DriftingPlan(), recording, "straight", drivers=2)

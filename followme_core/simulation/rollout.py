@@ -201,6 +201,7 @@ def simulate(
     frame_rate: float = 10.0,
     threads: int = 1,
     max_bytes: int = MAX_ROLLOUT_BYTES,
+    require_plan: bool = True,
 ) -> Rollouts:
     """Closed-loop rollouts of ``drivers`` simulated drivers over ``recording [T_rec, N, 5]`` (the data set's
     layout: row 0 the ego, row 1 the lead, rows 2.. others) from ``start_frame`` to its end, one candidate
@@ -209,9 +210,11 @@ def simulate(
     ``model``: a plan-reading Predictor (eager or ``OnnxPredictor``) or the path of an exported ``.onnx``
     (run with ``threads``). One batched prediction of C x D windows (one sample each) per re-plan.
     Bad input is a one-line DataError (recording) or OptionError (model, options, edits, memory).
+    ``require_plan=False`` lets a plan-free predictor drive too (a baseline such as constant velocity,
+    which ignores the plan the windows carry); ``max_bytes`` is the memory limit.
     """
     model = plan_model(model, threads)
-    if getattr(model, "plan_form", None) is None:
+    if require_plan and getattr(model, "plan_form", None) is None:
         raise OptionError(f"{getattr(model, 'name', 'model')}: reads no lead plan, so it cannot follow the lead's route; use a plan model")
     recording = np.asarray(recording)
     check_recording(recording, name, require_lead=True)
