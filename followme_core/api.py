@@ -4,8 +4,8 @@ Every ``followme`` command is a call here: ``train``, ``evaluate``, ``score``, `
 ``plot_predictions``, ``analyze_errors`` (+ ``write_error_analysis``), ``analyze_fusion`` (+
 ``write_fusion_analysis``), ``calibrate_spread`` (``calibrate``), ``lead_plan_check`` (``analyze lead-plan``), ``load_model`` +
 ``read_scene`` (``predict``), ``import_tracks`` (``data import``), ``open_dataset(...).info()``
-(``data info``), ``plugin_report`` and ``register_plugin_commands`` (``plugins``, plugin commands).
-Importing it imports no torch.
+(``data info``), ``plugin_report`` and ``register_plugin_commands`` (``plugins``, plugin commands),
+``simulate`` (+ ``save_rollouts``, ``plot_rollouts``; ``simulate``). Importing it imports no torch.
 """
 
 from __future__ import annotations

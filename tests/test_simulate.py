@@ -202,6 +202,19 @@ def test_an_exported_plan_model_drives_with_explicit_noise(drive):
     assert out.model["predictor"] == "stgcnn-plan"
 
 
+def test_onnx_predict_with_noise_is_predict_on_the_same_draws(drive):
+    from followme_core.errors import ShapeError
+    from followme_core.runtime import OnnxPredictor
+
+    model = OnnxPredictor(PLAN_MODEL)
+    protocol = WindowProtocol(pred_len=PRED_LEN, stride=50, lead_plan_from=plan_first_frame(10.0))
+    batch = windows_from_recordings([("syn", drive)], protocol).batch[:4]
+    noise = standard_normal(3, batch, (5, *model.noise_dims))
+    assert np.array_equal(model.predict_with_noise(batch, noise), model.predict(batch, 5, seed=3))
+    with pytest.raises(ShapeError, match=r"noise: stgcnn-plan-3s.onnx reads noise \[4, K, 4\]"):
+        model.predict_with_noise(batch, noise[:, :, :2])
+
+
 # Features
 
 

@@ -112,11 +112,7 @@ class ModelWindow:
 def model_window(model: Predictor, frame_rate: float) -> ModelWindow:
     """``model``'s window, from its card (exported models) or its settings (trained predictors)."""
     card = getattr(model, "card", None) or {}
-    settings = None
-    try:
-        settings = getattr(model, "settings", None)
-    except Exception:  # an untrained network predictor has no settings yet; it is refused below when it predicts
-        settings = None
+    settings = getattr(model, "settings", None)  # an untrained network predictor raises its one-line CheckpointError here
 
     def read(name: str, default: Any) -> Any:
         for source in (card, vars(settings) if hasattr(settings, "__dict__") else {}):
