@@ -382,6 +382,20 @@ def test_a_memory_estimate_comes_before_any_allocation(drive, monkeypatch):
         simulate(DriftingPlan(), drive, "syn", drivers=10**6)
 
 
+def test_the_memory_estimate_bounds_what_a_rollout_and_its_measures_take(drive):
+    import tracemalloc
+
+    tracemalloc.start()
+    try:
+        out = simulate(NoiseEcho(), drive, "syn", drivers=256)
+        rollout_measures(out, drive)
+        recorded_driver_measures(out, drive)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak <= estimate_bytes(1, 256, len(drive))
+
+
 def test_a_plan_free_baseline_drives_when_asked_to(drive):
     from followme_core.api import create_predictor
 

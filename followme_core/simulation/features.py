@@ -22,8 +22,8 @@ HEADING_MIN_SPEED_FT_S = 1.0
 #: The path projection first finds the nearest of every ``COARSE_STRIDE``-th path vertex, then the
 #: nearest vertex within ``COARSE_STRIDE`` of it.
 COARSE_STRIDE = 8
-#: Points x coarse vertices compared at once in the projection (bounds its memory to ~16 MB).
-_PROJECTION_CHUNK = 2_000_000
+#: Points projected at once: bounds the projection's temporaries (a few MB), whatever the number of traces.
+_POINTS_PER_CHUNK = 8192
 
 FEATURES = {
     "speed_ft_s": "speed, the norm of the central-difference velocity (ft/s)",
@@ -82,45 +82,54 @@ def project_onto_route(points: np.ndarray, path: np.ndarray) -> tuple[np.ndarray
     if len(path) < 2:
         raise ValueCheckError("path: the lead does not move, so it has no path to measure along")
     origin = path[0]
-    path = path - origin  # map coordinates of thousands of feet lose digits in squared distances
+    route = _Route(path - origin)  # map coordinates of thousands of feet lose digits in squared distances
     qx, qy = (points[..., 0] - origin[0]).ravel(), (points[..., 1] - origin[1]).ravel()
-    vertices = len(path)
-    coarse_index = np.unique(np.concatenate([np.arange(0, vertices, COARSE_STRIDE), [vertices - 1]]))
-    # |q - c|^2 - |q|^2 = |c|^2 - 2 q.c, in float32: it only picks the coarse vertex the exact search starts from.
-    coarse = path[coarse_index].astype(np.float32)
-    coarse_norm = (coarse**2).sum(1)
-    nearest = np.empty(len(qx), np.int64)
-    rows = max(1, _PROJECTION_CHUNK // len(coarse))
-    for lo in range(0, len(qx), rows):
-        chunk = np.stack([qx[lo : lo + rows], qy[lo : lo + rows]], axis=1).astype(np.float32)
-        squared = chunk @ (-2 * coarse.T)
-        squared += coarse_norm
-        nearest[lo : lo + rows] = squared.argmin(axis=1)
-    # The nearest vertex near the nearest coarse one.
-    window = np.clip(coarse_index[nearest][:, None] + np.arange(-COARSE_STRIDE, COARSE_STRIDE + 1), 0, vertices - 1)
-    vx, vy = path[window, 0] - qx[:, None], path[window, 1] - qy[:, None]
-    vertex = np.take_along_axis(window, (vx * vx + vy * vy).argmin(axis=1)[:, None], axis=1)[:, 0]
-    # The segments beside it: segment i joins vertices i and i + 1.
-    step = np.diff(path, axis=0)
-    length = np.hypot(step[:, 0], step[:, 1])
-    arc_at_start = np.concatenate([[0.0], np.cumsum(length)[:-1]])
-    segments = len(step)
-    segment = np.clip(vertex[:, None] + np.arange(-2, 2), 0, segments - 1)  # [M, 4]
-    dx, dy, seg_length = step[segment, 0], step[segment, 1], length[segment]
-    rx, ry = qx[:, None] - path[segment, 0], qy[:, None] - path[segment, 1]
-    lower = np.where(segment == 0, -np.inf, 0.0)
-    upper = np.where(segment == segments - 1, np.inf, 1.0)
-    along = np.clip((rx * dx + ry * dy) / seg_length**2, lower, upper)
-    gx, gy = rx - along * dx, ry - along * dy
-    squared = gx * gx + gy * gy
-    best = squared.argmin(axis=1)[:, None]
-
-    def pick(values: np.ndarray) -> np.ndarray:
-        return np.take_along_axis(values, best, axis=1)[:, 0]
-
-    arc = pick(arc_at_start[segment] + along * seg_length)
-    offset = np.sign(pick(dx * gy - dy * gx)) * np.sqrt(pick(squared))
+    arc, offset = np.empty(len(qx)), np.empty(len(qx))
+    for lo in range(0, len(qx), _POINTS_PER_CHUNK):
+        chunk = slice(lo, lo + _POINTS_PER_CHUNK)
+        arc[chunk], offset[chunk] = route.project(qx[chunk], qy[chunk])
     return arc.reshape(points.shape[:-1]), offset.reshape(points.shape[:-1])
+
+
+class _Route:
+    """A path ``[P, 2]`` (distinct vertices, feet, near the origin) made ready for ``project_onto_route``."""
+
+    def __init__(self, path: np.ndarray) -> None:
+        self.path = path
+        self.coarse_index = np.unique(np.concatenate([np.arange(0, len(path), COARSE_STRIDE), [len(path) - 1]]))
+        # |q - c|^2 - |q|^2 = |c|^2 - 2 q.c, in float32: it only picks the coarse vertex the exact search starts from.
+        coarse = path[self.coarse_index].astype(np.float32)
+        self.coarse_twice = -2 * coarse.T
+        self.coarse_norm = (coarse**2).sum(1)
+        self.step = np.diff(path, axis=0)  # segment i joins vertices i and i + 1
+        self.length = np.hypot(self.step[:, 0], self.step[:, 1])
+        self.arc_at_start = np.concatenate([[0.0], np.cumsum(self.length)[:-1]])
+
+    def project(self, qx: np.ndarray, qy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Arc length and signed offset ``[M]`` of the points ``(qx, qy)`` (``[M]`` each)."""
+        path, vertices, segments = self.path, len(self.path), len(self.step)
+        squared = np.stack([qx, qy], axis=1).astype(np.float32) @ self.coarse_twice
+        squared += self.coarse_norm
+        nearest = self.coarse_index[squared.argmin(axis=1)]
+        # The nearest vertex near the nearest coarse one, then the segments beside it.
+        window = np.clip(nearest[:, None] + np.arange(-COARSE_STRIDE, COARSE_STRIDE + 1), 0, vertices - 1)
+        vx, vy = path[window, 0] - qx[:, None], path[window, 1] - qy[:, None]
+        vertex = np.take_along_axis(window, (vx * vx + vy * vy).argmin(axis=1)[:, None], axis=1)[:, 0]
+        segment = np.clip(vertex[:, None] + np.arange(-2, 2), 0, segments - 1)  # [M, 4]
+        dx, dy, seg_length = self.step[segment, 0], self.step[segment, 1], self.length[segment]
+        rx, ry = qx[:, None] - path[segment, 0], qy[:, None] - path[segment, 1]
+        lower = np.where(segment == 0, -np.inf, 0.0)
+        upper = np.where(segment == segments - 1, np.inf, 1.0)
+        along = np.clip((rx * dx + ry * dy) / seg_length**2, lower, upper)
+        gx, gy = rx - along * dx, ry - along * dy
+        distance2 = gx * gx + gy * gy
+        best = distance2.argmin(axis=1)[:, None]
+
+        def pick(values: np.ndarray) -> np.ndarray:
+            return np.take_along_axis(values, best, axis=1)[:, 0]
+
+        arc = pick(self.arc_at_start[segment] + along * seg_length)
+        return arc, np.sign(pick(dx * gy - dy * gx)) * np.sqrt(pick(distance2))
 
 
 def nearest_distance(ego: np.ndarray, others: np.ndarray, others_valid: np.ndarray | None = None) -> np.ndarray:

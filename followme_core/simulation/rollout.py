@@ -51,7 +51,7 @@ DEFAULT_DRIVERS = 32
 MAX_ROLLOUT_BYTES = 2 * 1024**3
 #: Float64 values held per simulated driver-frame by the rollouts and their measures: 2 positions,
 #: the features (``features.FEATURES``), the collision flags and the temporaries of the projections.
-VALUES_PER_DRIVER_FRAME = 32
+VALUES_PER_DRIVER_FRAME = 40
 #: The ``noise.held`` card value of a model whose noise is one draw per driver, kept for the rollout.
 HELD_PER_DRIVER = "per_driver"
 #: Observed frames of a plan-reading predictor that does not say (FollowMe's protocol).
