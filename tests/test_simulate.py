@@ -19,7 +19,7 @@ from followme_core.seeding import standard_normal
 from followme_core.simulation import rollout
 from followme_core.simulation.collisions import boxes_overlap, collisions, replayed_others
 from followme_core.simulation.features import headings, project_onto_route, trace_features
-from followme_core.simulation.measures import recorded_driver_measures, rollout_measures
+from followme_core.simulation.measures import driver_measures, recorded_driver_measures, rollout_measures
 from followme_core.simulation.rollout import estimate_bytes, replan_schedule, simulate, whole_route_plan
 from followme_plugins.datasets.simulator.drive import simulate_drive
 
@@ -352,6 +352,25 @@ def test_measures_per_candidate_and_the_real_driver(drive):
     assert real.per_driver["lateral_deviation_ft"][0] < 3.0
     # A faster lead pulls away from drivers who keep their speed.
     assert np.median(measures[1].per_driver["distance_gap_ft"]) > np.median(measures[0].per_driver["distance_gap_ft"])
+
+
+def test_driver_measures_on_hand_made_traces():
+    """Three drivers behind a lead on a straight at 40 ft/s: 10 ft behind it (boxes overlap), 200 ft behind
+    and 8 ft to the left (out of a 12 ft lane), 200 ft behind on its line; a parked car beside the second."""
+    frames = 100
+    t = np.arange(frames) / 10.0
+    lead = np.stack([40.0 * t + 200.0, np.zeros(frames)], axis=-1)
+    ego = np.stack([lead - [10.0, 0.0], lead - [200.0, -8.0], lead - [200.0, 0.0]])
+    parked = np.tile([ego[1, 60, 0], 14.0], (frames, 1))[:, None]  # 6 ft left of the second driver at frame 60
+    per_driver, turns = driver_measures(ego, lead, lead, parked, 10, 10.0)
+    assert per_driver["collision_lead"].tolist() == [1.0, 0.0, 0.0]
+    assert per_driver["collision_other"].tolist() == [0.0, 1.0, 0.0]
+    assert per_driver["lane_exit"].tolist() == [0.0, 1.0, 0.0] and per_driver["lane_exit_frames"][1] == 1.0
+    assert np.allclose(per_driver["closest_approach_ft"], [10.0, np.hypot(200, 8), 200.0])
+    assert np.allclose(per_driver["lateral_deviation_ft"], [0.0, 8.0, 0.0])
+    assert np.allclose(per_driver["time_gap_s"], [10 / 40, np.hypot(200, 8) / 40, 200 / 40])
+    assert np.allclose(per_driver["speed_ft_s"], 40.0) and np.allclose(per_driver["accel_std_ft_s2"], 0.0)
+    assert turns == []
 
 
 def test_bad_input_is_one_line(drive):
