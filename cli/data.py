@@ -54,9 +54,18 @@ def info(as_json: bool, data: dict) -> None:
     "--frame-rate", type=click.FloatRange(min=0, min_open=True), default=None, help="Resample every track to this many frames per second."
 )
 @click.option("--unit", type=click.Choice(["ft", "m"]), default=None, help="Convert positions to this unit (default: keep the source's).")
+@click.option(
+    "--missing-leads",
+    type=click.Choice(["drop", "error"]),
+    default="drop",
+    show_default=True,
+    help="A lead id that is no vehicle of its recording (an excerpt's edge): drop it from those rows (counted), or refuse the file.",
+)
 @json_option
 @expected_errors
-def import_(source_format: str, src: Path, out: Path, frame_rate: float | None, unit: str | None, as_json: bool) -> None:
+def import_(
+    source_format: str, src: Path, out: Path, frame_rate: float | None, unit: str | None, missing_leads: str, as_json: bool
+) -> None:
     """Import NGSIM, highD or track tables from SRC (a file or folder) into the track format (docs/tracks.md)."""
 
     def progress(recording) -> None:
@@ -67,12 +76,26 @@ def import_(source_format: str, src: Path, out: Path, frame_rate: float | None, 
             err=True,
         )
 
-    report = api.import_tracks(source_format, src, out, frame_rate, unit, progress=progress)
+    report = api.import_tracks(source_format, src, out, frame_rate, unit, progress=progress, missing_leads=missing_leads)
+    if report["thousands_separators"]:
+        click.echo(f'followme: read {report["thousands_separators"]} numbers written with thousands separators ("1,309")', err=True)
+    if report["leads_dropped"]:
+        click.echo(
+            f"followme: {report['leads_dropped']} rows name a lead that is no vehicle of their recording; written without a lead "
+            "(--missing-leads error refuses them)",
+            err=True,
+        )
+    if report["split_by"]:
+        click.echo(
+            f"followme: {len(report['recordings'])} recording(s) are too few to split by recording; "
+            f"wrote split_by={report['split_by']} into {out}/followme-tracks.json",
+            err=True,
+        )
     if as_json:
         echo_json(report)
         return
-    rows = [[r["name"], r["tracks"], r["rows_read"], r["rows_written"]] for r in report["recordings"]]
-    click.echo(format_table(["recording", "tracks", "rows read", "rows written"], rows))
+    rows = [[r["name"], r["tracks"], r["rows_read"], r["rows_written"], r["leads_dropped"]] for r in report["recordings"]]
+    click.echo(format_table(["recording", "tracks", "rows read", "rows written", "leads dropped"], rows))
     click.echo(
         f"{report['rows_read']} rows at {report['rows_per_second']} rows/s into {out} ({report['unit']}, {report['frame_rate']:g} Hz); "
         f"use it with --dataset tracks --data {out}"

@@ -59,3 +59,7 @@ def missing_extra(exc: ImportError, needed_by: str) -> MissingDependencyError | 
 
 class TrainingDivergedError(FollowMeError):
     """The training loss became NaN or infinite; the run's last checkpoint is the last good epoch."""
+
+
+class MemoryLimitError(FollowMeError):
+    """A request would need more memory than the limit (FOLLOWME_MEMORY_LIMIT); refused before allocating."""

@@ -182,7 +182,14 @@ def test_ngsim_import_reads_its_columns_and_splits_by_location(tmp_path):
     report = import_tracks("ngsim", src, tmp_path / "out", chunk_rows=7)
     assert report["unit"] == "ft" and report["frame_rate"] == 10.0 and report["rows_read"] == len(rows)
     names = sorted(p.name for p in (tmp_path / "out").iterdir())
-    assert names == ["trajectories-i-80.csv", "trajectories-i-80.json", "trajectories-us-101.csv", "trajectories-us-101.json"]
+    assert names == [
+        "followme-tracks.json",
+        "trajectories-i-80.csv",
+        "trajectories-i-80.json",
+        "trajectories-us-101.csv",
+        "trajectories-us-101.json",
+    ]
+    assert report["split_by"] == "track" and json.loads((tmp_path / "out" / "followme-tracks.json").read_text()) == {"split_by": "track"}
     tracks = read_tracks(tmp_path / "out" / "trajectories-us-101.csv")
     assert len(tracks) == 180 and set(tracks.lead_id[tracks.track_id == 1].tolist()) == {NO_LEAD}
     assert set(tracks.lead_id[tracks.track_id == 3].tolist()) == {2}
@@ -220,7 +227,8 @@ def test_tracks_import_checks_and_converts(tmp_path):
         import_tracks("tracks", src, tmp_path / "out")
     assert not (tmp_path / "out").exists()
     import_tracks("tracks", src, tmp_path / "out", unit="ft")
-    np.testing.assert_allclose(read_tracks(tmp_path / "out" / "a.csv").x, tracks.x / 0.3048)
+    # The import writes each recording sorted by track and frame.
+    np.testing.assert_allclose(read_tracks(tmp_path / "out" / "a.csv").x, tracks.x[np.lexsort((tracks.frame, tracks.track_id))] / 0.3048)
     with pytest.raises(OptionError, match="not an empty folder"):
         import_tracks("tracks", src, tmp_path / "out", unit="ft")
 
@@ -239,11 +247,19 @@ NGSIM_FAULTS = [
     (lambda rows: [{k: v for k, v in r.items() if k != "Local_Y"} for r in rows], r"line 1: missing column\(s\) Local_Y"),
     (
         lambda rows: [dict(r, Preceding=99) if i == 5 else r for i, r in enumerate(rows)],
-        r"line 7, column Preceding: lead id 99 never appears as a Vehicle_ID",
+        r"line 7: lead id 99 never appears as a vehicle of recording bad-us-101",
+    ),
+    (
+        lambda rows: [dict(r, Frame_ID=100, Global_Time=r["Global_Time"] - 300) if i == 3 else r for i, r in enumerate(rows)],
+        r"lines 2 and 5: track 1 has frame 100 twice",
     ),
     (
         lambda rows: [dict(r, Frame_ID=100) if i == 3 else r for i, r in enumerate(rows)],
-        r"line 5, column Frame_ID: frame 100 of track 1 is not after its previous frame 102",
+        r"line 5: Global_Time - 100 \* Frame_ID is 300 ms off that of line 2",
+    ),
+    (
+        lambda rows: [dict(r, Preceding=1) if i == 3 else r for i, r in enumerate(rows)],
+        r"line 5, column Preceding: vehicle 1 is its own lead",
     ),
     (lambda rows: [dict(r, Local_X="nan") if i == 9 else r for i, r in enumerate(rows)], r"line 11, column Local_X: nan \(NaN or inf\)"),
     (
@@ -263,7 +279,7 @@ def test_bad_ngsim_input_names_file_line_and_column_and_writes_nothing(tmp_path,
     columns = [c for c in NGSIM_COLUMNS if c in rows[0]]
     src = write_csv(tmp_path / "bad.csv", columns, rows)
     with pytest.raises(DataError, match=rf"bad\.csv: {message}"):
-        import_tracks("ngsim", src, tmp_path / "out", chunk_rows=4)
+        import_tracks("ngsim", src, tmp_path / "out", chunk_rows=4, missing_leads="error")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.csv"]
 
 

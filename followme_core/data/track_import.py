@@ -16,11 +16,13 @@ only once every recording is written: a failed import leaves nothing in ``--out`
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, field
+from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
@@ -29,35 +31,42 @@ import numpy as np
 from followme_core.errors import DataError, OptionError
 from followme_core.data.tracks import (
     CHUNK_ROWS,
+    COLUMNS,
     FT_PER_M,
     GRID_TOLERANCE,
     NO_LEAD,
     UNITS,
     Column,
+    CsvCounts,
     RecordingInfo,
-    TrackChecker,
     TrackChunk,
     TrackWriter,
+    check_ids,
+    column_index,
     read_csv_chunks,
     read_header,
     read_sidecar,
     read_track_chunks,
     write_sidecar,
 )
+from followme_core.memory import check_memory
 
 FORMATS = ("ngsim", "highd", "tracks")
 NGSIM_FRAME_RATE = 10.0
+#: Two NGSIM periods of one location start at least this far apart (ms); closer times of frame 0 are a wrong Frame_ID or Global_Time.
+MIN_PERIOD_GAP_MS = 60_000
 
 
 @dataclass
 class ImportedRecording:
-    """What one recording's import read and wrote."""
+    """What one recording's import read and wrote; ``leads_dropped``: rows whose lead never appears in the recording."""
 
     name: str
     source: str
     rows_read: int = 0
     rows_written: int = 0
     tracks: int = 0
+    leads_dropped: int = 0
     seconds: float = 0.0
 
     def to_dict(self) -> dict[str, object]:
@@ -71,6 +80,10 @@ class ImportReport:
     unit: str
     frame_rate: float
     recordings: list[ImportedRecording] = field(default_factory=list)
+    #: Numbers written with thousands separators ("1,309"), read as numbers.
+    thousands_separators: int = 0
+    #: The split the import wrote into the folder's followme-tracks.json (None: the data set's default).
+    split_by: str | None = None
 
     @property
     def rows_read(self) -> int:
@@ -84,21 +97,39 @@ class ImportReport:
             "unit": self.unit,
             "frame_rate": self.frame_rate,
             "rows_read": self.rows_read,
-            "rows_per_second": round(self.rows_read / seconds) if seconds else None,
+            "rows_per_second": round(self.rows_read / seconds) if seconds and self.rows_read else None,
+            "leads_dropped": sum(r.leads_dropped for r in self.recordings),
+            "thousands_separators": self.thousands_separators,
+            "split_by": self.split_by,
             "recordings": [r.to_dict() for r in self.recordings],
         }
 
 
 @dataclass
 class _Source:
-    """One input table: how to read it as chunks of tracks, split into recordings by ``recording_of``."""
+    """One input table: how to read it as chunks of tracks, split into recordings by a code per row.
+
+    ``chunks`` yields each chunk with its rows' recording codes (None: all one recording, code 0);
+    ``names``, called once every chunk was read, names each code's recording (None: one named ``name``).
+    ``counts`` hears what the CSV reader met (thousands separators).
+    """
 
     path: Path
     info: RecordingInfo
     chunks: Callable[[], Iterator[tuple[TrackChunk, np.ndarray | None]]]
-    #: Recording name for each code of the chunks' second element (None: one recording named ``name``).
     names: Callable[[], dict[int, str]] | None
     name: str
+    counts: CsvCounts = field(default_factory=CsvCounts)
+
+
+#: A row while it waits to be sorted: the chunk's columns and the source line, 48 bytes.
+STAGED_ROW = np.dtype([("track_id", "<i8"), ("frame", "<i8"), ("x", "<f8"), ("y", "<f8"), ("lead_id", "<i8"), ("line", "<i8")])
+#: Bytes of memory a staged row costs while its recording is sorted (keys, order, the lead column).
+SORT_BYTES_PER_ROW = 48
+MISSING_LEADS = ("drop", "error")
+#: Fewer recordings than this cannot be split by recording into train, val and test; the import then writes split_by=track.
+MIN_RECORDINGS_TO_SPLIT = 3
+SETTINGS_FILE = "followme-tracks.json"
 
 
 def import_tracks(
@@ -109,14 +140,20 @@ def import_tracks(
     unit: str | None = None,
     progress: Callable[[ImportedRecording], None] | None = None,
     chunk_rows: int = CHUNK_ROWS,
+    missing_leads: str = "drop",
 ) -> dict[str, Any]:
     """``followme data import``: NGSIM, highD or track tables from ``src`` (a file or folder in
     ``source_format``) into the track format (docs/tracks.md) in the folder ``out``; returns the
     import's report (``ImportReport.to_dict``). ``progress`` hears of each recording written.
 
-    ``frame_rate`` resamples every track to that rate (linear interpolation between consecutive
-    frames, never across a gap); ``unit`` converts positions to ``ft`` or ``m``. ``out`` must not
-    exist or be empty; it appears only when every recording has been written.
+    Rows may come in any order: each recording's rows are sorted by track and frame (a frame given
+    twice for one track is refused). ``frame_rate`` resamples every track to that rate (linear
+    interpolation between consecutive frames, never across a gap); ``unit`` converts positions to
+    ``ft`` or ``m``. A lead id that never appears as a track of its recording (an excerpt's edge)
+    is dropped from those rows and counted (``missing_leads="drop"``) or refused (``"error"``).
+    Where the recordings are too few to split by recording, ``followme-tracks.json`` in ``out``
+    says ``split_by: track``. ``out`` must not exist or be empty; it appears only when every
+    recording has been written.
     """
     if source_format not in FORMATS:
         raise OptionError(f"format: {source_format!r} is not one of {', '.join(FORMATS)}")
@@ -124,6 +161,8 @@ def import_tracks(
         raise OptionError(f"unit: {unit!r} is not one of {', '.join(UNITS)}")
     if frame_rate is not None and not frame_rate > 0:
         raise OptionError(f"frame rate: must be positive, got {frame_rate}")
+    if missing_leads not in MISSING_LEADS:
+        raise OptionError(f"missing leads: {missing_leads!r} is not one of {', '.join(MISSING_LEADS)}")
     src, out = Path(src), Path(out)
     if not src.exists():
         raise DataError(f"{src}: no such file or folder")
@@ -149,13 +188,17 @@ def import_tracks(
     staging.mkdir()
     try:
         for source in sources:
-            for imported in _convert(source, staging, target):
+            for imported in _convert(source, staging, target, chunk_rows, missing_leads):
                 report.recordings.append(imported)
                 if progress is not None:
                     progress(imported)
+            report.thousands_separators += source.counts.thousands
         names = [r.name for r in report.recordings]
         if len(set(names)) != len(names):
             raise DataError(f"{src}: two inputs give the same recording name; rename one of them ({sorted(names)})")
+        if len(names) < MIN_RECORDINGS_TO_SPLIT:
+            report.split_by = "track"
+            (staging / SETTINGS_FILE).write_text(json.dumps({"split_by": "track"}, indent=2) + "\n")
         if out.exists():
             out.rmdir()
         os.replace(staging, out)
@@ -168,42 +211,98 @@ def _which(sources: list[_Source], label: Callable[[_Source], str]) -> str:
     return ", ".join(f"{s.path} says {label(s)}" for s in sources)
 
 
-def _convert(source: _Source, staging: Path, target: RecordingInfo) -> Iterator[ImportedRecording]:
-    """Write ``source``'s recordings into ``staging``, converting its unit and frame rate to ``target``'s."""
+def _convert(source: _Source, staging: Path, target: RecordingInfo, chunk_rows: int, missing_leads: str) -> Iterator[ImportedRecording]:
+    """Write ``source``'s recordings into ``staging``, sorted by track and frame, in ``target``'s unit and frame rate.
+
+    First every row is staged, by recording, in a binary file (``STAGED_ROW``); then each
+    recording is sorted (its keys in memory, the rows memory-mapped) and written in chunks.
+    """
     started = time.perf_counter()
-    scale = 1.0 if source.info.unit == target.unit else (FT_PER_M if target.unit == "ft" else 1 / FT_PER_M)
-    resample = abs(source.info.frame_rate - target.frame_rate) > 1e-12
-    state: dict[int, tuple[ImportedRecording, TrackWriter, Resampler | None, set[int]]] = {}
+    staged: dict[int, tuple[Path, Any]] = {}
     try:
         for chunk, codes in source.chunks():
             for code, rows in _by_recording(codes, len(chunk)):
-                if code not in state:
-                    name = source.name if source.names is None else source.names()[code]
-                    table = staging / f"{name}.csv"
-                    resampler = Resampler(source.info.frame_rate, target.frame_rate) if resample else None
-                    state[code] = (ImportedRecording(name, str(source.path)), TrackWriter(table), resampler, set())
-                imported, writer, resampler, tracks = state[code]
                 part = chunk if rows is None else _select(chunk, rows)
-                imported.rows_read += len(part)
-                tracks.update(np.unique(part.track_id).tolist())
-                if resampler is not None:
-                    part = resampler.resample(part)
-                writer.write(part.track_id, part.frame, part.x * scale, part.y * scale, part.lead_id)
+                if code not in staged:
+                    path = staging / f".rows-{len(staged)}"
+                    staged[code] = (path, open(path, "wb"))
+                block = np.empty(len(part), STAGED_ROW)
+                for name in COLUMNS:
+                    block[name] = getattr(part, name)
+                block["line"] = part.first_line + (np.arange(len(part)) if rows is None else rows)
+                block.tofile(staged[code][1])
     finally:
-        for _, writer, _, _ in state.values():
-            writer.close()
-    seconds = time.perf_counter() - started
-    total = sum(imported.rows_read for imported, *_ in state.values()) or 1
-    for imported, writer, _, tracks in state.values():
-        write_sidecar(writer.path, target, {"path": str(source.path), "unit": source.info.unit, "frame_rate": source.info.frame_rate})
-        imported.rows_written, imported.tracks = writer.rows, len(tracks)
-        imported.seconds = seconds * imported.rows_read / total
+        for _, handle in staged.values():
+            handle.close()
+    if not staged:
+        raise DataError(f"{source.path}: no rows after the header")
+    names = source.names() if source.names is not None else {0: source.name}
+    for code, (path, _) in staged.items():
+        imported = ImportedRecording(names[code], str(source.path))
+        _write_sorted(source.path, path, staging / f"{imported.name}.csv", source.info, target, chunk_rows, missing_leads, imported)
+        path.unlink()
+        imported.seconds = time.perf_counter() - started
+        started = time.perf_counter()
         yield imported
 
 
+def _write_sorted(
+    src: Path,
+    rows_path: Path,
+    table: Path,
+    info: RecordingInfo,
+    target: RecordingInfo,
+    chunk_rows: int,
+    missing_leads: str,
+    imported: ImportedRecording,
+) -> None:
+    """Sort one recording's staged rows by track and frame, check and convert them, and write ``table`` and its sidecar."""
+    rows = np.memmap(rows_path, STAGED_ROW, "r") if rows_path.stat().st_size else np.zeros(0, STAGED_ROW)
+    check_memory(
+        f"{src}: sorting recording {imported.name} ({len(rows):,} rows)",
+        len(rows) * SORT_BYTES_PER_ROW,
+        "split the file into parts of fewer vehicles or periods and import them into separate folders",
+    )
+    track, frame = np.array(rows["track_id"]), np.array(rows["frame"])
+    order = np.lexsort((frame, track))
+    track, frame = track[order], frame[order]
+    repeated = np.flatnonzero((track[1:] == track[:-1]) & (frame[1:] == frame[:-1]))
+    if repeated.size:
+        first, second = sorted((int(rows["line"][order[repeated[0]]]), int(rows["line"][order[repeated[0] + 1]])))
+        raise DataError(
+            f"{src}: lines {first} and {second}: track {track[repeated[0]]} has frame {frame[repeated[0]]} twice; "
+            "each vehicle needs one row per frame"
+        )
+    track_ids = np.unique(track)
+    del frame
+    lead = np.array(rows["lead_id"])[order]
+    missing = np.flatnonzero((lead != NO_LEAD) & ~np.isin(lead, track_ids))
+    if missing.size:
+        if missing_leads == "error":
+            at = missing[np.argmin(rows["line"][order[missing]])]
+            raise DataError(
+                f"{src}: line {int(rows['line'][order[at]])}: lead id {lead[at]} never appears as a vehicle of recording "
+                f"{imported.name} ({np.unique(lead[missing]).size} such ids); --missing-leads drop keeps those rows without a lead"
+            )
+        lead[missing] = NO_LEAD
+    imported.rows_read, imported.tracks, imported.leads_dropped = len(rows), len(track_ids), int(missing.size)
+    scale = 1.0 if info.unit == target.unit else (FT_PER_M if target.unit == "ft" else 1 / FT_PER_M)
+    resampler = Resampler(info.frame_rate, target.frame_rate) if abs(info.frame_rate - target.frame_rate) > 1e-12 else None
+    with TrackWriter(table) as writer:
+        for a in range(0, len(rows), chunk_rows):
+            part_rows = rows[order[a : a + chunk_rows]]
+            part = TrackChunk(0, part_rows["track_id"], part_rows["frame"], part_rows["x"], part_rows["y"], lead[a : a + chunk_rows])
+            if resampler is not None:
+                part = resampler.resample(part)
+            writer.write(part.track_id, part.frame, part.x * scale, part.y * scale, part.lead_id)
+    imported.rows_written = writer.rows
+    del rows
+    write_sidecar(table, target, {"path": str(src), "unit": info.unit, "frame_rate": info.frame_rate})
+
+
 def _by_recording(codes: np.ndarray | None, size: int) -> Iterator[tuple[int, np.ndarray | None]]:
-    if codes is None or (codes == codes[0]).all():
-        yield (0 if codes is None else int(codes[0])), None
+    if codes is None or not size or (codes == codes[0]).all():
+        yield (0 if codes is None or not size else int(codes[0])), None
         return
     for code in np.unique(codes).tolist():
         yield code, np.flatnonzero(codes == code)
@@ -265,29 +364,72 @@ def _input_files(src: Path, pattern: str, what: str) -> list[Path]:
 
 
 def _ngsim_source(path: Path, chunk_rows: int) -> _Source:
+    """NGSIM's trajectory CSV, one recording per location and period.
+
+    The combined export holds several 15-minute periods per location whose Vehicle_IDs start
+    again; ``Global_Time - 100 * Frame_ID`` (ms: the time of frame 0) is constant within a period
+    and tells them apart. Recordings are named ``STEM-LOCATION`` and, where a location has more
+    than one period, ``STEM-LOCATION-YYYYMMDDTHHMMSSZ`` (frame 0's UTC time).
+    """
     header = read_header(path)
     columns = [Column("Vehicle_ID", "int"), Column("Frame_ID", "int"), Column("Local_X"), Column("Local_Y"), Column("Preceding", "int")]
+    by_location = column_index(header, "Location") is not None
+    by_period = column_index(header, "Global_Time") is not None
+    read = columns + ([Column("Location", "code")] if by_location else []) + ([Column("Global_Time", "int")] if by_period else [])
     locations: dict[str, int] = {}
-    by_location = "Location" in header
+    #: (location code, time of frame 0 in ms) -> recording code
+    recordings: dict[tuple[int, int], int] = {}
+    first_line: dict[int, int] = {}
+    counts = CsvCounts()
 
     def chunks() -> Iterator[tuple[TrackChunk, np.ndarray | None]]:
-        checkers: dict[int, TrackChecker] = {}
-        read = columns + ([Column("Location", "code")] if by_location else [])
-        for line, values in read_csv_chunks(path, read, chunk_rows, locations):
+        for line, values in read_csv_chunks(path, read, chunk_rows, locations, counts):
             lead = values["Preceding"]
             chunk = TrackChunk(
                 line, values["Vehicle_ID"], values["Frame_ID"], values["Local_X"], values["Local_Y"], np.where(lead == 0, NO_LEAD, lead)
             )
-            codes = values["Location"] if by_location else None
-            for code, rows in _by_recording(codes, len(chunk)):
-                checker = checkers.setdefault(code, TrackChecker(path, "Vehicle_ID", "Frame_ID", "Preceding"))
-                checker.check(chunk if rows is None else _select(chunk, rows))
-            yield chunk, codes
-        for checker in checkers.values():
-            checker.finish()
+            check_ids(path, chunk, "Vehicle_ID", "Preceding")
+            location = values["Location"] if by_location else np.zeros(len(chunk), np.int64)
+            period = values["Global_Time"] - 100 * values["Frame_ID"] if by_period else np.zeros(len(chunk), np.int64)
+            keys, codes = np.unique(np.stack([location, period], axis=1), axis=0, return_inverse=True)
+            codes = codes.reshape(-1)
+            lookup = np.array([recordings.setdefault((int(k[0]), int(k[1])), len(recordings)) for k in keys], np.int64)
+            for j, code in enumerate(lookup.tolist()):
+                first_line.setdefault(code, line + int(np.argmax(codes == j)))
+            yield chunk, lookup[codes]
 
-    names = (lambda: {code: f"{path.stem}-{_safe(name)}" for name, code in locations.items()}) if by_location else None
-    return _Source(path, RecordingInfo("ft", NGSIM_FRAME_RATE), chunks, names, path.stem)
+    def names() -> dict[int, str]:
+        location_names = {code: _safe(name) for name, code in locations.items()}
+        periods: dict[int, list[int]] = {}
+        for location, start in sorted(recordings):
+            starts = periods.setdefault(location, [])
+            if starts and start - starts[-1] < MIN_PERIOD_GAP_MS:
+                later = first_line[recordings[location, start]]
+                earlier = first_line[recordings[location, starts[-1]]]
+                raise DataError(
+                    f"{path}: line {later}: Global_Time - 100 * Frame_ID is {start - starts[-1]} ms off that of line {earlier} "
+                    f"(constant within a period, periods start at least {MIN_PERIOD_GAP_MS // 60_000} min apart); "
+                    "a Frame_ID or Global_Time is wrong"
+                )
+            starts.append(start)
+        named = {}
+        for (location, start), code in recordings.items():
+            parts = (
+                [path.stem]
+                + ([location_names[location]] if by_location else [])
+                + ([_period_name(start)] if len(periods[location]) > 1 else [])
+            )
+            named[code] = "-".join(parts)
+        return named
+
+    return _Source(path, RecordingInfo("ft", NGSIM_FRAME_RATE), chunks, names, path.stem, counts)
+
+
+def _period_name(frame0_ms: int) -> str:
+    """``YYYYMMDDTHHMMSSZ`` (with milliseconds where not whole seconds): the UTC time of a period's frame 0."""
+    moment = datetime.fromtimestamp(frame0_ms // 1000, timezone.utc)
+    ms = frame0_ms % 1000
+    return moment.strftime("%Y%m%dT%H%M%S") + (f"{ms:03d}" if ms else "") + "Z"
 
 
 def _safe(name: str) -> str:
@@ -314,9 +456,10 @@ def _highd_source(path: Path, chunk_rows: int) -> _Source:
         Column("precedingId", "int"),
     ]
 
+    counts = CsvCounts()
+
     def chunks() -> Iterator[tuple[TrackChunk, None]]:
-        checker = TrackChecker(path, "id", "frame", "precedingId")
-        for line, values in read_csv_chunks(path, columns, chunk_rows):
+        for line, values in read_csv_chunks(path, columns, chunk_rows, counts=counts):
             lead = values["precedingId"]
             chunk = TrackChunk(
                 line,
@@ -326,18 +469,19 @@ def _highd_source(path: Path, chunk_rows: int) -> _Source:
                 values["y"] + values["height"] / 2,
                 np.where(lead == 0, NO_LEAD, lead),
             )
-            checker.check(chunk)
+            check_ids(path, chunk, "id", "precedingId")
             yield chunk, None
-        checker.finish()
 
-    return _Source(path, RecordingInfo("m", float(rate[0])), chunks, None, f"highd-{prefix}")
+    return _Source(path, RecordingInfo("m", float(rate[0])), chunks, None, f"highd-{prefix}", counts)
 
 
 def _track_source(path: Path, chunk_rows: int) -> _Source:
     info = read_sidecar(path)
 
+    counts = CsvCounts()
+
     def chunks() -> Iterator[tuple[TrackChunk, None]]:
-        for chunk in read_track_chunks(path, info.frame_rate, chunk_rows):
+        for chunk in read_track_chunks(path, info.frame_rate, chunk_rows, sorted_tracks=False, counts=counts):
             yield chunk, None
 
-    return _Source(path, info, chunks, None, path.stem)
+    return _Source(path, info, chunks, None, path.stem, counts)

@@ -12,18 +12,18 @@ follows no one), ``frame`` an integer frame number (or ``time`` in seconds on th
 "frame_rate": 10.0}``. Within a track, frames strictly increase down the file; rows of
 different tracks may interleave. docs/tracks.md is the full description.
 
-Reading never holds more than one chunk of text: :func:`read_csv_chunks` parses a chunk with
-numpy's C reader and, only where that fails, re-reads the chunk with the csv module to say which
-line and column are wrong.
+Reading never holds more than one chunk of text. :func:`read_csv_chunks` reads CSV as CSV
+(quotes, a byte-order mark, CRLF): a chunk whose lines have no quotes and the header's number of
+fields is parsed with numpy's C reader (there splitting at commas is exact); any other chunk goes
+through the csv module, which also says which line and column are wrong.
 """
 
 from __future__ import annotations
 
 import csv
-import io
-import itertools
 import json
 import math
+import re
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -108,75 +108,181 @@ def write_sidecar(table: Path, info: RecordingInfo, source: dict[str, object] | 
     sidecar_path(table).write_text(json.dumps(meta, indent=2) + "\n")
 
 
+#: Characters read from a file at a time; the reader cuts them into lines itself.
+BLOCK_CHARS = 1 << 22
+#: The longest line read (a file without line breaks, or a huge field, is refused at this length).
+MAX_LINE_CHARS = 1 << 20
+#: A quoted number with thousands separators, as spreadsheet programs write it ("1,309", "9,999.99").
+THOUSANDS = re.compile(r"[+-]?\d{1,3}(?:,\d{3})+(?:\.\d*)?(?:[eE][+-]?\d+)?")
+
+
+@dataclass
+class CsvCounts:
+    """What a reader met beyond plain numbers, for the caller to report: numbers written with thousands separators."""
+
+    thousands: int = 0
+
+
 def read_header(path: Path) -> list[str]:
     """The column names on line 1 of ``path`` (BOM and surrounding spaces removed)."""
+    with _open_text(path) as handle:
+        return _header(path, handle)
+
+
+def _open_text(path: Path):
+    """``path`` as UTF-8 text (a BOM skipped; CRLF and CR read as line ends)."""
     try:
-        with open(path, newline="", encoding="utf-8-sig") as handle:
-            header = next(csv.reader(handle), None)
+        return open(path, encoding="utf-8-sig")
     except FileNotFoundError:
         raise DataError(f"{path}: no such file") from None
+    except IsADirectoryError:
+        raise DataError(f"{path}: a folder, expected a CSV file") from None
+
+
+def _header(path: Path, handle) -> list[str]:
+    try:
+        line = handle.readline(MAX_LINE_CHARS + 1)
     except UnicodeDecodeError as exc:
         raise DataError(f"{path}: line 1: not UTF-8 text ({exc})") from None
+    if len(line) > MAX_LINE_CHARS:
+        raise DataError(f"{path}: line 1 is longer than {MAX_LINE_CHARS:,} characters; not a CSV table with one row a line")
+    header = next(csv.reader([line]), None)
     if not header:
         raise DataError(f"{path}: line 1: empty file, expected a header row")
     return [name.strip() for name in header]
 
 
-def require_columns(path: Path, header: Sequence[str], names: Sequence[str]) -> None:
-    missing = [name for name in names if name not in header]
+def column_index(header: Sequence[str], name: str) -> int | None:
+    """Where column ``name`` is in ``header``: the exact name, else the one name equal to it ignoring case
+    (NGSIM's web API writes ``vehicle_id`` for ``Vehicle_ID``); None where neither is."""
+    if name in header:
+        return list(header).index(name)
+    folded = [i for i, h in enumerate(header) if h.casefold() == name.casefold()]
+    return folded[0] if len(folded) == 1 else None
+
+
+def require_columns(path: Path, header: Sequence[str], names: Sequence[str]) -> list[int]:
+    """The index of each of ``names`` in ``header`` (case-insensitively where unambiguous); DataError names the missing."""
+    indices = [column_index(header, name) for name in names]
+    missing = [name for name, index in zip(names, indices) if index is None]
     if missing:
         raise DataError(f"{path}: line 1: missing column(s) {', '.join(missing)}; the header has {', '.join(header)}")
+    return [int(i) for i in indices if i is not None]
 
 
 def read_csv_chunks(
-    path: Path, columns: Sequence[Column], chunk_rows: int = CHUNK_ROWS, codes: dict[str, int] | None = None
+    path: Path,
+    columns: Sequence[Column],
+    chunk_rows: int = CHUNK_ROWS,
+    codes: dict[str, int] | None = None,
+    counts: CsvCounts | None = None,
 ) -> Iterator[tuple[int, dict[str, np.ndarray]]]:
     """``(line number of the chunk's first row, name -> array)`` for each chunk of ``path``.
 
-    Floats are float64, integers int64; a ``code`` column's texts are numbered in ``codes``
-    (text -> code), which the caller keeps. Every value is checked: a missing column, a short row,
-    text where a number belongs, a fraction in an integer column, NaN or inf each raise a
-    DataError naming the file, line and column. Lines count from 1 (the header).
+    The file is read as CSV (RFC 4180: quoted fields, a byte-order mark, CRLF line ends). A quoted
+    number with thousands separators (``"1,309"``, ``"9,999.99"``) is read as that number and
+    counted in ``counts.thousands``; any other comma in a number is refused. Floats are float64,
+    integers int64; a ``code`` column's texts are numbered in ``codes`` (text -> code), which the
+    caller keeps. Every value is checked: a missing column, a row with more or fewer fields than
+    the header, text where a number belongs, a fraction in an integer column, NaN or inf each
+    raise a DataError naming the file, line and column. Lines count from 1 (the header); blank
+    lines are skipped.
     """
-    header = read_header(path)
-    require_columns(path, header, [c.name for c in columns])
-    indices = [header.index(c.name) for c in columns]
     codes = {} if codes is None else codes
+    counts = CsvCounts() if counts is None else counts
 
     def code_of(text: str) -> float:
         return float(codes.setdefault(text.strip(), len(codes)))
 
-    with open(path, newline="", encoding="utf-8-sig") as handle:
-        handle.readline()
-        line = 2
-        while True:
-            try:
-                lines = list(itertools.islice(handle, chunk_rows))
-            except UnicodeDecodeError as exc:
-                raise DataError(f"{path}: near line {line}: not UTF-8 text ({exc})") from None
-            if not lines:
-                return
-            values = _parse_fast(lines, indices, columns, code_of)
-            if values is None or len(values) != len(lines):
-                values = _parse_slow(path, line, lines, header, columns, indices, code_of)
+    with _open_text(path) as handle:
+        header = _header(path, handle)
+        indices = require_columns(path, header, [c.name for c in columns])
+        for line, lines in _line_chunks(path, handle, chunk_rows):
+            values = _parse_fast(lines, len(header), indices, columns, code_of)
+            if values is None:
+                values = _parse_slow(path, line, lines, header, columns, indices, code_of, counts)
             yield line, _typed(path, line, values, columns)
-            line += len(lines)
+
+
+def _line_chunks(path: Path, handle, chunk_rows: int) -> Iterator[tuple[int, list[str]]]:
+    """``(line number of the first, lines)``: runs of at most ``chunk_rows`` consecutive non-blank lines after the header.
+
+    Reads ``BLOCK_CHARS`` at a time, so memory stays bounded whatever the file; a line longer than
+    ``MAX_LINE_CHARS`` (a file without line breaks) is refused before more is read.
+    """
+    line, rest = 2, ""
+    pending: list[str] = []
+    pending_line = 2
+    while True:
+        try:
+            block = handle.read(BLOCK_CHARS)
+        except UnicodeDecodeError as exc:
+            raise DataError(f"{path}: near line {line}: not UTF-8 text ({exc})") from None
+        text = rest + block
+        cut = text.rfind("\n") if block else len(text)
+        if cut < 0:
+            if len(text) > MAX_LINE_CHARS:
+                raise DataError(f"{path}: line {line} is longer than {MAX_LINE_CHARS:,} characters; not a CSV table with one row a line")
+            rest = text
+            continue
+        lines, rest = (text[:cut].split("\n") if block or text else []), text[cut + 1 :]
+        if lines and max(map(len, lines)) > MAX_LINE_CHARS:
+            long = next(i for i, s in enumerate(lines) if len(s) > MAX_LINE_CHARS)
+            raise DataError(f"{path}: line {line + long} is longer than {MAX_LINE_CHARS:,} characters; not a CSV table with one row a line")
+        # A blank line ends a run, so each run's rows are consecutive lines and line numbers stay exact.
+        start = 0
+        while start < len(lines):
+            try:
+                stop = lines.index("", start)
+            except ValueError:
+                stop = len(lines)
+            run = lines[start:stop]
+            while run:
+                if not pending:
+                    pending_line = line + start
+                take = run[: chunk_rows - len(pending)]
+                pending.extend(take)
+                run = run[len(take) :]
+                start += len(take)
+                if len(pending) == chunk_rows:
+                    yield pending_line, pending
+                    pending = []
+            if stop < len(lines):
+                if pending:
+                    yield pending_line, pending
+                    pending = []
+                start = stop + 1
+        line += len(lines)
+        if not block:
+            if pending:
+                yield pending_line, pending
+            return
 
 
 def _optional_int(text: str) -> float:
     return float(text) if text.strip() else float(NO_LEAD)
 
 
-def _parse_fast(lines: list[str], indices: list[int], columns: Sequence[Column], code_of: Callable[[str], float]) -> np.ndarray | None:
-    """The chunk as ``[R, C]`` float64 via numpy's C reader, or None where it cannot read it."""
+def _parse_fast(
+    lines: list[str], fields: int, indices: list[int], columns: Sequence[Column], code_of: Callable[[str], float]
+) -> np.ndarray | None:
+    """The chunk as ``[R, C]`` float64 via numpy's C reader, or None where it cannot read it exactly.
+
+    Only for lines without quotes that have the header's number of fields: there splitting at
+    commas is the whole of CSV. Anything else goes to the csv module (``_parse_slow``).
+    """
+    if any('"' in line for line in lines) or any(line.count(",") != fields - 1 for line in lines):
+        return None
     converters = {i: _optional_int for i, c in zip(indices, columns) if c.kind == "optional_int"} or None
     text = [j for j, c in enumerate(columns) if c.kind == "code"]
     try:
         if not text:
             return np.loadtxt(lines, delimiter=",", usecols=indices, converters=converters, ndmin=2, dtype=np.float64, comments=None)
-        fields = np.dtype([(f"f{j}", f"U{TEXT_CHARS}" if c.kind == "code" else "f8") for j, c in enumerate(columns)])
-        table = np.loadtxt(lines, delimiter=",", usecols=indices, converters=converters, ndmin=1, dtype=fields, comments=None)
+        fields_dtype = np.dtype([(f"f{j}", f"U{TEXT_CHARS}" if c.kind == "code" else "f8") for j, c in enumerate(columns)])
+        table = np.loadtxt(lines, delimiter=",", usecols=indices, converters=converters, ndmin=1, dtype=fields_dtype, comments=None)
     except ValueError:
+        return None
+    if len(table) != len(lines):
         return None
     values = np.empty((len(table), len(columns)))
     for j in range(len(columns)):
@@ -209,13 +315,22 @@ def _parse_slow(
     columns: Sequence[Column],
     indices: list[int],
     code_of: Callable[[str], float],
+    counts: CsvCounts,
 ) -> np.ndarray:
-    """The chunk read with the csv module (quotes, blank lines), raising DataError at the first bad cell."""
+    """The chunk read with the csv module (quotes, thousands separators), raising DataError at the first bad cell."""
     rows = []
-    for offset, fields in enumerate(csv.reader(io.StringIO("".join(lines)))):
+    reader = csv.reader(lines, strict=True)
+    for offset, line_text in enumerate(lines):
         line = first_line + offset
-        if len(fields) < len(header):
-            raise DataError(f"{path}: line {line}: {len(fields)} fields, the header has {len(header)}")
+        if line_text.count('"') % 2:
+            raise DataError(f"{path}: line {line}: a quoted field does not end on its line (line breaks inside fields are not read)")
+        try:
+            fields = next(reader)
+        except csv.Error as exc:
+            raise DataError(f"{path}: line {line}: not CSV ({exc})") from None
+        if len(fields) != len(header):
+            hint = " (a comma inside a number? quote the number or write it without separators)" if len(fields) > len(header) else ""
+            raise DataError(f"{path}: line {line}: {len(fields)} fields, the header has {len(header)}{hint}")
         row = []
         for column, index in zip(columns, indices):
             text = fields[index].strip()
@@ -225,12 +340,21 @@ def _parse_slow(
             if column.kind == "code":
                 row.append(code_of(text))
                 continue
-            try:
-                row.append(float(text))
-            except ValueError:
-                raise DataError(f"{path}: line {line}, column {column.name}: {fields[index]!r} is not a number") from None
+            row.append(_number(path, line, column, text, counts))
         rows.append(row)
     return np.array(rows, np.float64).reshape(len(rows), len(columns))
+
+
+def _number(path: Path, line: int, column: Column, text: str, counts: CsvCounts) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        pass
+    if THOUSANDS.fullmatch(text):
+        counts.thousands += 1
+        return float(text.replace(",", ""))
+    hint = " (a decimal comma? write a point)" if "," in text else ""
+    raise DataError(f"{path}: line {line}, column {column.name}: {text!r} is not a number{hint}") from None
 
 
 def _typed(path: Path, first_line: int, values: np.ndarray, columns: Sequence[Column]) -> dict[str, np.ndarray]:
@@ -250,6 +374,26 @@ def _typed(path: Path, first_line: int, values: np.ndarray, columns: Sequence[Co
     return out
 
 
+def check_ids(path: Path, chunk: TrackChunk, track_column: str = "track_id", lead_column: str = "lead_id") -> None:
+    """DataError at the first negative track or lead id, or a vehicle that follows itself."""
+    track, leads = chunk.track_id, chunk.lead_id
+    negative = np.flatnonzero(track < 0)
+    if negative.size:
+        raise DataError(
+            f"{path}: line {chunk.first_line + negative[0]}, column {track_column}: "
+            f"{track[negative[0]]} is negative; track ids are non-negative integers"
+        )
+    bad = np.flatnonzero((leads < 0) & (leads != NO_LEAD))
+    if bad.size:
+        raise DataError(f"{path}: line {chunk.first_line + bad[0]}, column {lead_column}: {leads[bad[0]]} is negative")
+    itself = np.flatnonzero(leads == track)
+    if itself.size:
+        raise DataError(
+            f"{path}: line {chunk.first_line + itself[0]}, column {lead_column}: vehicle {track[itself[0]]} is its own lead; "
+            "write no lead (empty, or 0 in NGSIM and highD) instead"
+        )
+
+
 class TrackChecker:
     """Checks a track table as it streams past: frames increase within a track, every lead appears.
 
@@ -264,13 +408,8 @@ class TrackChecker:
         self.lead_line: dict[int, int] = {}
 
     def check(self, chunk: TrackChunk) -> None:
+        check_ids(self.path, chunk, self.names[0], self.names[2])
         track, frame = chunk.track_id, chunk.frame
-        negative = np.flatnonzero(track < 0)
-        if negative.size:
-            raise DataError(
-                f"{self.path}: line {chunk.first_line + negative[0]}, column {self.names[0]}: "
-                f"{track[negative[0]]} is negative; track ids are non-negative integers"
-            )
         order = np.argsort(track, kind="stable")
         ids, frames = track[order], frame[order]
         same = ids[1:] == ids[:-1]
@@ -288,9 +427,6 @@ class TrackChecker:
         leads = chunk.lead_id
         has_lead = np.flatnonzero(leads != NO_LEAD)
         if has_lead.size:
-            bad = has_lead[leads[has_lead] < 0]
-            if bad.size:
-                raise DataError(f"{self.path}: line {chunk.first_line + bad[0]}, column {self.names[2]}: {leads[bad[0]]} is negative")
             unique, first_row = np.unique(leads[has_lead], return_index=True)
             for lead, row in zip(unique.tolist(), has_lead[first_row].tolist()):
                 self.lead_line.setdefault(lead, chunk.first_line + row)
@@ -299,7 +435,8 @@ class TrackChecker:
         tid, f = int(chunk.track_id[row]), int(chunk.frame[row])
         raise DataError(
             f"{self.path}: line {chunk.first_line + row}, column {self.names[1]}: frame {f} of track {tid} "
-            f"is not after its previous frame {previous}; frames out of order or repeated"
+            f"is not after its previous frame {previous}; frames out of order or repeated "
+            "(`followme data import --format tracks` sorts a table by track and frame)"
         )
 
     def finish(self) -> None:
@@ -312,25 +449,35 @@ class TrackChecker:
             )
 
 
-def read_track_chunks(table: Path, frame_rate: float, chunk_rows: int = CHUNK_ROWS) -> Iterator[TrackChunk]:
-    """The checked chunks of a track table (``frame`` or ``time`` column); a ``time`` becomes a frame number."""
+def read_track_chunks(
+    table: Path, frame_rate: float, chunk_rows: int = CHUNK_ROWS, sorted_tracks: bool = True, counts: CsvCounts | None = None
+) -> Iterator[TrackChunk]:
+    """The checked chunks of a track table (``frame`` or ``time`` column); a ``time`` becomes a frame number.
+
+    ``sorted_tracks``: frames must increase within each track down the file and every lead must
+    appear as a track (the data set's reader); False checks ids only (the importer sorts and checks).
+    """
     header = read_header(table)
-    if "frame" in header:
+    if column_index(header, "frame") is not None:
         time_column = Column("frame", "int")
-    elif "time" in header:
+    elif column_index(header, "time") is not None:
         time_column = Column("time")
     else:
         raise DataError(f"{table}: line 1: missing column frame (or time); the header has {', '.join(header)}")
     columns = [Column("track_id", "int"), time_column, Column("x"), Column("y"), Column("lead_id", "optional_int")]
     checker = TrackChecker(table, frame_column=time_column.name)
-    for line, values in read_csv_chunks(table, columns, chunk_rows):
+    for line, values in read_csv_chunks(table, columns, chunk_rows, counts=counts):
         frame = values[time_column.name]
         if time_column.name == "time":
             frame = _time_to_frame(table, line, frame, frame_rate)
         chunk = TrackChunk(line, values["track_id"], frame, values["x"], values["y"], values["lead_id"])
-        checker.check(chunk)
+        if sorted_tracks:
+            checker.check(chunk)
+        else:
+            check_ids(table, chunk)
         yield chunk
-    checker.finish()
+    if sorted_tracks:
+        checker.finish()
 
 
 def _time_to_frame(table: Path, first_line: int, time: np.ndarray, frame_rate: float) -> np.ndarray:

@@ -34,6 +34,7 @@ from followme_core.data.tracks import (
     Column,
     RecordingInfo,
     Tracks,
+    column_index,
     read_csv_chunks,
     read_header,
     read_sidecar,
@@ -294,7 +295,7 @@ class EgoSplit:
 
 def _frame_span(table: Path) -> int:
     """Frames from a table's first to its last (its ``frame`` column only is read)."""
-    column = Column("frame", "int") if "frame" in read_header(table) else Column("time")
+    column = Column("frame", "int") if column_index(read_header(table), "frame") is not None else Column("time")
     lows, highs = [], []
     for _, values in read_csv_chunks(table, [column]):
         lows.append(values[column.name].min())
