@@ -45,6 +45,20 @@ def check_finite(name: str, array: np.ndarray) -> None:
         raise ValueCheckError(f"{name}: {int(bad.sum())} non-finite value(s) (NaN or inf), first at index {index}")
 
 
+def check_real_float(name: str, array: np.ndarray) -> None:
+    """ShapeError unless ``array`` holds real floating point numbers of at least 32 bits.
+
+    Read from a file, bools, integers and complex numbers would be converted silently (True as
+    1 ft, the imaginary part dropped) and float16 rounds positions (to 4 ft at 5,000 ft): refused.
+    """
+    dtype = np.asarray(array).dtype
+    if dtype.kind != "f":
+        kind = {"b": "bool", "c": "complex", "i": "integer", "u": "integer"}.get(dtype.kind, str(dtype))
+        raise ShapeError(f"{name}: {kind} values (dtype {dtype}); expected real floating point numbers (float32 or float64)")
+    if dtype.itemsize < 4:
+        raise ShapeError(f"{name}: dtype {dtype} rounds positions (to 4 ft at 5,000 ft); save float32 or float64")
+
+
 def as_float_array(name: str, value: object, spec: Sequence[Dim], sizes: dict[str, int] | None = None) -> np.ndarray:
     """Convert ``value`` to a float64 array, then check its shape and that it is finite."""
     try:

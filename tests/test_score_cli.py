@@ -1,6 +1,7 @@
 """``followme score FILE.npz``: scores, JSON, metric choice and one-line errors for malformed files."""
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -128,3 +129,23 @@ def test_identical_samples_score_with_failures_reported_and_nan_as_null(tmp_path
     assert report["metrics"]["amd"]["failed_degenerate_samples"] == 1.0
     assert report["metrics"]["kde-nll"]["value"] is None
     assert report["metrics"]["kde-nll"]["failed_singular_covariance"] == 1.0
+
+
+@pytest.mark.parametrize(
+    "key, convert, message",
+    [
+        ("samples", lambda a: a > 0, r"samples: bool values \(dtype bool\)"),
+        ("samples", lambda a: a + 1j, r"samples: complex values \(dtype complex128\)"),
+        ("gt", lambda a: a.astype(complex), r"gt: complex values"),
+        ("gt", lambda a: np.round(a).astype(np.int64), r"gt: integer values \(dtype int64\)"),
+        ("samples", lambda a: a.astype(np.float16), r"samples: dtype float16 rounds positions"),
+    ],
+)
+def test_samples_and_truth_must_be_real_floating_point(tmp_path, key, convert, message):
+    gt, samples = predictions()
+    arrays = {"gt": gt, "samples": samples}
+    arrays[key] = convert(arrays[key])
+    np.savez(tmp_path / "p.npz", **arrays)
+    result = run(tmp_path / "p.npz", "--metrics", "ade")
+    assert result.exit_code == 1 and "Traceback" not in result.output
+    assert last_line(result).startswith("Error: ") and re.search(message, last_line(result)), last_line(result)

@@ -18,7 +18,7 @@ from followme_core.metric_context import CONTEXT_ARRAYS, MetricContext
 from followme_core.paths import atomic_write_bytes
 from followme_core.scene import Batch
 from followme_core.scoring.evaluation import predict_checked, split_by_context
-from followme_core.validation import as_float_array
+from followme_core.validation import as_float_array, check_real_float
 
 #: Windows per metric update when scoring a file: bounds memory on large files without changing any score.
 SCORE_BATCH_WINDOWS = 2048
@@ -59,6 +59,8 @@ def load_predictions(file: str | Path) -> tuple[np.ndarray, np.ndarray]:
     FollowMeError says what is wrong."""
     arrays = read_npz(Path(file), ("gt", "samples"))
     sizes: dict[str, int] = {}
+    for key in ("samples", "gt"):
+        check_real_float(f"{file}: {key}", arrays[key])
     samples = as_float_array("samples", arrays["samples"], ("B", "K", "T", 2), sizes)
     gt = as_float_array("gt", arrays["gt"], ("B", "T", 2), sizes)
     if 0 in samples.shape[:3]:
