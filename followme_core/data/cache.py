@@ -6,7 +6,8 @@ An entry is a folder of ``.npy`` arrays (``obs``, ``classes``, ``mask``, ``futur
 arrays (``mmap_mode="r"``, ``allow_pickle=False``: a cache received from someone else cannot run
 code), so a million windows cost address space, not resident memory, and data-parallel workers
 share the same pages. Entries are written part by part into a temporary folder that is renamed
-into place when complete, so a reader never sees half an entry.
+into place when complete, so a reader never sees half an entry. ``meta.json`` keeps a SHA-256 of
+every array file; an entry whose files no longer match (changed in place) is rebuilt.
 """
 
 from __future__ import annotations
@@ -28,8 +29,9 @@ from followme_core.lead_plan import LeadPlan
 from followme_core.paths import file_sha256
 from followme_core.scene import Batch, VehicleClass
 
-#: Bumped whenever the stored fields change (2: the lead's plan and true future; 3: a folder of memory-mapped .npy arrays).
-CACHE_FORMAT = 3
+#: Bumped whenever the stored fields change (2: the lead's plan and true future; 3: a folder of memory-mapped .npy arrays;
+#: 4: a SHA-256 of every file in meta.json, checked on loading).
+CACHE_FORMAT = 4
 META_FILE = "meta.json"
 #: Arrays of an entry whose second dimension is the vehicle count, padded to the widest part.
 _WIDE = ("obs", "classes", "mask")
@@ -138,6 +140,8 @@ def write_windows(path: Path, parts: Iterable[Batch], protocol: dict[str, Any], 
             "pred_len": pred_len,
             "lead_plan": plan,
         }
+        meta["sha256"] = {file.name: file_sha256(file) for file in sorted(staging.glob("*.npy"))}
+        meta["meta_sha256"] = _meta_digest(meta)
         (staging / META_FILE).write_text(json.dumps(meta))
         for file in staging.iterdir():
             with open(file, "rb") as handle:
@@ -199,11 +203,40 @@ def save_windows(path: Path, windows: Windows) -> None:
     write_windows(path, [windows.batch], windows.protocol, windows.report)
 
 
+def _meta_digest(meta: dict[str, Any]) -> str:
+    return hashlib.sha256(json.dumps({k: v for k, v in meta.items() if k != "meta_sha256"}, sort_keys=True).encode()).hexdigest()
+
+
+#: Entries whose contents were hashed in this process, with their files' (name, size, mtime) then.
+_verified: dict[str, tuple[tuple[str, int, int], ...]] = {}
+
+
+def verify_entry(path: Path, meta: dict[str, Any]) -> None:
+    """ValueError unless every file of the entry ``path`` has the SHA-256 its ``meta.json`` recorded.
+
+    The cache key covers the settings and the recordings, not the entry itself: an array changed
+    in place (a disk error, an edit, a copy gone wrong) would be used as it is. Hashing reads the
+    entry once per process (while sizes and mtimes stay the same).
+    """
+    recorded = meta.get("sha256")
+    if not isinstance(recorded, dict) or meta.get("meta_sha256") != _meta_digest(meta):
+        raise ValueError("meta.json has no content hashes or was changed")
+    files = sorted(recorded)
+    stamp = tuple((name, (path / name).stat().st_size, (path / name).stat().st_mtime_ns) for name in files)
+    if _verified.get(str(path)) == stamp:
+        return
+    for name in files:
+        if file_sha256(path / name) != recorded[name]:
+            raise ValueError(f"{name} does not match its content hash (changed since it was written)")
+    _verified[str(path)] = stamp
+
+
 def load_windows(path: Path) -> Windows:
-    """The cache entry ``path`` with its arrays memory-mapped read-only."""
+    """The cache entry ``path`` with its arrays memory-mapped read-only, once its files match their content hashes."""
     meta = json.loads((path / META_FILE).read_text())
     if meta.get("format") != CACHE_FORMAT:
         raise ValueError(f"cache format {meta.get('format')}, expected {CACHE_FORMAT}")
+    verify_entry(path, meta)
     arrays = {name: np.load(path / f"{name}.npy", mmap_mode="r", allow_pickle=False) for name in meta["arrays"]}
     if any(len(a) != meta["windows"] for a in arrays.values()) or not set(_ARRAYS) <= set(arrays):
         raise ValueError("arrays missing or of different lengths")
