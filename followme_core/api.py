@@ -15,6 +15,7 @@ import inspect
 import json
 import os
 import sys
+from contextlib import nullcontext
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict
 from pathlib import Path
@@ -23,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from followme_core import __version__
+from followme_core.train import CONFIG_FILE, STATE_FILE
 from followme_core.train.distributed import is_main_process, run_workers
 from followme_core.errors import CheckpointError, DataError, OptionError, PluginError
 from followme_core.data.track_import import import_tracks  # noqa: F401 (followme data import)
@@ -38,6 +40,7 @@ from followme_core.interfaces import (
     metric_unit,
 )
 from followme_core.lead_plan import LeadPlan, require_plan_form
+from followme_core.locks import folder_lock
 from followme_core.metric_context import MetricContext
 from followme_core.paths import atomic_write_bytes, check_writable, write_json  # noqa: F401 (check_writable: for the CLI)
 from followme_core.plugin_system.manager import KINDS, get_plugin_manager
@@ -173,32 +176,34 @@ def train_predictor(
     check_plan_support(predictor, dataset)
     if config.threads is not None:
         set_torch_threads(config.threads)
-    trainer_name = trainer_name or predictor.default_trainer
-    trainer = get_plugin_manager().create("trainer", trainer_name, config=config)
     main = is_main_process()
-    if main:
-        print(f"followme: loading {dataset.name} train/val windows at {config.horizon}", file=sys.stderr)
-    train = dataset.windows("train", config.horizon)
-    val = dataset.windows("val", config.horizon)
-    report = trainer.fit(predictor, train.batch, val.batch)
-    if not main:
+    # One process per run folder: a second train into it is refused while this one runs (rank 0 holds it).
+    with folder_lock(config.out_dir, "train") if main else nullcontext():
+        trainer_name = trainer_name or predictor.default_trainer
+        trainer = get_plugin_manager().create("trainer", trainer_name, config=config)
+        if main:
+            print(f"followme: loading {dataset.name} train/val windows at {config.horizon}", file=sys.stderr)
+        train = dataset.windows("train", config.horizon)
+        val = dataset.windows("val", config.horizon)
+        report = trainer.fit(predictor, train.batch, val.batch)
+        if not main:
+            return report
+        config.out_dir.mkdir(parents=True, exist_ok=True)
+        predictor.save(config.out_dir)
+        run = {
+            "predictor": predictor_name,
+            "predictor_options": predictor_options or {},
+            "trainer": trainer_name,
+            "dataset": dataset.name,
+            "protocol": train.protocol,
+            "config": {k: str(v) if isinstance(v, Path) else v for k, v in asdict(config).items()},
+            "summary": report.summary,
+            "predictor_settings": predictor.describe(),
+            "followme_version": __version__,
+            "command": command,
+        }
+        atomic_write_bytes(config.out_dir / RUN_FILE, json.dumps(run, indent=2).encode())
         return report
-    config.out_dir.mkdir(parents=True, exist_ok=True)
-    predictor.save(config.out_dir)
-    run = {
-        "predictor": predictor_name,
-        "predictor_options": predictor_options or {},
-        "trainer": trainer_name,
-        "dataset": dataset.name,
-        "protocol": train.protocol,
-        "config": {k: str(v) if isinstance(v, Path) else v for k, v in asdict(config).items()},
-        "summary": report.summary,
-        "predictor_settings": predictor.describe(),
-        "followme_version": __version__,
-        "command": command,
-    }
-    atomic_write_bytes(config.out_dir / RUN_FILE, json.dumps(run, indent=2).encode())
-    return report
 
 
 def default_threads(workers: int | None = None) -> int:
@@ -278,8 +283,25 @@ def import_checkpoint(source: str, file: str | Path, dataset: Dataset, horizon: 
     predictor = create_predictor(predictor_name, frame_rate=dataset.frame_rate)
     provenance = predictor.import_checkpoint(source, Path(file), dataset.pred_len(horizon))
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    predictor.save(out)
+    with folder_lock(out, "import-checkpoint"):
+        held = [name for name in (RUN_FILE, STATE_FILE, CONFIG_FILE) if (out / name).exists()]
+        if held:
+            raise OptionError(f"{out}: already holds a run ({', '.join(held)}); choose another --out (train refuses it too)")
+        out.mkdir(parents=True, exist_ok=True)
+        predictor.save(out)
+        return _write_imported_run(out, predictor, predictor_name, dataset, horizon, source, provenance, command)
+
+
+def _write_imported_run(
+    out: Path,
+    predictor: Predictor,
+    predictor_name: str,
+    dataset: Dataset,
+    horizon: str,
+    source: str,
+    provenance: dict[str, Any],
+    command: str,
+) -> dict[str, Any]:
     run = {
         "predictor": predictor_name,
         "trainer": None,

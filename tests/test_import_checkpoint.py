@@ -139,3 +139,15 @@ def test_shipped_published_model_reproduces_the_published_row(real_data, horizon
     metrics = evaluate(predictor, windows, create_metrics(["ade", "fde"]), num_samples=20, seed=0).metrics
     assert metrics["ade"] == pytest.approx(PUBLISHED_ROW[horizon][0], rel=5e-3)
     assert metrics["fde"] == pytest.approx(PUBLISHED_ROW[horizon][1], rel=5e-3)
+
+
+def test_importing_onto_a_trained_run_is_refused_and_leaves_it_as_it_was(tmp_path):
+    run = tmp_path / "run"
+    run.mkdir()
+    for name, text in (("train_state.pt", "state"), ("train_log.jsonl", "{}\n"), ("run.json", "{}")):
+        (run / name).write_text(text)
+    before = {p.name: p.read_bytes() for p in run.iterdir()}
+    result = import_cli(upstream_file(tmp_path, paper_network(30)), run)
+    assert result.exit_code == 1 and "Traceback" not in result.output
+    assert "already holds a run (run.json, train_state.pt); choose another --out" in result.stderr
+    assert {p.name: p.read_bytes() for p in run.iterdir()} == before

@@ -12,7 +12,7 @@ def test_an_entry_overwritten_in_place_is_rebuilt(tmp_path, capsys):
     root = write_highway_tracks(tmp_path / "highway", recordings=(1, 1, 1), duration_s=20.0, lanes=1, vehicles_per_lane=3)
     fresh = TracksDataset(root, cache_dir=tmp_path / "cache").windows("test", "3s").batch
     expected = np.array(fresh.obs)
-    (entry,) = (tmp_path / "cache" / "windows").iterdir()
+    (entry,) = [p for p in (tmp_path / "cache" / "windows").iterdir() if p.is_dir()]
     obs = entry / "obs.npy"
     size = obs.stat().st_size
     with open(obs, "r+b") as handle:  # 4 KB of the array overwritten, size unchanged

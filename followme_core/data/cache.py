@@ -18,6 +18,7 @@ import os
 import shutil
 import sys
 from collections.abc import Callable, Iterable, Sequence
+from contextlib import ExitStack
 from pathlib import Path
 from typing import Any, BinaryIO
 
@@ -26,6 +27,7 @@ import numpy as np
 from followme_core.errors import DataError, OutputError
 from followme_core.interfaces import FilterReport, Windows
 from followme_core.lead_plan import LeadPlan
+from followme_core.locks import folder_lock
 from followme_core.paths import file_sha256
 from followme_core.scene import Batch, VehicleClass
 
@@ -276,12 +278,23 @@ def cached_windows(cache_root: Path, label: str, settings: dict[str, Any], files
     path, cached = _entry(cache_root, label, settings, files)
     if cached is not None:
         return cached
-    windows = build()
-    try:
-        save_windows(path, windows)
-    except (OSError, OutputError) as exc:
-        print(f"followme: could not write cache {path}: {exc}", file=sys.stderr)
-    return windows
+    with ExitStack() as held:
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            held.enter_context(folder_lock(path, "building windows", wait=True))
+        except OSError as exc:
+            print(f"followme: could not write cache {path}: {exc}", file=sys.stderr)
+            return build()
+        cached = _load_or_none(path)
+        if cached is not None:
+            return cached
+        remove_stale_staging(path)
+        windows = build()
+        try:
+            save_windows(path, windows)
+        except (OSError, OutputError) as exc:
+            print(f"followme: could not write cache {path}: {exc}", file=sys.stderr)
+        return windows
 
 
 def cached_window_parts(
@@ -303,11 +316,24 @@ def cached_window_parts(
     report = FilterReport()
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        write_windows(path, parts(report), protocol, report)
-        return load_windows(path)
+        # One build per entry: a second process waits for the first and then loads its entry.
+        with folder_lock(path, "building windows", wait=True):
+            cached = _load_or_none(path)
+            if cached is not None:
+                return cached
+            remove_stale_staging(path)
+            write_windows(path, parts(report), protocol, report)
+            return load_windows(path)
     except OSError as exc:
         print(f"followme: could not write cache {path}: {exc}; keeping the windows in memory", file=sys.stderr)
     return windows_in_memory(parts, protocol)
+
+
+def remove_stale_staging(path: Path) -> None:
+    """Remove the staging folders (``.NAME.PID.tmp``) that builds of entry ``path`` killed before finishing left;
+    the caller holds the entry's lock, so no build of it is running."""
+    for stale in path.parent.glob(f".{path.name}.*.tmp"):
+        shutil.rmtree(stale, ignore_errors=True)
 
 
 def windows_in_memory(parts: Callable[[FilterReport], Iterable[Batch]], protocol: dict[str, Any]) -> Windows:

@@ -49,6 +49,7 @@ from followme_core.data.tracks import (
     read_track_chunks,
     write_sidecar,
 )
+from followme_core.locks import folder_lock
 from followme_core.memory import check_memory
 
 FORMATS = ("ngsim", "highd", "tracks")
@@ -166,8 +167,26 @@ def import_tracks(
     src, out = Path(src), Path(out)
     if not src.exists():
         raise DataError(f"{src}: no such file or folder")
+    with folder_lock(out, "data import"):
+        return _import_into(source_format, src, out, frame_rate, unit, progress, chunk_rows, missing_leads)
+
+
+def _import_into(
+    source_format: str,
+    src: Path,
+    out: Path,
+    frame_rate: float | None,
+    unit: str | None,
+    progress: Callable[[ImportedRecording], None] | None,
+    chunk_rows: int,
+    missing_leads: str,
+) -> dict[str, Any]:
+    """``import_tracks`` while holding the lock on ``out``."""
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise OptionError(f"{out}: already exists and is not an empty folder; choose another --out")
+    # Staging folders of imports into ``out`` that were killed; none is running, as this process holds out's lock.
+    for stale in out.parent.glob(f".{out.name}.importing-*"):
+        shutil.rmtree(stale, ignore_errors=True)
     pattern, what, source_of = {
         "ngsim": ("*.csv", "*.csv NGSIM trajectory files", _ngsim_source),
         "highd": ("*_tracks.csv", "NN_tracks.csv highD files", _highd_source),

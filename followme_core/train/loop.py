@@ -36,15 +36,13 @@ from typing import Any
 import numpy as np
 import torch
 
+from followme_core.train import CONFIG_FILE, LOG_FILE, STATE_FILE
 from followme_core.train.distributed import rank_and_world_size
 from followme_core.errors import CheckpointError, MissingDependencyError, OptionError, TrainingDivergedError
 from followme_core.paths import atomic_write_bytes
 from followme_core.scene import Batch
 from followme_core.train.recipe import BestOnValidation, LoopSettings, Selection
 
-STATE_FILE = "train_state.pt"
-LOG_FILE = "train_log.jsonl"
-CONFIG_FILE = "train_config.json"
 CURVES_FILE = "train_curves.png"
 
 #: ``loss(minibatch, epoch) -> (scalar loss to minimise, named floats to log)``.
