@@ -10,7 +10,7 @@ from followme_core import api
 from followme_plugins.datasets.followme import download as dl
 from followme_core.errors import FollowMeError
 
-from .options import dataset_options, echo_json, expected_errors, folder_option, format_table, json_option, open_data
+from .options import POSITIVE, dataset_options, echo_json, expected_errors, folder_option, format_table, json_option, open_data
 
 
 @click.group()
@@ -50,9 +50,7 @@ def info(as_json: bool, data: dict) -> None:
 )
 @click.argument("src", type=click.Path(exists=True, path_type=Path))
 @folder_option("--out", required=True, metavar="DIR", help="New folder for the track tables; written only once the whole import succeeded.")
-@click.option(
-    "--frame-rate", type=click.FloatRange(min=0, min_open=True), default=None, help="Resample every track to this many frames per second."
-)
+@click.option("--frame-rate", type=POSITIVE, default=None, help="Resample every track to this many frames per second.")
 @click.option("--unit", type=click.Choice(["ft", "m"]), default=None, help="Convert positions to this unit (default: keep the source's).")
 @click.option(
     "--missing-leads",

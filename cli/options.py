@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import functools
 import json
 import shlex
@@ -54,6 +56,33 @@ json_option = click.option("--json", "as_json", is_flag=True, help="One strict J
 threads_option = click.option("--threads", type=click.IntRange(min=1), default=1, show_default=True, help="onnxruntime intra-op threads.")
 #: How an exported model is sampled: ``--samples`` (as ``num_samples``), ``--seed`` and ``--threads``.
 model_sampling_options = stacked(samples_option, seed_option, threads_option)
+
+
+class FiniteFloat(click.ParamType):
+    """A finite number (NaN and inf refused, which ``float`` and ``click.FloatRange`` let through), above ``minimum``
+    (strictly where ``above``)."""
+
+    name = "number"
+
+    def __init__(self, minimum: float | None = None, above: bool = False) -> None:
+        self.minimum, self.above = minimum, above
+
+    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> float:
+        try:
+            number = float(value)
+        except (TypeError, ValueError):
+            self.fail(f"{value!r} is not a number", param, ctx)
+        if not math.isfinite(number):
+            self.fail(f"{value!r} is not a finite number", param, ctx)
+        if self.minimum is not None and (number <= self.minimum if self.above else number < self.minimum):
+            self.fail(f"{value!r} must be {'above' if self.above else 'at least'} {self.minimum:g}", param, ctx)
+        return number
+
+
+#: A finite number above zero (lane widths, frame rates).
+POSITIVE = FiniteFloat(0.0, above=True)
+#: A finite number of at least zero (time gaps).
+NON_NEGATIVE = FiniteFloat(0.0)
 
 
 def file_option(*names: str, **settings: Any) -> Decorator:

@@ -11,6 +11,8 @@ from followme_core import api
 from followme_core.errors import OptionError
 
 from .options import (
+    NON_NEGATIVE,
+    POSITIVE,
     echo_json,
     expected_errors,
     file_option,
@@ -47,6 +49,8 @@ def parse_grid(specs: tuple[str, ...]) -> dict[str, list[float]]:
             low, high, count = float(parts[0]), float(parts[1]), int(parts[2])
         except (ValueError, IndexError):
             raise OptionError(f"--grid {spec!r}: expected NAME=LOW:HIGH:COUNT, e.g. shift-lateral=-6:6:13") from None
+        if name in grid:
+            raise OptionError(f"--grid {spec!r}: {name.replace('_', '-')} is already searched by another --grid; give each edit once")
         if name not in EDIT_OPTIONS:
             raise OptionError(
                 f"--grid {spec!r}: {name.replace('_', '-')!r} is not one of {', '.join(o.lstrip('-') for o in EDIT_OPTIONS.values())}"
@@ -127,7 +131,7 @@ def _horizon_frames(predictor: Any, horizon: str | None, frame_rate: float) -> i
 )
 @click.option(
     "--min-time-gap",
-    type=float,
+    type=NON_NEGATIVE,
     default=None,
     help="With --optimise: keep candidates whose expected smallest time gap is at least this (s).",
 )
@@ -135,7 +139,7 @@ def _horizon_frames(predictor: Any, horizon: str | None, frame_rate: float) -> i
 @click.option(
     "--lane-width",
     "lane_width_ft",
-    type=click.FloatRange(min=0, min_open=True),
+    type=POSITIVE,
     default=12.0,
     show_default=True,
     help="Lane width (ft) for lane exits, about the plan's lane (an edited plan's is the recorded one's), else the lead's path.",
@@ -175,6 +179,8 @@ def whatif(
     --turn-radius-scale values. All run through the model in one batched call. The measures are the
     model's prediction, not a measurement of drivers.
     """
+    if plot_path is not None:
+        api.check_writable(plot_path, "--plot")
     predictor = _load_model(model_path, predictor_spec, option_values, threads)
     if getattr(predictor, "plan_form", None) is None:
         raise OptionError(

@@ -28,6 +28,8 @@ def check_recording(array: np.ndarray, name: str, require_lead: bool = True) -> 
         raise DataError(f"{name}: expected shape (T, N, 5), got {array.shape}")
     if not np.issubdtype(array.dtype, np.floating):
         raise DataError(f"{name}: expected a float array, got dtype {array.dtype}")
+    if array.dtype.itemsize < 4:
+        raise DataError(f"{name}: dtype {array.dtype} rounds positions (to 4 ft at 5,000 ft); save the recording as float32 or float64")
     min_rows = 2 if require_lead else 1
     if array.shape[0] == 0 or array.shape[1] < min_rows:
         raise DataError(f"{name}: needs at least one frame and {min_rows} vehicle rows, got shape {array.shape}")

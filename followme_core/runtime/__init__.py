@@ -51,7 +51,7 @@ from followme_core.errors import CheckpointError, DataError, OptionError, ShapeE
 from followme_core.interfaces import Predictor, check_lead_row
 from followme_core.scene import Batch, Scene
 from followme_core.seeding import standard_normal
-from followme_core.validation import as_float_array
+from followme_core.validation import as_float_array, check_real_float
 
 if TYPE_CHECKING:
     from followme_core.lead_plan import LeadPlan
@@ -377,7 +377,9 @@ def read_scene(path: str | Path) -> Scene:
 
     path = Path(path)
     if path.suffix == ".npy":
-        return Scene.from_array(read_npy(path, DataError))
+        array = read_npy(path, DataError)
+        check_real_float(str(path), array)
+        return Scene.from_array(array)
     try:
         data = json.loads(path.read_text())
     except FileNotFoundError:
