@@ -31,6 +31,12 @@ def predict(model_path, input_path, horizon, num_samples, seed, threads, plan_pa
     if plan_path is None and predictor.plan_form is not None:
         raise click.ClickException(f"{model_path} reads the lead's plan: pass --lead-plan plan.json")
     scene = api.read_scene(input_path)
+    scene, dropped, radius = api.model_scene(scene, predictor)
+    if dropped:
+        click.echo(
+            f"followme: left out {dropped} of the scene's vehicles farther than {radius:g} ft from the ego (the data set's window filter)",
+            err=True,
+        )
     plan = None if plan_path is None else api.read_space_time_plan(plan_path, predictor.pred_len, predictor.frame_rate)
     samples = predictor.predict_scene(scene, num_samples, seed, lead_plan=plan)  # [K, T_pred, 2]
     if plot_path is not None:

@@ -202,6 +202,13 @@ def whatif(
         if not plans:
             raise click.UsageError("--input needs at least one --plan FILE (the scene file holds no lead plan)")
         scene = api.read_scene(input_path)
+        scene, dropped, radius = api.model_scene(scene, predictor)
+        if dropped:
+            click.echo(
+                f"followme: left out {dropped} of the scene's vehicles farther than {radius:g} ft from the ego "
+                "(the data set's window filter)",
+                err=True,
+            )
         base, plans = plans[0], plans[1:]
     edits = {name: list(values) for name, values in zip(EDIT_OPTIONS, (shifts, speeds, radii)) if values}
     if optimise:

@@ -44,7 +44,7 @@ from followme_core.locks import folder_lock
 from followme_core.metric_context import MetricContext
 from followme_core.paths import atomic_write_bytes, check_writable, write_json  # noqa: F401 (check_writable: for the CLI)
 from followme_core.plugin_system.manager import KINDS, get_plugin_manager
-from followme_core.runtime import card_path, read_scene  # noqa: F401 (for the CLI and notebooks)
+from followme_core.runtime import card_path, model_scene, read_scene  # noqa: F401 (for the CLI and notebooks)
 from followme_core.runtime.export import export_model  # noqa: F401 (followme export)
 from followme_core.sample_spread import LATERAL_SCALE_GRID, ROUTE_SNAP_GRID, SPREAD_GRID, calibrate
 from followme_core.scoring.displacement import best_of_k_ade

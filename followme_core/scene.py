@@ -9,7 +9,7 @@ from __future__ import annotations
 import copy
 import zlib
 from collections.abc import Iterator, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from enum import IntEnum
 
 import numpy as np
@@ -47,6 +47,13 @@ def _check_classes(name: str, classes: np.ndarray) -> None:
     valid = np.isin(classes, [c.value for c in VehicleClass])
     if not valid.all():
         raise ValueCheckError(f"{name}: class values must be 0 (ego), 1 (lead) or 2 (other), got {np.unique(classes[~valid]).tolist()}")
+
+
+def near_ego(obs: np.ndarray, radius: float) -> np.ndarray:
+    """``[..., N]``: whether each row's mean distance to row 0 (the ego) over the observed frames of ``obs``
+    ``[..., T_obs, N, 2]`` is below ``radius`` (same unit); the data sets' neighbour filter (NaN rows are not near)."""
+    with np.errstate(invalid="ignore"):
+        return np.linalg.norm(obs - obs[..., :1, :], axis=-1).mean(axis=-2) < radius
 
 
 @dataclass(frozen=True)
@@ -110,6 +117,14 @@ class Scene:
     @property
     def num_vehicles(self) -> int:
         return self.obs.shape[1]
+
+    def within(self, radius: float) -> Scene:
+        """The scene as a data set's window keeps it: the ego, the lead and every other vehicle whose mean
+        distance to the ego over the observed frames is below ``radius`` (feet), in their order here."""
+        keep = near_ego(self.obs, radius) | (self.classes != VehicleClass.OTHER)
+        if keep.all():
+            return self
+        return replace(self, obs=self.obs[:, keep], classes=self.classes[keep])
 
 
 @dataclass(frozen=True)

@@ -25,7 +25,7 @@ from followme_core.errors import DataError
 from followme_core.interfaces import FilterReport, Windows
 from followme_core.lead_plan import LeadPlan
 from followme_core.data.recordings import check_recording, load_recording
-from followme_core.scene import Batch, VehicleClass
+from followme_core.scene import Batch, VehicleClass, near_ego
 
 #: keep(recording name, recording [T, N, 5], start frames [W]) -> bool [W].
 WindowFilter = Callable[[str, np.ndarray, np.ndarray], np.ndarray]
@@ -65,8 +65,7 @@ def cut_windows(recording: np.ndarray, protocol: WindowProtocol, starts: np.ndar
     """
     frames = starts[:, None] + np.arange(protocol.obs_len)
     obs = recording[frames, :, :2]  # [W, T_obs, N, 2]
-    mean_distance = np.linalg.norm(obs - obs[:, :, :1], axis=-1).mean(axis=1)  # [W, N]
-    keep = mean_distance < protocol.neighbour_radius
+    keep = near_ego(obs, protocol.neighbour_radius)  # [W, N]
     keep[:, : protocol.fixed_rows] = True
     # Stable sort moves the kept rows to the front, in their recorded order.
     order = np.argsort(~keep, axis=1, kind="stable")

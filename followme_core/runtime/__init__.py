@@ -207,6 +207,8 @@ class OnnxPredictor(Predictor):
         self._specialised: dict[tuple[int, ...], Any] = {}
         self.use_candidates_graph = candidates and "candidates" in self.card
         self._candidates_session: Any = None
+        #: The radius of the windows the model was trained and scored on (feet): a scene keeps the vehicles within it.
+        self.neighbour_radius = float(self.card.get("neighbour_radius", DEFAULT_NEIGHBOUR_RADIUS))
 
     @classmethod
     def load(cls, path: str | Path, threads: int = 1) -> OnnxPredictor:
@@ -370,9 +372,23 @@ def relative_positions(card: dict[str, Any], future: np.ndarray) -> np.ndarray:
     return np.swapaxes(positions, -1, -2)
 
 
+#: The neighbour radius of FollowMe's windows (feet; ``WindowProtocol.neighbour_radius``), for cards written before they carried theirs.
+DEFAULT_NEIGHBOUR_RADIUS = 1000.0
+
+
+def model_scene(scene: Scene, model: Any) -> tuple[Scene, int, float]:
+    """``scene`` as the data set's window filter keeps it for ``model``, how many vehicles that dropped
+    and the radius used (feet: the model's ``neighbour_radius``, else ``DEFAULT_NEIGHBOUR_RADIUS``). A raw
+    slice of a recording (``recording[t:t + obs_len]``) then gives the samples of the data set's window of it."""
+    radius = float(getattr(model, "neighbour_radius", DEFAULT_NEIGHBOUR_RADIUS))
+    kept = scene.within(radius)
+    return kept, scene.num_vehicles - kept.num_vehicles, radius
+
+
 def read_scene(path: str | Path) -> Scene:
     """A scene from ``.npy`` (the data set's ``[T_obs, N, 5]`` layout) or ``.json``
-    (``{"positions": [T_obs][N][2] feet, "classes": [N]}`` or ``{"scene": [T_obs][N][5]}``); DataError says what is wrong."""
+    (``{"positions": [T_obs][N][2] feet, "classes": [N]}`` or ``{"scene": [T_obs][N][5]}``); DataError says what is wrong.
+    Every vehicle of the file is kept; ``model_scene`` applies a model's window filter."""
     from followme_core.data.numpy_files import read_npy
 
     path = Path(path)

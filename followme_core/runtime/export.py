@@ -258,7 +258,7 @@ def export_model(
         windows.protocol["obs_len"],
         dataset.pred_len(horizon),
         dataset.frame_rate,
-        {"dataset": dataset.name, **extra},
+        {"dataset": dataset.name, "neighbour_radius": windows.protocol["neighbour_radius"], **extra},
         dtype,
         card_file=False,
     )
