@@ -23,6 +23,7 @@ import numpy as np
 from followme_core.errors import OptionError, ShapeError
 from followme_core.interfaces import CandidatePlansPredictor, Predictor
 from followme_core.lead_plan import LeadPlan
+from followme_core.memory import MEMORY_ENV, check_memory
 from followme_core.plan_edits import EDIT_ORDER, EDITS, edit_variants
 from followme_core.scene import Batch, Scene
 from followme_core.validation import check_shape
@@ -434,6 +435,13 @@ class OptimiseResult:
         return None if self.best is None else self.recorded.measures[self.measure] - self.best.measures[self.measure]
 
 
+def candidate_bytes(num_samples: int, pred_len: int, plan_frames: int) -> int:
+    """Memory one candidate of a batched what-if call takes: about twelve float64 copies of its samples
+    ``[K, T, 2]`` (the prediction, positions, measures' temporaries) and four of its plan ``[P, 2]``
+    (measured with route-follow: 318 KB a candidate at K = 20, 8 s, P = 201)."""
+    return 8 * (24 * num_samples * pred_len + 8 * plan_frames)
+
+
 def optimise(
     predictor: Predictor | str | Path,
     scene: Scene,
@@ -454,6 +462,13 @@ def optimise(
     """
     if objective not in OBJECTIVES:
         raise OptionError(f"objective {objective!r} is not one of {', '.join(OBJECTIVES)}")
+    count = 1 + int(np.prod([len(values) for values in grid.values()], dtype=float))
+    check_memory(
+        f"--optimise over {count - 1:,} candidates with {num_samples} samples each",
+        count * candidate_bytes(num_samples, base.pred_len, base.positions.shape[1]),
+        "use fewer values per --grid edit (its COUNT) or fewer --samples, search a coarse grid first and then a fine one "
+        f"around its best, or raise {MEMORY_ENV}",
+    )
     candidates = edited_candidates(base, grid)
     results = whatif(predictor, scene, candidates, num_samples, seed, lane_width_ft, threads)
     recorded, edited = results[0], results[1:]

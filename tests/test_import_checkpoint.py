@@ -98,9 +98,12 @@ def test_pickled_truncated_and_missing_files_are_one_line_errors(tmp_path):
     np.savez(pickled, **{"local.w": np.array([object()], dtype=object)})
     truncated = tmp_path / "truncated.npz"
     truncated.write_bytes(upstream_file(tmp_path, paper_network(30)).read_bytes()[:200])
+    text = tmp_path / "text.npz"
+    text.write_text("not an archive\n")
     for file, message in (
-        (pickled, "not a pickle-free .npz"),
-        (truncated, "not a pickle-free .npz"),
+        (pickled, "holds Python objects (dtype object)"),
+        (truncated, "truncated or corrupt .npz archive"),
+        (text, "a text file, not a NumPy .npz archive"),
         (tmp_path / "none.npz", "no such file"),
     ):
         result = import_cli(file, tmp_path / "run")

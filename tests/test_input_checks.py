@@ -45,3 +45,37 @@ def test_the_same_grid_edit_twice_is_refused():
     with pytest.raises(OptionError, match="shift-lateral is already searched by another --grid"):
         parse_grid(("shift-lateral=-6:6:13", "shift-lateral=0:1:2"))
     assert parse_grid(("shift-lateral=-1:1:3", "speed-scale=1:2:2")) == {"shift_lateral": [-1.0, 0.0, 1.0], "speed_scale": [1.0, 2.0]}
+
+
+def test_requests_too_large_for_memory_are_refused_within_seconds(tmp_path, monkeypatch):
+    import time
+
+    from followme_plugins.datasets.simulator.drive import simulate_drive
+
+    np.save(tmp_path / "rec.npy", simulate_drive(3, duration_s=40.0, lead_speed_mph=30.0, traffic=False).recording())
+    runner = CliRunner()
+    started = time.perf_counter()
+    grid = ["--grid", "shift-lateral=-6:6:1000", "--grid", "speed-scale=0.5:1.5:1000"]
+    args = ["whatif", "--predictor", "route-follow", "--recording", str(tmp_path / "rec.npy"), "--frame", "100", "--horizon", "3s"]
+    result = runner.invoke(cli, [*args, "--optimise", *grid])
+    assert result.exit_code == 1 and time.perf_counter() - started < 10
+    assert "--optimise over 1,000,000 candidates with 20 samples each needs about 116.3 GiB" in result.stderr
+    assert "over the memory limit of" in result.stderr and "use fewer values per --grid edit" in result.stderr
+    monkeypatch.setenv("FOLLOWME_MEMORY_LIMIT", "1G")
+    result = runner.invoke(cli, ["eval", "--predictor", "constant-velocity", "--dataset", "synthetic", "--samples", "100000000"])
+    assert result.exit_code == 1 and "100,000,000 samples of one window needs about 178.8 GiB" in result.stderr
+    result = runner.invoke(
+        cli,
+        [
+            "eval",
+            "--predictor",
+            "constant-velocity",
+            "--dataset",
+            "synthetic",
+            "--samples",
+            "20000",
+            "--save-samples",
+            str(tmp_path / "s.npz"),
+        ],
+    )
+    assert result.exit_code == 1 and "--save-samples: keeping 20,000 samples of" in result.stderr and "use fewer --samples" in result.stderr

@@ -1,5 +1,6 @@
 """``followme score FILE.npz``: scores, JSON, metric choice and one-line errors for malformed files."""
 
+import io
 import json
 import re
 
@@ -149,3 +150,25 @@ def test_samples_and_truth_must_be_real_floating_point(tmp_path, key, convert, m
     result = run(tmp_path / "p.npz", "--metrics", "ade")
     assert result.exit_code == 1 and "Traceback" not in result.output
     assert last_line(result).startswith("Error: ") and re.search(message, last_line(result)), last_line(result)
+
+
+def test_an_npz_claiming_more_memory_than_the_limit_is_refused_before_decompressing(tmp_path, monkeypatch):
+    import time
+    import zipfile
+
+    # A header claiming a [1000000, 20, 80, 2] float64 array (24 GiB) over a few bytes of data.
+    header = io.BytesIO()
+    np.lib.format.write_array_header_1_0(header, {"descr": "<f8", "fortran_order": False, "shape": (1_000_000, 20, 80, 2)})
+    with zipfile.ZipFile(tmp_path / "claims.npz", "w") as archive:
+        archive.writestr("samples.npy", header.getvalue() + b"\0" * 64)
+        archive.writestr("gt.npy", header.getvalue())
+    started = time.perf_counter()
+    result = run(tmp_path / "claims.npz")
+    assert result.exit_code == 1 and time.perf_counter() - started < 5
+    assert re.search(r"claims\.npz: its arrays \(gt 23\.8 GiB, samples 23\.8 GiB\) needs about .* over the memory limit of", last_line(result))
+    # A compressible file (zeros) that fits the file system but not the limit.
+    monkeypatch.setenv("FOLLOWME_MEMORY_LIMIT", "8M")
+    np.savez_compressed(tmp_path / "zeros.npz", gt=np.zeros((12000, 40, 2)), samples=np.zeros((12000, 1, 40, 2)))
+    assert (tmp_path / "zeros.npz").stat().st_size < 100_000
+    result = run(tmp_path / "zeros.npz")
+    assert result.exit_code == 1 and "over the memory limit of 8.0 MiB (FOLLOWME_MEMORY_LIMIT" in last_line(result)

@@ -10,6 +10,7 @@ import numpy as np
 
 from followme_core.errors import FollowMeError, OptionError, ShapeError, ValueCheckError
 from followme_core.interfaces import Metric, Predictor
+from followme_core.memory import MEMORY_ENV, check_memory, memory_limit_bytes
 from followme_core.metric_context import MetricContext
 from followme_core.scene import Batch
 from followme_core.validation import check_shape
@@ -103,6 +104,22 @@ def _window_name(batch: Batch, index: int) -> str:
     return f"{source}:{batch.start_frames[index]}" if source and batch.start_frames is not None else f"{index} of its batch"
 
 
+#: Copies of a batch's samples ``[B, K, T, 2]`` float64 that predicting and scoring it hold at once (the prediction, the
+#: predictor's noise and output, the metrics' temporaries).
+SAMPLE_COPIES = 4
+
+
+def batch_size_within_memory(windows: int, num_samples: int, pred_len: int, batch_size: int, keep_samples: bool) -> int:
+    """``batch_size``, made smaller where a batch's samples would pass the memory limit; MemoryLimitError where even
+    one window's, or (``keep_samples``) all windows' samples, would."""
+    window_bytes = num_samples * pred_len * 2 * 8
+    advice = f"use fewer --samples (best-of-K metrics settle by K = 20-100), or raise {MEMORY_ENV}"
+    if keep_samples:
+        check_memory(f"--save-samples: keeping {num_samples:,} samples of {windows:,} windows", windows * window_bytes, advice)
+    check_memory(f"{num_samples:,} samples of one window", SAMPLE_COPIES * window_bytes, advice)
+    return max(1, min(batch_size, memory_limit_bytes() // 2 // (SAMPLE_COPIES * window_bytes)))
+
+
 def evaluate(
     predictor: Predictor,
     windows: Batch,
@@ -135,6 +152,7 @@ def evaluate(
     for metric in metrics.values():
         whole.require(metric.context_fields, metric.name)
         metric.reset()
+    batch_size = batch_size_within_memory(len(windows), num_samples, windows.pred_len, batch_size, keep_samples)
     kept = []
     for batch in windows.batches(batch_size):
         samples = predict_checked(predictor, batch, num_samples, seed)

@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from followme_core.data.numpy_files import READ_ERRORS, read_npz
+from followme_core.data.numpy_files import READ_ERRORS, check_npz_memory, read_npz
 from followme_core.errors import FollowMeError
 from followme_core.interfaces import Dataset, Metric, Predictor, Windows, metric_unit
 from followme_core.metric_context import CONTEXT_ARRAYS, MetricContext
@@ -70,6 +70,7 @@ def load_predictions(file: str | Path) -> tuple[np.ndarray, np.ndarray]:
 
 def load_context(file: str | Path, length_unit: str | None, keys: tuple[str, ...] = CONTEXT_ARRAYS) -> MetricContext:
     """The metric context saved in ``file`` from whichever of the arrays ``keys`` it holds, checked; FollowMeError says what is wrong."""
+    check_npz_memory(Path(file), keys)
     try:
         with np.load(file, allow_pickle=False) as archive:
             arrays = {key: archive[key] for key in keys if key in archive}

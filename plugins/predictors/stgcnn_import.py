@@ -9,13 +9,13 @@ unless every upstream tensor is used exactly once with the shape ours has. Impor
 from __future__ import annotations
 
 import json
-import zipfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
+from followme_core.data.numpy_files import read_npz
 from followme_core.errors import CheckpointError
 from followme_core.paths import file_sha256
 from followme_plugins.predictors.stgcnn import NetworkSettings
@@ -53,14 +53,9 @@ UPSTREAM_NAMES = {
 
 
 def read_arrays(file: Path) -> dict[str, np.ndarray]:
-    """The arrays of ``file`` (.npz, never unpickled); CheckpointError when missing, damaged or pickled."""
-    try:
-        with np.load(file, allow_pickle=False) as archive:
-            return {name: archive[name] for name in archive.files}
-    except FileNotFoundError:
-        raise CheckpointError(f"{file}: no such file") from None
-    except (ValueError, OSError, EOFError, zipfile.BadZipFile) as exc:
-        raise CheckpointError(f"{file}: not a pickle-free .npz of arrays ({type(exc).__name__}: {exc})") from None
+    """The arrays of ``file`` (.npz, never unpickled, sizes checked before decompressing); CheckpointError when missing,
+    damaged, not an .npz or holding objects."""
+    return read_npz(file, None, CheckpointError)
 
 
 def mapped_state_dict(arrays: dict[str, np.ndarray], network: StgcnnNetwork, file: Path) -> dict[str, torch.Tensor]:
