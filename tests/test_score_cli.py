@@ -165,7 +165,9 @@ def test_an_npz_claiming_more_memory_than_the_limit_is_refused_before_decompress
     started = time.perf_counter()
     result = run(tmp_path / "claims.npz")
     assert result.exit_code == 1 and time.perf_counter() - started < 5
-    assert re.search(r"claims\.npz: its arrays \(gt 23\.8 GiB, samples 23\.8 GiB\) needs about .* over the memory limit of", last_line(result))
+    assert re.search(
+        r"claims\.npz: its arrays \(gt 23\.8 GiB, samples 23\.8 GiB\) needs about .* over the memory limit of", last_line(result)
+    )
     # A compressible file (zeros) that fits the file system but not the limit.
     monkeypatch.setenv("FOLLOWME_MEMORY_LIMIT", "8M")
     np.savez_compressed(tmp_path / "zeros.npz", gt=np.zeros((12000, 40, 2)), samples=np.zeros((12000, 1, 40, 2)))
