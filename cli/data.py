@@ -38,6 +38,10 @@ def info(as_json: bool, data: dict) -> None:
             removed = ", ".join(f"{n} by {name}" for name, n in counts["removed"].items()) or "none"
             rows.append([split, facts["files"], facts["minutes"], horizon, counts["candidates"], removed, counts["kept"]])
     click.echo(format_table(["split", "files", "minutes", "horizon", "candidates", "removed", "windows"], rows))
+    for facts in report["splits"].values():
+        for counts in facts["windows"].values():
+            if "error" in counts:
+                click.echo(f"followme: {counts['error']}", err=True)
 
 
 @data.command("import")

@@ -17,6 +17,9 @@ card = json.load(open(model_path.removesuffix(".onnx") + ".json"))
 session = onnxruntime.InferenceSession(model_path, providers=["CPUExecutionProvider"])
 
 scene = np.load(scene_path, allow_pickle=False)  # [T_obs, N, 5]
+# As the data set's windows: the ego, the lead and the vehicles whose mean distance to the ego is below the card's radius.
+distance = np.linalg.norm(scene[:, :, :2] - scene[:, :1, :2], axis=-1).mean(0)
+scene = scene[:, (distance < card.get("neighbour_radius", 1000.0)) | (scene[0, :, 4] == 0)]
 origin = scene[-1, 0, :2]  # the contract: positions relative to the ego's last observed one
 feeds = {
     "obs": scene[None, :, :, :2] - origin,
@@ -25,6 +28,8 @@ feeds = {
     "noise": np.random.default_rng(0).standard_normal((1, 20, *card["noise"]["dims"])),
 }
 if "plan" in card["inputs"]:  # the lead's planned positions, frames card["plan"]["first_frame"] .. pred_len
+    if len(sys.argv) < 4:
+        sys.exit(f"{model_path} reads the lead's plan: pass plan.json as the third argument")
     plan = json.load(open(sys.argv[3]))
     assert plan["first_frame"] == card["plan"]["first_frame"], "the plan must start at the card's first_frame"
     feeds["plan"] = np.asarray(plan["positions"])[None] - origin

@@ -63,3 +63,7 @@ class TrainingDivergedError(FollowMeError):
 
 class MemoryLimitError(FollowMeError):
     """A request would need more memory than the limit (FOLLOWME_MEMORY_LIMIT); refused before allocating."""
+
+
+class NoWindowsError(DataError):
+    """A split (at a horizon) has no windows: every recording was skipped, too short or has no ego following a lead."""

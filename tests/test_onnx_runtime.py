@@ -139,3 +139,20 @@ def test_embed_example_runs_with_numpy_and_onnxruntime_only(kalman_model, tmp_pa
     assert "mean final position" in proc.stdout
     imported = {line.split("|")[-1].strip().split(".")[0] for line in proc.stderr.splitlines() if "|" in line}
     assert not imported & {"torch", "followme_core", "onnx"}
+
+
+def test_embed_example_asks_for_the_plan_of_a_plan_model(kalman_model, tmp_path):
+    import shutil
+
+    from followme_core.paths import CHECKOUT_ROOT
+
+    model = tmp_path / "planned.onnx"
+    shutil.copy(kalman_model, model)
+    card = json.loads(kalman_model.with_suffix(".json").read_text())
+    card["inputs"]["plan"] = {"dtype": "float32", "shape": ["batch", 151, 2]}
+    model.with_suffix(".json").write_text(json.dumps(card))
+    path, _ = scene_file(tmp_path)
+    proc = subprocess.run(
+        [sys.executable, str(CHECKOUT_ROOT / "examples" / "embed.py"), str(model), str(path)], capture_output=True, text=True
+    )
+    assert proc.returncode == 1 and proc.stderr.strip() == f"{model} reads the lead's plan: pass plan.json as the third argument"

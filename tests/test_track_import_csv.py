@@ -141,3 +141,33 @@ def test_a_file_without_line_breaks_and_a_header_only_file_are_refused(tmp_path,
     table.write_text("track_id,frame,x,y,lead_id\n")
     with pytest.raises(DataError, match=r"t\.csv: no rows after the header"):
         import_tracks("tracks", table, tmp_path / "out")
+
+
+def test_data_info_names_an_empty_split_and_carries_on(tmp_path):
+    src = spreadsheet_csv(tmp_path / "few.csv", period_rows(PERIOD_STARTS[0], 3, 150), NGSIM_COLUMNS)
+    import_tracks("ngsim", src, tmp_path / "out")
+    runner = CliRunner()
+    result = runner.invoke(cli, ["data", "info", "--dataset", "tracks", "--data", str(tmp_path / "out"), "--json"])
+    assert result.exit_code == 0, result.output
+    splits = json.loads(result.stdout)["splits"]
+    empty = [(split, h) for split, facts in splits.items() for h, counts in facts["windows"].items() if counts["kept"] == 0]
+    assert empty, "expected a split without windows from two egos"
+    split, horizon = empty[0]
+    assert f"{split} split at {horizon}: no windows" in splits[split]["windows"][horizon]["error"]
+    result = runner.invoke(
+        cli,
+        [
+            "eval",
+            "--predictor",
+            "constant-velocity",
+            "--dataset",
+            "tracks",
+            "--data",
+            str(tmp_path / "out"),
+            "--split",
+            split,
+            "--horizon",
+            horizon,
+        ],
+    )
+    assert result.exit_code == 1 and f"{split} split at {horizon}: no windows" in result.stderr

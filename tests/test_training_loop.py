@@ -6,7 +6,7 @@ import pytest
 
 torch = pytest.importorskip("torch", reason="the training loop needs the train extra (torch)")
 
-from followme_core.errors import OptionError, TrainingDivergedError  # noqa: E402
+from followme_core.errors import CheckpointError, OptionError, TrainingDivergedError  # noqa: E402
 from followme_core.testing import example_batch  # noqa: E402
 from followme_core.train.loop import LOG_FILE, STATE_FILE, fit, read_torch_file  # noqa: E402
 from followme_core.train.recipe import BestOnValidation, EveryWindows, LoopSettings  # noqa: E402
@@ -109,3 +109,10 @@ def test_drop_last_skips_the_short_minibatch_as_the_papers_loop_does(tmp_path, d
     assert seen == sizes
     with pytest.raises(OptionError, match="leaves no full minibatch of the 36"):
         fit(model, loss, TRAIN, lambda: {"ade": 1.0}, LoopSettings(epochs=1, batch_size=64, drop_last=True), 0, tmp_path / "big")
+
+
+def test_resume_with_other_settings_names_the_setting(tmp_path):
+    selection = BestOnValidation(on="loss")
+    run(tmp_path, LoopSettings(epochs=1, batch_size=8), scripted([1.0]), selection)
+    with pytest.raises(CheckpointError, match=r"other settings than the run was started with \(loop\.epochs: 1 -> 2\)"):
+        run(tmp_path, LoopSettings(epochs=2, batch_size=8), scripted([1.0]), selection, resume=True)

@@ -24,7 +24,7 @@ from typing import Any, BinaryIO
 
 import numpy as np
 
-from followme_core.errors import DataError, OutputError
+from followme_core.errors import NoWindowsError, OutputError
 from followme_core.interfaces import FilterReport, Windows
 from followme_core.lead_plan import LeadPlan
 from followme_core.locks import folder_lock
@@ -123,7 +123,7 @@ def write_windows(path: Path, parts: Iterable[Batch], protocol: dict[str, Any], 
             for handle in raw.values():
                 handle.close()
         if not total:
-            raise DataError("no windows: every recording was skipped or too short")
+            raise NoWindowsError("no windows: every recording was skipped or too short")
         for name, (dtype, row_shape) in layout.items():
             with open(staging / f"{name}.raw", "rb") as source, open(staging / f"{name}.npy", "wb") as out:
                 _write_npy_header(out, dtype, (total, *_widened(name, row_shape, width)))
@@ -341,7 +341,7 @@ def windows_in_memory(parts: Callable[[FilterReport], Iterable[Batch]], protocol
     report = FilterReport()
     batches = list(parts(report))
     if not batches:
-        raise DataError("no windows: every recording was skipped, too short or has no ego following a lead")
+        raise NoWindowsError("no windows: every recording was skipped, too short or has no ego following a lead")
     return Windows(concatenate_batches(batches), protocol, report)
 
 

@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from followme_core.errors import DataError
+from followme_core.errors import DataError, NoWindowsError
 from followme_core.interfaces import FilterReport, Windows
 from followme_core.lead_plan import LeadPlan
 from followme_core.data.recordings import check_recording, load_recording
@@ -172,7 +172,7 @@ def _build(
 
 def _concatenate(parts: list[tuple[Any, ...]], protocol: WindowProtocol) -> Batch:
     if not parts:
-        raise DataError("no windows: every recording was skipped or too short")
+        raise NoWindowsError("no windows: every recording was skipped or too short")
     num = max(p[0].shape[2] for p in parts)
     total = sum(len(p[3]) for p in parts)
     obs = np.zeros((total, protocol.obs_len, num, 2))

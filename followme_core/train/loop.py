@@ -390,6 +390,18 @@ def _plot_curves(history: list[dict[str, Any]], out: Path) -> None:
         print(f"followme: no training curves ({exc})", file=sys.stderr)
 
 
+def _changed(saved: Mapping[str, Any], now: Mapping[str, Any], prefix: str = "") -> list[str]:
+    """The settings that differ, as dotted names down nested settings (``loop.epochs: 3 -> 5``)."""
+    lines = []
+    for key in sorted({*saved, *now}):
+        old, new = saved.get(key), json.loads(json.dumps(now.get(key), sort_keys=True))
+        if isinstance(old, Mapping) and isinstance(new, Mapping):
+            lines.extend(_changed(old, new, f"{prefix}{key}."))
+        elif old != new:
+            lines.append(f"{prefix}{key}: {json.dumps(old)} -> {json.dumps(new)}")
+    return lines
+
+
 def _restore(
     run_dir: Path,
     config: Mapping[str, Any],
@@ -405,8 +417,9 @@ def _restore(
     try:
         saved_config = json.loads(state["config"])
         if saved_config != json.loads(json.dumps(config, sort_keys=True)):
-            changed = sorted(k for k in {*saved_config, *config} if saved_config.get(k) != config.get(k))
-            raise CheckpointError(f"{run_dir}: --resume with other settings than the run was started with ({', '.join(changed)})")
+            raise CheckpointError(
+                f"{run_dir}: --resume with other settings than the run was started with ({', '.join(_changed(saved_config, config))})"
+            )
         history = json.loads(state["history"])
         best = json.loads(state["best"])
         model.load_state_dict(state["model"])

@@ -24,7 +24,7 @@ import numpy as np
 
 from followme_core import hookimpl
 from followme_core.data.cache import cached_window_parts, concatenate_batches, windows_in_memory
-from followme_core.errors import DataError, DataNotFoundError, OptionError
+from followme_core.errors import DataError, DataNotFoundError, NoWindowsError, OptionError
 from followme_core.interfaces import FilterReport, Windows
 from followme_core.paths import cache_dir, data_candidates
 from followme_core.scene import Batch, VehicleClass
@@ -225,6 +225,12 @@ class TracksDataset(BaseDataset):
         )
 
     def windows(self, split: str, horizon: str) -> Windows:
+        try:
+            return self._windows(split, horizon)
+        except NoWindowsError as exc:
+            raise NoWindowsError(f"{self.root}: {split} split at {horizon}: {exc}") from None
+
+    def _windows(self, split: str, horizon: str) -> Windows:
         files = self._files(split)
         protocol = self.protocol(horizon)
         extra = self._window_settings()
@@ -259,12 +265,19 @@ class TracksDataset(BaseDataset):
     def _ego_filter(self, split: str) -> EgoSplit | None:
         return EgoSplit(split, self.settings["fractions"], self.splits) if self.settings["split_by"] == "track" else None
 
+    def _window_counts(self, split: str, horizon: str) -> dict[str, Any]:
+        """The filter report of ``split`` at ``horizon``; a split without windows counts none and says why."""
+        try:
+            return self.windows(split, horizon).report.to_dict()
+        except NoWindowsError as exc:
+            return {**FilterReport().to_dict(), "error": str(exc)}
+
     def info(self) -> dict[str, Any]:
         splits: dict[str, Any] = {}
         for split in self.splits:
             files = self._files(split)
             minutes = None if self.settings["split_by"] == "track" else round(sum(_frame_span(f) for f in files) / self.frame_rate / 60, 1)
-            windows = {h: self.windows(split, h).report.to_dict() for h in self.horizons}
+            windows = {h: self._window_counts(split, h) for h in self.horizons}
             splits[split] = {"files": len(files), "minutes": minutes, "windows": windows}
         return {
             "dataset": self.name,
