@@ -171,3 +171,23 @@ def test_data_info_names_an_empty_split_and_carries_on(tmp_path):
         ],
     )
     assert result.exit_code == 1 and f"{split} split at {horizon}: no windows" in result.stderr
+
+
+def test_ngsims_per_period_txt_files_import_like_the_csv(tmp_path):
+    from followme_core.data.track_import import NGSIM_TXT_COLUMNS
+
+    rows = period_rows(PERIOD_STARTS[0], 3, 40)
+    for row in rows:
+        row["v_Length"], row["v_Width"] = 14.5, 6.0
+    (tmp_path / "txt").mkdir()
+    txt = tmp_path / "txt" / "trajectories-0750am-0805am.txt"
+    txt.write_text("".join("  ".join(f"{row[c]:>8}" for c in NGSIM_TXT_COLUMNS) + "\r\n" for row in rows[::-1]))
+    report = import_tracks("ngsim", tmp_path / "txt", tmp_path / "out")
+    assert [r["name"] for r in report["recordings"]] == ["trajectories-0750am-0805am"] and report["rows_read"] == 120
+    tracks = read_tracks(tmp_path / "out" / "trajectories-0750am-0805am.csv")
+    assert list(zip(tracks.track_id.tolist(), tracks.frame.tolist(), tracks.y.tolist())) == sorted(
+        (r["Vehicle_ID"], r["Frame_ID"], r["Local_Y"]) for r in rows
+    )
+    txt.write_text("1 2 3\n")
+    with pytest.raises(DataError, match=r"line 1: 3 fields; NGSIM's \.txt trajectory files have 18 separated by spaces"):
+        import_tracks("ngsim", txt, tmp_path / "out2")

@@ -54,6 +54,11 @@ from followme_core.memory import check_memory
 
 FORMATS = ("ngsim", "highd", "tracks")
 NGSIM_FRAME_RATE = 10.0
+#: The columns of NGSIM's per-period ``.txt`` files (whitespace-separated, no header), as its documentation lists them.
+NGSIM_TXT_COLUMNS = (
+    "Vehicle_ID Frame_ID Total_Frames Global_Time Local_X Local_Y Global_X Global_Y v_Length v_Width v_Class "
+    "v_Vel v_Acc Lane_ID Preceding Following Space_Headway Time_Headway"
+).split()
 #: Two NGSIM periods of one location start at least this far apart (ms); closer times of frame 0 are a wrong Frame_ID or Global_Time.
 MIN_PERIOD_GAP_MS = 60_000
 
@@ -188,9 +193,9 @@ def _import_into(
     for stale in out.parent.glob(f".{out.name}.importing-*"):
         shutil.rmtree(stale, ignore_errors=True)
     pattern, what, source_of = {
-        "ngsim": ("*.csv", "*.csv NGSIM trajectory files", _ngsim_source),
-        "highd": ("*_tracks.csv", "NN_tracks.csv highD files", _highd_source),
-        "tracks": ("*.csv", "*.csv track tables", _track_source),
+        "ngsim": (("*.csv", "*.txt"), "*.csv or *.txt NGSIM trajectory files", _ngsim_source),
+        "highd": (("*_tracks.csv",), "NN_tracks.csv highD files", _highd_source),
+        "tracks": (("*.csv",), "*.csv track tables", _track_source),
     }[source_format]
     sources = [source_of(path, chunk_rows) for path in _input_files(src, pattern, what)]
     units = {s.info.unit for s in sources}
@@ -374,9 +379,9 @@ class Resampler:
         return TrackChunk(chunk.first_line, track[src], j, out_x, out_y, out_lead)
 
 
-def _input_files(src: Path, pattern: str, what: str) -> list[Path]:
-    """The files of folder ``src`` that match ``pattern``, or ``src`` itself; DataError (no ``what``) for a folder of none."""
-    files = sorted(src.glob(pattern)) if src.is_dir() else [src]
+def _input_files(src: Path, patterns: tuple[str, ...], what: str) -> list[Path]:
+    """The files of folder ``src`` that match one of ``patterns``, or ``src`` itself; DataError (no ``what``) for a folder of none."""
+    files = sorted({path for pattern in patterns for path in src.glob(pattern)}) if src.is_dir() else [src]
     if not files:
         raise DataError(f"{src}: no {what}")
     return files
@@ -390,7 +395,8 @@ def _ngsim_source(path: Path, chunk_rows: int) -> _Source:
     and tells them apart. Recordings are named ``STEM-LOCATION`` and, where a location has more
     than one period, ``STEM-LOCATION-YYYYMMDDTHHMMSSZ`` (frame 0's UTC time).
     """
-    header = read_header(path)
+    txt_columns = NGSIM_TXT_COLUMNS if _headerless_txt(path) else None
+    header = list(txt_columns) if txt_columns is not None else read_header(path)
     columns = [Column("Vehicle_ID", "int"), Column("Frame_ID", "int"), Column("Local_X"), Column("Local_Y"), Column("Preceding", "int")]
     by_location = column_index(header, "Location") is not None
     by_period = column_index(header, "Global_Time") is not None
@@ -402,7 +408,7 @@ def _ngsim_source(path: Path, chunk_rows: int) -> _Source:
     counts = CsvCounts()
 
     def chunks() -> Iterator[tuple[TrackChunk, np.ndarray | None]]:
-        for line, values in read_csv_chunks(path, read, chunk_rows, locations, counts):
+        for line, values in read_csv_chunks(path, read, chunk_rows, locations, counts, txt_columns):
             lead = values["Preceding"]
             chunk = TrackChunk(
                 line, values["Vehicle_ID"], values["Frame_ID"], values["Local_X"], values["Local_Y"], np.where(lead == 0, NO_LEAD, lead)
@@ -442,6 +448,19 @@ def _ngsim_source(path: Path, chunk_rows: int) -> _Source:
         return named
 
     return _Source(path, RecordingInfo("ft", NGSIM_FRAME_RATE), chunks, names, path.stem, counts)
+
+
+def _headerless_txt(path: Path) -> bool:
+    """Whether ``path`` is one of NGSIM's per-period ``.txt`` files: no header, fields separated by whitespace."""
+    if path.suffix.lower() != ".txt":
+        return False
+    first = read_header(path)[0].split()
+    if len(first) != len(NGSIM_TXT_COLUMNS):
+        raise DataError(
+            f"{path}: line 1: {len(first)} fields; NGSIM's .txt trajectory files have {len(NGSIM_TXT_COLUMNS)} separated by spaces "
+            f"({' '.join(NGSIM_TXT_COLUMNS)})"
+        )
+    return True
 
 
 def _period_name(frame0_ms: int) -> str:

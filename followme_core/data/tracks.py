@@ -176,8 +176,12 @@ def read_csv_chunks(
     chunk_rows: int = CHUNK_ROWS,
     codes: dict[str, int] | None = None,
     counts: CsvCounts | None = None,
+    names: Sequence[str] | None = None,
 ) -> Iterator[tuple[int, dict[str, np.ndarray]]]:
     """``(line number of the chunk's first row, name -> array)`` for each chunk of ``path``.
+
+    ``names``: the file has no header and its fields are separated by whitespace, these being
+    its columns (NGSIM's per-period ``.txt`` files); lines then count from 1 at the first row.
 
     The file is read as CSV (RFC 4180: quoted fields, a byte-order mark, CRLF line ends). A quoted
     number with thousands separators (``"1,309"``, ``"9,999.99"``) is read as that number and
@@ -194,25 +198,27 @@ def read_csv_chunks(
     def code_of(text: str) -> float:
         return float(codes.setdefault(text.strip(), len(codes)))
 
+    delimiter = None if names is not None else ","
     with _open_text(path) as handle:
-        header = _header(path, handle)
+        header = list(names) if names is not None else _header(path, handle)
         indices = require_columns(path, header, [c.name for c in columns])
-        for line, lines in _line_chunks(path, handle, chunk_rows):
-            values = _parse_fast(lines, len(header), indices, columns, code_of)
+        for line, lines in _line_chunks(path, handle, chunk_rows, 1 if names is not None else 2):
+            values = _parse_fast(lines, len(header), indices, columns, code_of, delimiter)
             if values is None:
-                values = _parse_slow(path, line, lines, header, columns, indices, code_of, counts)
+                values = _parse_slow(path, line, lines, header, columns, indices, code_of, counts, delimiter)
             yield line, _typed(path, line, values, columns)
 
 
-def _line_chunks(path: Path, handle, chunk_rows: int) -> Iterator[tuple[int, list[str]]]:
-    """``(line number of the first, lines)``: runs of at most ``chunk_rows`` consecutive non-blank lines after the header.
+def _line_chunks(path: Path, handle, chunk_rows: int, first_line: int = 2) -> Iterator[tuple[int, list[str]]]:
+    """``(line number of the first, lines)``: runs of at most ``chunk_rows`` consecutive non-blank lines from
+    ``handle``'s position, whose line number is ``first_line``.
 
     Reads ``BLOCK_CHARS`` at a time, so memory stays bounded whatever the file; a line longer than
     ``MAX_LINE_CHARS`` (a file without line breaks) is refused before more is read.
     """
-    line, rest = 2, ""
+    line, rest = first_line, ""
     pending: list[str] = []
-    pending_line = 2
+    pending_line = first_line
     while True:
         try:
             block = handle.read(BLOCK_CHARS)
@@ -264,22 +270,31 @@ def _optional_int(text: str) -> float:
 
 
 def _parse_fast(
-    lines: list[str], fields: int, indices: list[int], columns: Sequence[Column], code_of: Callable[[str], float]
+    lines: list[str],
+    fields: int,
+    indices: list[int],
+    columns: Sequence[Column],
+    code_of: Callable[[str], float],
+    delimiter: str | None = ",",
 ) -> np.ndarray | None:
     """The chunk as ``[R, C]`` float64 via numpy's C reader, or None where it cannot read it exactly.
 
     Only for lines without quotes that have the header's number of fields: there splitting at
-    commas is the whole of CSV. Anything else goes to the csv module (``_parse_slow``).
+    commas (``delimiter``; None: whitespace) is the whole of CSV. Anything else goes to the csv
+    module (``_parse_slow``).
     """
-    if any('"' in line for line in lines) or any(line.count(",") != fields - 1 for line in lines):
+    if delimiter is None:
+        if any(len(line.split()) != fields for line in lines):
+            return None
+    elif any('"' in line for line in lines) or any(line.count(delimiter) != fields - 1 for line in lines):
         return None
     converters = {i: _optional_int for i, c in zip(indices, columns) if c.kind == "optional_int"} or None
     text = [j for j, c in enumerate(columns) if c.kind == "code"]
     try:
         if not text:
-            return np.loadtxt(lines, delimiter=",", usecols=indices, converters=converters, ndmin=2, dtype=np.float64, comments=None)
+            return np.loadtxt(lines, delimiter=delimiter, usecols=indices, converters=converters, ndmin=2, dtype=np.float64, comments=None)
         fields_dtype = np.dtype([(f"f{j}", f"U{TEXT_CHARS}" if c.kind == "code" else "f8") for j, c in enumerate(columns)])
-        table = np.loadtxt(lines, delimiter=",", usecols=indices, converters=converters, ndmin=1, dtype=fields_dtype, comments=None)
+        table = np.loadtxt(lines, delimiter=delimiter, usecols=indices, converters=converters, ndmin=1, dtype=fields_dtype, comments=None)
     except ValueError:
         return None
     if len(table) != len(lines):
@@ -316,18 +331,23 @@ def _parse_slow(
     indices: list[int],
     code_of: Callable[[str], float],
     counts: CsvCounts,
+    delimiter: str | None = ",",
 ) -> np.ndarray:
-    """The chunk read with the csv module (quotes, thousands separators), raising DataError at the first bad cell."""
+    """The chunk read with the csv module (quotes, thousands separators; ``delimiter`` None: fields
+    separated by whitespace, no quoting), raising DataError at the first bad cell."""
     rows = []
-    reader = csv.reader(lines, strict=True)
+    reader = csv.reader(lines, strict=True, delimiter=delimiter or ",")
     for offset, line_text in enumerate(lines):
         line = first_line + offset
-        if line_text.count('"') % 2:
+        if delimiter is None:
+            fields = line_text.split()
+        elif line_text.count('"') % 2:
             raise DataError(f"{path}: line {line}: a quoted field does not end on its line (line breaks inside fields are not read)")
-        try:
-            fields = next(reader)
-        except csv.Error as exc:
-            raise DataError(f"{path}: line {line}: not CSV ({exc})") from None
+        else:
+            try:
+                fields = next(reader)
+            except csv.Error as exc:
+                raise DataError(f"{path}: line {line}: not CSV ({exc})") from None
         if len(fields) != len(header):
             hint = " (a comma inside a number? quote the number or write it without separators)" if len(fields) > len(header) else ""
             raise DataError(f"{path}: line {line}: {len(fields)} fields, the header has {len(header)}{hint}")
