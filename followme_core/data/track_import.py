@@ -416,9 +416,13 @@ def _ngsim_source(path: Path, chunk_rows: int) -> _Source:
             check_ids(path, chunk, "Vehicle_ID", "Preceding")
             location = values["Location"] if by_location else np.zeros(len(chunk), np.int64)
             period = values["Global_Time"] - 100 * values["Frame_ID"] if by_period else np.zeros(len(chunk), np.int64)
-            keys, codes = np.unique(np.stack([location, period], axis=1), axis=0, return_inverse=True)
+            # Pairs numbered through two 1-D uniques (np.unique with axis=0 sorts rows, several times slower).
+            locations_here, location_index = np.unique(location, return_inverse=True)
+            periods_here, period_index = np.unique(period, return_inverse=True)
+            pairs, codes = np.unique(location_index.reshape(-1) * len(periods_here) + period_index.reshape(-1), return_inverse=True)
             codes = codes.reshape(-1)
-            lookup = np.array([recordings.setdefault((int(k[0]), int(k[1])), len(recordings)) for k in keys], np.int64)
+            keys = zip(locations_here[pairs // len(periods_here)].tolist(), periods_here[pairs % len(periods_here)].tolist())
+            lookup = np.array([recordings.setdefault(key, len(recordings)) for key in keys], np.int64)
             for j, code in enumerate(lookup.tolist()):
                 first_line.setdefault(code, line + int(np.argmax(codes == j)))
             yield chunk, lookup[codes]

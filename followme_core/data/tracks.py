@@ -21,8 +21,10 @@ through the csv module, which also says which line and column are wrong.
 from __future__ import annotations
 
 import csv
+import itertools
 import json
 import math
+import operator
 import re
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
@@ -283,10 +285,13 @@ def _parse_fast(
     commas (``delimiter``; None: whitespace) is the whole of CSV. Anything else goes to the csv
     module (``_parse_slow``).
     """
+    # Per-line field counts with C-level loops (map), as a Python loop over the lines would cost more than parsing them.
     if delimiter is None:
-        if any(len(line.split()) != fields for line in lines):
+        if set(map(len, map(str.split, lines))) != {fields}:
             return None
-    elif any('"' in line for line in lines) or any(line.count(delimiter) != fields - 1 for line in lines):
+    elif any(map(operator.contains, lines, itertools.repeat('"'))) or set(map(str.count, lines, itertools.repeat(delimiter))) != {
+        fields - 1
+    }:
         return None
     converters = {i: _optional_int for i, c in zip(indices, columns) if c.kind == "optional_int"} or None
     text = [j for j, c in enumerate(columns) if c.kind == "code"]
@@ -549,7 +554,10 @@ class TrackWriter:
         """Append rows; ``lead_id`` ``NO_LEAD`` is written empty."""
         if not len(track_id):
             return
-        leads = [str(v) if v != NO_LEAD else "" for v in np.asarray(lead_id).tolist()]
+        lead_id = np.asarray(lead_id)
+        leads = list(map(str, lead_id.tolist()))
+        for row in np.flatnonzero(lead_id == NO_LEAD).tolist():
+            leads[row] = ""
         fields = zip(
             map(str, np.asarray(track_id).tolist()),
             map(str, np.asarray(frame).tolist()),
