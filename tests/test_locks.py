@@ -62,3 +62,19 @@ def test_staging_folders_of_killed_imports_are_removed(tmp_path):
     (stale / "half.csv").write_text("x")
     import_tracks("tracks", src, tmp_path / "out")
     assert not stale.exists() and (tmp_path / "out" / "t.csv").exists()
+
+
+def test_train_into_a_folder_another_process_writes_is_refused(tmp_path):
+    from click.testing import CliRunner
+
+    from followme_cli.main import cli
+
+    holder = hold_in_another_process(tmp_path / "run")
+    try:
+        args = ["train", "--predictor", "kalman", "--dataset", "synthetic", "--horizon", "3s", "--out", str(tmp_path / "run")]
+        result = CliRunner().invoke(cli, args)
+    finally:
+        os.kill(holder.pid, signal.SIGKILL)
+        holder.wait()
+    assert result.exit_code == 1 and f"in use by another followme process (pid {holder.pid}, train)" in result.stderr
+    assert not (tmp_path / "run" / "run.json").exists()
