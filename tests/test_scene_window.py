@@ -12,6 +12,7 @@ from click.testing import CliRunner
 from followme_cli.main import cli
 from followme_core.data.windows import WindowProtocol, windows_from_recordings
 from followme_core.runtime import OnnxPredictor, model_scene, read_scene
+from followme_core.scene import Batch
 
 from .helpers import straight_recording
 
@@ -42,8 +43,10 @@ def test_a_raw_slice_gives_the_data_sets_window_samples(tmp_path):
     assert (dropped, radius) == (1, 1000.0)
     expected = predictor.predict_scene(read_scene(tmp_path / "window.npy"), 20, 0)
     np.testing.assert_allclose(predictor.predict_scene(kept, 20, 0), expected, atol=1e-6, rtol=0)
+    np.testing.assert_allclose(predictor.predict_scene(raw, 20, 0), expected, atol=1e-6, rtol=0)  # the API filters too
     # The check can fail: with the far vehicle in, the samples differ.
-    assert np.abs(predictor.predict_scene(raw, 20, 0) - expected).max() > 1e-6
+    unfiltered = predictor.predict(Batch.from_scenes([raw], pred_len=predictor.pred_len), 20, 0)[0]
+    assert np.abs(unfiltered - expected).max() > 1e-6
     results = [
         CliRunner().invoke(cli, ["predict", "--model", str(MODEL), "--input", str(tmp_path / f), "--json"])
         for f in ("raw.npy", "window.npy")

@@ -341,9 +341,12 @@ class OnnxPredictor(Predictor):
     ) -> np.ndarray:
         """``[K, T_pred, 2]`` absolute positions in feet for one scene, given as a Scene or the
         data set's ``[T_obs, N, 5]`` array (x, y, one-hot ego/lead/other; row 0 the ego).
-        ``lead_plan`` (one window, map frame) replaces the scene's own, for models that read the plan."""
+        ``lead_plan`` (one window, map frame) replaces the scene's own, for models that read the plan.
+        The scene keeps the vehicles the data set's windows keep (``model_scene``: within the card's
+        ``neighbour_radius`` of the ego), so a raw slice of a recording gives its window's samples."""
         if not isinstance(scene, Scene):
             scene = Scene.from_array(as_float_array("scene", scene, (self.obs_len, None, 5)))
+        scene = scene.within(self.neighbour_radius)
         if lead_plan is not None:
             scene = replace(scene, lead_plan=lead_plan)
         return self.predict(Batch.from_scenes([scene], pred_len=self.pred_len), num_samples, seed)[0]
