@@ -191,3 +191,17 @@ def test_ngsims_per_period_txt_files_import_like_the_csv(tmp_path):
     txt.write_text("1 2 3\n")
     with pytest.raises(DataError, match=r"line 1: 3 fields; NGSIM's \.txt trajectory files have 18 separated by spaces"):
         import_tracks("ngsim", txt, tmp_path / "out2")
+
+
+def test_the_web_apis_csv_with_every_field_quoted_imports(tmp_path):
+    # data.transportation.gov's API writes lower-case names and quotes every field.
+    rows = period_rows(PERIOD_STARTS[0], 3, 30)
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, quoting=csv.QUOTE_ALL)
+    writer.writerow([c.lower() for c in NGSIM_COLUMNS])
+    writer.writerows([row[c] for c in NGSIM_COLUMNS] for row in rows)
+    (tmp_path / "api.csv").write_text(buffer.getvalue())
+    report = import_tracks("ngsim", tmp_path / "api.csv", tmp_path / "out")
+    tracks = read_tracks(tmp_path / "out" / "api-us-101.csv")
+    assert report["rows_read"] == 90 and report["thousands_separators"] == 0
+    assert tracks.y.tolist() == [r["Local_Y"] for r in sorted(rows, key=lambda r: (r["Vehicle_ID"], r["Frame_ID"]))]
