@@ -76,6 +76,12 @@ def _load_model(model_path: str | None, predictor_spec: str | None, option_value
     return api.create_predictor(name, run or None, frame_rate=10.0, **parse_predictor_options(option_values, name))
 
 
+def _run_radius(predictor_spec: str | None) -> float | None:
+    """The neighbour radius of the windows a ``NAME@RUN_DIR`` predictor was trained on (its run.json), else None."""
+    run = (predictor_spec or "").partition("@")[2]
+    return api.read_run(run).get("protocol", {}).get("neighbour_radius") if run else None
+
+
 def _horizon_frames(predictor: Any, horizon: str | None, frame_rate: float) -> int | None:
     """Frames the prediction covers: the model's, else ``--horizon`` (e.g. 8s); None when neither says."""
     model_frames = getattr(predictor, "pred_len", None)
@@ -202,7 +208,7 @@ def whatif(
         if not plans:
             raise click.UsageError("--input needs at least one --plan FILE (the scene file holds no lead plan)")
         scene = api.read_scene(input_path)
-        scene, dropped, radius = api.model_scene(scene, predictor)
+        scene, dropped, radius = api.model_scene(scene, predictor, _run_radius(predictor_spec))
         if dropped:
             click.echo(
                 f"followme: left out {dropped} of the scene's vehicles farther than {radius:g} ft from the ego "

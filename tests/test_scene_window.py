@@ -12,7 +12,7 @@ from click.testing import CliRunner
 from followme_cli.main import cli
 from followme_core.data.windows import WindowProtocol, windows_from_recordings
 from followme_core.runtime import OnnxPredictor, model_scene, read_scene
-from followme_core.scene import Batch
+from followme_core.scene import Batch, Scene
 
 from .helpers import straight_recording
 
@@ -54,3 +54,14 @@ def test_a_raw_slice_gives_the_data_sets_window_samples(tmp_path):
     assert all(r.exit_code == 0 for r in results), [r.output for r in results]
     assert "left out 1 of the scene's vehicles farther than 1000 ft" in results[0].stderr
     np.testing.assert_allclose(*(np.array(json.loads(r.stdout)["samples"]) for r in results), atol=1e-6, rtol=0)
+
+
+def test_a_trained_runs_radius_filters_whatif_scenes(tmp_path):
+    from followme_cli.whatif import _run_radius
+
+    (tmp_path / "run.json").write_text(json.dumps({"protocol": {"neighbour_radius": 50.0}}))
+    assert _run_radius(f"stgcnn-plan@{tmp_path}") == 50.0 and _run_radius("route-follow") is None
+    recording = straight_recording(frames=10, others=2)
+    recording[:, 3, :2] = recording[:, 0, :2] + [30.0, 0.0]  # 30 ft from the ego: kept; the other is 300 ft away
+    kept, dropped, radius = model_scene(Scene.from_array(recording), object(), _run_radius(f"x@{tmp_path}"))
+    assert (dropped, radius, kept.num_vehicles) == (1, 50.0, 3)

@@ -379,11 +379,12 @@ def relative_positions(card: dict[str, Any], future: np.ndarray) -> np.ndarray:
 DEFAULT_NEIGHBOUR_RADIUS = 1000.0
 
 
-def model_scene(scene: Scene, model: Any) -> tuple[Scene, int, float]:
+def model_scene(scene: Scene, model: Any, radius: float | None = None) -> tuple[Scene, int, float]:
     """``scene`` as the data set's window filter keeps it for ``model``, how many vehicles that dropped
-    and the radius used (feet: the model's ``neighbour_radius``, else ``DEFAULT_NEIGHBOUR_RADIUS``). A raw
-    slice of a recording (``recording[t:t + obs_len]``) then gives the samples of the data set's window of it."""
-    radius = float(getattr(model, "neighbour_radius", DEFAULT_NEIGHBOUR_RADIUS))
+    and the radius used (feet: ``radius``, else the model's ``neighbour_radius``, else
+    ``DEFAULT_NEIGHBOUR_RADIUS``). A raw slice of a recording (``recording[t:t + obs_len]``) then gives
+    the samples of the data set's window of it."""
+    radius = float(radius if radius is not None else getattr(model, "neighbour_radius", DEFAULT_NEIGHBOUR_RADIUS))
     kept = scene.within(radius)
     return kept, scene.num_vehicles - kept.num_vehicles, radius
 
