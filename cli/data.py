@@ -10,7 +10,7 @@ from followme_core import api
 from followme_plugins.datasets.followme import download as dl
 from followme_core.errors import FollowMeError
 
-from .options import dataset_options, echo_json, expected_errors, folder_option, format_table, json_option, open_data
+from .options import POSITIVE, dataset_options, echo_json, expected_errors, folder_option, format_table, json_option, open_data
 
 
 @click.group()
@@ -38,6 +38,10 @@ def info(as_json: bool, data: dict) -> None:
             removed = ", ".join(f"{n} by {name}" for name, n in counts["removed"].items()) or "none"
             rows.append([split, facts["files"], facts["minutes"], horizon, counts["candidates"], removed, counts["kept"]])
     click.echo(format_table(["split", "files", "minutes", "horizon", "candidates", "removed", "windows"], rows))
+    for facts in report["splits"].values():
+        for counts in facts["windows"].values():
+            if "error" in counts:
+                click.echo(f"followme: {counts['error']}", err=True)
 
 
 @data.command("import")
@@ -50,13 +54,20 @@ def info(as_json: bool, data: dict) -> None:
 )
 @click.argument("src", type=click.Path(exists=True, path_type=Path))
 @folder_option("--out", required=True, metavar="DIR", help="New folder for the track tables; written only once the whole import succeeded.")
-@click.option(
-    "--frame-rate", type=click.FloatRange(min=0, min_open=True), default=None, help="Resample every track to this many frames per second."
-)
+@click.option("--frame-rate", type=POSITIVE, default=None, help="Resample every track to this many frames per second.")
 @click.option("--unit", type=click.Choice(["ft", "m"]), default=None, help="Convert positions to this unit (default: keep the source's).")
+@click.option(
+    "--missing-leads",
+    type=click.Choice(["drop", "error"]),
+    default="drop",
+    show_default=True,
+    help="A lead id that is no vehicle of its recording (an excerpt's edge): drop it from those rows (counted), or refuse the file.",
+)
 @json_option
 @expected_errors
-def import_(source_format: str, src: Path, out: Path, frame_rate: float | None, unit: str | None, as_json: bool) -> None:
+def import_(
+    source_format: str, src: Path, out: Path, frame_rate: float | None, unit: str | None, missing_leads: str, as_json: bool
+) -> None:
     """Import NGSIM, highD or track tables from SRC (a file or folder) into the track format (docs/tracks.md)."""
 
     def progress(recording) -> None:
@@ -67,12 +78,26 @@ def import_(source_format: str, src: Path, out: Path, frame_rate: float | None, 
             err=True,
         )
 
-    report = api.import_tracks(source_format, src, out, frame_rate, unit, progress=progress)
+    report = api.import_tracks(source_format, src, out, frame_rate, unit, progress=progress, missing_leads=missing_leads)
+    if report["thousands_separators"]:
+        click.echo(f'followme: read {report["thousands_separators"]} numbers written with thousands separators ("1,309")', err=True)
+    if report["leads_dropped"]:
+        click.echo(
+            f"followme: {report['leads_dropped']} rows name a lead that is no vehicle of their recording; written without a lead "
+            "(--missing-leads error refuses them)",
+            err=True,
+        )
+    if report["split_by"]:
+        click.echo(
+            f"followme: {len(report['recordings'])} recording(s) are too few to split by recording; "
+            f"wrote split_by={report['split_by']} into {out}/followme-tracks.json",
+            err=True,
+        )
     if as_json:
         echo_json(report)
         return
-    rows = [[r["name"], r["tracks"], r["rows_read"], r["rows_written"]] for r in report["recordings"]]
-    click.echo(format_table(["recording", "tracks", "rows read", "rows written"], rows))
+    rows = [[r["name"], r["tracks"], r["rows_read"], r["rows_written"], r["leads_dropped"]] for r in report["recordings"]]
+    click.echo(format_table(["recording", "tracks", "rows read", "rows written", "leads dropped"], rows))
     click.echo(
         f"{report['rows_read']} rows at {report['rows_per_second']} rows/s into {out} ({report['unit']}, {report['frame_rate']:g} Hz); "
         f"use it with --dataset tracks --data {out}"

@@ -11,6 +11,8 @@ from followme_core import api
 from followme_core.errors import OptionError
 
 from .options import (
+    NON_NEGATIVE,
+    POSITIVE,
     echo_json,
     expected_errors,
     file_option,
@@ -48,6 +50,8 @@ def parse_grid(specs: tuple[str, ...]) -> dict[str, list[float]]:
             low, high, count = float(parts[0]), float(parts[1]), int(parts[2])
         except (ValueError, IndexError):
             raise OptionError(f"--grid {spec!r}: expected NAME=LOW:HIGH:COUNT, e.g. shift-lateral=-6:6:13") from None
+        if name in grid:
+            raise OptionError(f"--grid {spec!r}: {name.replace('_', '-')} is already searched by another --grid; give each edit once")
         if name not in EDIT_OPTIONS:
             raise OptionError(
                 f"--grid {spec!r}: {name.replace('_', '-')!r} is not one of {', '.join(o.lstrip('-') for o in EDIT_OPTIONS.values())}"
@@ -71,6 +75,12 @@ def load_plan_model(model_path: str | None, predictor_spec: str | None, option_v
         return api.load_model(model_path, threads)
     name, _, run = predictor_spec.partition("@")
     return api.create_predictor(name, run or None, frame_rate=10.0, **parse_predictor_options(option_values, name))
+
+
+def _run_radius(predictor_spec: str | None) -> float | None:
+    """The neighbour radius of the windows a ``NAME@RUN_DIR`` predictor was trained on (its run.json), else None."""
+    run = (predictor_spec or "").partition("@")[2]
+    return api.read_run(run).get("protocol", {}).get("neighbour_radius") if run else None
 
 
 def _horizon_frames(predictor: Any, horizon: str | None, frame_rate: float) -> int | None:
@@ -149,7 +159,7 @@ def edit_values(shifts: tuple[float, ...], speeds: tuple[float, ...], radii: tup
 )
 @click.option(
     "--min-time-gap",
-    type=float,
+    type=NON_NEGATIVE,
     default=None,
     help="With --optimise: keep candidates whose expected smallest time gap is at least this (s).",
 )
@@ -157,7 +167,7 @@ def edit_values(shifts: tuple[float, ...], speeds: tuple[float, ...], radii: tup
 @click.option(
     "--lane-width",
     "lane_width_ft",
-    type=click.FloatRange(min=0, min_open=True),
+    type=POSITIVE,
     default=12.0,
     show_default=True,
     help="Lane width (ft) for lane exits, about the plan's lane (an edited plan's is the recorded one's), else the lead's path.",
@@ -197,6 +207,8 @@ def whatif(
     --turn-radius-scale values. All run through the model in one batched call. The measures are the
     model's prediction, not a measurement of drivers.
     """
+    if plot_path is not None:
+        api.check_writable(plot_path, "--plot")
     predictor = load_plan_model(model_path, predictor_spec, option_values, threads)
     if getattr(predictor, "plan_form", None) is None:
         raise OptionError(
@@ -218,6 +230,13 @@ def whatif(
         if not plans:
             raise click.UsageError("--input needs at least one --plan FILE (the scene file holds no lead plan)")
         scene = api.read_scene(input_path)
+        scene, dropped, radius = api.model_scene(scene, predictor, _run_radius(predictor_spec))
+        if dropped:
+            click.echo(
+                f"followme: left out {dropped} of the scene's vehicles farther than {radius:g} ft from the ego "
+                "(the data set's window filter)",
+                err=True,
+            )
         base, plans = plans[0], plans[1:]
     edits = edit_values(shifts, speeds, radii)
     if optimise:

@@ -98,9 +98,12 @@ def test_pickled_truncated_and_missing_files_are_one_line_errors(tmp_path):
     np.savez(pickled, **{"local.w": np.array([object()], dtype=object)})
     truncated = tmp_path / "truncated.npz"
     truncated.write_bytes(upstream_file(tmp_path, paper_network(30)).read_bytes()[:200])
+    text = tmp_path / "text.npz"
+    text.write_text("not an archive\n")
     for file, message in (
-        (pickled, "not a pickle-free .npz"),
-        (truncated, "not a pickle-free .npz"),
+        (pickled, "holds Python objects (dtype object)"),
+        (truncated, "truncated or corrupt .npz archive"),
+        (text, "a text file, not a NumPy .npz archive"),
         (tmp_path / "none.npz", "no such file"),
     ):
         result = import_cli(file, tmp_path / "run")
@@ -139,3 +142,15 @@ def test_shipped_published_model_reproduces_the_published_row(real_data, horizon
     metrics = evaluate(predictor, windows, create_metrics(["ade", "fde"]), num_samples=20, seed=0).metrics
     assert metrics["ade"] == pytest.approx(PUBLISHED_ROW[horizon][0], rel=5e-3)
     assert metrics["fde"] == pytest.approx(PUBLISHED_ROW[horizon][1], rel=5e-3)
+
+
+def test_importing_onto_a_trained_run_is_refused_and_leaves_it_as_it_was(tmp_path):
+    run = tmp_path / "run"
+    run.mkdir()
+    for name, text in (("train_state.pt", "state"), ("train_log.jsonl", "{}\n"), ("run.json", "{}")):
+        (run / name).write_text(text)
+    before = {p.name: p.read_bytes() for p in run.iterdir()}
+    result = import_cli(upstream_file(tmp_path, paper_network(30)), run)
+    assert result.exit_code == 1 and "Traceback" not in result.output
+    assert "already holds a run (run.json, train_state.pt); choose another --out" in result.stderr
+    assert {p.name: p.read_bytes() for p in run.iterdir()} == before

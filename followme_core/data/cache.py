@@ -6,7 +6,8 @@ An entry is a folder of ``.npy`` arrays (``obs``, ``classes``, ``mask``, ``futur
 arrays (``mmap_mode="r"``, ``allow_pickle=False``: a cache received from someone else cannot run
 code), so a million windows cost address space, not resident memory, and data-parallel workers
 share the same pages. Entries are written part by part into a temporary folder that is renamed
-into place when complete, so a reader never sees half an entry.
+into place when complete, so a reader never sees half an entry. ``meta.json`` keeps a SHA-256 of
+every array file; an entry whose files no longer match (changed in place) is rebuilt.
 """
 
 from __future__ import annotations
@@ -17,19 +18,22 @@ import os
 import shutil
 import sys
 from collections.abc import Callable, Iterable, Sequence
+from contextlib import ExitStack
 from pathlib import Path
 from typing import Any, BinaryIO
 
 import numpy as np
 
-from followme_core.errors import DataError, OutputError
+from followme_core.errors import NoWindowsError, OutputError
 from followme_core.interfaces import FilterReport, Windows
 from followme_core.lead_plan import LeadPlan
+from followme_core.locks import folder_lock
 from followme_core.paths import file_sha256
 from followme_core.scene import Batch, VehicleClass
 
-#: Bumped whenever the stored fields change (2: the lead's plan and true future; 3: a folder of memory-mapped .npy arrays).
-CACHE_FORMAT = 3
+#: Bumped whenever the stored fields change (2: the lead's plan and true future; 3: a folder of memory-mapped .npy arrays;
+#: 4: a SHA-256 of every file in meta.json, checked on loading).
+CACHE_FORMAT = 4
 META_FILE = "meta.json"
 #: Arrays of an entry whose second dimension is the vehicle count, padded to the widest part.
 _WIDE = ("obs", "classes", "mask")
@@ -119,7 +123,7 @@ def write_windows(path: Path, parts: Iterable[Batch], protocol: dict[str, Any], 
             for handle in raw.values():
                 handle.close()
         if not total:
-            raise DataError("no windows: every recording was skipped or too short")
+            raise NoWindowsError("no windows: every recording was skipped or too short")
         for name, (dtype, row_shape) in layout.items():
             with open(staging / f"{name}.raw", "rb") as source, open(staging / f"{name}.npy", "wb") as out:
                 _write_npy_header(out, dtype, (total, *_widened(name, row_shape, width)))
@@ -138,6 +142,8 @@ def write_windows(path: Path, parts: Iterable[Batch], protocol: dict[str, Any], 
             "pred_len": pred_len,
             "lead_plan": plan,
         }
+        meta["sha256"] = {file.name: file_sha256(file) for file in sorted(staging.glob("*.npy"))}
+        meta["meta_sha256"] = _meta_digest(meta)
         (staging / META_FILE).write_text(json.dumps(meta))
         for file in staging.iterdir():
             with open(file, "rb") as handle:
@@ -199,11 +205,40 @@ def save_windows(path: Path, windows: Windows) -> None:
     write_windows(path, [windows.batch], windows.protocol, windows.report)
 
 
+def _meta_digest(meta: dict[str, Any]) -> str:
+    return hashlib.sha256(json.dumps({k: v for k, v in meta.items() if k != "meta_sha256"}, sort_keys=True).encode()).hexdigest()
+
+
+#: Entries whose contents were hashed in this process, with their files' (name, size, mtime) then.
+_verified: dict[str, tuple[tuple[str, int, int], ...]] = {}
+
+
+def verify_entry(path: Path, meta: dict[str, Any]) -> None:
+    """ValueError unless every file of the entry ``path`` has the SHA-256 its ``meta.json`` recorded.
+
+    The cache key covers the settings and the recordings, not the entry itself: an array changed
+    in place (a disk error, an edit, a copy gone wrong) would be used as it is. Hashing reads the
+    entry once per process (while sizes and mtimes stay the same).
+    """
+    recorded = meta.get("sha256")
+    if not isinstance(recorded, dict) or meta.get("meta_sha256") != _meta_digest(meta):
+        raise ValueError("meta.json has no content hashes or was changed")
+    files = sorted(recorded)
+    stamp = tuple((name, (path / name).stat().st_size, (path / name).stat().st_mtime_ns) for name in files)
+    if _verified.get(str(path)) == stamp:
+        return
+    for name in files:
+        if file_sha256(path / name) != recorded[name]:
+            raise ValueError(f"{name} does not match its content hash (changed since it was written)")
+    _verified[str(path)] = stamp
+
+
 def load_windows(path: Path) -> Windows:
-    """The cache entry ``path`` with its arrays memory-mapped read-only."""
+    """The cache entry ``path`` with its arrays memory-mapped read-only, once its files match their content hashes."""
     meta = json.loads((path / META_FILE).read_text())
     if meta.get("format") != CACHE_FORMAT:
         raise ValueError(f"cache format {meta.get('format')}, expected {CACHE_FORMAT}")
+    verify_entry(path, meta)
     arrays = {name: np.load(path / f"{name}.npy", mmap_mode="r", allow_pickle=False) for name in meta["arrays"]}
     if any(len(a) != meta["windows"] for a in arrays.values()) or not set(_ARRAYS) <= set(arrays):
         raise ValueError("arrays missing or of different lengths")
@@ -243,12 +278,23 @@ def cached_windows(cache_root: Path, label: str, settings: dict[str, Any], files
     path, cached = _entry(cache_root, label, settings, files)
     if cached is not None:
         return cached
-    windows = build()
-    try:
-        save_windows(path, windows)
-    except (OSError, OutputError) as exc:
-        print(f"followme: could not write cache {path}: {exc}", file=sys.stderr)
-    return windows
+    with ExitStack() as held:
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            held.enter_context(folder_lock(path, "building windows", wait=True))
+        except OSError as exc:
+            print(f"followme: could not write cache {path}: {exc}", file=sys.stderr)
+            return build()
+        cached = _load_or_none(path)
+        if cached is not None:
+            return cached
+        remove_stale_staging(path)
+        windows = build()
+        try:
+            save_windows(path, windows)
+        except (OSError, OutputError) as exc:
+            print(f"followme: could not write cache {path}: {exc}", file=sys.stderr)
+        return windows
 
 
 def cached_window_parts(
@@ -270,11 +316,24 @@ def cached_window_parts(
     report = FilterReport()
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        write_windows(path, parts(report), protocol, report)
-        return load_windows(path)
+        # One build per entry: a second process waits for the first and then loads its entry.
+        with folder_lock(path, "building windows", wait=True):
+            cached = _load_or_none(path)
+            if cached is not None:
+                return cached
+            remove_stale_staging(path)
+            write_windows(path, parts(report), protocol, report)
+            return load_windows(path)
     except OSError as exc:
         print(f"followme: could not write cache {path}: {exc}; keeping the windows in memory", file=sys.stderr)
     return windows_in_memory(parts, protocol)
+
+
+def remove_stale_staging(path: Path) -> None:
+    """Remove the staging folders (``.NAME.PID.tmp``) that builds of entry ``path`` killed before finishing left;
+    the caller holds the entry's lock, so no build of it is running."""
+    for stale in path.parent.glob(f".{path.name}.*.tmp"):
+        shutil.rmtree(stale, ignore_errors=True)
 
 
 def windows_in_memory(parts: Callable[[FilterReport], Iterable[Batch]], protocol: dict[str, Any]) -> Windows:
@@ -282,7 +341,7 @@ def windows_in_memory(parts: Callable[[FilterReport], Iterable[Batch]], protocol
     report = FilterReport()
     batches = list(parts(report))
     if not batches:
-        raise DataError("no windows: every recording was skipped, too short or has no ego following a lead")
+        raise NoWindowsError("no windows: every recording was skipped, too short or has no ego following a lead")
     return Windows(concatenate_batches(batches), protocol, report)
 
 

@@ -21,11 +21,11 @@ from typing import Any
 
 import numpy as np
 
-from followme_core.errors import DataError
+from followme_core.errors import DataError, NoWindowsError
 from followme_core.interfaces import FilterReport, Windows
 from followme_core.lead_plan import LeadPlan
 from followme_core.data.recordings import check_recording, load_recording
-from followme_core.scene import Batch, VehicleClass
+from followme_core.scene import Batch, VehicleClass, near_ego
 
 #: keep(recording name, recording [T, N, 5], start frames [W]) -> bool [W].
 WindowFilter = Callable[[str, np.ndarray, np.ndarray], np.ndarray]
@@ -75,8 +75,7 @@ def nearby_rows(obs: np.ndarray, protocol: WindowProtocol) -> tuple[np.ndarray, 
     the ``fixed_rows``, and every other whose mean distance to the ego over the observed frames is below
     ``neighbour_radius``; kept rows first in their order, then zero padding, as ``[W, obs_len, N_max, 2]``
     with mask ``[W, N_max]``. The closed-loop simulation keeps its windows' rows with this too."""
-    mean_distance = np.linalg.norm(obs - obs[:, :, :1], axis=-1).mean(axis=1)  # [W, N]
-    keep = mean_distance < protocol.neighbour_radius
+    keep = near_ego(obs, protocol.neighbour_radius)  # [W, N]
     keep[:, : protocol.fixed_rows] = True
     # Stable sort moves the kept rows to the front, in their recorded order.
     order = np.argsort(~keep, axis=1, kind="stable")
@@ -189,7 +188,7 @@ def _build(
 
 def _concatenate(parts: list[tuple[Any, ...]], protocol: WindowProtocol) -> Batch:
     if not parts:
-        raise DataError("no windows: every recording was skipped or too short")
+        raise NoWindowsError("no windows: every recording was skipped or too short")
     num = max(p[0].shape[2] for p in parts)
     total = sum(len(p[3]) for p in parts)
     obs = np.zeros((total, protocol.obs_len, num, 2))

@@ -51,7 +51,7 @@ from followme_core.errors import CheckpointError, DataError, OptionError, ShapeE
 from followme_core.interfaces import Predictor, check_lead_row
 from followme_core.scene import Batch, Scene
 from followme_core.seeding import standard_normal
-from followme_core.validation import as_float_array
+from followme_core.validation import as_float_array, check_real_float
 
 if TYPE_CHECKING:
     from followme_core.lead_plan import LeadPlan
@@ -207,6 +207,8 @@ class OnnxPredictor(Predictor):
         self._specialised: dict[tuple[int, ...], Any] = {}
         self.use_candidates_graph = candidates and "candidates" in self.card
         self._candidates_session: Any = None
+        #: The radius of the windows the model was trained and scored on (feet): a scene keeps the vehicles within it.
+        self.neighbour_radius = float(self.card.get("neighbour_radius", DEFAULT_NEIGHBOUR_RADIUS))
 
     @classmethod
     def load(cls, path: str | Path, threads: int = 1) -> OnnxPredictor:
@@ -349,9 +351,12 @@ class OnnxPredictor(Predictor):
     ) -> np.ndarray:
         """``[K, T_pred, 2]`` absolute positions in feet for one scene, given as a Scene or the
         data set's ``[T_obs, N, 5]`` array (x, y, one-hot ego/lead/other; row 0 the ego).
-        ``lead_plan`` (one window, map frame) replaces the scene's own, for models that read the plan."""
+        ``lead_plan`` (one window, map frame) replaces the scene's own, for models that read the plan.
+        The scene keeps the vehicles the data set's windows keep (``model_scene``: within the card's
+        ``neighbour_radius`` of the ego), so a raw slice of a recording gives its window's samples."""
         if not isinstance(scene, Scene):
             scene = Scene.from_array(as_float_array("scene", scene, (self.obs_len, None, 5)))
+        scene = scene.within(self.neighbour_radius)
         if lead_plan is not None:
             scene = replace(scene, lead_plan=lead_plan)
         return self.predict(Batch.from_scenes([scene], pred_len=self.pred_len), num_samples, seed)[0]
@@ -380,14 +385,31 @@ def relative_positions(card: dict[str, Any], future: np.ndarray) -> np.ndarray:
     return np.swapaxes(positions, -1, -2)
 
 
+#: The neighbour radius of FollowMe's windows (feet; ``WindowProtocol.neighbour_radius``), for cards written before they carried theirs.
+DEFAULT_NEIGHBOUR_RADIUS = 1000.0
+
+
+def model_scene(scene: Scene, model: Any, radius: float | None = None) -> tuple[Scene, int, float]:
+    """``scene`` as the data set's window filter keeps it for ``model``, how many vehicles that dropped
+    and the radius used (feet: ``radius``, else the model's ``neighbour_radius``, else
+    ``DEFAULT_NEIGHBOUR_RADIUS``). A raw slice of a recording (``recording[t:t + obs_len]``) then gives
+    the samples of the data set's window of it."""
+    radius = float(radius if radius is not None else getattr(model, "neighbour_radius", DEFAULT_NEIGHBOUR_RADIUS))
+    kept = scene.within(radius)
+    return kept, scene.num_vehicles - kept.num_vehicles, radius
+
+
 def read_scene(path: str | Path) -> Scene:
     """A scene from ``.npy`` (the data set's ``[T_obs, N, 5]`` layout) or ``.json``
-    (``{"positions": [T_obs][N][2] feet, "classes": [N]}`` or ``{"scene": [T_obs][N][5]}``); DataError says what is wrong."""
+    (``{"positions": [T_obs][N][2] feet, "classes": [N]}`` or ``{"scene": [T_obs][N][5]}``); DataError says what is wrong.
+    Every vehicle of the file is kept; ``model_scene`` applies a model's window filter."""
     from followme_core.data.numpy_files import read_npy
 
     path = Path(path)
     if path.suffix == ".npy":
-        return Scene.from_array(read_npy(path, DataError))
+        array = read_npy(path, DataError)
+        check_real_float(str(path), array)
+        return Scene.from_array(array)
     try:
         data = json.loads(path.read_text())
     except FileNotFoundError:

@@ -36,15 +36,13 @@ from typing import Any
 import numpy as np
 import torch
 
+from followme_core.train import CONFIG_FILE, LOG_FILE, STATE_FILE
 from followme_core.train.distributed import rank_and_world_size
 from followme_core.errors import CheckpointError, MissingDependencyError, OptionError, TrainingDivergedError
 from followme_core.paths import atomic_write_bytes
 from followme_core.scene import Batch
 from followme_core.train.recipe import BestOnValidation, LoopSettings, Selection
 
-STATE_FILE = "train_state.pt"
-LOG_FILE = "train_log.jsonl"
-CONFIG_FILE = "train_config.json"
 CURVES_FILE = "train_curves.png"
 
 #: ``loss(minibatch, epoch) -> (scalar loss to minimise, named floats to log)``.
@@ -392,6 +390,18 @@ def _plot_curves(history: list[dict[str, Any]], out: Path) -> None:
         print(f"followme: no training curves ({exc})", file=sys.stderr)
 
 
+def _changed(saved: Mapping[str, Any], now: Mapping[str, Any], prefix: str = "") -> list[str]:
+    """The settings that differ, as dotted names down nested settings (``loop.epochs: 3 -> 5``)."""
+    lines = []
+    for key in sorted({*saved, *now}):
+        old, new = saved.get(key), json.loads(json.dumps(now.get(key), sort_keys=True))
+        if isinstance(old, Mapping) and isinstance(new, Mapping):
+            lines.extend(_changed(old, new, f"{prefix}{key}."))
+        elif old != new:
+            lines.append(f"{prefix}{key}: {json.dumps(old)} -> {json.dumps(new)}")
+    return lines
+
+
 def _restore(
     run_dir: Path,
     config: Mapping[str, Any],
@@ -407,8 +417,9 @@ def _restore(
     try:
         saved_config = json.loads(state["config"])
         if saved_config != json.loads(json.dumps(config, sort_keys=True)):
-            changed = sorted(k for k in {*saved_config, *config} if saved_config.get(k) != config.get(k))
-            raise CheckpointError(f"{run_dir}: --resume with other settings than the run was started with ({', '.join(changed)})")
+            raise CheckpointError(
+                f"{run_dir}: --resume with other settings than the run was started with ({', '.join(_changed(saved_config, config))})"
+            )
         history = json.loads(state["history"])
         best = json.loads(state["best"])
         model.load_state_dict(state["model"])
