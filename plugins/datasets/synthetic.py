@@ -27,7 +27,7 @@ from followme_core.interfaces import Windows
 from followme_core.lead_plan import plan_first_frame
 from followme_core.scoring.analysis import lead_manoeuvres
 from followme_plugins.datasets.base import LeadPlanDataset
-from followme_plugins.datasets.simulator.drive import Drive, Seed, simulate_drive
+from followme_plugins.datasets.simulator.drive import FAMILIES, Drive, Seed, simulate_drive
 from followme_plugins.datasets.simulator.driving import CAR_FT, FRAME_RATE, FT_PER_S_PER_MPH
 from followme_plugins.datasets.simulator.roads import BLOCK_FT, near_intersection
 
@@ -52,6 +52,8 @@ class SyntheticDataset(LeadPlanDataset):
         duration_s: seconds per recording.
         traffic: give the traffic conditions other cars (False: ego and lead only everywhere).
         block_ft: spacing of the road grid's intersections in feet.
+        family: the drivers' law, one of ``simulator.drive.FAMILIES`` (default the class's: "idm-pursuit", or
+            "gipps-stanley" for ``synthetic-plans-gipps``); the same seed gives the same roads, plans and noise in both.
         data_options: ``BaseDataset``'s: ``windows``, ``"intersections"`` (near a grid intersection) or ``"all"``
             (every start frame); ``skip_bad_files``, passed to the window builder, like the real data's; ``data_dir``,
             ``cache_dir`` and ``use_cache`` are accepted so the CLI opens every data set with the same options, and
@@ -61,6 +63,8 @@ class SyntheticDataset(LeadPlanDataset):
     name = "synthetic"
     #: The lead's plans: "steady" here, "varied" in synthetic-plans.
     plans: ClassVar[str] = "steady"
+    #: The drivers' law (``simulator.drive.FAMILIES``) unless the ``family`` option names another.
+    default_family: ClassVar[str] = "idm-pursuit"
     frame_rate = FRAME_RATE
 
     def __init__(
@@ -70,9 +74,14 @@ class SyntheticDataset(LeadPlanDataset):
         duration_s: float = 90.0,
         traffic: bool = True,
         block_ft: float = BLOCK_FT,
+        family: str | None = None,
         **data_options: Any,
     ) -> None:
         super().__init__(**data_options)
+        family = family or self.default_family
+        if family not in FAMILIES:
+            raise OptionError(f"family: {family!r} is not one of {', '.join(FAMILIES)}")
+        self.family = family
         if len(num_recordings) != len(self.splits) or min(num_recordings) < 1:
             raise OptionError(
                 f"num_recordings: expected {len(self.splits)} positive counts (train, val, test), got {tuple(num_recordings)}"
@@ -108,7 +117,7 @@ class SyntheticDataset(LeadPlanDataset):
     def _simulate(self, split: str, index: int) -> tuple[str, Drive]:
         name, speed, traffic = self._conditions(split, index)
         seed = (self.seed, self.splits.index(split), index)
-        return name, simulate_drive(seed, self.duration_s, speed, traffic, self.block_ft, plans=self.plans)
+        return name, simulate_drive(seed, self.duration_s, speed, traffic, self.block_ft, plans=self.plans, family=self.family)
 
     def simulate_window(self, source: str, start_frame: int, pred_len: int, lead_plan: LeadPlan | None = None) -> np.ndarray:
         """The ego's true future ``[pred_len, 2]`` (feet) of the window ``(source, start_frame)`` (a Batch's
@@ -163,7 +172,13 @@ class SyntheticDataset(LeadPlanDataset):
             frames = sum(len(recording) for _, recording in recordings)
             windows = {h: self.windows(split, h).report.to_dict() for h in self.horizons}
             splits[split] = {"files": len(recordings), "minutes": round(frames / self.frame_rate / 60, 1), "windows": windows}
-        return {"dataset": self.name, "root": f"memory (seed {self.seed})", "window_mode": self.window_mode, "splits": splits}
+        return {
+            "dataset": self.name,
+            "root": f"memory (seed {self.seed})",
+            "family": self.family,
+            "window_mode": self.window_mode,
+            "splits": splits,
+        }
 
 
 @hookimpl

@@ -5,6 +5,9 @@ route), but the lead's plan changes along the route: cruise speed changes, stops
 in its lane and turns taken wider or tighter (``simulator.plans.varied_program``). The ego reacts:
 it follows the lead's speed by IDM with a reaction lag and steers along the lead's path, followed
 partly (``simulator.steering``). ``simulate_window`` re-simulates a window under an edited plan.
+``synthetic-plans-gipps`` is the same scenes driven by the second driver family (Gipps' car following,
+a Stanley controller copying the lead's line with a lag: ``simulator.gipps_stanley``), a law no
+predictor shares, for validating ``whatif`` on drivers it was not fitted to.
 """
 
 from __future__ import annotations
@@ -20,10 +23,22 @@ class SyntheticPlansDataset(SyntheticDataset):
     plans = "varied"
 
 
+class SyntheticPlansGippsDataset(SyntheticPlansDataset):
+    """``synthetic-plans`` driven by the ``gipps-stanley`` family; same options."""
+
+    name = "synthetic-plans-gipps"
+    default_family = "gipps-stanley"
+
+
 @hookimpl
 def register_datasets(register):
     register(
         "synthetic-plans",
         SyntheticPlansDataset,
         description="synthetic scenes whose lead plans vary (speed changes, stops, lane offsets, wider/tighter turns); the ego reacts (feet, 10 Hz)",
+    )
+    register(
+        "synthetic-plans-gipps",
+        SyntheticPlansGippsDataset,
+        description="synthetic-plans' scenes driven by Gipps' car following and a Stanley controller copying the lead's line (feet, 10 Hz)",
     )

@@ -10,10 +10,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from followme_core import LeadPlan, OptionError
-from followme_plugins.datasets.simulator.driving import CAR_FT, FRAME_RATE, FT_PER_S_PER_MPH, Driver, follow, lateral_wander
+from followme_plugins.datasets.simulator.driving import CAR_FT, FRAME_RATE, FT_PER_S_PER_MPH, Driver, lateral_wander
+from followme_plugins.datasets.simulator.gipps_stanley import GippsStanleyDriver
 from followme_plugins.datasets.simulator.plans import LeadProgram, steady_program, varied_program
 from followme_plugins.datasets.simulator.roads import BLOCK_FT, Path2D, build_route
-from followme_plugins.datasets.simulator.steering import SteeringTrack, lookahead_ft, pursue
+from followme_plugins.datasets.simulator.steering import SteeringTrack
 from followme_plugins.datasets.simulator.traffic import other_traffic
 
 Seed = int | Sequence[int]
@@ -22,8 +23,12 @@ PLAN_KINDS = ("steady", "varied")
 _PLAN_STREAM = 7919
 #: The same for the driver's steering, drawn apart so that the routes, noise and traffic stayed as they were before it.
 _STEERING_STREAM = 104729
-#: The shortest look-ahead (ft) of a driver's steering: about a car length, when crawling.
-MIN_LOOKAHEAD_FT = 15.0
+#: The drivers' laws: IDM with pure pursuit of a fixed part of the lead's line (``driving.Driver``, the family
+#: ``idm`` and ``route-follow`` model), or Gipps with a Stanley controller copying the lead's line with a lag
+#: (``gipps_stanley.GippsStanleyDriver``, a law no predictor shares).
+FAMILIES = ("idm-pursuit", "gipps-stanley")
+#: Extra entropy of a ``gipps-stanley`` driver's draws, kept apart so the same seed gives the same route, plan and noise.
+_FAMILY_STREAM = 1299709
 
 
 @dataclass(frozen=True)
@@ -31,11 +36,11 @@ class Drive:
     """Everything that makes one recording, kept so a window can be re-simulated.
 
     Arc lengths ``[T]`` feet along the lane path, speeds ft/s, offsets feet right of the lane centre;
-    ``steering`` is the line the ego steers (``steer``), on which it sways by ``wander``.
+    ``steering`` is the line the ego steers (``driver.steer``), on which it sways by ``wander``.
     """
 
     path: Path2D
-    driver: Driver
+    driver: Driver | GippsStanleyDriver
     program: LeadProgram
     times: np.ndarray
     lead_s: np.ndarray
@@ -86,7 +91,7 @@ class Drive:
         re-runs with the same driver and noise, reacting to the edited lead with its reaction lag (over its first
         reaction time it sees the edited lead of frames just before ``last_frame``: the lead drove the designed
         route, only the ego's own past is not re-run) and steering from where it was towards its line along the
-        lead's edited offsets (``steer``). Plan frames equal to the recorded ones (all, for the original plan)
+        lead's edited offsets (``driver.steer``). Plan frames equal to the recorded ones (all, for the original plan)
         keep their recorded values, so the original plan reproduces the recorded window exactly.
         """
         if len(plan) != 1:
@@ -107,9 +112,8 @@ class Drive:
             lead_v[frames[changed]] = np.gradient(lead_s)[frames[changed]] * FRAME_RATE
             program = edited_offsets(self.path, program, arc, offset)
         window = slice(0, end + 1)
-        ego_s, ego_v = follow(
+        ego_s, ego_v = self.driver.follow(
             self.path,
-            self.driver,
             lead_s[window],
             lead_v[window],
             self.accel_noise[window],
@@ -117,24 +121,9 @@ class Drive:
             prefix=(self.ego_s[window], self.ego_v[window]),
         )
         step = max(int(np.searchsorted(self.steering.s, ego_s[last_frame], side="right")) - 1, 0)
-        steering = steer(self.path, self.driver, program, ego_s, ego_v, (self.steering, step))
+        steering = self.driver.steer(self.path, program, ego_s, ego_v, (self.steering, step))
         future = np.arange(last_frame + 1, end + 1)
         return self.ego_xy(ego_s[future], future, steering)
-
-
-def steer(
-    path: Path2D,
-    driver: Driver,
-    program: LeadProgram,
-    ego_s: np.ndarray,
-    ego_v: np.ndarray,
-    resume: tuple[SteeringTrack, int] | None = None,
-) -> SteeringTrack:
-    """The line the ego drives from arc ``ego_s[0]`` (or from ``resume``, see ``pursue``) to ``ego_s[-1]`` at
-    speeds ``ego_v``: pure pursuit of ``1 - driver.lane_keeping`` of the lead's offsets in ``program``."""
-    lookahead = lookahead_ft(path, driver.preview_s, MIN_LOOKAHEAD_FT, ego_s, ego_v)
-    line = (1.0 - driver.lane_keeping) * program.offset
-    return pursue(path, line, lookahead, max(float(ego_s[0]), 0.0), float(ego_s[-1]), resume)
 
 
 def project_to_lane(path: Path2D, xy: np.ndarray, near: tuple[float, float] | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -171,32 +160,43 @@ def simulate_drive(
     block_ft: float = BLOCK_FT,
     noise_ft: float = 0.005,
     plans: str = "steady",
+    family: str = "idm-pursuit",
 ) -> Drive:
     """One seeded drive over ``duration_s`` seconds at 10 Hz; feet.
 
     The lead drives its plan through the grid (``plans``: "steady", cruising at ``lead_speed_mph`` and slowing
     for turns, like FollowMe's lead; "varied", see ``varied_program``). The ego follows its path with a
     per-driver IDM and reaction lag, steers by pure pursuit along the lead's path followed partly
-    (``steer``) with its own lateral sway, plus ``noise_ft`` feet of position jitter. With
-    ``traffic``, crossing, oncoming and parked cars. The same seed gives the same driver and route for both kinds.
+    (``Driver.steer``) with its own lateral sway, plus ``noise_ft`` feet of position jitter (``family``
+    "idm-pursuit"; "gipps-stanley" drives by ``GippsStanleyDriver`` instead, on the same route, plan, noise,
+    sway and traffic). With ``traffic``, crossing, oncoming and parked cars. The same seed gives the same
+    driver and route for both kinds of plan.
     """
     if plans not in PLAN_KINDS:
         raise OptionError(f"plans: {plans!r} is not one of {', '.join(PLAN_KINDS)}")
+    if family not in FAMILIES:
+        raise OptionError(f"family: {family!r} is not one of {', '.join(FAMILIES)}")
     rng = np.random.default_rng(seed)
     times = np.arange(int(round(duration_s * FRAME_RATE))) / FRAME_RATE
     cruise = lead_speed_mph * FT_PER_S_PER_MPH
-    driver = Driver.draw(rng, cruise, np.random.default_rng([*np.atleast_1d(seed).tolist(), _STEERING_STREAM]))
-    start_gap = CAR_FT + driver.equilibrium_gap(cruise)
+    idm_driver = Driver.draw(rng, cruise, np.random.default_rng([*np.atleast_1d(seed).tolist(), _STEERING_STREAM]))
+    # The IDM driver is drawn in either family: its draws and start gap fix the route, so both families drive the same roads.
+    start_gap = CAR_FT + idm_driver.equilibrium_gap(cruise)
     path = build_route(rng, start_gap + cruise * duration_s + 2 * block_ft, block_ft)
     if plans == "steady":
         program = steady_program(path, cruise)
     else:
         program = varied_program(np.random.default_rng([*np.atleast_1d(seed).tolist(), _PLAN_STREAM]), path, cruise)
     lead_s, lead_v = program.drive(path, start_gap, times)
-    accel_noise = driver.accel_noise * rng.standard_normal(len(times))
-    ego_s, ego_v = follow(path, driver, lead_s, lead_v, accel_noise)
-    steering = steer(path, driver, program, ego_s, ego_v)
-    wander = lateral_wander(rng, times, driver.lane_offset_ft)
+    accel_noise = idm_driver.accel_noise * rng.standard_normal(len(times))
+    driver = (
+        idm_driver
+        if family == "idm-pursuit"
+        else GippsStanleyDriver.draw(np.random.default_rng([*np.atleast_1d(seed).tolist(), _FAMILY_STREAM]), cruise)
+    )
+    ego_s, ego_v = driver.follow(path, lead_s, lead_v, accel_noise)
+    steering = driver.steer(path, program, ego_s, ego_v)
+    wander = lateral_wander(rng, times, idm_driver.lane_offset_ft)
     jitter = noise_ft * rng.standard_normal((len(times), 2))
     others = other_traffic(rng, path, times, lead_s, ego_s) if traffic else None
     return Drive(path, driver, program, times, lead_s, lead_v, ego_s, ego_v, steering, accel_noise, wander, jitter, others)

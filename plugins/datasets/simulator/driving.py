@@ -4,10 +4,15 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from followme_plugins.datasets.simulator.roads import Path2D
+from followme_plugins.datasets.simulator.steering import SteeringTrack, lookahead_ft, pursue
+
+if TYPE_CHECKING:
+    from followme_plugins.datasets.simulator.plans import LeadProgram
 
 FRAME_RATE = 10.0
 FT_PER_S_PER_MPH = 5280.0 / 3600.0
@@ -68,11 +73,13 @@ def limit_changes(s: np.ndarray, limit: np.ndarray, accel: float, brake: float) 
 
 #: The ego's speed at the start of a drive is at most this fraction of its desired speed.
 START_SPEED_RATIO = 0.95
+#: The shortest look-ahead (ft) of a driver's steering: about a car length, when crawling.
+MIN_LOOKAHEAD_FT = 15.0
 
 
 @dataclass(frozen=True)
 class Driver:
-    """The ego driver's IDM and lane-keeping settings; feet and seconds.
+    """A driver of the ``idm-pursuit`` family: its IDM and lane-keeping settings; feet and seconds.
 
     ``preview_s`` and ``lane_keeping`` steer it (``simulator.steering``): it looks ``preview_s`` seconds
     of its speed ahead, and drives ``1 - lane_keeping`` of the lead's offset in the lane.
@@ -113,6 +120,27 @@ class Driver:
     def equilibrium_gap(self, speed: float) -> float:
         """IDM's steady bumper-to-bumper gap in feet behind a leader at ``speed`` ft/s (below ``desired_speed``)."""
         return (self.min_gap_ft + speed * self.headway_s) / math.sqrt(1 - (speed / self.desired_speed) ** 4)
+
+    def follow(
+        self,
+        path: Path2D,
+        lead_s: np.ndarray,
+        lead_v: np.ndarray,
+        noise: np.ndarray,
+        start: int = 0,
+        prefix: tuple[np.ndarray, np.ndarray] | None = None,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Its arc length and speed ``[T]`` behind the lead (``follow``)."""
+        return follow(path, self, lead_s, lead_v, noise, start, prefix)
+
+    def steer(
+        self, path: Path2D, program: LeadProgram, ego_s: np.ndarray, ego_v: np.ndarray, resume: tuple[SteeringTrack, int] | None = None
+    ) -> SteeringTrack:
+        """The line it drives from arc ``ego_s[0]`` (or from ``resume``, see ``pursue``) to ``ego_s[-1]`` at speeds
+        ``ego_v``: pure pursuit of ``1 - lane_keeping`` of the lead's offsets in ``program``."""
+        lookahead = lookahead_ft(path, self.preview_s, MIN_LOOKAHEAD_FT, ego_s, ego_v)
+        line = (1.0 - self.lane_keeping) * program.offset
+        return pursue(path, line, lookahead, max(float(ego_s[0]), 0.0), float(ego_s[-1]), resume)
 
 
 def follow(

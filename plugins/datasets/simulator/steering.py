@@ -1,6 +1,7 @@
-"""How the synthetic ego steers: pure pursuit of its own line through the lane; feet, radians.
+"""How the synthetic ego steers along its own line through the lane: pure pursuit (the ``idm-pursuit`` family)
+or a Stanley controller (``gipps-stanley``, see ``stanley``); feet, radians.
 
-Its line is the lead's path followed only partly (``Driver.lane_keeping``: 0 drives the lead's
+Pure pursuit: its line is the lead's path followed only partly (``Driver.lane_keeping``: 0 drives the lead's
 offset in the lane, 1 keeps the lane centre), and it steers towards the point of that line a
 look-ahead distance further along the lane (pure pursuit, Coulter 1992: the arc through that point
 tangent to its heading). Looking ahead makes it start a turn early and leave it late, so it cuts
@@ -14,6 +15,7 @@ from __future__ import annotations
 
 import math
 from bisect import bisect_right
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -72,8 +74,79 @@ def pursue(
     """
     line = path.at(path.s, line_offset)
     lx, ly = line[:, 0].tolist(), line[:, 1].tolist()
-    px, py, ph = path.xy[:, 0].tolist(), path.xy[:, 1].tolist(), path.heading.tolist()
     arcs, ahead, last = path.s.tolist(), lookahead.tolist(), len(path.s) - 2
+
+    def curvature(x: float, y: float, heading: float, s: float, offset: float, lane_heading: float, i: int) -> float:
+        # The arc through the line's point a look-ahead further along the lane, tangent to the ego's heading.
+        target = s + ahead[i]
+        j = min(max(bisect_right(arcs, target) - 1, 0), last)
+        k = min(max((target - arcs[j]) / (arcs[j + 1] - arcs[j]), 0.0), 1.0)
+        gx, gy = lx[j] + k * (lx[j + 1] - lx[j]) - x, ly[j] + k * (ly[j + 1] - ly[j]) - y
+        left = -gx * math.sin(heading) + gy * math.cos(heading)
+        return 2 * left / max(gx * gx + gy * gy, 1e-9)
+
+    return drive_line(path, line_offset, curvature, start_s, end_s, resume)
+
+
+def stanley(
+    path: Path2D,
+    line_offset: np.ndarray,
+    speed: np.ndarray,
+    gain: float,
+    start_s: float,
+    end_s: float,
+    resume: tuple[SteeringTrack, int] | None = None,
+) -> SteeringTrack:
+    """The ego steered by a Stanley controller (Hoffmann et al. 2007, Stanford's DARPA Grand Challenge car)
+    along the line ``line_offset [S]`` feet right of the lane: its steering angle is the heading error to
+    the line at its nearest point plus ``atan(gain * cross-track error / speed)``, ``gain`` in 1/s and
+    ``speed [S]`` the ft/s it drives at each lane sample; a kinematic bicycle of ``WHEELBASE_FT`` turns it.
+
+    Unlike pure pursuit it looks at no point ahead: it tracks its line's nearest point, so it neither
+    starts a turn early nor cuts it, and it closes a lateral step over about ``speed / gain`` feet.
+    Start, end and ``resume`` as ``pursue``'s.
+    """
+    # The line's heading relative to the lane: its offset grows to the right as it turns clockwise.
+    relative = np.arctan(np.gradient(line_offset, path.s)).tolist()
+    offsets, speeds, arcs = line_offset.tolist(), speed.tolist(), path.s.tolist()
+    max_angle = math.atan(WHEELBASE_FT / MIN_RADIUS_FT)
+
+    def curvature(x: float, y: float, heading: float, s: float, offset: float, lane_heading: float, i: int) -> float:
+        k = min(max((s - arcs[i]) / (arcs[i + 1] - arcs[i]), 0.0), 1.0)
+        line_offset_here = offsets[i] + k * (offsets[i + 1] - offsets[i])
+        line_heading = lane_heading - (relative[i] + k * (relative[i + 1] - relative[i]))
+        heading_error = math.remainder(line_heading - heading, math.tau)
+        # Right of its line (offset larger than the line's) it steers left: a positive angle.
+        angle = heading_error + math.atan(gain * (offset - line_offset_here) / max(speeds[i], STANLEY_SOFT_SPEED_FT_S))
+        return math.tan(min(max(angle, -max_angle), max_angle)) / WHEELBASE_FT
+
+    return drive_line(path, line_offset, curvature, start_s, end_s, resume)
+
+
+#: The ego's wheelbase (ft) for the Stanley controller's bicycle model: a mid-size car's 9 ft.
+WHEELBASE_FT = 9.0
+#: Speed (ft/s) below which the Stanley cross-track term stops growing (its usual softening constant).
+STANLEY_SOFT_SPEED_FT_S = 5.0
+
+#: A steering law: the curvature (1/ft, left positive) the ego steers at pose ``(x, y, heading)``, whose nearest
+#: lane point is at arc ``s`` with the ego ``offset`` feet right of it, the lane heading ``lane_heading`` there,
+#: on the lane segment starting at sample ``i``.
+CurvatureLaw = Callable[[float, float, float, float, float, float, int], float]
+
+
+def drive_line(
+    path: Path2D,
+    line_offset: np.ndarray,
+    curvature: CurvatureLaw,
+    start_s: float,
+    end_s: float,
+    resume: tuple[SteeringTrack, int] | None = None,
+) -> SteeringTrack:
+    """The ego steered by ``curvature`` (at most ``1 / MIN_RADIUS_FT``), one ``STEP_FT`` at a time, from lane arc
+    ``start_s`` (on its line ``line_offset [S]``, heading along the lane) until its nearest lane point passes
+    ``end_s``; with ``resume``, from that track's step (see ``pursue``)."""
+    px, py, ph = path.xy[:, 0].tolist(), path.xy[:, 1].tolist(), path.heading.tolist()
+    arcs, last = path.s.tolist(), len(path.s) - 2
     if resume is None:
         i = min(max(bisect_right(arcs, start_s) - 1, 0), last)
         x, y = (float(v) for v in path.at(np.array(start_s), float(np.interp(start_s, path.s, line_offset))))
@@ -94,14 +167,9 @@ def pursue(
         rows.append((s, offset, x, y, heading, i))
         if s >= end_s or i >= last:
             break
-        target = s + ahead[i]
-        j = min(max(bisect_right(arcs, target) - 1, 0), last)
-        k = min(max((target - arcs[j]) / (arcs[j + 1] - arcs[j]), 0.0), 1.0)
-        gx, gy = lx[j] + k * (lx[j + 1] - lx[j]) - x, ly[j] + k * (ly[j + 1] - ly[j]) - y
-        left = -gx * math.sin(heading) + gy * math.cos(heading)
-        curvature = min(max(2 * left / max(gx * gx + gy * gy, 1e-9), -1 / MIN_RADIUS_FT), 1 / MIN_RADIUS_FT)
-        middle = heading + curvature * STEP_FT / 2
+        kappa = min(max(curvature(x, y, heading, s, offset, lane_heading, i), -1 / MIN_RADIUS_FT), 1 / MIN_RADIUS_FT)
+        middle = heading + kappa * STEP_FT / 2
         x, y = x + STEP_FT * math.cos(middle), y + STEP_FT * math.sin(middle)
-        heading += curvature * STEP_FT
+        heading += kappa * STEP_FT
     s, offset, x, y, heading, segment = (np.array(column) for column in zip(*rows))
     return SteeringTrack(s, offset, x, y, heading, segment.astype(int))
