@@ -15,15 +15,25 @@ other condition's drivers at the same places, with the mean absolute error of ea
 against those drivers (window by window).
 
 synthetic: the simulator re-runs a window with an edited lead plan (same driver, same noise), so
-every edit has a true outcome. On ``--scenes`` test windows whose lead's plan has a turn, a 3 x 3 x 3
-grid of edits (shift, speed, turn radius over the bounds below) is searched by ``optimise`` and
-every candidate re-simulated; printed:
-Spearman's rank correlation (``followme_core.whatif.spearman``) between the predicted and the true
-mean lateral deviation and time gap (and the ego's mean offset from the recorded plan's path: where
-it drives, rather than how it follows), over all edited plans pooled and within scenes (mean over
-scenes), with the spread of each across a scene's candidates, the same within scenes for each edit
-varied alone (the other two fixed at each of their grid values), and how far the candidate ``optimise``'s rule picks (lowest predicted lateral deviation,
-expected smallest time gap >= 1 s) is from the truly best one among the same candidates.
+every edit has a true outcome. On ``--scenes`` windows of ``--split`` (default test) whose lead's plan has a turn, a
+3 x 3 x 3 grid of edits (shift, speed, turn radius over the bounds below) is searched by ``optimise`` and
+every candidate re-simulated. Ranked are *effects*, each edited plan's measure minus the unedited
+plan's (the truth's: the re-simulated future minus the recorded future), for time gap, lateral
+deviation, speed and the ego's mean offset from the recorded plan's path (where it drives, rather
+than how it follows); and beside the predictor's, the two no-reaction baselines' (``SOURCES``): the
+recorded future scored against each edited plan, and the predictor's samples on the unedited plan
+scored against each edited plan. Both ignore the edit, so whatever they rank is the edit's geometry.
+Printed: Spearman's rank correlation (``followme_core.whatif.spearman``) of each guess's effects
+against the true effects, pooled over all edited plans and within scenes (mean over scenes; within a
+scene an effect ranks as its level does), with 95% bootstrap intervals over scenes; the level
+correlation the study reported before, for comparison; the predictor's margin over the better
+baseline (paired bootstrap); the same within scenes for each edit varied alone; and how far the
+candidate ``optimise``'s rule picks (lowest guessed lateral deviation, guessed expected smallest time
+gap >= 1 s) is from the truly best one among the same candidates, per guess.
+``--dataset synthetic-plans-gipps`` re-simulates with the second driver family (Gipps and a Stanley
+controller, ``plugins/datasets/simulator/gipps_stanley.py``), whose law no predictor shares.
+
+    python benchmarks/whatif_validation.py synthetic --dataset synthetic-plans-gipps --predictor idm --checkpoint RUN_FIT_ON_SYNTHETIC_PLANS
 
 rule: the README study (item 5); see ``rule_study``.
 
@@ -140,6 +150,10 @@ def main() -> None:
         default=None,
         help="synthetic: simulate this many test recordings (the data set's default 3); the train and val ones stay as they are.",
     )
+    parser.add_argument(
+        "--val-recordings", type=int, default=None, help="synthetic --split val: simulate this many val recordings (default 2)."
+    )
+    parser.add_argument("--resamples", type=int, default=1000, help="synthetic: bootstrap resamples of the scenes.")
     parser.add_argument("--min-time-gap", type=float, default=1.0)
     args = parser.parse_args()
     if args.study == "followme":
@@ -152,16 +166,71 @@ def main() -> None:
         synthetic_study(args)
 
 
-def synthetic_study(args) -> None:
-    from followme_core.api import open_dataset
+#: The guesses of each effect the synthetic study ranks: the predictor's, and the two no-reaction baselines.
+SOURCES = {
+    "predictor": "the predictor on the edited plan",
+    "recorded future": "no reaction: the recorded future scored against the edited plan",
+    "unedited prediction": "no reaction: the predictor on the unedited plan, scored against the edited plan",
+}
+SYNTHETIC_MEASURES = ("time_gap_s", "lateral_deviation_ft", "speed_ft_s", "offset_from_recorded_ft")
+
+
+def scene_effects(predictor, dataset, batch, row: int, grid, args) -> dict:
+    """One scene's edited plans re-simulated and guessed: ``{"true": {measure: [C]}, source: {measure: [C]}, ...}`` of
+    effects (each edited plan's measure minus the unedited plan's, the truth's from the recorded future), and
+    ``"levels"``, the same before subtracting; plus what ``optimise``'s rule picks per source."""
     from followme_core.lead_plan import LeadPlan
+    from followme_core.whatif import edited_candidates, following_measures, optimise, project_onto_plan
+
+    scene = replace(batch.scene(row), future=None, lead_future=None)
+    future = batch.future[row]
+    result = optimise(predictor, scene, scene.lead_plan, grid, "lateral-deviation", args.min_time_gap, args.samples, args.seed)
+    candidates = edited_candidates(scene.lead_plan, grid, include_base=False)
+    count = len(candidates)
+    plans = LeadPlan.concatenate([c.plan for c in candidates])
+    recorded_plan = LeadPlan.concatenate([scene.lead_plan] * count)
+    start = np.repeat(scene.obs[None, -1, 0], count, 0)
+    outcome = np.stack([dataset.simulate_window(scene.source, scene.start_frame, batch.pred_len, c.plan) for c in candidates])
+    edited_samples = np.stack([r.samples for r in result.results])  # [C, K, T, 2]
+    unedited_samples = np.broadcast_to(result.recorded.samples, edited_samples.shape)
+    trajectories = {
+        "true": outcome[:, None],
+        "predictor": edited_samples,
+        "recorded future": np.broadcast_to(future, outcome.shape)[:, None],
+        "unedited prediction": unedited_samples,
+    }
+    # The unedited plan's level each effect is measured from: the recorded future's, the predictor's on that plan.
+    bases = {"true": future[None, None], "recorded future": future[None, None]}
+    bases["predictor"] = bases["unedited prediction"] = result.recorded.samples[None]
+    levels, effects = {}, {}
+    for source, paths in trajectories.items():
+        measured = following_measures(paths, plans, start)
+        base = following_measures(bases[source], scene.lead_plan, start[:1])
+        # Where the driver goes, not how it follows: its mean signed offset from the recorded plan's path.
+        measured["offset_from_recorded_ft"] = project_onto_plan(paths, recorded_plan, start)[1].mean(axis=(1, 2))
+        base["offset_from_recorded_ft"] = project_onto_plan(bases[source], scene.lead_plan, start[:1])[1].mean(axis=(1, 2))
+        measured["feasible"] = measured["time_gap_min_s"] >= args.min_time_gap
+        levels[source] = measured
+        effects[source] = {m: measured[m] - base[m][0] for m in SYNTHETIC_MEASURES}
+    return {"levels": levels, "effects": effects, "edits": [c.edits for c in candidates]}
+
+
+def synthetic_study(args) -> None:
+    """Effects of edited plans (edited minus unedited, per scene) ranked against the re-simulated effects, beside the
+    two no-reaction baselines, with bootstrap intervals over scenes; see the module's docstring."""
+    from followme_core.api import open_dataset
     from followme_core.plan_edits import find_turns
-    from followme_core.whatif import edited_candidates, following_measures, optimise, project_onto_plan, spearman
+    from followme_core.whatif import bootstrap_scenes, scene_rank_correlations, spearman
 
     predictor = load_model(args)
-    options = {} if args.test_recordings is None else {"num_recordings": (6, 2, args.test_recordings)}
+    recordings = {"test": args.test_recordings, "val": args.val_recordings}.get(args.split)
+    options = (
+        {}
+        if recordings is None
+        else {"num_recordings": tuple(recordings if s == args.split else d for s, d in zip(("train", "val", "test"), (6, 2, 3)))}
+    )
     dataset = open_dataset(args.dataset, **options)
-    batch = dataset.windows("test", args.horizon).batch
+    batch = dataset.windows(args.split, args.horizon).batch
     moving = np.linalg.norm(np.diff(batch.lead_plan.positions, axis=1), axis=-1).sum(axis=1) > MIN_PATH_FT
     turning = np.array(
         [bool(moving[i]) and bool(find_turns(batch.lead_plan.positions[i, batch.lead_plan.valid[i]])) for i in range(len(batch))]
@@ -169,61 +238,97 @@ def synthetic_study(args) -> None:
     rows = np.flatnonzero(turning)
     rows = rows[np.linspace(0, len(rows) - 1, min(args.scenes, len(rows))).astype(int)]
     grid = {name: list(np.linspace(low, high, 3)) for name, (low, high) in SYNTHETIC_BOUNDS.items()}
-    compared = ("lateral_deviation_ft", "time_gap_s", "offset_from_recorded_ft")
-    predicted, true, regret, hit = {m: [] for m in compared}, {m: [] for m in compared}, [], []
-    within = {m: [] for m in predicted}
-    for row in rows:
-        scene = batch.scene(int(row))
-        scene = replace(scene, future=None, lead_future=None)
-        result = optimise(predictor, scene, scene.lead_plan, grid, "lateral-deviation", args.min_time_gap, args.samples, args.seed)
-        candidates = edited_candidates(scene.lead_plan, grid, include_base=False)
-        plans = LeadPlan.concatenate([c.plan for c in candidates])
-        outcome = np.stack([dataset.simulate_window(scene.source, scene.start_frame, batch.pred_len, c.plan) for c in candidates])
-        start = np.repeat(scene.obs[None, -1, 0], len(candidates), 0)
-        truth = following_measures(outcome[:, None], plans, start)
-        # Where the driver goes, not how it follows: its mean signed offset from the recorded plan's path.
-        recorded = LeadPlan.concatenate([scene.lead_plan] * len(candidates))
-        samples = np.stack([r.samples for r in result.results])
-        guesses = {name: np.array([r.measures[name] for r in result.results]) for name in compared[:2]}
-        guesses["offset_from_recorded_ft"] = project_onto_plan(samples, recorded, start)[1].mean(axis=(1, 2))
-        truth["offset_from_recorded_ft"] = project_onto_plan(outcome[:, None], recorded, start)[1].mean(axis=(1, 2))
-        for name, guess in guesses.items():
-            predicted[name].append(guess)
-            true[name].append(truth[name])
-            within[name].append(spearman(guess, truth[name]))
-        feasible = truth["time_gap_min_s"] >= args.min_time_gap
-        best = np.where(feasible, truth["lateral_deviation_ft"], np.inf)
-        if result.best is not None and feasible.any():
-            chosen = [r.label for r in result.results].index(result.best.label)
-            regret.append(truth["lateral_deviation_ft"][chosen] - best.min())
-            hit.append(chosen == int(best.argmin()))
-    total = sum(len(p) for p in predicted["time_gap_s"])
+    scenes = [scene_effects(predictor, dataset, batch, int(row), grid, args) for row in rows]
+    total = sum(len(s["edits"]) for s in scenes)
     print(
-        f"{args.dataset} test {args.horizon}: {len(rows)} scenes with a turn in the lead's plan, {total} edited plans "
-        f"({' x '.join(f'{k} {v[0]:g}..{v[-1]:g}' for k, v in grid.items())}), predictor {args.model or args.predictor}, K = {args.samples}"
+        f"{args.dataset} (family {getattr(dataset, 'family', '?')}) {args.split} {args.horizon}: {len(rows)} scenes with a turn in the lead's plan, "
+        f"{total} edited plans ({' x '.join(f'{k} {v[0]:g}..{v[-1]:g}' for k, v in grid.items())}), predictor {args.model or args.predictor}, "
+        f"K = {args.samples}; Spearman with 95% bootstrap intervals over scenes ({args.resamples} resamples)"
     )
-    print(
-        f"  {'measure':22s} {'Spearman pooled':>16s} {'within scenes (mean)':>21s} {'true std within':>16s} {'predicted std within':>21s}"
-    )
-    for name in predicted:
-        pooled = spearman(np.concatenate(predicted[name]), np.concatenate(true[name]))
+    print("effect = the measure on the edited plan minus on the unedited one (truth: the re-simulated minus the recorded future)")
+    for source, description in SOURCES.items():
+        print(f"  {source}: {description}")
+
+    def effects(source, measure, picked=None):
+        chosen = range(len(scenes)) if picked is None else picked
+        return [scenes[i]["effects"][source][measure] for i in chosen]
+
+    def levels(source, measure, picked=None):
+        chosen = range(len(scenes)) if picked is None else picked
+        return [scenes[i]["levels"][source][measure] for i in chosen]
+
+    def interval_text(value, bounds):
+        return f"{value:6.3f} [{bounds[0]:6.3f}, {bounds[1]:6.3f}]" if np.isfinite(value) else f"{'const':>6s} {'':16s}"
+
+    header = f"  {'measure':24s} {'guess':20s} {'effects pooled':>25s} {'within scenes':>25s} {'levels pooled':>14s}"
+    print(header)
+    for measure in SYNTHETIC_MEASURES:
+        for source in SOURCES:
+
+            def statistic(picked, source=source, measure=measure):
+                return scene_rank_correlations(effects(source, measure, picked), effects("true", measure, picked))
+
+            pooled, within = statistic(None)
+            bounds = bootstrap_scenes(statistic, len(scenes), args.resamples, args.seed)
+            level = spearman(np.concatenate(levels(source, measure)), np.concatenate(levels("true", measure)))
+            print(
+                f"  {measure:24s} {source:20s} {interval_text(pooled, bounds[0]):>25s} {interval_text(within, bounds[1]):>25s} "
+                f"{level:14.3f}"
+            )
+    print("  the predictor's margin over the better no-reaction baseline (a constant baseline counts as 0), paired bootstrap:")
+    for measure in SYNTHETIC_MEASURES:
+
+        def margins(picked, measure=measure):
+            truth = effects("true", measure, picked)
+            ours = scene_rank_correlations(effects("predictor", measure, picked), truth)
+            baselines = [scene_rank_correlations(effects(s, measure, picked), truth) for s in ("recorded future", "unedited prediction")]
+            best = [max(np.nan_to_num(b[k], nan=0.0) for b in baselines) for k in range(2)]
+            return [ours[k] - best[k] for k in range(2)]
+
+        value = margins(None)
+        bounds = bootstrap_scenes(margins, len(scenes), args.resamples, args.seed)
+        verdict = "  (>= 0.2 both: met)" if min(value) >= 0.2 else "  (>= 0.2 both: not met)"
         print(
-            f"  {name:22s} {pooled:16.3f} {np.nanmean(within[name]):21.3f} {np.mean([t.std() for t in true[name]]):16.3f} "
-            f"{np.mean([p.std() for p in predicted[name]]):21.3f}"
+            f"    {measure:24s} pooled {interval_text(value[0], bounds[0])}  within {interval_text(value[1], bounds[1])}"
+            + (verdict if measure in ("time_gap_s", "lateral_deviation_ft") else "")
         )
     # Each edit varied alone: within a scene, the candidates sharing the other edits' values (the grid is the same in every scene).
-    edits = [c.edits for c in candidates]
-    print("  one edit varied, the others fixed (Spearman within scenes, mean over scenes and the others' values):")
+    edits = scenes[0]["edits"]
+    print(
+        "  one edit varied, the others fixed (Spearman within scenes, mean over scenes and the others' values): predictor / recorded future / unedited prediction"
+    )
     for edit in grid:
         others = [tuple(v for k, v in e.items() if k != edit) for e in edits]
         groups = [np.flatnonzero([o == key for o in others]) for key in dict.fromkeys(others)]
-        rho = {m: [spearman(p[g], t[g]) for p, t in zip(predicted[m], true[m]) for g in groups] for m in compared[:2]}
-        print(f"    {edit:20s} " + "  ".join(f"{m} {np.nanmean(r):6.3f}" for m, r in rho.items()))
+        cells = []
+        for measure in ("lateral_deviation_ft", "time_gap_s"):
+            rho = []
+            for source in SOURCES:
+                values = [
+                    spearman(g[group], t[group]) for g, t in zip(effects(source, measure), effects("true", measure)) for group in groups
+                ]
+                finite = [v for v in values if np.isfinite(v)]
+                rho.append(f"{np.mean(finite):6.3f}" if finite else " const")
+            cells.append(f"{measure} {' / '.join(rho)}")
+        print(f"    {edit:20s} " + "   ".join(cells))
     print(
-        f"optimise (lowest predicted lateral deviation, expected smallest time gap >= {args.min_time_gap:g} s) against the truly best "
-        f"of the same grid, over {len(regret)} scenes: the true best in {np.mean(hit):.0%}, true lateral deviation "
-        f"{np.mean(regret):.3f} ft above it on average (max {np.max(regret):.3f})"
+        f"optimise's rule (lowest guessed lateral deviation, guessed expected smallest time gap >= {args.min_time_gap:g} s) against the "
+        f"truly best of the same grid, per guess:"
     )
+    for source in SOURCES:
+        regret, hit = [], []
+        for scene in scenes:
+            truth, guess = scene["levels"]["true"], scene["levels"][source]
+            best = np.where(truth["feasible"], truth["lateral_deviation_ft"], np.inf)
+            pick = np.where(guess["feasible"], guess["lateral_deviation_ft"], np.inf)
+            if np.isfinite(pick).any() and np.isfinite(best).any():
+                chosen = int(np.argmin(pick))
+                regret.append(truth["lateral_deviation_ft"][chosen] - best.min())
+                hit.append(chosen == int(np.argmin(best)))
+        print(
+            f"  {source:20s} over {len(regret)} scenes: the true best in {np.mean(hit):.0%}, true lateral deviation "
+            f"{np.mean(regret):.3f} ft above it on average (max {np.max(regret):.3f})"
+        )
 
 
 RULE_GRID = {"shift_lateral": [-2.0, -1.0, 0.0, 1.0, 2.0], "speed_scale": [0.9, 1.0, 1.1], "turn_radius_scale": [0.8, 1.0, 1.25]}

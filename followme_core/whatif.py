@@ -13,7 +13,8 @@ random numbers): differences between candidates come from the plans, not from th
 from __future__ import annotations
 
 import itertools
-from collections.abc import Mapping, Sequence
+import warnings
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -480,6 +481,34 @@ def spearman(a: np.ndarray, b: np.ndarray) -> float:
     ra, rb = ra - ra.mean(), rb - rb.mean()
     denominator = np.sqrt((ra**2).sum() * (rb**2).sum())
     return float((ra * rb).sum() / denominator) if denominator > 0 else float("nan")
+
+
+def scene_rank_correlations(guesses: Sequence[np.ndarray], truths: Sequence[np.ndarray]) -> tuple[float, float]:
+    """Spearman's rank correlation of ``guesses`` against ``truths`` (one ``[C_i]`` array per scene, the same
+    lengths): pooled over every scene's entries, and the mean over scenes of each scene's own (NaN scenes,
+    where either side is constant, left out; NaN when all are)."""
+    if len(guesses) != len(truths) or not guesses:
+        raise ShapeError(f"scene_rank_correlations: expected one guess and one truth per scene, got {len(guesses)} and {len(truths)}")
+    within = [spearman(g, t) for g, t in zip(guesses, truths)]
+    finite = [r for r in within if np.isfinite(r)]
+    pooled = spearman(np.concatenate(guesses), np.concatenate(truths))
+    return pooled, float(np.mean(finite)) if finite else float("nan")
+
+
+def bootstrap_scenes(
+    statistic: Callable[[np.ndarray], Sequence[float]], scenes: int, resamples: int = 1000, seed: int = 0, level: float = 0.95
+) -> np.ndarray:
+    """Percentile intervals ``[M, 2]`` of the M numbers ``statistic(rows)`` returns, ``rows [scenes]`` the scene
+    indices of one resample drawn with replacement (the scenes are the independent units: the candidates of one
+    scene share its driver and noise). NaN resamples are left out of an interval."""
+    if scenes < 2 or resamples < 1:
+        raise OptionError(f"bootstrap_scenes: needs at least 2 scenes and 1 resample, got {scenes} and {resamples}")
+    rng = np.random.default_rng(seed)
+    draws = np.array([statistic(rng.integers(0, scenes, scenes)) for _ in range(resamples)], dtype=float)  # [R, M]
+    tail = (1 - level) / 2 * 100
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # an all-NaN column gives a NaN interval
+        return np.stack([np.nanpercentile(draws, tail, axis=0), np.nanpercentile(draws, 100 - tail, axis=0)], axis=-1)
 
 
 def _average_ranks(values: np.ndarray) -> np.ndarray:
