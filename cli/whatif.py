@@ -61,6 +61,25 @@ def _rows(results: list[Any]) -> list[list[Any]]:
     return [[r.label, *(r.measures[key] for _, key in TABLE)] for r in results]
 
 
+def _training_variation(model_path: str | None, predictor_spec: str | None) -> dict[str, Any] | None:
+    """The plan variation the model was trained on (``api.training_plan_variation``): its card's or its run's data set's."""
+    if model_path is not None:
+        return api.training_plan_variation(model_path=model_path)
+    run = (predictor_spec or "").partition("@")[2]
+    return api.training_plan_variation(run_dir=run) if run else None
+
+
+def _outside(results: list[Any], variation: dict[str, Any] | None) -> list[list[str] | None]:
+    """Per result, the names of its edits outside the training plans' variation (None where nothing says)."""
+    return [None if variation is None else api.outside_variation(r.edits, variation["ranges"]) for r in results]
+
+
+def _warn_outside(results: list[Any], outside: list[list[str] | None], variation: dict[str, Any] | None) -> None:
+    flagged = [f"{r.label} ({', '.join(o)})" for r, o in zip(results, outside) if o]
+    if flagged:
+        click.echo(f"followme: outside the plan variation the model was trained on ({variation['source']}): {'; '.join(flagged)}", err=True)
+
+
 def _load_model(model_path: str | None, predictor_spec: str | None, option_values: tuple[str, ...], threads: int) -> Any:
     if (model_path is None) == (predictor_spec is None):
         raise click.UsageError("give the model: --model FILE.onnx or --predictor NAME[@RUN_DIR] (one of them)")
@@ -198,6 +217,7 @@ def whatif(
         scene = api.read_scene(input_path)
         base, plans = plans[0], plans[1:]
     edits = {name: list(values) for name, values in zip(EDIT_OPTIONS, (shifts, speeds, radii)) if values}
+    variation = _training_variation(model_path, predictor_spec)
     if optimise:
         if edits:
             raise click.UsageError("--optimise searches --grid; give edit values there (NAME=LOW:HIGH:COUNT), not as --shift-lateral etc.")
@@ -206,7 +226,7 @@ def whatif(
             raise click.UsageError("--optimise needs at least one --grid NAME=LOW:HIGH:COUNT")
         click.echo(f"followme: searching {math.prod(len(v) for v in grid.values())} candidates (exhaustive grid)", err=True)
         result = api.optimise_plan(predictor, scene, base.plan, grid, objective, min_time_gap, num_samples, seed, lane_width_ft)
-        _report_optimise(result, grid, as_json)
+        _report_optimise(result, grid, as_json, variation)
         shown = [result.recorded] + ([result.best] if result.best is not None else [])
         plotted = [base.plan] + ([result.best_plan] if result.best is not None else [])
     else:
@@ -215,14 +235,23 @@ def whatif(
         candidates = api.whatif_candidates(base, plans, edits)
         shown = api.whatif(predictor, scene, candidates, num_samples, seed, lane_width_ft)
         plotted = [c.plan for c in candidates]
+        outside = _outside(shown, variation)
+        _warn_outside(shown, outside, variation)
         if as_json:
+            # The first candidate is the unedited plan: its samples scored against every candidate's plan.
+            reference = api.no_reaction_measures(shown[0], candidates, scene.obs[-1, 0], lane_width_ft)
             echo_json(
                 {
                     "units": {"length": "ft", "time": "s"},
                     "samples_per_candidate": num_samples,
                     "seed": seed,
                     "lane_width_ft": lane_width_ft,
-                    "candidates": [r.to_dict(with_samples=True) for r in shown],
+                    "no_reaction_from": shown[0].label,
+                    "training_plan_variation": variation,
+                    "candidates": [
+                        {**r.to_dict(with_samples=True), "no_reaction": ref, "outside_training": out}
+                        for r, ref, out in zip(shown, reference, outside)
+                    ],
                 }
             )
         else:
@@ -232,9 +261,12 @@ def whatif(
         click.echo(f"followme: wrote {plot_path}", err=True)
 
 
-def _report_optimise(result: Any, grid: dict[str, list[float]], as_json: bool) -> None:
+def _report_optimise(result: Any, grid: dict[str, list[float]], as_json: bool, variation: dict[str, Any] | None) -> None:
     measure = result.measure
     improvement = result.improvement
+    outside = _outside(result.results, variation)
+    if result.best is not None:
+        _warn_outside([result.best], _outside([result.best], variation), variation)
     if as_json:
         echo_json(
             {
@@ -248,7 +280,8 @@ def _report_optimise(result: Any, grid: dict[str, list[float]], as_json: bool) -
                 "recorded": result.recorded.to_dict(),
                 "best": None if result.best is None else result.best.to_dict(),
                 "improvement": improvement,
-                "candidates": [r.to_dict() for r in result.results],
+                "training_plan_variation": variation,
+                "candidates": [{**r.to_dict(), "outside_training": out} for r, out in zip(result.results, outside)],
             }
         )
         return

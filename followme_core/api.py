@@ -52,6 +52,7 @@ from followme_core.scoring.selection import select_windows, window_id
 from followme_core.whatif import Candidate, WhatIfResult
 from followme_core.whatif import optimise as optimise_plan  # noqa: F401 (followme whatif --optimise, route planners)
 from followme_core.whatif import whatif  # noqa: F401 (followme whatif, route planners)
+from followme_core.whatif import no_reaction_measures, outside_variation  # noqa: F401 (followme whatif --json)
 
 RUN_FILE = "run.json"
 #: Where ``calibrate_spread`` records its choice, beside the checkpoint.
@@ -644,6 +645,30 @@ def whatif_candidates(
     from followme_core.whatif import edited_candidates
 
     return [base, *others, *(edited_candidates(base.plan, edits, include_base=False) if edits else [])]
+
+
+def training_plan_variation(model_path: str | Path | None = None, run_dir: str | Path | None = None) -> dict[str, Any] | None:
+    """The plan variation a model was trained on, ``{"ranges": {edit: [low, high]}, "source": ...}``, for flagging
+    ``whatif`` edits outside it: the model card's ``plan_variation`` where the card (of ``model_path``) has one,
+    else the ``plan_variation`` of the data set its card or run (``run_dir``'s run.json) names; None for an
+    untrained predictor or a data set that does not say."""
+    if model_path is not None:
+        from followme_core.runtime import read_card
+
+        record, origin = read_card(Path(model_path)), f"model card {card_path(Path(model_path))}"
+    elif run_dir is not None:
+        record, origin = read_run(run_dir), f"run {run_dir}"
+    else:
+        return None
+    if record.get("plan_variation"):
+        return {"ranges": {k: list(v) for k, v in record["plan_variation"].items()}, "source": origin}
+    name = record.get("dataset")
+    manager = get_plugin_manager()
+    entry = manager.get("dataset", name) if isinstance(name, str) and name in manager.names("dataset") else None
+    variation = getattr(entry.factory, "plan_variation", None) if entry is not None else None
+    if variation is None:
+        return None
+    return {"ranges": {k: list(v) for k, v in variation.items()}, "source": f"data set {name!r} ({origin} names it)"}
 
 
 def plot_whatif(scene: Scene, plans: Sequence[LeadPlan], results: Sequence[WhatIfResult], out: str | Path, title: str = "") -> None:

@@ -347,6 +347,10 @@ class Dataset(ABC):
     length_unit: ClassVar[str] = "ft"
     #: The lead-plan forms its windows provide ("space-time", "route"); () for none.
     plan_forms: ClassVar[tuple[str, ...]] = ()
+    #: How far its lead plans differ from one another, as the range of each ``whatif`` edit (edit name ->
+    #: (low, high), see ``followme_core.whatif.outside_variation``): a model trained on these plans has seen
+    #: plans that far apart, no further. None where the data set does not say.
+    plan_variation: ClassVar[Mapping[str, tuple[float, float]] | None] = None
 
     @abstractmethod
     def windows(self, split: str, horizon: str) -> Windows:

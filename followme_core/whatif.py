@@ -379,6 +379,35 @@ def whatif(
     ]
 
 
+def no_reaction_measures(
+    unedited: WhatIfResult, plans: Sequence[Candidate], start: np.ndarray, lane_width_ft: float = LANE_WIDTH_FT
+) -> list[dict[str, float]]:
+    """The no-reaction reference of each candidate: the ``MEASURES`` of ``unedited``'s samples (the prediction on
+    the unedited plan) scored against each candidate's plan; ``start [2]`` the ego's last observed position.
+
+    A driver who ignored the edit would score this; the prediction's change beyond it is the model's response,
+    the rest the edit's geometry alone (a path moved away from where the ego drives anyway).
+    """
+    plan = LeadPlan.concatenate([c.plan for c in plans])
+    samples = np.broadcast_to(unedited.samples, (len(plans), *unedited.samples.shape))
+    measures = following_measures(samples, plan, np.broadcast_to(start, (len(plans), 2)), lane_width_ft)
+    return [{name: float(values[i]) for name, values in measures.items()} for i in range(len(plans))]
+
+
+def outside_variation(edits: Mapping[str, float], variation: Mapping[str, tuple[float, float]]) -> list[str]:
+    """The names of ``edits`` (edit name -> value) outside ``variation`` (edit name -> (low, high), the range the
+    training plans covered, ``Dataset.plan_variation``), in ``EDIT_ORDER``; an edit the variation does not name
+    counts as outside (its training plans never varied that way)."""
+    outside = []
+    for name in EDIT_ORDER:
+        if name in edits:
+            low, high = variation.get(name, (np.nan, np.nan))
+            # A small tolerance: 1.333 typed for 40/30 is inside.
+            if not (low - 1e-3 <= float(edits[name]) <= high + 1e-3):
+                outside.append(name)
+    return outside
+
+
 def edit_label(edits: Mapping[str, float]) -> str:
     """``{"shift_lateral": 2.0, "speed_scale": 1.2}`` -> ``"shift_lateral=2 speed_scale=1.2"``; ``"recorded"`` for none."""
     return " ".join(f"{name}={value:g}" for name, value in edits.items()) or "recorded"

@@ -33,6 +33,7 @@ from followme_plugins.datasets.simulator.roads import BLOCK_FT, near_intersectio
 
 #: (lead speed in mph, other traffic) of recordings 0, 1, 2, ...: the first two differ in both, four cover all.
 CONDITIONS: tuple[tuple[int, bool], ...] = ((30, False), (40, True), (40, False), (30, True))
+_SPEEDS_MPH = sorted({speed for speed, _ in CONDITIONS})
 
 
 def intersection_filter(name: str, recording: np.ndarray, starts: np.ndarray, obs_len: int = 10, block_ft: float = BLOCK_FT) -> np.ndarray:
@@ -65,6 +66,12 @@ class SyntheticDataset(LeadPlanDataset):
     plans: ClassVar[str] = "steady"
     #: The drivers' law (``simulator.drive.FAMILIES``) unless the ``family`` option names another.
     default_family: ClassVar[str] = "idm-pursuit"
+    #: Steady plans, like FollowMe's: the lane centre, the route's turns, one cruise speed per condition.
+    plan_variation = {
+        "shift_lateral": (0.0, 0.0),
+        "speed_scale": (_SPEEDS_MPH[0] / _SPEEDS_MPH[-1], _SPEEDS_MPH[-1] / _SPEEDS_MPH[0]),
+        "turn_radius_scale": (1.0, 1.0),
+    }
     frame_rate = FRAME_RATE
 
     def __init__(

@@ -13,7 +13,12 @@ predictor shares, for validating ``whatif`` on drivers it was not fitted to.
 from __future__ import annotations
 
 from followme_core import hookimpl
-from followme_plugins.datasets.synthetic import SyntheticDataset
+from followme_plugins.datasets.simulator.plans import CRUISE_FACTORS, MAX_OFFSET_FT, TURN_OFFSET_FT
+from followme_plugins.datasets.simulator.roads import LANE_FT, LEFT_RADIUS_FT, RIGHT_RADIUS_FT
+from followme_plugins.datasets.synthetic import _SPEEDS_MPH, SyntheticDataset
+
+#: The turn radii of the lane the lead drives (ft): the right lane is inside a right turn, outside a left one.
+_LANE_RADII_FT = (RIGHT_RADIUS_FT - LANE_FT, LEFT_RADIUS_FT + LANE_FT)
 
 
 class SyntheticPlansDataset(SyntheticDataset):
@@ -21,6 +26,21 @@ class SyntheticPlansDataset(SyntheticDataset):
 
     name = "synthetic-plans"
     plans = "varied"
+    #: From the simulator's constants (``simulator.plans``): the lead drives up to ``MAX_OFFSET_FT`` either side
+    #: of its lane centre; its speed ranges over ``CRUISE_FACTORS`` of either condition's cruise speed, so two
+    #: plans' speeds differ by at most the ratio of the extremes; it takes a turn up to ``TURN_OFFSET_FT[1]``
+    #: feet wider or tighter, a radius scale of (r - 5) / r to (r + 5) / r over the lane's turn radii r.
+    plan_variation = {
+        "shift_lateral": (-MAX_OFFSET_FT, MAX_OFFSET_FT),
+        "speed_scale": (
+            CRUISE_FACTORS[0] * _SPEEDS_MPH[0] / (CRUISE_FACTORS[1] * _SPEEDS_MPH[-1]),
+            CRUISE_FACTORS[1] * _SPEEDS_MPH[-1] / (CRUISE_FACTORS[0] * _SPEEDS_MPH[0]),
+        ),
+        "turn_radius_scale": (
+            min((r - TURN_OFFSET_FT[1]) / r for r in _LANE_RADII_FT),
+            max((r + TURN_OFFSET_FT[1]) / r for r in _LANE_RADII_FT),
+        ),
+    }
 
 
 class SyntheticPlansGippsDataset(SyntheticPlansDataset):

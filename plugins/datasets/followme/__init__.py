@@ -98,6 +98,9 @@ class FollowMeDataset(LeadPlanDataset):
     """
 
     name = "followme"
+    #: The study's design: every lead drives its route's one path on its lane centre, at 30 or 40 mph; so
+    #: the plans differ only in speed, by 30/40 to 40/30, never by a shift or a turn's radius.
+    plan_variation = {"shift_lateral": (0.0, 0.0), "speed_scale": (30 / 40, 40 / 30), "turn_radius_scale": (1.0, 1.0)}
 
     @property
     def root(self) -> Path:

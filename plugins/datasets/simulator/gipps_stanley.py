@@ -10,7 +10,9 @@ limit for the driver, so it slows for turns itself.
 Steering: it copies the lead's line with a lag, ``copy_fraction`` of the lead's offset in its lane
 as the lead drove it ``copy_lag_ft`` feet further back along the lane (a driver moves over where it
 saw the lead move, after it), and tracks that line with a Stanley controller (``steering.stanley``)
-instead of pure pursuit: no look-ahead, so it does not cut turns.
+instead of pure pursuit: no look-ahead and no feed-forward of the turn's curvature, so where pure pursuit
+cuts a turn's inside it swings a little wide of its line (about speed x wheelbase / (radius x gain):
+0.5-2 ft at the turns' 20-30 ft/s) and returns to it after.
 
 Neither part is IDM, pure pursuit or a fixed fraction of the lead's offset, the laws ``idm`` and
 ``route-follow`` assume and the ``idm-pursuit`` family (``driving.Driver``) drives by.
@@ -75,7 +77,7 @@ class GippsStanleyDriver:
             comfort_accel=rng.uniform(2.5, 4.0),
             copy_fraction=rng.uniform(0.3, 1.0),
             copy_lag_ft=rng.uniform(20.0, 80.0),
-            stanley_gain=rng.uniform(0.5, 2.0),
+            stanley_gain=rng.uniform(1.5, 4.0),
         )
 
     def steady_gap(self, speed: float) -> float:

@@ -19,6 +19,10 @@ LEAD_ACCEL = 3.5
 OFFSET_RAMP_FT = 120.0
 #: A varied lead stays within this many feet of its lane centre.
 MAX_OFFSET_FT = 5.0
+#: A varied lead cruises at these fractions (lowest, highest) of the condition's cruise speed.
+CRUISE_FACTORS = (0.6, 1.3)
+#: A varied lead takes a turn this many feet (least, most) wider or tighter than its lane.
+TURN_OFFSET_FT = (2.0, 5.0)
 
 
 @dataclass(frozen=True)
@@ -56,7 +60,7 @@ def varied_program(rng: np.random.Generator, path: Path2D, cruise: float) -> Lea
     s = path.s
     limit = speed_limit(path, 1.3 * cruise, LEAD_LATERAL_ACCEL, LEAD_BRAKE, LEAD_ACCEL)
     edges = np.cumsum(rng.uniform(600.0, 1500.0, size=int(s[-1] // 600) + 2))
-    factors = rng.uniform(0.6, 1.3, size=edges.size + 1)
+    factors = rng.uniform(*CRUISE_FACTORS, size=edges.size + 1)
     limit = np.minimum(limit, cruise * factors[np.searchsorted(edges, s)])
     stops = [(float(node - rng.uniform(20.0, 60.0)), float(rng.uniform(2.0, 6.0))) for node in path.node_s if rng.uniform() < 0.33]
     stops += [(float(arc), float(rng.uniform(2.0, 5.0))) for arc in rng.uniform(300.0, s[-1], size=rng.poisson(s[-1] / 8000))]
@@ -73,7 +77,7 @@ def varied_program(rng: np.random.Generator, path: Path2D, cruise: float) -> Lea
     on_turn = np.isfinite(path.radius)
     edges_turn = np.flatnonzero(np.diff(on_turn.astype(int)))
     for begin, end in zip(s[edges_turn[0::2] + 1], s[edges_turn[1::2]]):
-        offset += rng.choice([-1.0, 1.0]) * rng.uniform(2.0, 5.0) * _plateau(s, begin - 20.0, end + 20.0)
+        offset += rng.choice([-1.0, 1.0]) * rng.uniform(*TURN_OFFSET_FT) * _plateau(s, begin - 20.0, end + 20.0)
     return LeadProgram(limit, np.clip(offset, -MAX_OFFSET_FT, MAX_OFFSET_FT), tuple(stops))
 
 

@@ -103,7 +103,9 @@ def stanley(
     ``speed [S]`` the ft/s it drives at each lane sample; a kinematic bicycle of ``WHEELBASE_FT`` turns it.
 
     Unlike pure pursuit it looks at no point ahead: it tracks its line's nearest point, so it neither
-    starts a turn early nor cuts it, and it closes a lateral step over about ``speed / gain`` feet.
+    starts a turn early nor cuts it; with no feed-forward of the turn's curvature it holds an arc of radius r
+    about ``speed * WHEELBASE_FT / (r * gain)`` feet outside its line, and it closes a lateral step over
+    about ``speed / gain`` feet.
     Start, end and ``resume`` as ``pursue``'s.
     """
     # The line's heading relative to the lane: its offset grows to the right as it turns clockwise.
