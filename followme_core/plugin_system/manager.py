@@ -53,6 +53,7 @@ BUILTIN_PLUGINS: tuple[str, ...] = (
     "followme_plugins.metrics.time_gap",
     "followme_plugins.metrics.within_car_length",
     "followme_plugins.metrics.miss_rate",
+    "followme_plugins.metrics.kinematics",
     "followme_plugins.datasets.followme",
     "followme_plugins.datasets.synthetic",
     "followme_plugins.datasets.synthetic_plans",
