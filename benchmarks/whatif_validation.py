@@ -26,7 +26,10 @@ scored against each edited plan. Both ignore the edit, so whatever they rank is 
 Printed: Spearman's rank correlation (``followme_core.whatif.spearman``) of each guess's effects
 against the true effects, pooled over all edited plans and within scenes (mean over scenes; within a
 scene an effect ranks as its level does), with 95% bootstrap intervals over scenes; the level
-correlation the study reported before, for comparison; the predictor's margin over the better
+correlation the study reported before, for comparison; the response beyond the geometry (the
+predictor's change from its own unedited prediction scored on the same edited plan, against the
+re-simulated future's change from the recorded future scored on it: what is left once the edit's
+geometry is taken out, which no no-reaction guess has); the predictor's margin over the better
 baseline (paired bootstrap); the same within scenes for each edit varied alone; and how far the
 candidate ``optimise``'s rule picks (lowest guessed lateral deviation, guessed expected smallest time
 gap >= 1 s) is from the truly best one among the same candidates, per guess.
@@ -275,6 +278,21 @@ def synthetic_study(args) -> None:
                 f"  {measure:24s} {source:20s} {interval_text(pooled, bounds[0]):>25s} {interval_text(within, bounds[1]):>25s} "
                 f"{level:14.3f}"
             )
+    print(
+        "  response beyond the geometry (guessed: the predictor minus the unedited prediction, both on the edited plan; true: the "
+        "re-simulated minus the recorded future on the edited plan); a no-reaction guess has none:"
+    )
+    for measure in SYNTHETIC_MEASURES:
+
+        def responses(picked, measure=measure):
+            chosen = range(len(scenes)) if picked is None else picked
+            guessed = [scenes[i]["levels"]["predictor"][measure] - scenes[i]["levels"]["unedited prediction"][measure] for i in chosen]
+            true = [scenes[i]["levels"]["true"][measure] - scenes[i]["levels"]["recorded future"][measure] for i in chosen]
+            return scene_rank_correlations(guessed, true)
+
+        value = responses(None)
+        bounds = bootstrap_scenes(responses, len(scenes), args.resamples, args.seed)
+        print(f"    {measure:24s} pooled {interval_text(value[0], bounds[0])}  within {interval_text(value[1], bounds[1])}")
     print("  the predictor's margin over the better no-reaction baseline (a constant baseline counts as 0), paired bootstrap:")
     for measure in SYNTHETIC_MEASURES:
 

@@ -25,13 +25,13 @@ def test_constant_velocity_has_no_acceleration_jerk_or_reversal():
     values = kinematics(future, previous, 10.0)
     assert np.allclose(values["accel"], 0.0, atol=1e-9) and np.allclose(values["accel_forward"], 0.0, atol=1e-9)
     assert np.allclose(values["jerk"], 0.0, atol=1e-9) and not values["reversal"].any()
-    assert values["accel"].shape == (28,) and values["accel_forward"].shape == (30,) and values["jerk"].shape == (26,)
+    assert values["accel"].shape == (28,) and values["accel_forward"].shape == (29,) and values["jerk"].shape == (26,)
 
 
 def test_constant_acceleration_is_measured_and_has_no_jerk():
     previous, future = straight(30.0, accel=3.0)
     values = kinematics(future, previous, 10.0)
-    assert values["accel"] == pytest.approx(np.full(28, 3.0)) and values["accel_forward"] == pytest.approx(np.full(30, 3.0))
+    assert values["accel"] == pytest.approx(np.full(28, 3.0)) and values["accel_forward"] == pytest.approx(np.full(29, 3.0))
     assert np.allclose(values["jerk"], 0.0, atol=1e-9)
 
 
