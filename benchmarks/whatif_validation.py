@@ -223,7 +223,7 @@ def synthetic_study(args) -> None:
     two no-reaction baselines, with bootstrap intervals over scenes; see the module's docstring."""
     from followme_core.api import open_dataset
     from followme_core.plan_edits import find_turns
-    from followme_core.whatif import bootstrap_scenes, scene_rank_correlations, spearman
+    from followme_core.whatif import SceneRankCorrelation, bootstrap_scenes, spearman
 
     predictor = load_model(args)
     recordings = {"test": args.test_recordings, "val": args.val_recordings}.get(args.split)
@@ -252,13 +252,11 @@ def synthetic_study(args) -> None:
     for source, description in SOURCES.items():
         print(f"  {source}: {description}")
 
-    def effects(source, measure, picked=None):
-        chosen = range(len(scenes)) if picked is None else picked
-        return [scenes[i]["effects"][source][measure] for i in chosen]
+    def effects(source, measure):
+        return [scene["effects"][source][measure] for scene in scenes]
 
-    def levels(source, measure, picked=None):
-        chosen = range(len(scenes)) if picked is None else picked
-        return [scenes[i]["levels"][source][measure] for i in chosen]
+    def levels(source, measure):
+        return [scene["levels"][source][measure] for scene in scenes]
 
     def interval_text(value, bounds):
         return f"{value:6.3f} [{bounds[0]:6.3f}, {bounds[1]:6.3f}]" if np.isfinite(value) else f"{'const':>6s} {'':16s}"
@@ -267,11 +265,8 @@ def synthetic_study(args) -> None:
     print(header)
     for measure in SYNTHETIC_MEASURES:
         for source in SOURCES:
-
-            def statistic(picked, source=source, measure=measure):
-                return scene_rank_correlations(effects(source, measure, picked), effects("true", measure, picked))
-
-            pooled, within = statistic(None)
+            statistic = SceneRankCorrelation(effects(source, measure), effects("true", measure))
+            pooled, within = statistic()
             bounds = bootstrap_scenes(statistic, len(scenes), args.resamples, args.seed)
             level = spearman(np.concatenate(levels(source, measure)), np.concatenate(levels("true", measure)))
             print(
@@ -283,23 +278,18 @@ def synthetic_study(args) -> None:
         "re-simulated minus the recorded future on the edited plan); a no-reaction guess has none:"
     )
     for measure in SYNTHETIC_MEASURES:
-
-        def responses(picked, measure=measure):
-            chosen = range(len(scenes)) if picked is None else picked
-            guessed = [scenes[i]["levels"]["predictor"][measure] - scenes[i]["levels"]["unedited prediction"][measure] for i in chosen]
-            true = [scenes[i]["levels"]["true"][measure] - scenes[i]["levels"]["recorded future"][measure] for i in chosen]
-            return scene_rank_correlations(guessed, true)
-
-        value = responses(None)
+        guessed = [s["levels"]["predictor"][measure] - s["levels"]["unedited prediction"][measure] for s in scenes]
+        responses = SceneRankCorrelation(guessed, [s["levels"]["true"][measure] - s["levels"]["recorded future"][measure] for s in scenes])
+        value = responses()
         bounds = bootstrap_scenes(responses, len(scenes), args.resamples, args.seed)
         print(f"    {measure:24s} pooled {interval_text(value[0], bounds[0])}  within {interval_text(value[1], bounds[1])}")
     print("  the predictor's margin over the better no-reaction baseline (a constant baseline counts as 0), paired bootstrap:")
     for measure in SYNTHETIC_MEASURES:
+        truth = effects("true", measure)
+        correlations = [SceneRankCorrelation(effects(s, measure), truth) for s in SOURCES]
 
-        def margins(picked, measure=measure):
-            truth = effects("true", measure, picked)
-            ours = scene_rank_correlations(effects("predictor", measure, picked), truth)
-            baselines = [scene_rank_correlations(effects(s, measure, picked), truth) for s in ("recorded future", "unedited prediction")]
+        def margins(picked, correlations=correlations):
+            ours, *baselines = (correlation(picked) for correlation in correlations)
             best = [max(np.nan_to_num(b[k], nan=0.0) for b in baselines) for k in range(2)]
             return [ours[k] - best[k] for k in range(2)]
 

@@ -512,16 +512,31 @@ def spearman(a: np.ndarray, b: np.ndarray) -> float:
     return float((ra * rb).sum() / denominator) if denominator > 0 else float("nan")
 
 
-def scene_rank_correlations(guesses: Sequence[np.ndarray], truths: Sequence[np.ndarray]) -> tuple[float, float]:
+class SceneRankCorrelation:
     """Spearman's rank correlation of ``guesses`` against ``truths`` (one ``[C_i]`` array per scene, the same
-    lengths): pooled over every scene's entries, and the mean over scenes of each scene's own (NaN scenes,
-    where either side is constant, left out; NaN when all are)."""
-    if len(guesses) != len(truths) or not guesses:
-        raise ShapeError(f"scene_rank_correlations: expected one guess and one truth per scene, got {len(guesses)} and {len(truths)}")
-    within = [spearman(g, t) for g, t in zip(guesses, truths)]
-    finite = [r for r in within if np.isfinite(r)]
-    pooled = spearman(np.concatenate(guesses), np.concatenate(truths))
-    return pooled, float(np.mean(finite)) if finite else float("nan")
+    lengths), pooled over the scenes' entries and within scenes, for any resample of the scenes
+    (``bootstrap_scenes``): each scene's own correlation is computed once."""
+
+    def __init__(self, guesses: Sequence[np.ndarray], truths: Sequence[np.ndarray]) -> None:
+        if len(guesses) != len(truths) or not guesses:
+            raise ShapeError(f"scene_rank_correlations: expected one guess and one truth per scene, got {len(guesses)} and {len(truths)}")
+        self.guesses, self.truths = [np.asarray(g, float) for g in guesses], [np.asarray(t, float) for t in truths]
+        self.within_scene = np.array([spearman(g, t) for g, t in zip(self.guesses, self.truths)])
+
+    def __call__(self, rows: np.ndarray | None = None) -> tuple[float, float]:
+        """(pooled, within) over the scenes ``rows`` (indices, repeats allowed; None: all): the correlation of
+        their entries pooled, and the mean of their own correlations (NaN scenes, where either side is
+        constant, left out; NaN when all are)."""
+        rows = np.arange(len(self.guesses)) if rows is None else np.asarray(rows)
+        pooled = spearman(np.concatenate([self.guesses[i] for i in rows]), np.concatenate([self.truths[i] for i in rows]))
+        within = self.within_scene[rows]
+        finite = within[np.isfinite(within)]
+        return pooled, float(finite.mean()) if finite.size else float("nan")
+
+
+def scene_rank_correlations(guesses: Sequence[np.ndarray], truths: Sequence[np.ndarray]) -> tuple[float, float]:
+    """(pooled, within scenes) Spearman of ``guesses`` against ``truths``, one array per scene (``SceneRankCorrelation``)."""
+    return SceneRankCorrelation(guesses, truths)()
 
 
 def bootstrap_scenes(
