@@ -226,7 +226,11 @@ def whatif(
             raise click.UsageError("--optimise needs at least one --grid NAME=LOW:HIGH:COUNT")
         click.echo(f"followme: searching {math.prod(len(v) for v in grid.values())} candidates (exhaustive grid)", err=True)
         result = api.optimise_plan(predictor, scene, base.plan, grid, objective, min_time_gap, num_samples, seed, lane_width_ft)
-        _report_optimise(result, grid, as_json, variation)
+        reference = None
+        if as_json:  # the unedited prediction scored against every searched plan
+            searched = api.whatif_candidates(base, [], grid)[1:]
+            reference = api.no_reaction_measures(result.recorded, searched, scene.obs[-1, 0], lane_width_ft)
+        _report_optimise(result, grid, as_json, variation, reference)
         shown = [result.recorded] + ([result.best] if result.best is not None else [])
         plotted = [base.plan] + ([result.best_plan] if result.best is not None else [])
     else:
@@ -261,7 +265,9 @@ def whatif(
         click.echo(f"followme: wrote {plot_path}", err=True)
 
 
-def _report_optimise(result: Any, grid: dict[str, list[float]], as_json: bool, variation: dict[str, Any] | None) -> None:
+def _report_optimise(
+    result: Any, grid: dict[str, list[float]], as_json: bool, variation: dict[str, Any] | None, reference: list[dict[str, float]] | None
+) -> None:
     measure = result.measure
     improvement = result.improvement
     outside = _outside(result.results, variation)
@@ -281,7 +287,10 @@ def _report_optimise(result: Any, grid: dict[str, list[float]], as_json: bool, v
                 "best": None if result.best is None else result.best.to_dict(),
                 "improvement": improvement,
                 "training_plan_variation": variation,
-                "candidates": [{**r.to_dict(), "outside_training": out} for r, out in zip(result.results, outside)],
+                "no_reaction_from": result.recorded.label,
+                "candidates": [
+                    {**r.to_dict(), "no_reaction": ref, "outside_training": out} for r, ref, out in zip(result.results, reference, outside)
+                ],
             }
         )
         return

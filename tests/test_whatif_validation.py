@@ -191,3 +191,18 @@ def test_whatif_json_gives_each_candidate_its_no_reaction_reference(recording):
     # The lagged-plan predictor moves with the plan, the no-reaction reference does not: about 2-3 ft more deviation.
     assert shifted["no_reaction"]["lateral_deviation_ft"] > recorded["measures"]["lateral_deviation_ft"] + 1.5
     assert shifted["measures"]["lateral_deviation_ft"] == pytest.approx(recorded["measures"]["lateral_deviation_ft"], abs=0.5)
+
+
+def test_optimise_json_gives_each_searched_candidate_its_no_reaction_reference(recording):
+    import json
+
+    result = run(
+        "--predictor", "lagged-plan", "--recording", str(recording), "--frame", str(FRAME), "--horizon", "3s",
+        "--optimise", "--grid", "shift-lateral=-2:2:3", "--samples", "4", "--json",
+    )  # fmt: skip
+    assert result.exit_code == 0, result.output
+    report = json.loads(result.stdout)
+    left, unshifted, right = report["candidates"]
+    assert report["no_reaction_from"] == "recorded" and unshifted["no_reaction"] == pytest.approx(report["recorded"]["measures"])
+    assert left["no_reaction"]["lateral_deviation_ft"] > unshifted["no_reaction"]["lateral_deviation_ft"] + 1.0
+    assert right["outside_training"] is None
