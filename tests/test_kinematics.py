@@ -88,3 +88,19 @@ def test_bad_input_is_one_line():
 
 def test_it_conforms():
     check_metric(KinematicRealism)
+
+
+def test_followme_eval_shows_it_beside_ade():
+    import json
+
+    from click.testing import CliRunner
+
+    from followme_cli.main import cli
+
+    args = ["eval", "--predictor", "constant-velocity", "--dataset", "synthetic", "--horizon", "3s", "--samples", "2"]
+    result = CliRunner().invoke(cli, [*args, "--metrics", "ade,fde,kinematic-realism", "--json"], catch_exceptions=False)
+    assert result.exit_code == 0, result.output
+    scores = json.loads(result.stdout)["metrics"]["kinematic-realism"]
+    # Constant velocity from the last observed step: no acceleration at all; the simulated drivers do accelerate.
+    assert scores["accel_ft_s2"] == pytest.approx(0.0, abs=1e-6) and scores["true_accel_ft_s2"] > 0.1
+    assert scores["reversal_fraction"] == 0.0 and "ade" in json.loads(result.stdout)["metrics"]
