@@ -17,7 +17,9 @@ STILL_STEP_FT = 0.01
 MIN_FRAMES = 5
 
 
-def kinematics(trajectories: np.ndarray, previous: np.ndarray, frame_rate: float, still_step: float = STILL_STEP_FT) -> dict[str, np.ndarray]:
+def kinematics(
+    trajectories: np.ndarray, previous: np.ndarray, frame_rate: float, still_step: float = STILL_STEP_FT
+) -> dict[str, np.ndarray]:
     """Per-step kinematics of ``trajectories [..., T, 2]`` (the predicted frames 1..T) continuing from
     ``previous [..., 2, 2]`` (the last two observed positions, broadcast over the leading axes), at
     ``frame_rate`` Hz; lengths in their unit.
