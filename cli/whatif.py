@@ -61,25 +61,6 @@ def _rows(results: list[Any]) -> list[list[Any]]:
     return [[r.label, *(r.measures[key] for _, key in TABLE)] for r in results]
 
 
-def _training_variation(model_path: str | None, predictor_spec: str | None) -> dict[str, Any] | None:
-    """The plan variation the model was trained on (``api.training_plan_variation``): its card's or its run's data set's."""
-    if model_path is not None:
-        return api.training_plan_variation(model_path=model_path)
-    run = (predictor_spec or "").partition("@")[2]
-    return api.training_plan_variation(run_dir=run) if run else None
-
-
-def _outside(results: list[Any], variation: dict[str, Any] | None) -> list[list[str] | None]:
-    """Per result, the names of its edits outside the training plans' variation (None where nothing says)."""
-    return [None if variation is None else api.outside_variation(r.edits, variation["ranges"]) for r in results]
-
-
-def _warn_outside(results: list[Any], outside: list[list[str] | None], variation: dict[str, Any] | None) -> None:
-    flagged = [f"{r.label} ({', '.join(o)})" for r, o in zip(results, outside) if o]
-    if flagged:
-        click.echo(f"followme: outside the plan variation the model was trained on ({variation['source']}): {'; '.join(flagged)}", err=True)
-
-
 def _load_model(model_path: str | None, predictor_spec: str | None, option_values: tuple[str, ...], threads: int) -> Any:
     if (model_path is None) == (predictor_spec is None):
         raise click.UsageError("give the model: --model FILE.onnx or --predictor NAME[@RUN_DIR] (one of them)")
@@ -204,6 +185,7 @@ def whatif(
     if (input_path is None) == (recording_path is None):
         raise click.UsageError("give the scene: --input scene.npy (with --plan) or --recording FILE --frame F")
     plans = [api.Candidate(path.stem, api.read_space_time_plan(path, pred_len, frame_rate)) for path in plan_paths]
+    variation = _training_variation(model_path, predictor_spec)
     if recording_path is not None:
         if start_frame is None:
             raise click.UsageError("--recording needs --frame F (the window's first observed frame)")
@@ -217,7 +199,6 @@ def whatif(
         scene = api.read_scene(input_path)
         base, plans = plans[0], plans[1:]
     edits = {name: list(values) for name, values in zip(EDIT_OPTIONS, (shifts, speeds, radii)) if values}
-    variation = _training_variation(model_path, predictor_spec)
     if optimise:
         if edits:
             raise click.UsageError("--optimise searches --grid; give edit values there (NAME=LOW:HIGH:COUNT), not as --shift-lateral etc.")
@@ -305,3 +286,22 @@ def _report_optimise(
         f"best: {result.best.label}: {measure} {result.best.measures[measure]:.3f} against {result.recorded.measures[measure]:.3f} "
         f"on the recorded plan (improvement {improvement:.3f})"
     )
+
+
+def _training_variation(model_path: str | None, predictor_spec: str | None) -> dict[str, Any] | None:
+    """The plan variation the model was trained on (``api.training_plan_variation``): its card's or its run's data set's."""
+    if model_path is not None:
+        return api.training_plan_variation(model_path=model_path)
+    run = (predictor_spec or "").partition("@")[2]
+    return api.training_plan_variation(run_dir=run) if run else None
+
+
+def _outside(results: list[Any], variation: dict[str, Any] | None) -> list[list[str] | None]:
+    """Per result, the names of its edits outside the training plans' variation (None where nothing says)."""
+    return [None if variation is None else api.outside_variation(r.edits, variation["ranges"]) for r in results]
+
+
+def _warn_outside(results: list[Any], outside: list[list[str] | None], variation: dict[str, Any] | None) -> None:
+    flagged = [f"{r.label} ({', '.join(o)})" for r, o in zip(results, outside) if o]
+    if flagged:
+        click.echo(f"followme: outside the plan variation the model was trained on ({variation['source']}): {'; '.join(flagged)}", err=True)
