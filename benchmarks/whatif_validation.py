@@ -179,9 +179,10 @@ SYNTHETIC_MEASURES = ("time_gap_s", "lateral_deviation_ft", "speed_ft_s", "offse
 
 
 def scene_effects(predictor, dataset, batch, row: int, grid, args) -> dict:
-    """One scene's edited plans re-simulated and guessed: ``{"true": {measure: [C]}, source: {measure: [C]}, ...}`` of
-    effects (each edited plan's measure minus the unedited plan's, the truth's from the recorded future), and
-    ``"levels"``, the same before subtracting; plus what ``optimise``'s rule picks per source."""
+    """One scene's C edited plans re-simulated and guessed: ``{"levels": {source: {measure: [C]}}, "effects": {source:
+    {measure: [C]}}, "edits": [C edit dicts]}``, the sources "true" (the re-simulated future) and ``SOURCES``; a level
+    is a measure scored on the edited plan (and "feasible", its expected smallest time gap at least ``--min-time-gap``),
+    an effect the level minus the source's level on the unedited plan (the truth's: the recorded future's)."""
     from followme_core.lead_plan import LeadPlan
     from followme_core.whatif import edited_candidates, following_measures, optimise, project_onto_plan
 
@@ -230,6 +231,7 @@ def synthetic_study(args) -> None:
     options = (
         {}
         if recordings is None
+        # The other splits keep the synthetic data sets' default counts (6, 2, 3).
         else {"num_recordings": tuple(recordings if s == args.split else d for s, d in zip(("train", "val", "test"), (6, 2, 3)))}
     )
     dataset = open_dataset(args.dataset, **options)
