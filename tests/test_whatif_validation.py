@@ -11,6 +11,7 @@ from followme_core.api import open_dataset
 from followme_core.plan_edits import edit_variants
 from followme_core.whatif import (
     Candidate,
+    SceneRankCorrelation,
     WhatIfResult,
     bootstrap_scenes,
     following_measures,
@@ -47,8 +48,10 @@ def test_bootstrap_intervals_over_scenes_contain_the_estimate_and_shrink_with_mo
     def interval(scenes):
         truths = [rng.normal(size=9) for _ in range(scenes)]
         guesses = [t + rng.normal(size=9) for t in truths]
-        value = scene_rank_correlations(guesses, truths)
-        bounds = bootstrap_scenes(lambda rows: scene_rank_correlations([guesses[i] for i in rows], [truths[i] for i in rows]), scenes, 300)
+        statistic = SceneRankCorrelation(guesses, truths)
+        value = statistic()
+        assert value == pytest.approx(scene_rank_correlations(guesses, truths))
+        bounds = bootstrap_scenes(statistic, scenes, 300)
         assert bounds.shape == (2, 2) and (bounds[:, 0] <= np.array(value)).all() and (np.array(value) <= bounds[:, 1]).all()
         return bounds[:, 1] - bounds[:, 0]
 
