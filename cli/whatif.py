@@ -219,6 +219,7 @@ def whatif(
     if (input_path is None) == (recording_path is None):
         raise click.UsageError("give the scene: --input scene.npy (with --plan) or --recording FILE --frame F")
     plans = [api.Candidate(path.stem, api.read_space_time_plan(path, pred_len, frame_rate)) for path in plan_paths]
+    variation = _training_variation(model_path, predictor_spec)
     if recording_path is not None:
         if start_frame is None:
             raise click.UsageError("--recording needs --frame F (the window's first observed frame)")
@@ -247,7 +248,11 @@ def whatif(
             raise click.UsageError("--optimise needs at least one --grid NAME=LOW:HIGH:COUNT")
         click.echo(f"followme: searching {math.prod(len(v) for v in grid.values())} candidates (exhaustive grid)", err=True)
         result = api.optimise_plan(predictor, scene, base.plan, grid, objective, min_time_gap, num_samples, seed, lane_width_ft)
-        _report_optimise(result, grid, as_json)
+        reference = None
+        if as_json:  # the unedited prediction scored against every searched plan
+            searched = api.whatif_candidates(base, [], grid)[1:]
+            reference = api.no_reaction_measures(result.recorded, searched, scene.obs[-1, 0], lane_width_ft)
+        _report_optimise(result, grid, as_json, variation, reference)
         shown = [result.recorded] + ([result.best] if result.best is not None else [])
         plotted = [base.plan] + ([result.best_plan] if result.best is not None else [])
     else:
@@ -256,14 +261,23 @@ def whatif(
         candidates = api.whatif_candidates(base, plans, edits)
         shown = api.whatif(predictor, scene, candidates, num_samples, seed, lane_width_ft)
         plotted = [c.plan for c in candidates]
+        outside = _outside(shown, variation)
+        _warn_outside(shown, outside, variation)
         if as_json:
+            # The first candidate is the unedited plan: its samples scored against every candidate's plan.
+            reference = api.no_reaction_measures(shown[0], candidates, scene.obs[-1, 0], lane_width_ft)
             echo_json(
                 {
                     "units": {"length": "ft", "time": "s"},
                     "samples_per_candidate": num_samples,
                     "seed": seed,
                     "lane_width_ft": lane_width_ft,
-                    "candidates": [r.to_dict(with_samples=True) for r in shown],
+                    "no_reaction_from": shown[0].label,
+                    "training_plan_variation": variation,
+                    "candidates": [
+                        {**r.to_dict(with_samples=True), "no_reaction": ref, "outside_training": out}
+                        for r, ref, out in zip(shown, reference, outside)
+                    ],
                 }
             )
         else:
@@ -273,9 +287,14 @@ def whatif(
         click.echo(f"followme: wrote {plot_path}", err=True)
 
 
-def _report_optimise(result: Any, grid: dict[str, list[float]], as_json: bool) -> None:
+def _report_optimise(
+    result: Any, grid: dict[str, list[float]], as_json: bool, variation: dict[str, Any] | None, reference: list[dict[str, float]] | None
+) -> None:
     measure = result.measure
     improvement = result.improvement
+    outside = _outside(result.results, variation)
+    if result.best is not None:
+        _warn_outside([result.best], _outside([result.best], variation), variation)
     if as_json:
         echo_json(
             {
@@ -289,7 +308,11 @@ def _report_optimise(result: Any, grid: dict[str, list[float]], as_json: bool) -
                 "recorded": result.recorded.to_dict(),
                 "best": None if result.best is None else result.best.to_dict(),
                 "improvement": improvement,
-                "candidates": [r.to_dict() for r in result.results],
+                "training_plan_variation": variation,
+                "no_reaction_from": result.recorded.label,
+                "candidates": [
+                    {**r.to_dict(), "no_reaction": ref, "outside_training": out} for r, ref, out in zip(result.results, reference, outside)
+                ],
             }
         )
         return
@@ -304,3 +327,22 @@ def _report_optimise(result: Any, grid: dict[str, list[float]], as_json: bool) -
         f"best: {result.best.label}: {measure} {result.best.measures[measure]:.3f} against {result.recorded.measures[measure]:.3f} "
         f"on the recorded plan (improvement {improvement:.3f})"
     )
+
+
+def _training_variation(model_path: str | None, predictor_spec: str | None) -> dict[str, Any] | None:
+    """The plan variation the model was trained on (``api.training_plan_variation``): its card's or its run's data set's."""
+    if model_path is not None:
+        return api.training_plan_variation(model_path=model_path)
+    run = (predictor_spec or "").partition("@")[2]
+    return api.training_plan_variation(run_dir=run) if run else None
+
+
+def _outside(results: list[Any], variation: dict[str, Any] | None) -> list[list[str] | None]:
+    """Per result, the names of its edits outside the training plans' variation (None where nothing says)."""
+    return [None if variation is None else api.outside_variation(r.edits, variation["ranges"]) for r in results]
+
+
+def _warn_outside(results: list[Any], outside: list[list[str] | None], variation: dict[str, Any] | None) -> None:
+    flagged = [f"{r.label} ({', '.join(o)})" for r, o in zip(results, outside) if o]
+    if flagged:
+        click.echo(f"followme: outside the plan variation the model was trained on ({variation['source']}): {'; '.join(flagged)}", err=True)

@@ -13,7 +13,8 @@ random numbers): differences between candidates come from the plans, not from th
 from __future__ import annotations
 
 import itertools
-from collections.abc import Mapping, Sequence
+import warnings
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -379,6 +380,35 @@ def whatif(
     ]
 
 
+def no_reaction_measures(
+    unedited: WhatIfResult, plans: Sequence[Candidate], start: np.ndarray, lane_width_ft: float = LANE_WIDTH_FT
+) -> list[dict[str, float]]:
+    """The no-reaction reference of each candidate: the ``MEASURES`` of ``unedited``'s samples (the prediction on
+    the unedited plan) scored against each candidate's plan; ``start [2]`` the ego's last observed position.
+
+    A driver who ignored the edit would score this; the prediction's change beyond it is the model's response,
+    the rest the edit's geometry alone (a path moved away from where the ego drives anyway).
+    """
+    plan = LeadPlan.concatenate([c.plan for c in plans])
+    samples = np.broadcast_to(unedited.samples, (len(plans), *unedited.samples.shape))
+    measures = following_measures(samples, plan, np.broadcast_to(start, (len(plans), 2)), lane_width_ft)
+    return [{name: float(values[i]) for name, values in measures.items()} for i in range(len(plans))]
+
+
+def outside_variation(edits: Mapping[str, float], variation: Mapping[str, tuple[float, float]]) -> list[str]:
+    """The names of ``edits`` (edit name -> value) outside ``variation`` (edit name -> (low, high), the range the
+    training plans covered, ``Dataset.plan_variation``), in ``EDIT_ORDER``; an edit the variation does not name
+    counts as outside (its training plans never varied that way)."""
+    outside = []
+    for name in EDIT_ORDER:
+        if name in edits:
+            low, high = variation.get(name, (np.nan, np.nan))
+            # A small tolerance: 1.333 typed for 40/30 is inside.
+            if not (low - 1e-3 <= float(edits[name]) <= high + 1e-3):
+                outside.append(name)
+    return outside
+
+
 def edit_label(edits: Mapping[str, float]) -> str:
     """``{"shift_lateral": 2.0, "speed_scale": 1.2}`` -> ``"shift_lateral=2 speed_scale=1.2"``; ``"recorded"`` for none."""
     return " ".join(f"{name}={value:g}" for name, value in edits.items()) or "recorded"
@@ -495,6 +525,49 @@ def spearman(a: np.ndarray, b: np.ndarray) -> float:
     ra, rb = ra - ra.mean(), rb - rb.mean()
     denominator = np.sqrt((ra**2).sum() * (rb**2).sum())
     return float((ra * rb).sum() / denominator) if denominator > 0 else float("nan")
+
+
+class SceneRankCorrelation:
+    """Spearman's rank correlation of ``guesses`` against ``truths`` (one ``[C_i]`` array per scene, the same
+    lengths), pooled over the scenes' entries and within scenes, for any resample of the scenes
+    (``bootstrap_scenes``): each scene's own correlation is computed once."""
+
+    def __init__(self, guesses: Sequence[np.ndarray], truths: Sequence[np.ndarray]) -> None:
+        if len(guesses) != len(truths) or not guesses:
+            raise ShapeError(f"scene_rank_correlations: expected one guess and one truth per scene, got {len(guesses)} and {len(truths)}")
+        self.guesses, self.truths = [np.asarray(g, float) for g in guesses], [np.asarray(t, float) for t in truths]
+        self.within_scene = np.array([spearman(g, t) for g, t in zip(self.guesses, self.truths)])
+
+    def __call__(self, rows: np.ndarray | None = None) -> tuple[float, float]:
+        """(pooled, within) over the scenes ``rows`` (indices, repeats allowed; None: all): the correlation of
+        their entries pooled, and the mean of their own correlations (NaN scenes, where either side is
+        constant, left out; NaN when all are)."""
+        rows = np.arange(len(self.guesses)) if rows is None else np.asarray(rows)
+        pooled = spearman(np.concatenate([self.guesses[i] for i in rows]), np.concatenate([self.truths[i] for i in rows]))
+        within = self.within_scene[rows]
+        finite = within[np.isfinite(within)]
+        return pooled, float(finite.mean()) if finite.size else float("nan")
+
+
+def scene_rank_correlations(guesses: Sequence[np.ndarray], truths: Sequence[np.ndarray]) -> tuple[float, float]:
+    """(pooled, within scenes) Spearman of ``guesses`` against ``truths``, one array per scene (``SceneRankCorrelation``)."""
+    return SceneRankCorrelation(guesses, truths)()
+
+
+def bootstrap_scenes(
+    statistic: Callable[[np.ndarray], Sequence[float]], scenes: int, resamples: int = 1000, seed: int = 0, level: float = 0.95
+) -> np.ndarray:
+    """Percentile intervals ``[M, 2]`` of the M numbers ``statistic(rows)`` returns, ``rows [scenes]`` the scene
+    indices of one resample drawn with replacement (the scenes are the independent units: the candidates of one
+    scene share its driver and noise). NaN resamples are left out of an interval."""
+    if scenes < 2 or resamples < 1:
+        raise OptionError(f"bootstrap_scenes: needs at least 2 scenes and 1 resample, got {scenes} and {resamples}")
+    rng = np.random.default_rng(seed)
+    draws = np.array([statistic(rng.integers(0, scenes, scenes)) for _ in range(resamples)], dtype=float)  # [R, M]
+    tail = (1 - level) / 2 * 100
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # an all-NaN column gives a NaN interval
+        return np.stack([np.nanpercentile(draws, tail, axis=0), np.nanpercentile(draws, 100 - tail, axis=0)], axis=-1)
 
 
 def _average_ranks(values: np.ndarray) -> np.ndarray:
