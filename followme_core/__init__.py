@@ -3,7 +3,7 @@
 The public core API. Importing it is cheap: no torch, no onnx.
 """
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
 from followme_core.errors import (
     CheckpointError,

@@ -372,7 +372,8 @@ def evaluate(
     data lacks the context for is an OptionError. ``progress(done, total)`` hears after each batch how many of
     the split's windows are scored.
 
-    >>> api.evaluate("kalman", "synthetic", horizon="3s").report["metrics"]["ade"]  # feet
+    Examples:
+        >>> api.evaluate("kalman", "synthetic", horizon="3s").report["metrics"]["ade"]  # feet
     """
     data = _dataset(dataset)
     model = _predictor(predictor, data)

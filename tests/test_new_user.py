@@ -237,11 +237,11 @@ def test_the_default_thread_count_leaves_cores_free():
     assert default_threads() >= 1 and default_threads(workers=64) == 1
 
 
-# 10. The README shows how to make every file its commands read.
+# 10. Getting started shows how to make every file its commands read.
 
 
 def readme_block(after: str) -> str:
-    text = (ROOT / "README.md").read_text()
+    text = (ROOT / "docs" / "getting-started.md").read_text()
     start = text.index("```bash\n", text.index(after)) + len("```bash\n")
     return text[start : text.index("```", start)]
 
