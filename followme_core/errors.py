@@ -53,7 +53,7 @@ def missing_extra(exc: ImportError, needed_by: str) -> MissingDependencyError | 
     if not isinstance(exc, ModuleNotFoundError) or module not in EXTRAS:
         return None
     return MissingDependencyError(
-        f"{needed_by} needs {module}, which the base install leaves out: pip install 'followme[{EXTRAS[module]}]'"
+        f"{needed_by} needs {module}, which the base install leaves out: pip install 'followme-drive[{EXTRAS[module]}]'"
     )
 
 

@@ -11,7 +11,7 @@ from followme_core.errors import MissingDependencyError
 from followme_core.testing import example_batch
 from followme_plugins.datasets.followme import window_metadata
 
-matplotlib = pytest.importorskip("matplotlib", reason="matplotlib is not installed: pip install 'followme[plot]'")
+matplotlib = pytest.importorskip("matplotlib", reason="matplotlib is not installed: pip install 'followme-drive[plot]'")
 
 
 def test_heading_change_is_signed_left_positive():
@@ -112,7 +112,7 @@ def test_missing_matplotlib_is_a_clear_error(monkeypatch):
         return real_import(name, *args, **kwargs)
 
     monkeypatch.setattr(builtins, "__import__", no_matplotlib)
-    with pytest.raises(MissingDependencyError, match=r"pip install 'followme\[plot\]'"):
+    with pytest.raises(MissingDependencyError, match=r"pip install 'followme-drive\[plot\]'"):
         plotting.new_figure((2, 2))
 
 

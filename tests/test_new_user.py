@@ -74,7 +74,7 @@ def test_commands_that_need_an_extra_say_which_in_one_line(tmp_path, args, comma
     assert proc.returncode == 1 and "Traceback" not in proc.stderr, proc.stderr
     line = proc.stderr.strip().splitlines()[-1]
     module = "torch" if command != "export" else "onnx"
-    assert f"`followme {command}` needs " in line and f"pip install 'followme[{extra}]'" in line, line
+    assert f"`followme {command}` needs " in line and f"pip install 'followme-drive[{extra}]'" in line, line
     assert module in line or "torch" in line
 
 

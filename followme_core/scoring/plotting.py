@@ -1,6 +1,6 @@
 """Figures: predicted samples on the map, error breakdowns, training curves.
 
-matplotlib is an optional extra (``pip install 'followme[plot]'``), imported only here; figures
+matplotlib is an optional extra (``pip install 'followme-drive[plot]'``), imported only here; figures
 are made outside pyplot, so they render headless and leave the user's backend alone. Every
 function returns the Figure it saved, so tests can check the data.
 """
@@ -28,7 +28,7 @@ def new_figure(figsize: tuple[float, float]) -> Figure:
     try:
         from matplotlib.figure import Figure
     except ImportError:
-        raise MissingDependencyError("plotting needs matplotlib: pip install 'followme[plot]'") from None
+        raise MissingDependencyError("plotting needs matplotlib: pip install 'followme-drive[plot]'") from None
     return Figure(figsize=figsize)
 
 
