@@ -47,6 +47,13 @@ class Card:
     command: str
     windows: int | None
 
+    @property
+    def kind(self) -> str:
+        """Where the card lives: an ONNX export, a checkpoint or a baseline without a model file."""
+        if self.path.parent.parent.name == "checkpoints":
+            return "checkpoint"
+        return "baseline" if self.path.parent.name == "baselines" else "ONNX"
+
     def value(self, metric: str) -> float | None:
         entry = self.metrics.get(metric)
         return entry.get("value") if isinstance(entry, dict) else entry
@@ -113,13 +120,12 @@ def zoo_table() -> str:
         lines = [
             f"### `{dataset}` (test split, {unit})",
             "",
-            f"| card | predictor | horizon | ADE / FDE ({unit}) | AMD / AMV | KDE NLL | miss rate |",
-            "| --- | --- | --- | --- | --- | --- | --- |",
+            f"| model | kind | predictor | horizon | ADE / FDE ({unit}) | AMD / AMV | KDE NLL | miss rate |",
+            "| --- | --- | --- | --- | --- | --- | --- | --- |",
         ]
         for card in cards:
-            where = card.path.relative_to(ROOT).as_posix()
             lines.append(
-                f"| `{where}` | {card.predictor} | {card.horizon} | {_pair(card, 'ade', 'fde')} | {_pair(card, 'amd', 'amv')} "
+                f"| `{card.name}` | {card.kind} | {card.predictor} | {card.horizon} | {_pair(card, 'ade', 'fde')} | {_pair(card, 'amd', 'amv')} "
                 f"| {_number(card.value('kde-nll'))} | {_number(card.value('miss-rate'))} |"
             )
         lines += ["", "Measured with:", "", "```bash"]
