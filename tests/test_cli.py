@@ -19,7 +19,7 @@ def test_plugins_json_lists_every_kind_with_its_distribution():
     assert result.exit_code == 0, result.output
     report = json.loads(result.stdout)
     assert {e["name"] for e in report["kinds"]["predictor"]} >= {"kalman", "constant-velocity"}
-    assert all(e["distribution"] == "followme" for e in report["kinds"]["metric"])
+    assert all(e["distribution"] == "followme-drive" for e in report["kinds"]["metric"])
     assert report["failed"] == []
 
 

@@ -116,7 +116,20 @@ def test_name_clash_keeps_the_builtin_and_warns(builtin_plugins_only, capsys):
 
     builtin_plugins_only.register(Clash(), "clash", "clash-dist")
     assert builtin_plugins_only.get("predictor", "kalman").plugin == "followme_plugins.predictors.kalman"
-    assert "claimed by 'followme_plugins.predictors.kalman' (followme) and 'clash' (clash-dist)" in capsys.readouterr().err
+    assert "claimed by 'followme_plugins.predictors.kalman' (followme-drive) and 'clash' (clash-dist)" in capsys.readouterr().err
+
+
+def test_a_plugin_entry_whose_name_a_builtin_took_is_reached_as_dist_colon_name(builtin_plugins_only, capsys):
+    class Clash:
+        @hookimpl
+        def register_predictors(self, register):
+            register("kalman", StandStill)
+
+    builtin_plugins_only.register(Clash(), "clash", "clash-dist")
+    assert builtin_plugins_only.get("predictor", "clash-dist:kalman").factory is StandStill
+    assert "(the other is 'clash-dist:kalman')" in capsys.readouterr().err
+    assert builtin_plugins_only.get("predictor", "followme-drive:kalman") is builtin_plugins_only.get("predictor", "kalman")
+    assert builtin_plugins_only.names("predictor").count("kalman") == 1
 
 
 @pytest.mark.parametrize("allow, loaded", [("", []), ("fake", ["fake"]), ("other", [])])

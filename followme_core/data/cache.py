@@ -22,6 +22,7 @@ from typing import Any, BinaryIO
 
 import numpy as np
 
+from followme_core import __version__
 from followme_core.errors import DataError, OutputError
 from followme_core.interfaces import FilterReport, Windows
 from followme_core.lead_plan import LeadPlan
@@ -131,6 +132,7 @@ def write_windows(path: Path, parts: Iterable[Batch], protocol: dict[str, Any], 
         np.save(staging / "source_names.npy", np.array(sorted(names, key=names.get), dtype=str), allow_pickle=False)
         meta = {
             "format": CACHE_FORMAT,
+            "followme_version": __version__,
             "windows": total,
             "arrays": sorted(layout),
             "protocol": protocol,

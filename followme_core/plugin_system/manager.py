@@ -28,6 +28,8 @@ from followme_core.plugin_system import hookspecs
 from followme_core.errors import PluginError
 
 ENTRY_POINT_GROUP = "followme"
+#: The distribution the built-in plugins come with (the name on the package index).
+BUILTIN_DISTRIBUTION = "followme-drive"
 
 BUILTIN_PLUGINS: tuple[str, ...] = (
     "followme_plugins.predictors.constant_velocity",
@@ -147,7 +149,7 @@ class FollowMePlugins:
         disabled = _env_list("FOLLOWME_DISABLE_PLUGINS") or []
         for module_name in self.builtins:
             if module_name not in disabled:
-                self._register(importlib.import_module(module_name), module_name, _Origin("followme", __version__, True))
+                self._register(importlib.import_module(module_name), module_name, _Origin(BUILTIN_DISTRIBUTION, __version__, True))
         self.pm.check_pending()
         if self.load_entrypoints:
             self._load_entrypoints(disabled)
@@ -249,16 +251,18 @@ class FollowMePlugins:
         return self._entries
 
     def entries(self, kind: str) -> list[Entry]:
-        """Every distinct entry of ``kind``, aliases folded, sorted by name."""
+        """Every distinct entry of ``kind`` that holds its name, aliases folded, sorted by name (one a built-in
+        took is left out: ``get`` reaches it as ``DIST:NAME``)."""
         table = self._collect()[_check_kind(kind)]
-        unique = {id(e): e for e in table.values()}
+        unique = {id(e): e for e in table.values() if table.get(e.name) is e}
         return sorted(unique.values(), key=lambda e: e.name)
 
     def names(self, kind: str) -> list[str]:
         return [e.name for e in self.entries(kind)]
 
     def get(self, kind: str, name: str) -> Entry:
-        """The entry called ``name`` (or an alias); PluginError lists the available ones."""
+        """The entry called ``name`` (or an alias, or ``DIST:NAME``: distribution DIST's entry of that name,
+        also where another plugin took the name); PluginError lists the available ones."""
         table = self._collect()[_check_kind(kind)]
         if name not in table:
             available = ", ".join(self.names(kind)) or "none"
@@ -297,13 +301,16 @@ class _Claims:
         def register(name: str, factory: Callable[..., Any], *, aliases: Sequence[str] = (), description: str = "") -> None:
             entry = Entry(self.kind, name, factory, plugin, origin.distribution, origin.version, tuple(aliases), description)
             for key in (name, *aliases):
+                # DIST:NAME always reaches this distribution's entry, also where another plugin holds NAME.
+                self.table.setdefault(f"{origin.distribution}:{key}", entry)
                 held = self.table.get(key)
                 if held is not None and held.plugin != plugin:
                     order = list(self.manager._origins)
                     first, second = sorted((held, entry), key=lambda e: order.index(e.plugin))
                     self.manager.warnings.append(
                         f"followme: {self.kind} {key!r} is claimed by {first.plugin!r} ({first.distribution}) and "
-                        f"{second.plugin!r} ({second.distribution}); keeping {first.plugin!r}"
+                        f"{second.plugin!r} ({second.distribution}); keeping {first.plugin!r} "
+                        f"(the other is {(second.distribution + ':' + key)!r})"
                     )
                     print(self.manager.warnings[-1], file=sys.stderr)
                     if first is held:

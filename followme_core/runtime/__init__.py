@@ -91,7 +91,11 @@ def read_card(model_path: Path) -> dict[str, Any]:
 def checked_card(card: dict[str, Any], path: Path) -> dict[str, Any]:
     """``card`` (of the card file ``path``) if it has every key the runtime reads and a consistent horizon."""
     if card.get("format") != CARD_FORMAT:
-        raise CheckpointError(f"{path}: card format {card.get('format')!r}, this runtime reads {CARD_FORMAT!r}")
+        made_by = f"followme {card['followme_version']}" if "followme_version" in card else "another followme version"
+        raise CheckpointError(
+            f"{path}: card format {card.get('format')!r} (made by {made_by}), this runtime reads {CARD_FORMAT!r}: "
+            "re-export the model with this version, or read it with the version that made it"
+        )
     for key in ("predictor", "horizon", "obs_len", "pred_len", "frame_rate", "inputs", "outputs", "noise"):
         if key not in card:
             raise CheckpointError(f"{path}: model card has no {key!r}")

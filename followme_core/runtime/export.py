@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from followme_core import __version__
 from followme_core.errors import OptionError
 from followme_core.interfaces import ExportablePredictor, Predictor
 from followme_core.paths import CHECKOUT_ROOT, atomic_write_bytes
@@ -194,6 +195,7 @@ def export_onnx(
         },
         "opset": OPSET,
         "exported_with": {"torch": torch.__version__, "onnx": onnx.__version__},
+        "followme_version": __version__,
         "commit": git_commit(),
         "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
         **(extra_card or {}),

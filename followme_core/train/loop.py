@@ -29,13 +29,14 @@ import json
 import sys
 import time
 from collections.abc import Callable, Mapping
-from dataclasses import asdict, dataclass, field
+from dataclasses import MISSING, asdict, dataclass, field, fields, is_dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
+from followme_core import __version__
 from followme_core.train.distributed import rank_and_world_size
 from followme_core.errors import CheckpointError, MissingDependencyError, OptionError, TrainingDivergedError
 from followme_core.paths import atomic_write_bytes
@@ -215,23 +216,28 @@ def fit(
     run_config: Mapping[str, Any] | None = None,
     selection: Selection | None = None,
     check: Validation | None = None,
+    run_config_defaults: Mapping[str, Any] | None = None,
 ) -> FitResult:
     """Train ``model`` on ``train`` and keep the model ``selection`` (default: best ``ade`` on validation) picks.
 
     ``validate()`` scores the model after every epoch; within-epoch checks (``selection.checks_after``)
     score it with ``check()`` (default ``validate``). ``run_config`` (JSON-ready) is saved beside the
     log together with ``settings``, ``selection`` and ``seed``; with ``resume`` the run continues from
-    ``run_dir``'s last checkpoint, which must have been made with the same configuration. Returns
-    with the kept model's weights loaded.
+    ``run_dir``'s last checkpoint, which must have been made with the same configuration, except for
+    settings the version that made it did not have, where the current value is that setting's
+    default (``run_config_defaults``, the loop's own from ``LoopSettings``): a later release adds a
+    setting with the default that does what the earlier ones did. Returns with the kept model's
+    weights loaded.
     """
     started = time.perf_counter()
     selection = selection or BestOnValidation()
     rank, world_size = rank_and_world_size()
     run_dir = Path(run_dir)
     config = {"loop": asdict(settings), "selection": selection.describe(), "seed": seed, "train_windows": len(train), **(run_config or {})}
+    defaults = {"loop": field_defaults(LoopSettings), **(run_config_defaults or {})}
     optimizer = make_optimizer(model, settings)
     scheduler = make_scheduler(optimizer, settings)
-    history, kept = _start(run_dir, config, model, optimizer, scheduler, resume, write=rank == 0)
+    history, kept = _start(run_dir, config, defaults, model, optimizer, scheduler, resume, write=rank == 0)
     resumed_from = len(history)
     epochs = _Epochs(model, loss, train, settings, selection, check or validate, seed, run_dir / STATE_FILE)
     progress = _Progress(settings.epochs, len(epochs.starts)) if rank == 0 else None
@@ -343,6 +349,7 @@ def _scores(validate: Validation, required: str | None) -> dict[str, float]:
 def _start(
     run_dir: Path,
     config: Mapping[str, Any],
+    defaults: Mapping[str, Any],
     model: torch.nn.Module,
     optimizer: torch.optim.Optimizer,
     scheduler: torch.optim.lr_scheduler.LRScheduler,
@@ -351,7 +358,7 @@ def _start(
 ) -> tuple[list[dict[str, Any]], _Kept]:
     """The history and kept model to continue from: restored with ``resume``, else none (the config written)."""
     if resume:
-        return _restore(run_dir, config, model, optimizer, scheduler)
+        return _restore(run_dir, config, defaults, model, optimizer, scheduler)
     if (run_dir / STATE_FILE).exists():
         raise OptionError(f"{run_dir}: already holds a training run; pass --resume to continue it or choose another --out")
     if write:
@@ -372,6 +379,7 @@ def _save(
         run_dir / STATE_FILE,
         {
             "config": json.dumps(config, sort_keys=True),
+            "followme_version": __version__,
             "history": json.dumps(history),
             "best": json.dumps({"epoch": kept.epoch, "scores": kept.scores, "provisional": kept.provisional}),
             "model": model.state_dict(),
@@ -392,9 +400,44 @@ def _plot_curves(history: list[dict[str, Any]], out: Path) -> None:
         print(f"followme: no training curves ({exc})", file=sys.stderr)
 
 
+def field_defaults(cls: type) -> dict[str, Any]:
+    """The declared defaults of dataclass ``cls``'s fields, JSON-ready (nested dataclasses as dicts), for ``fit``'s
+    ``run_config_defaults``; fields without a default are left out."""
+    defaults = {}
+    for f in fields(cls):
+        if f.default is not MISSING:
+            defaults[f.name] = asdict(f.default) if is_dataclass(f.default) else f.default
+        elif f.default_factory is not MISSING:
+            value = f.default_factory()
+            defaults[f.name] = asdict(value) if is_dataclass(value) else value
+        if is_dataclass(f.type) and isinstance(f.type, type):
+            defaults.setdefault(f.name, field_defaults(f.type))
+    return json.loads(json.dumps(defaults))
+
+
+def config_changes(
+    saved: Mapping[str, Any], current: Mapping[str, Any], defaults: Mapping[str, Any], where: str = ""
+) -> tuple[list[str], list[str]]:
+    """How ``current`` differs from the ``saved`` configuration of a run: (changed settings, settings the
+    saved run lacks that ``current`` has at their ``defaults``), each as dotted names."""
+    changed, added = [], []
+    for key in sorted({*saved, *current}):
+        name = f"{where}{key}"
+        if key not in saved and key in current and key in defaults and current[key] == defaults[key]:
+            added.append(name)
+        elif isinstance(saved.get(key), dict) and isinstance(current.get(key), dict):
+            more_changed, more_added = config_changes(saved[key], current[key], defaults.get(key) or {}, f"{name}.")
+            changed += more_changed
+            added += more_added
+        elif saved.get(key) != current.get(key):
+            changed.append(name)
+    return changed, added
+
+
 def _restore(
     run_dir: Path,
     config: Mapping[str, Any],
+    defaults: Mapping[str, Any],
     model: torch.nn.Module,
     optimizer: torch.optim.Optimizer,
     scheduler: torch.optim.lr_scheduler.LRScheduler,
@@ -406,9 +449,19 @@ def _restore(
     state = read_torch_file(state_file)
     try:
         saved_config = json.loads(state["config"])
-        if saved_config != json.loads(json.dumps(config, sort_keys=True)):
-            changed = sorted(k for k in {*saved_config, *config} if saved_config.get(k) != config.get(k))
+        version = state.get("followme_version")
+        made_by = f"followme {version}" if version else "a followme before 0.2.0"
+        changed, added = config_changes(saved_config, json.loads(json.dumps(config, sort_keys=True)), defaults)
+        if changed and version != __version__:
+            finish = f"pip install 'followme-drive=={version}'" if version else "the version that made it"
+            raise CheckpointError(
+                f"{run_dir}: made by {made_by}, whose settings differ from this version's ({', '.join(changed)}): "
+                f"finish it with {finish} or start a new run"
+            )
+        if changed:
             raise CheckpointError(f"{run_dir}: --resume with other settings than the run was started with ({', '.join(changed)})")
+        if added:
+            print(f"followme: {run_dir} was made by {made_by}; resuming with {', '.join(added)} at their defaults", file=sys.stderr)
         history = json.loads(state["history"])
         best = json.loads(state["best"])
         model.load_state_dict(state["model"])

@@ -22,6 +22,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+from followme_core import __version__
 from followme_core.api import open_dataset
 from followme_core.paths import file_sha256
 
@@ -98,6 +99,7 @@ def main(run: Path, eval_json: Path, dest: Path, *more_evals: Path) -> None:
         "horizon": config["horizon"],
         **origin,
         "commit": commit,
+        "followme_version": __version__,
         "data_fingerprint": data_fingerprint(run_info["dataset"]),
         "test_metrics": evaluation_entry(run, eval_json, dest, config["horizon"]),
         **({"also_measured": [evaluation_entry(run, e, dest, config["horizon"]) for e in more_evals]} if more_evals else {}),

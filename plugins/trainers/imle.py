@@ -227,7 +227,7 @@ class ImleTrainer(RecipeTrainer):
 
         from followme_core.api import create_metrics
         from followme_core.scoring.evaluation import evaluate
-        from followme_core.train.loop import fit
+        from followme_core.train.loop import field_defaults, fit
 
         if not isinstance(predictor, StgcnnPredictor):
             raise OptionError(f"trainer imle trains stgcnn predictors, not {predictor.name!r}")
@@ -278,6 +278,7 @@ class ImleTrainer(RecipeTrainer):
                 "val_windows": len(val),
             },
             selection=recipe.selection,
+            run_config_defaults={"recipe_settings": field_defaults(type(recipe))},
             check=one_sample_loss,
         )
         details: dict[str, Any] = {"samples": recipe.samples}

@@ -115,7 +115,7 @@ class NllTrainer(RecipeTrainer):
     def fit(self, predictor: SocialStgcnnPredictor, train: Batch, val: Batch) -> TrainReport:
         import torch
 
-        from followme_core.train.loop import fit
+        from followme_core.train.loop import field_defaults, fit
         from followme_plugins.predictors.social_stgcnn_network import window_nll
 
         if not isinstance(predictor, SocialStgcnnPredictor):
@@ -161,6 +161,7 @@ class NllTrainer(RecipeTrainer):
                 "val_windows": len(val_set.windows),
             },
             selection=self.recipe.selection,
+            run_config_defaults={"recipe_settings": field_defaults(type(self.recipe))},
         )
         return self.fit_report(result, train_windows=len(train_set.windows), train_agents_with_future=int(train_set.known.sum()))
 
