@@ -14,6 +14,7 @@ import importlib.util
 import inspect
 import json
 import os
+import shlex
 import sys
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict
@@ -42,7 +43,6 @@ from followme_core.metric_context import MetricContext
 from followme_core.paths import atomic_write_bytes, check_writable, write_json  # noqa: F401 (check_writable: for the CLI)
 from followme_core.plugin_system.manager import KINDS, get_plugin_manager
 from followme_core.runtime import card_path, read_scene  # noqa: F401 (for the CLI and notebooks)
-from followme_core.runtime.export import export_model  # noqa: F401 (followme export)
 from followme_core.sample_spread import LATERAL_SCALE_GRID, ROUTE_SNAP_GRID, SPREAD_GRID, calibrate
 from followme_core.scoring.displacement import best_of_k_ade
 from followme_core.scoring.evaluation import evaluate as score_windows
@@ -304,6 +304,86 @@ def read_run(path: str | Path) -> dict[str, Any]:
         raise CheckpointError(f"{file}: not a training run (no {RUN_FILE})") from None
     except json.JSONDecodeError as exc:
         raise CheckpointError(f"{file}: damaged ({exc})") from None
+
+
+def export_model(
+    out: str | Path,
+    checkpoint: str | Path | None = None,
+    predictor: str | None = None,
+    horizon: str | None = None,
+    dataset_options: dict[str, Any] | None = None,
+    dtype: str = "float32",
+    score: bool = True,
+    num_samples: int = 20,
+    seed: int = 0,
+    command: str = "",
+    predictor_options: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """``followme export``: a trained run (``checkpoint``) or an untrained ``predictor`` at ``horizon``
+    to the ONNX graph ``out``, scored on the test split when ``score``, and its card written once beside it. Returns the card."""
+    from followme_core.runtime import OnnxPredictor, export
+
+    if (checkpoint is None) == (predictor is None):
+        raise OptionError("export: give exactly one of a checkpoint (a run folder) or a predictor name")
+    options = dict(dataset_options or {})
+    extra: dict[str, Any] = {}
+    if checkpoint is not None:
+        run = read_run(checkpoint)
+        predictor, horizon = run["predictor"], run["config"]["horizon"]
+        options["name"] = run["dataset"]
+        extra = {"source_checkpoint": str(checkpoint), "training_command": run.get("command"), "training_summary": run.get("summary")}
+    elif horizon is None:
+        raise OptionError("export: a horizon is needed with a predictor name")
+    dataset = open_dataset(options.pop("name", "followme"), **options)
+    model = create_predictor(predictor, checkpoint, dataset.frame_rate, dataset.length_unit, **(predictor_options or {}))
+    out = Path(out)
+    windows = dataset.windows("test", horizon)
+    card = export.export_onnx(
+        model,
+        out,
+        horizon,
+        windows.protocol["obs_len"],
+        dataset.pred_len(horizon),
+        dataset.frame_rate,
+        {"dataset": dataset.name, **extra},
+        dtype,
+        card_file=False,
+    )
+    if score:
+        # Every metric by name: one the data lacks the context for is an error rather than left off the card.
+        metrics = get_plugin_manager().names("metric")
+        result = evaluate(OnnxPredictor(out, card=card), dataset, "test", horizon, metrics, num_samples, seed).report
+        card["test_metrics"] = {
+            "split": "test",
+            "n_windows": result["n_windows"],
+            "num_samples": num_samples,
+            "seed": seed,
+            "protocol": result["protocol"],
+            "metrics": result["metrics"],
+            "units": result["units"],
+            "measured_with": shlex.join(
+                [
+                    "followme",
+                    "eval",
+                    "--predictor",
+                    "onnx",
+                    "--model",
+                    str(out),
+                    "--horizon",
+                    horizon,
+                    "--dataset",
+                    dataset.name,
+                    "--samples",
+                    str(num_samples),
+                    "--seed",
+                    str(seed),
+                    "--json",
+                ]
+            ),
+        }
+    card["export_command"] = command
+    export.write_card(out, card)  # once, complete
+    return card
 
 
 # The commands' work, callable from Python (a notebook) as the CLI calls it.

@@ -9,7 +9,6 @@ from __future__ import annotations
 import inspect
 import io
 import json
-import shlex
 import subprocess
 from datetime import datetime, timezone
 from pathlib import Path
@@ -217,85 +216,3 @@ def _jsonable(value: Any) -> Any:
     if isinstance(value, np.generic):
         return value.item()
     raise TypeError(f"{type(value).__name__} is not JSON serialisable")
-
-
-def export_model(
-    out: str | Path,
-    checkpoint: str | Path | None = None,
-    predictor: str | None = None,
-    horizon: str | None = None,
-    dataset_options: dict[str, Any] | None = None,
-    dtype: str = "float32",
-    score: bool = True,
-    num_samples: int = 20,
-    seed: int = 0,
-    command: str = "",
-    predictor_options: dict[str, Any] | None = None,
-) -> dict[str, Any]:
-    """``followme export``: a trained run (``checkpoint``) or an untrained ``predictor`` at ``horizon``
-    to the ONNX graph ``out``, scored on the test split when ``score``, and its card written once beside it. Returns the card."""
-    from followme_core.api import create_predictor, evaluate, open_dataset, read_run
-    from followme_core.plugin_system.manager import get_plugin_manager
-    from followme_core.runtime import OnnxPredictor
-
-    if (checkpoint is None) == (predictor is None):
-        raise OptionError("export: give exactly one of a checkpoint (a run folder) or a predictor name")
-    options = dict(dataset_options or {})
-    extra: dict[str, Any] = {}
-    if checkpoint is not None:
-        run = read_run(checkpoint)
-        predictor, horizon = run["predictor"], run["config"]["horizon"]
-        options["name"] = run["dataset"]
-        extra = {"source_checkpoint": str(checkpoint), "training_command": run.get("command"), "training_summary": run.get("summary")}
-    elif horizon is None:
-        raise OptionError("export: a horizon is needed with a predictor name")
-    dataset = open_dataset(options.pop("name", "followme"), **options)
-    model = create_predictor(predictor, checkpoint, dataset.frame_rate, dataset.length_unit, **(predictor_options or {}))
-    out = Path(out)
-    windows = dataset.windows("test", horizon)
-    card = export_onnx(
-        model,
-        out,
-        horizon,
-        windows.protocol["obs_len"],
-        dataset.pred_len(horizon),
-        dataset.frame_rate,
-        {"dataset": dataset.name, **extra},
-        dtype,
-        card_file=False,
-    )
-    if score:
-        # Every metric by name: one the data lacks the context for is an error rather than left off the card.
-        metrics = get_plugin_manager().names("metric")
-        result = evaluate(OnnxPredictor(out, card=card), dataset, "test", horizon, metrics, num_samples, seed).report
-        card["test_metrics"] = {
-            "split": "test",
-            "n_windows": result["n_windows"],
-            "num_samples": num_samples,
-            "seed": seed,
-            "protocol": result["protocol"],
-            "metrics": result["metrics"],
-            "units": result["units"],
-            "measured_with": shlex.join(
-                [
-                    "followme",
-                    "eval",
-                    "--predictor",
-                    "onnx",
-                    "--model",
-                    str(out),
-                    "--horizon",
-                    horizon,
-                    "--dataset",
-                    dataset.name,
-                    "--samples",
-                    str(num_samples),
-                    "--seed",
-                    str(seed),
-                    "--json",
-                ]
-            ),
-        }
-    card["export_command"] = command
-    write_card(out, card)  # once, complete
-    return card

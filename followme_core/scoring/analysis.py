@@ -116,14 +116,12 @@ def fusion_ablation(
     ``predictor`` has ``predict_with_contributors(batch, contributors [B, N] bool, num_samples, seed)``
     (stgcnn); the same seed gives every variant the same noise.
     """
-    from followme_core.api import create_metrics
-
     result = {}
     for name, classes in FUSION_ABLATIONS.items():
-        metrics = create_metrics(["ade", "fde"])
+        ade, fde = [], []
         for part in batch.batches(batch_size):
             samples = predictor.predict_with_contributors(part, np.isin(part.classes, classes) & part.mask, num_samples, seed)
-            for metric in metrics.values():
-                metric.update(samples, part.future)
-        result[name] = {metric_name: float(metric.compute()) for metric_name, metric in metrics.items()}
+            ade.append(best_of_k_ade(samples, part.future))
+            fde.append(best_of_k_fde(samples, part.future))
+        result[name] = {"ade": float(np.concatenate(ade).mean()), "fde": float(np.concatenate(fde).mean())}
     return result
