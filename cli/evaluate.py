@@ -12,6 +12,7 @@ from .options import (
     echo_json,
     expected_errors,
     format_table,
+    metric_rows,
     json_option,
     open_data,
     prediction_options,
@@ -58,14 +59,8 @@ def eval_command(chosen, horizon, split, num_samples, seed, metric_names, batch_
     if as_json:
         echo_json(report)
     else:
-        rows = []
-        for name, value in report["metrics"].items():
-            if isinstance(value, dict):
-                rows.extend([f"{name}.{key}", v, report["units"][name] if key == "value" else ""] for key, v in value.items())
-            else:
-                rows.append([name, value, report["units"][name]])
         click.echo(f"{label} on {dataset.name} {split} at {horizon}: {report['n_windows']} windows, K={num_samples}, seed {seed}")
-        click.echo(format_table(["metric", "value", "unit"], rows))
+        click.echo(format_table(["metric", "value", "unit", "notes"], metric_rows(report["metrics"], report["units"])))
     if save_samples is not None:  # after the scores are out, so a failed write loses none of them
         result.save_samples(save_samples)
         click.echo(f"followme: wrote samples to {save_samples}", err=True)

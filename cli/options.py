@@ -295,9 +295,61 @@ def split_names(value: str | None) -> list[str] | None:
     return None if value is None else [part.strip() for part in value.split(",") if part.strip()]
 
 
-def echo_json(value: Any) -> None:
-    """Print ``value`` as strict JSON: NaN and infinities (a metric with no successful point) become null."""
-    click.echo(json.dumps(strict_json(value), indent=2, allow_nan=False))
+def echo_json(value: Any, one_line: tuple[str, ...] = ()) -> None:
+    """Print ``value`` as strict JSON: NaN and infinities (a metric with no successful point) become null.
+
+    The top-level lists named in ``one_line`` print one element a line (e.g. one sample of ``[K, T, 2]``
+    positions a line) instead of one number a line."""
+    value = strict_json(value)
+    compact = {key: value.pop(key) for key in one_line if key in value}
+    text = json.dumps(value, indent=2, allow_nan=False)
+    if compact:
+        parts = [
+            f'  "{key}": [\n' + ",\n".join(f"    {json.dumps(item, allow_nan=False, separators=(',', ':'))}" for item in items) + "\n  ]"
+            for key, items in compact.items()
+        ]
+        text = text[: text.rindex("}")].rstrip() + ("," if value else "") + "\n" + ",\n".join(parts) + "\n}"
+    click.echo(text)
+
+
+#: Metric details that count failures: shown only where not zero.
+FAILURE_KEYS = ("failed_", "not_converged", "degenerate", "no_lead_path")
+#: Metrics listed first, in this order; the rest by name.
+LEADING_METRICS = ("ade", "fde")
+
+
+def metric_rows(metrics: dict[str, Any], units: dict[str, str]) -> list[list[Any]]:
+    """Rows [metric, value, unit, notes] for a table of a report's metrics: ADE then FDE, the rest by
+    name; a fitted metric's details in its notes, its failure fractions only where they are not zero
+    (``fit_success`` only below 1)."""
+    order = sorted(metrics, key=lambda name: (LEADING_METRICS.index(name) if name in LEADING_METRICS else len(LEADING_METRICS), name))
+    rows = []
+    for name in order:
+        value = metrics[name]
+        if not isinstance(value, dict):
+            rows.append([name, value, units.get(name, ""), ""])
+            continue
+        notes = []
+        for key, detail in value.items():
+            if key == "value" or (key == "fit_success" and detail == 1) or (key.startswith(FAILURE_KEYS) and not detail):
+                continue
+            notes.append(f"{key} {_cell(detail)}")
+        rows.append([name, value.get("value"), units.get(name, ""), ", ".join(notes)])
+    return rows
+
+
+def summary_lines(summary: dict[str, Any], indent: str = "") -> list[str]:
+    """A nested summary (``followme train``'s) as ``key: value`` lines, nested dicts indented below their key."""
+    lines = []
+    for key, value in summary.items():
+        if isinstance(value, dict):
+            lines.append(f"{indent}{key}:")
+            lines.extend(summary_lines(value, indent + "  "))
+        elif isinstance(value, list) and all(not isinstance(v, (dict, list)) for v in value):
+            lines.append(f"{indent}{key}: {', '.join(_cell(v) for v in value)}")
+        else:
+            lines.append(f"{indent}{key}: {_cell(value)}")
+    return lines
 
 
 def format_table(header: list[str], rows: list[list[Any]]) -> str:

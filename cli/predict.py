@@ -38,7 +38,9 @@ def predict(model_path, input_path, horizon, num_samples, seed, threads, plan_pa
         click.echo(f"followme: wrote {plot_path}", err=True)
     if as_json:
         echo_json(
-            {"model": str(model_path), "horizon": predictor.horizon, "units": "ft", "seed": seed, "samples": samples.round(4).tolist()}
+            # [K, T, 2] feet to the thousandth (0.3 mm), one sample a line
+            {"model": str(model_path), "horizon": predictor.horizon, "units": "ft", "seed": seed, "samples": samples.round(3).tolist()},
+            one_line=("samples",),
         )
         return
     click.echo(f"{num_samples} samples of {predictor.pred_len} frames ({predictor.horizon}); last predicted position, ft:")

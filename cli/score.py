@@ -8,7 +8,7 @@ import click
 
 from followme_core import api
 
-from .options import echo_json, expected_errors, format_table, json_option, split_names, warn
+from .options import echo_json, expected_errors, format_table, json_option, metric_rows, split_names, warn
 
 
 @click.command("score")
@@ -30,12 +30,4 @@ def score(file: Path, metric_names: str | None, length_unit: str | None, as_json
         echo_json(report)
         return
     click.echo(f"{file}: {report['n_windows']} windows, K={report['num_samples']} samples, {report['pred_len']} future steps")
-    rows = [_row(name, value, report["units"][name]) for name, value in report["metrics"].items()]
-    click.echo(format_table(["metric", "value", "unit", "fit_success", "notes"], rows))
-
-
-def _row(name: str, value: float | dict[str, float], unit: str) -> list[object]:
-    if not isinstance(value, dict):
-        return [name, value, unit, "", ""]
-    notes = ", ".join(f"{key} {v:.3g}" for key, v in value.items() if key not in ("value", "fit_success") and v != 0)
-    return [name, value["value"], unit, value.get("fit_success", ""), notes]
+    click.echo(format_table(["metric", "value", "unit", "notes"], metric_rows(report["metrics"], report["units"])))

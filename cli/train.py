@@ -9,7 +9,17 @@ import click
 
 from followme_core import TrainConfig, api
 
-from .options import command_line, dataset_options, echo_json, expected_errors, horizon_option, json_option, predictor_by_name, seed_option
+from .options import (
+    command_line,
+    dataset_options,
+    echo_json,
+    expected_errors,
+    horizon_option,
+    json_option,
+    predictor_by_name,
+    seed_option,
+    summary_lines,
+)
 
 
 @click.command()
@@ -56,8 +66,7 @@ def train(
     if as_json:
         echo_json({"out": str(out), "trainer": run["trainer"], "summary": run["summary"]})
     else:
-        for key, value in run["summary"].items():
-            click.echo(f"{key}: {without_tried(value)}")
+        click.echo("\n".join(summary_lines(without_tried(run["summary"]))))
 
 
 def without_tried(value: Any) -> Any:

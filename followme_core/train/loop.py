@@ -111,6 +111,16 @@ def read_torch_file(file: Path) -> dict[str, Any]:
     return content
 
 
+def unfinished_run(run_dir: Path) -> str:
+    """What to say of a run folder whose training has not finished (a checkpoint to resume, no model yet)."""
+    try:
+        done = len((run_dir / LOG_FILE).read_text().splitlines())
+        of = f" of {json.loads((run_dir / CONFIG_FILE).read_text())['loop']['epochs']}"
+    except (OSError, ValueError, KeyError, TypeError):
+        done, of = "?", ""
+    return f"{run_dir}: unfinished ({done}{of} epochs): finish it with the same `followme train` and --resume, then use it"
+
+
 def save_network(run_dir: Path, stem: str, record: Mapping[str, Any], state_dict: Mapping[str, torch.Tensor]) -> None:
     """``STEM.pt`` (the state dict with the JSON ``record`` that rebuilds the network) and a readable ``STEM.json``."""
     run_dir = Path(run_dir)
@@ -121,6 +131,8 @@ def save_network(run_dir: Path, stem: str, record: Mapping[str, Any], state_dict
 def load_network(run_dir: Path, stem: str, file_format: str) -> tuple[dict[str, Any], dict[str, torch.Tensor]]:
     """The record and state dict ``save_network`` wrote; CheckpointError when missing, damaged or of another format."""
     file = Path(run_dir) / f"{stem}.pt"
+    if not file.exists() and (Path(run_dir) / STATE_FILE).exists():
+        raise CheckpointError(unfinished_run(Path(run_dir)))
     content = read_torch_file(file)
     try:
         record = json.loads(content["record"])
@@ -174,6 +186,17 @@ class _Progress:
     def __init__(self, epochs: int, steps: int) -> None:
         self.epochs, self.steps = epochs, steps
         self.live = sys.stderr.isatty()
+        self.started, self.first_epoch = time.perf_counter(), None
+
+    def time_left(self, epoch: int) -> str:
+        """The time the epochs after ``epoch`` will take at this process's mean epoch time so far."""
+        if self.first_epoch is None:
+            self.first_epoch = epoch
+        left = self.epochs - epoch - 1
+        if left == 0:
+            return ""
+        seconds = (time.perf_counter() - self.started) / (epoch - self.first_epoch + 1) * left
+        return f", about {seconds / 60:.0f} min left" if seconds >= 90 else f", about {seconds:.0f} s left"
 
     def step(self, epoch: int, step: int, loss: float) -> None:
         if self.live:
@@ -182,7 +205,8 @@ class _Progress:
 
     def epoch(self, record: Mapping[str, Any], best_epoch: int) -> None:
         scores = "  ".join(f"val {k} {v:.3f}" for k, v in record["val"].items())
-        line = f"epoch {record['epoch'] + 1}/{self.epochs} loss {record['loss']:.4g}  {scores}  (best epoch {best_epoch + 1})"
+        left = self.time_left(record["epoch"])
+        line = f"epoch {record['epoch'] + 1}/{self.epochs} loss {record['loss']:.4g}  {scores}  (best epoch {best_epoch + 1}{left})"
         print(("\r" if self.live else "") + line + "\x1b[K" * self.live, file=sys.stderr, flush=True)
 
 

@@ -14,7 +14,7 @@ from followme_core.interfaces import TrainConfig
 from followme_core.seeding import standard_normal
 from followme_plugins.metrics.kde_nll import kde_nll
 from followme_plugins.predictors.idm import IDMParameters, IDMPredictor
-from followme_plugins.trainers.grid_search import grid_points
+from followme_plugins.trainers.grid_search import grid_points, searched
 
 #: The law's grid (IDMParameters fields): desired time gap (s), maximum acceleration (ft/s^2),
 #: free-road speed / lead's planned speed.
@@ -75,21 +75,21 @@ class IDMFitTrainer(Trainer):
     def fit(self, predictor: IDMPredictor, train: Batch, val: Batch) -> TrainReport:
         train_state, val_state = predictor.route_state(train, with_lane=True), predictor.route_state(val)
         laws = [replace(predictor.parameters, **law) for law in self.laws]
-        train_ade = [nominal_ade(predictor, train_state, train, p) for p in laws]
+        train_ade = [nominal_ade(predictor, train_state, train, p) for p in searched(self.name, "law grid", laws)]
         shortlist = sorted(range(len(laws)), key=train_ade.__getitem__)[: self.candidates]
         val_ade = {i: nominal_ade(predictor, val_state, val, laws[i]) for i in shortlist}
         law = min(val_ade, key=val_ade.get)
         chosen, lane_ade = laws[law], None
         if train.lead_plan is not None and train.lead_plan.lane is not None:
             keeping = [replace(chosen, **point) for point in self.lane_points]
-            lane_ade = [nominal_ade(predictor, train_state, train, p) for p in keeping]
+            lane_ade = [nominal_ade(predictor, train_state, train, p) for p in searched(self.name, "lane keeping", keeping)]
             chosen = keeping[int(np.argmin(lane_ade))]
         rows = np.linspace(0, len(train) - 1, min(self.noise_windows, len(train))).astype(int)
         subset = train[rows]
         subset_state = predictor.route_state(subset, with_lane=True)
         noise = standard_normal(self.seed, subset, (self.num_samples, 3))
         nll = []
-        for point in self.noise_points:
+        for point in searched(self.name, "noise grid", self.noise_points):
             samples = predictor.positions(subset_state, replace(chosen, **point), noise)
             nll.append(float(np.nanmean(kde_nll(samples, subset.future).value)))
         best = int(np.argmin(nll))  # the first of equals, as the grid orders them

@@ -9,7 +9,7 @@ import numpy as np
 from followme_core import Batch, Trainer, TrainReport, hookimpl
 from followme_core.interfaces import TrainConfig
 from followme_plugins.predictors.kalman import KalmanPredictor
-from followme_plugins.trainers.grid_search import grid_points
+from followme_plugins.trainers.grid_search import grid_points, searched
 
 
 #: accel_psd: five points a decade, from pedestrians (~1e-3, in m^2/s^3) to hard-braking cars
@@ -45,7 +45,7 @@ class KalmanNoiseTrainer(Trainer):
 
     def fit(self, predictor: KalmanPredictor, train: Batch, val: Batch) -> TrainReport:
         scores = []
-        for point in self.points:
+        for point in searched(self.name, "noise grid", self.points):
             predictor.set_noise(**point)
             scores.append(forecast_nll(predictor, train))
         best = int(np.argmin(scores))  # the first of equals, as the grid orders them
