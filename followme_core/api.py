@@ -727,6 +727,28 @@ def whatif_candidates(
     return [base, *others, *(edited_candidates(base.plan, edits, include_base=False) if edits else [])]
 
 
+def recorded_plan(
+    recording: str | Path, start_frame: int, pred_len: int, edits: Mapping[str, float] | None = None, frame_rate: float = 10.0
+) -> LeadPlan:
+    """``followme plan``: the lead's recorded plan of the window of ``recording`` whose first observed frame
+    is ``start_frame`` (as ``scene_from_recording`` cuts it), edited by ``edits`` (edit name -> one value,
+    see ``followme_core.plan_edits``), for a plan file ``followme whatif --plan`` and ``predict --lead-plan`` read."""
+    from followme_core.whatif import edited_candidates
+
+    plan = scene_from_recording(recording, start_frame, pred_len, frame_rate).lead_plan
+    if not edits:
+        return plan
+    (edited,) = edited_candidates(plan, {name: [value] for name, value in edits.items()}, include_base=False)
+    return edited.plan
+
+
+def write_plan(plan: LeadPlan, out: str | Path) -> None:
+    """Write ``plan`` (one window) as a plan file (space-time JSON form, docs/lead-plan.md)."""
+    from followme_core.lead_plan import plan_to_dict
+
+    atomic_write_bytes(Path(out), json.dumps(plan_to_dict(plan)).encode())
+
+
 def plot_whatif(scene: Scene, plans: Sequence[LeadPlan], results: Sequence[WhatIfResult], out: str | Path, title: str = "") -> None:
     """Each candidate's lead path and predicted ego samples on the map of ``scene`` (``followme whatif --plot``)."""
     from followme_core.scoring.plotting import plot_whatif as draw

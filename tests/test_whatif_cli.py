@@ -202,3 +202,33 @@ def test_predictor_options_reach_the_predictor_and_a_turn_taken_wider_moves_a_la
     tracing, keeping = lateral(), lateral("--predictor-option", "lane_keeping=0.5")
     assert keeping["recorded"] == pytest.approx(tracing["recorded"])  # the recorded plan drives its lane's centre
     assert keeping["turn_radius_scale=1.5"] > tracing["turn_radius_scale=1.5"] + 0.5
+
+
+def test_the_plan_command_writes_the_recorded_plan_and_its_edits(recording, tmp_path):
+    """`followme plan` writes what whatif's own candidates are: the recorded plan, and an edit of it."""
+    for name, extra in (("as-recorded.json", []), ("wider.json", ["--shift-lateral", "2"])):
+        args = ["plan", "--recording", str(recording), "--frame", str(FRAME), "--horizon", "3s", "--out", str(tmp_path / name), *extra]
+        result = CliRunner().invoke(cli, args, catch_exceptions=False)
+        assert result.exit_code == 0, result.output
+    plans = ["--plan", str(tmp_path / "as-recorded.json"), "--plan", str(tmp_path / "wider.json")]
+    both = run(
+        "--predictor",
+        "lagged-plan",
+        "--recording",
+        str(recording),
+        "--frame",
+        str(FRAME),
+        "--horizon",
+        "3s",
+        *plans,
+        "--shift-lateral",
+        "2",
+        "--json",
+    )
+    assert both.exit_code == 0, both.output
+    candidates = {c["label"]: c["measures"] for c in json.loads(both.stdout)["candidates"]}
+    assert list(candidates) == ["recorded", "as-recorded", "wider", "shift_lateral=2"]
+    assert (
+        candidates["as-recorded"] == candidates["recorded"]
+        and candidates["wider"] == candidates["shift_lateral=2"] != candidates["recorded"]
+    )
