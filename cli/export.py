@@ -41,12 +41,21 @@ from .options import (
     show_default=True,
     help="Precision of the graph (float64 keeps ONNX within 1e-4 ft of torch for outputs of hundreds of feet).",
 )
+@click.option(
+    "--exporter",
+    type=click.Choice(["torchscript", "dynamo"]),
+    default="torchscript",
+    show_default=True,
+    help="torch's ONNX exporter: torchscript (legacy, fast) or dynamo (torch.export; needs onnxscript, 7-80x slower to export).",
+)
 @samples_option
 @seed_option
 @json_option
 @dataset_options
 @expected_errors
-def export(checkpoint, predictor_name, predictor_options, horizon, out, run_evaluation, dtype, num_samples, seed, as_json, data) -> None:
+def export(
+    checkpoint, predictor_name, predictor_options, horizon, out, run_evaluation, dtype, exporter, num_samples, seed, as_json, data
+) -> None:
     """Export to ONNX (noise as an explicit input, dynamic batch, vehicle and sample axes), check the
     graph with onnx's checker, and write the model card the runtime verifies."""
     if (checkpoint is None) == (predictor_name is None):
@@ -66,6 +75,7 @@ def export(checkpoint, predictor_name, predictor_options, horizon, out, run_eval
         seed,
         command_line(),
         predictor_options,
+        exporter,
     )
     candidates = f", its candidate-plans graph {Path(out).parent / card['candidates']['file']}" if "candidates" in card else ""
     click.echo(f"followme: wrote {out}{candidates} and its card {api.card_path(out)}", err=True)

@@ -318,6 +318,7 @@ def export_model(
     seed: int = 0,
     command: str = "",
     predictor_options: dict[str, Any] | None = None,
+    exporter: str = "torchscript",
 ) -> dict[str, Any]:
     """``followme export``: a trained run (``checkpoint``) or an untrained ``predictor`` at ``horizon``
     to the ONNX graph ``out``, scored on the test split when ``score``, and its card written once beside it. Returns the card."""
@@ -348,6 +349,7 @@ def export_model(
         {"dataset": dataset.name, **extra},
         dtype,
         card_file=False,
+        exporter=exporter,
     )
     if score:
         # Every metric by name: one the data lacks the context for is an error rather than left off the card.

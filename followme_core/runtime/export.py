@@ -6,10 +6,12 @@ Needs the ``train`` extra (torch, onnx). What an exportable predictor has is
 
 from __future__ import annotations
 
+import importlib.util
 import inspect
 import io
 import json
 import subprocess
+import tempfile
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
@@ -17,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from followme_core import __version__
-from followme_core.errors import OptionError
+from followme_core.errors import MissingDependencyError, OptionError
 from followme_core.interfaces import ExportablePredictor, Predictor
 from followme_core.paths import CHECKOUT_ROOT, atomic_write_bytes
 from followme_core.runtime import CARD_FORMAT, INPUTS, OUTPUT, OUTPUT_KINDS, candidates_path, card_path
@@ -62,25 +64,46 @@ CANDIDATES_CONTRACT = (
 )
 
 
-def _graph(module: Any, example: dict[str, Any], names: list[str], shapes: dict[str, dict[str, Any]]) -> Any:
-    """``module`` traced on ``example``'s inputs ``names`` to an ONNX model, with ``shapes``' named dimensions dynamic, checked by onnx."""
+#: The torch ONNX exporters ``export_onnx`` can use. ``torchscript`` (torch's legacy exporter) is the
+#: default: on the shipped models the ``dynamo`` exporter (torch.export; needs onnxscript) gives graphs
+#: within the same parity bound, but takes 7-80 times as long to export (docs/onnx.md).
+EXPORTERS = ("torchscript", "dynamo")
+
+
+def _graph(module: Any, example: dict[str, Any], names: list[str], shapes: dict[str, dict[str, Any]], exporter: str = "torchscript") -> Any:
+    """``module`` traced on ``example``'s inputs ``names`` to an ONNX model by ``exporter``, with ``shapes``' named
+    dimensions dynamic, checked by onnx."""
+    import warnings
+
     import onnx
     import torch
 
     dynamic = {name: {i: d for i, d in enumerate(shapes[name]["shape"]) if isinstance(d, str)} for name in [*names, OUTPUT]}
-    buffer = io.BytesIO()
+    args = tuple(example[name] for name in names)
     with torch.no_grad():
-        torch.onnx.export(
-            module,
-            tuple(example[name] for name in names),
-            buffer,
-            input_names=names,
-            output_names=[OUTPUT],
-            dynamic_axes=dynamic,
-            opset_version=OPSET,
-            dynamo=False,
-        )
-    model = onnx.load_from_string(buffer.getvalue())
+        if exporter == "dynamo":
+            dims: dict[str, Any] = {}
+            dynamic_shapes = tuple({i: dims.setdefault(d, torch.export.Dim(d)) for i, d in dynamic[name].items()} for name in names)
+            with tempfile.TemporaryDirectory() as folder:  # it saves large graphs beside the file, so not to a buffer
+                path = Path(folder) / "graph.onnx"
+                torch.onnx.export(
+                    module, args, path, input_names=names, output_names=[OUTPUT], dynamic_shapes=dynamic_shapes,
+                    opset_version=OPSET, dynamo=True, verbose=False,
+                )  # fmt: skip
+                model = onnx.load(path)
+        else:
+            buffer = io.BytesIO()
+            with warnings.catch_warnings():
+                # The legacy exporter's own notice that it is legacy: kept deliberately (EXPORTERS above).
+                warnings.filterwarnings(
+                    "ignore", message="You are using the legacy TorchScript-based ONNX export", category=DeprecationWarning
+                )
+                warnings.filterwarnings("ignore", message="The feature will be removed", category=DeprecationWarning)
+                torch.onnx.export(
+                    module, args, buffer, input_names=names, output_names=[OUTPUT], dynamic_axes=dynamic,
+                    opset_version=OPSET, dynamo=False,
+                )  # fmt: skip
+            model = onnx.load_from_string(buffer.getvalue())
     onnx.checker.check_model(model, full_check=True)
     return model
 
@@ -103,10 +126,12 @@ def export_onnx(
     extra_card: dict[str, Any] | None = None,
     dtype: str = "float32",
     card_file: bool = True,
+    exporter: str = "torchscript",
 ) -> dict[str, Any]:
     """Write ``out`` (.onnx) and, with ``card_file``, its card (.json); returns the card. The graph is checked with onnx's checker.
 
-    ``dtype`` (float32 or float64) is the precision of the graph's floating inputs and output. A plan
+    ``dtype`` (float32 or float64) is the precision of the graph's floating inputs and output; ``exporter``
+    one of ``EXPORTERS``. A plan
     model whose predictor has a ``candidates_module`` (see ``followme_core.runtime``) also gets its
     candidate-plans graph, ``NAME.candidates.onnx``, named in the card's ``candidates``.
     """
@@ -117,6 +142,10 @@ def export_onnx(
         raise OptionError(f"predictor {predictor.name!r} cannot be exported to ONNX (it has no export_module and noise_dims)")
     if dtype not in ("float32", "float64"):
         raise OptionError(f"dtype: {dtype!r} is not one of float32, float64")
+    if exporter not in EXPORTERS:
+        raise OptionError(f"exporter: {exporter!r} is not one of {', '.join(EXPORTERS)}")
+    if exporter == "dynamo" and importlib.util.find_spec("onnxscript") is None:
+        raise MissingDependencyError("the dynamo exporter needs onnxscript, which no extra installs: pip install onnxscript")
     float_type = getattr(torch, dtype)
     module = predictor.export_module(obs_len, pred_len).eval().to(float_type)
     noise_dims = tuple(int(d) for d in predictor.noise_dims(pred_len))
@@ -141,13 +170,15 @@ def export_onnx(
         "plan_valid": torch.ones(2, plan_frames, dtype=float_type),
         "noise": torch.randn(2, 4, *noise_dims, dtype=float_type),
     }
-    model = _graph(module, example, used, shapes)
+    model = _graph(module, example, used, shapes, exporter)
     candidates_module = getattr(predictor, "candidates_module", None) if plan_frames else None
     candidates = None
     if candidates_module is not None:
         candidate_shapes = _candidate_shapes(shapes)
         plans = {"plan": example["plan"][:, None].repeat(1, 3, 1, 1), "plan_valid": example["plan_valid"][:, None].repeat(1, 3, 1)}
-        candidates = _graph(candidates_module(obs_len, pred_len).eval().to(float_type), {**example, **plans}, used, candidate_shapes)
+        candidates = _graph(
+            candidates_module(obs_len, pred_len).eval().to(float_type), {**example, **plans}, used, candidate_shapes, exporter
+        )
     card = {
         "format": CARD_FORMAT,
         "predictor": predictor.name,
@@ -193,7 +224,7 @@ def export_onnx(
             "seeding": "followme_core.seeding.standard_normal(seed, batch, (samples, *dims)), keyed per window",
         },
         "opset": OPSET,
-        "exported_with": {"torch": torch.__version__, "onnx": onnx.__version__},
+        "exported_with": {"torch": torch.__version__, "onnx": onnx.__version__, "exporter": exporter},
         "followme_version": __version__,
         "commit": git_commit(),
         "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
