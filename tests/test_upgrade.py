@@ -79,3 +79,20 @@ def test_config_changes_tells_added_defaults_from_changes():
 
 def test_field_defaults_are_the_dataclass_defaults():
     assert field_defaults(LoopSettings)["drop_last"] is False and "epochs" not in field_defaults(LoopSettings)
+
+
+def test_a_model_file_of_another_format_names_the_version_that_made_it(tmp_path):
+    from followme_core.train.loop import load_network, save_network
+
+    save_network(tmp_path, "net", {"format": "net/1"}, {"w": torch.zeros(1)})
+    (tmp_path / "run.json").write_text(json.dumps({"followme_version": "0.1.0"}))
+    with pytest.raises(CheckpointError, match=r"format 'net/1' \(made by followme 0\.1\.0\), this version reads 'net/2'"):
+        load_network(tmp_path, "net", "net/2")
+
+
+def test_a_window_cache_records_the_version_that_wrote_it(tmp_path):
+    from followme_core.data.cache import META_FILE, save_windows
+    from followme_core.interfaces import FilterReport, Windows
+
+    save_windows(tmp_path / "entry", Windows(example_batch(3), {"pred_len": 12}, FilterReport(3)))
+    assert json.loads((tmp_path / "entry" / META_FILE).read_text())["followme_version"] == followme_core.__version__

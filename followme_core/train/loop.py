@@ -140,7 +140,13 @@ def load_network(run_dir: Path, stem: str, file_format: str) -> tuple[dict[str, 
     except (KeyError, TypeError, ValueError) as exc:
         raise CheckpointError(f"{file}: no network record ({type(exc).__name__}: {exc})") from None
     if found != file_format:
-        raise CheckpointError(f"{file}: format {found!r}, expected {file_format!r}")
+        try:
+            made_by = f"followme {json.loads((Path(run_dir) / 'run.json').read_text())['followme_version']}"
+        except (OSError, ValueError, KeyError, TypeError):
+            made_by = "another followme version"
+        raise CheckpointError(
+            f"{file}: format {found!r} (made by {made_by}), this version reads {file_format!r}: train it again or use that version"
+        )
     return record, content["state_dict"]
 
 
