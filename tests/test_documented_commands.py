@@ -36,11 +36,8 @@ def runnable(block: str) -> str:
     return "\n".join(lines)
 
 
-BLOCKS = [(page, number, block) for page in PAGES for number, block in enumerate(bash_blocks(page), 1)]
-
-
 def test_every_page_has_its_commands():
-    assert {page for page, _, _ in BLOCKS} == set(PAGES)
+    assert all(bash_blocks(page) for page in PAGES)
 
 
 def test_a_train_command_is_shortened_and_a_comment_dropped():
@@ -51,8 +48,9 @@ def test_a_train_command_is_shortened_and_a_comment_dropped():
 
 @pytest.mark.slow
 @pytest.mark.real_data
-@pytest.mark.parametrize(("page", "number", "block"), BLOCKS, ids=[f"{p}-block-{n}" for p, n, _ in BLOCKS])
-def test_the_commands_run_as_written(page, number, block, real_data, tmp_path):
+@pytest.mark.parametrize("page", PAGES)
+def test_the_commands_run_as_written(page, real_data, tmp_path):
+    """The page's blocks in order in one folder, as a reader goes down the page."""
     (tmp_path / "models_onnx").symlink_to(ROOT / "models_onnx")
     user_data = tmp_path / "home" / ".local" / "share" / "followme"
     user_data.mkdir(parents=True)
@@ -67,6 +65,7 @@ def test_the_commands_run_as_written(page, number, block, real_data, tmp_path):
         "OMP_NUM_THREADS": "1",
     }
     env.pop("FOLLOWME_DATA", None)  # the data where a user's is, not where this machine's tests point
-    script = runnable(block)
-    result = subprocess.run(["bash", "-euo", "pipefail", "-c", script], cwd=tmp_path, env=env, capture_output=True, text=True)
-    assert result.returncode == 0, f"{page} block {number} failed:\n{script}\n--- stderr ---\n{result.stderr[-3000:]}"
+    for number, block in enumerate(bash_blocks(page), 1):
+        script = runnable(block)
+        result = subprocess.run(["bash", "-euo", "pipefail", "-c", script], cwd=tmp_path, env=env, capture_output=True, text=True)
+        assert result.returncode == 0, f"{page} block {number} failed:\n{script}\n--- stderr ---\n{result.stderr[-3000:]}"
