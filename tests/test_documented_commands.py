@@ -20,8 +20,13 @@ NOT_RUN = {
 }
 
 
+def blocks(page: str) -> list[tuple[str, str]]:
+    """The page's ```bash and ```python blocks, in page order, as (language, text)."""
+    return re.findall(r"^```(bash|python)\n(.*?)^```", (ROOT / page).read_text(), flags=re.S | re.M)
+
+
 def bash_blocks(page: str) -> list[str]:
-    return re.findall(r"^```bash\n(.*?)^```", (ROOT / page).read_text(), flags=re.S | re.M)
+    return [text for language, text in blocks(page) if language == "bash"]
 
 
 def runnable(block: str) -> str:
@@ -50,7 +55,7 @@ def test_a_train_command_is_shortened_and_a_comment_dropped():
 @pytest.mark.real_data
 @pytest.mark.parametrize("page", PAGES)
 def test_the_commands_run_as_written(page, real_data, tmp_path):
-    """The page's blocks in order in one folder, as a reader goes down the page."""
+    """The page's shell and Python blocks in order in one folder, as a reader goes down the page."""
     (tmp_path / "models_onnx").symlink_to(ROOT / "models_onnx")
     user_data = tmp_path / "home" / ".local" / "share" / "followme"
     user_data.mkdir(parents=True)
@@ -65,7 +70,8 @@ def test_the_commands_run_as_written(page, real_data, tmp_path):
         "OMP_NUM_THREADS": "1",
     }
     env.pop("FOLLOWME_DATA", None)  # the data where a user's is, not where this machine's tests point
-    for number, block in enumerate(bash_blocks(page), 1):
-        script = runnable(block)
-        result = subprocess.run(["bash", "-euo", "pipefail", "-c", script], cwd=tmp_path, env=env, capture_output=True, text=True)
+    for number, (language, block) in enumerate(blocks(page), 1):
+        script = runnable(block) if language == "bash" else block
+        command = ["bash", "-euo", "pipefail", "-c", script] if language == "bash" else [sys.executable, "-c", script]
+        result = subprocess.run(command, cwd=tmp_path, env=env, capture_output=True, text=True)
         assert result.returncode == 0, f"{page} block {number} failed:\n{script}\n--- stderr ---\n{result.stderr[-3000:]}"
