@@ -14,6 +14,7 @@ The built-in plugins run the same checks (tests/test_conformance.py).
 from __future__ import annotations
 
 import copy
+import warnings
 from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import replace
@@ -273,19 +274,22 @@ def check_metric(make_metric: Callable[[], Metric], batch: Batch | None = None, 
         "it averages per-batch means; accumulate sums and counts instead",
     )
 
+    # Checks added in 0.2.0, which metrics written to 0.1's docs do not pass: a DeprecationWarning for one
+    # minor release (docs/versions.md), an AssertionError from 0.3.0.
     for what, bad in (("length", truth[:, :-2]), ("batch size", truth[:-1])):
         try:
             metric.update(samples, bad, context) if metric.context_fields else metric.update(samples, bad)
         except FollowMeError:
             continue
         except Exception as exc:
-            raise AssertionError(
-                f"{name}: update() given truth of another {what} raised {type(exc).__name__} ({exc}), "
-                "not a one-line FollowMeError; check inputs with followme_core.check_samples"
-            ) from None
-        raise AssertionError(
-            f"{name}: update() accepted truth of another {what} ({bad.shape} against samples {samples.shape}); "
-            "check inputs with followme_core.check_samples"
+            problem = f"raised {type(exc).__name__} ({exc}), not a one-line FollowMeError"
+        else:
+            problem = f"accepted it ({bad.shape} against samples {samples.shape})"
+        warnings.warn(
+            f"{name}: update() given truth of another {what} {problem}; check inputs with followme_core.check_samples "
+            "(check_metric fails here from followme 0.3.0)",
+            DeprecationWarning,
+            stacklevel=2,
         )
 
 

@@ -126,8 +126,12 @@ def test_conformance_catches_a_metric_averaging_per_batch_means():
 
 
 def test_conformance_catches_a_metric_without_input_checks():
-    with pytest.raises(AssertionError, match=r"update\(\) accepted truth of another (length|batch size)"):
+    """A check 0.2.0 added: a DeprecationWarning, pointing at the caller, until 0.3.0 makes it fail."""
+    with pytest.warns(
+        DeprecationWarning, match=r"update\(\) given truth of another (length|batch size) .*fails here from followme 0\.3\.0"
+    ) as caught:
         check_metric(UncheckedADE)
+    assert caught[0].filename == __file__
 
 
 def test_conformance_catches_state_kept_outside_add_state():
