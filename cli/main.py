@@ -39,7 +39,7 @@ def cli() -> None:
 
 
 def _add_builtin_commands() -> None:
-    from . import analyze, calibrate, data, evaluate, export, imports, plot, plugins, predict, score, simulate, train, whatif
+    from . import analyze, calibrate, data, evaluate, export, imports, plan, plot, plugins, predict, score, simulate, train, whatif
 
     commands = (
         plugins.plugins,
@@ -55,6 +55,7 @@ def _add_builtin_commands() -> None:
         imports.import_command,
         whatif.whatif,
         simulate.simulate,
+        plan.plan,
     )
     for command in commands:
         cli.add_command(command)

@@ -14,6 +14,7 @@ import importlib.util
 import inspect
 import json
 import os
+import shlex
 import sys
 from contextlib import nullcontext
 from collections.abc import Callable, Mapping, Sequence
@@ -45,7 +46,6 @@ from followme_core.metric_context import MetricContext
 from followme_core.paths import atomic_write_bytes, check_writable, write_json  # noqa: F401 (check_writable: for the CLI)
 from followme_core.plugin_system.manager import KINDS, get_plugin_manager
 from followme_core.runtime import card_path, model_scene, read_scene  # noqa: F401 (for the CLI and notebooks)
-from followme_core.runtime.export import export_model  # noqa: F401 (followme export)
 from followme_core.sample_spread import LATERAL_SCALE_GRID, ROUTE_SNAP_GRID, SPREAD_GRID, calibrate
 from followme_core.scoring.displacement import best_of_k_ade
 from followme_core.scoring.evaluation import evaluate as score_windows
@@ -329,6 +329,88 @@ def read_run(path: str | Path) -> dict[str, Any]:
         raise CheckpointError(f"{file}: damaged ({exc})") from None
 
 
+def export_model(
+    out: str | Path,
+    checkpoint: str | Path | None = None,
+    predictor: str | None = None,
+    horizon: str | None = None,
+    dataset_options: dict[str, Any] | None = None,
+    dtype: str = "float32",
+    score: bool = True,
+    num_samples: int = 20,
+    seed: int = 0,
+    command: str = "",
+    predictor_options: dict[str, Any] | None = None,
+    exporter: str = "torchscript",
+) -> dict[str, Any]:
+    """``followme export``: a trained run (``checkpoint``) or an untrained ``predictor`` at ``horizon``
+    to the ONNX graph ``out``, scored on the test split when ``score``, and its card written once beside it. Returns the card."""
+    from followme_core.runtime import OnnxPredictor, export
+
+    if (checkpoint is None) == (predictor is None):
+        raise OptionError("export: give exactly one of a checkpoint (a run folder) or a predictor name")
+    options = dict(dataset_options or {})
+    extra: dict[str, Any] = {}
+    if checkpoint is not None:
+        run = read_run(checkpoint)
+        predictor, horizon = run["predictor"], run["config"]["horizon"]
+        options["name"] = run["dataset"]
+        extra = {"source_checkpoint": str(checkpoint), "training_command": run.get("command"), "training_summary": run.get("summary")}
+    elif horizon is None:
+        raise OptionError("export: a horizon is needed with a predictor name")
+    dataset = open_dataset(options.pop("name", "followme"), **options)
+    model = create_predictor(predictor, checkpoint, dataset.frame_rate, dataset.length_unit, **(predictor_options or {}))
+    out = Path(out)
+    windows = dataset.windows("test", horizon)
+    card = export.export_onnx(
+        model,
+        out,
+        horizon,
+        windows.protocol["obs_len"],
+        dataset.pred_len(horizon),
+        dataset.frame_rate,
+        {"dataset": dataset.name, "neighbour_radius": windows.protocol["neighbour_radius"], **extra},
+        dtype,
+        card_file=False,
+        exporter=exporter,
+    )
+    if score:
+        # Every metric by name: one the data lacks the context for is an error rather than left off the card.
+        metrics = get_plugin_manager().names("metric")
+        result = evaluate(OnnxPredictor(out, card=card), dataset, "test", horizon, metrics, num_samples, seed).report
+        card["test_metrics"] = {
+            "split": "test",
+            "n_windows": result["n_windows"],
+            "num_samples": num_samples,
+            "seed": seed,
+            "protocol": result["protocol"],
+            "metrics": result["metrics"],
+            "units": result["units"],
+            "measured_with": shlex.join(
+                [
+                    "followme",
+                    "eval",
+                    "--predictor",
+                    "onnx",
+                    "--model",
+                    str(out),
+                    "--horizon",
+                    horizon,
+                    "--dataset",
+                    dataset.name,
+                    "--samples",
+                    str(num_samples),
+                    "--seed",
+                    str(seed),
+                    "--json",
+                ]
+            ),
+        }
+    card["export_command"] = command
+    export.write_card(out, card)  # once, complete
+    return card
+
+
 # The commands' work, callable from Python (a notebook) as the CLI calls it.
 
 
@@ -395,7 +477,8 @@ def evaluate(
     data lacks the context for is an OptionError. ``progress(done, total)`` hears after each batch how many of
     the split's windows are scored.
 
-    >>> api.evaluate("kalman", "synthetic", horizon="3s").report["metrics"]["ade"]  # feet
+    Examples:
+        >>> api.evaluate("kalman", "synthetic", horizon="3s").report["metrics"]["ade"]  # feet
     """
     data = _dataset(dataset)
     model = _predictor(predictor, data)
@@ -667,30 +750,6 @@ def whatif_candidates(
     from followme_core.whatif import edited_candidates
 
     return [base, *others, *(edited_candidates(base.plan, edits, include_base=False) if edits else [])]
-
-
-def training_plan_variation(model_path: str | Path | None = None, run_dir: str | Path | None = None) -> dict[str, Any] | None:
-    """The plan variation a model was trained on, ``{"ranges": {edit: [low, high]}, "source": ...}``, for flagging
-    ``whatif`` edits outside it: the model card's ``plan_variation`` where the card (of ``model_path``) has one,
-    else the ``plan_variation`` of the data set its card or run (``run_dir``'s run.json) names; None for an
-    untrained predictor or a data set that does not say."""
-    if model_path is not None:
-        from followme_core.runtime import read_card
-
-        record, origin = read_card(Path(model_path)), f"model card {card_path(Path(model_path))}"
-    elif run_dir is not None:
-        record, origin = read_run(run_dir), f"run {run_dir}"
-    else:
-        return None
-    if record.get("plan_variation"):
-        return {"ranges": {k: list(v) for k, v in record["plan_variation"].items()}, "source": origin}
-    name = record.get("dataset")
-    manager = get_plugin_manager()
-    entry = manager.get("dataset", name) if isinstance(name, str) and name in manager.names("dataset") else None
-    variation = getattr(entry.factory, "plan_variation", None) if entry is not None else None
-    if variation is None:
-        return None
-    return {"ranges": {k: list(v) for k, v in variation.items()}, "source": f"data set {name!r} ({origin} names it)"}
 
 
 def plot_whatif(scene: Scene, plans: Sequence[LeadPlan], results: Sequence[WhatIfResult], out: str | Path, title: str = "") -> None:

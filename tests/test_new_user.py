@@ -74,7 +74,7 @@ def test_commands_that_need_an_extra_say_which_in_one_line(tmp_path, args, comma
     assert proc.returncode == 1 and "Traceback" not in proc.stderr, proc.stderr
     line = proc.stderr.strip().splitlines()[-1]
     module = "torch" if command != "export" else "onnx"
-    assert f"`followme {command}` needs " in line and f"pip install 'followme[{extra}]'" in line, line
+    assert f"`followme {command}` needs " in line and f"pip install 'followme-drive[{extra}]'" in line, line
     assert module in line or "torch" in line
 
 
@@ -237,11 +237,11 @@ def test_the_default_thread_count_leaves_cores_free():
     assert default_threads() >= 1 and default_threads(workers=64) == 1
 
 
-# 10. The README shows how to make every file its commands read.
+# 10. Getting started shows how to make every file its commands read.
 
 
 def readme_block(after: str) -> str:
-    text = (ROOT / "README.md").read_text()
+    text = (ROOT / "docs" / "getting-started.md").read_text()
     start = text.index("```bash\n", text.index(after)) + len("```bash\n")
     return text[start : text.index("```", start)]
 

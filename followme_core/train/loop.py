@@ -29,7 +29,7 @@ import json
 import sys
 import time
 from collections.abc import Callable, Mapping
-from dataclasses import asdict, dataclass, field
+from dataclasses import MISSING, asdict, dataclass, field, fields, is_dataclass
 from pathlib import Path
 from typing import Any
 
@@ -37,6 +37,7 @@ import numpy as np
 import torch
 
 from followme_core.train import CONFIG_FILE, LOG_FILE, STATE_FILE
+from followme_core import __version__
 from followme_core.train.distributed import rank_and_world_size
 from followme_core.errors import CheckpointError, MissingDependencyError, OptionError, TrainingDivergedError
 from followme_core.paths import atomic_write_bytes
@@ -108,6 +109,16 @@ def read_torch_file(file: Path) -> dict[str, Any]:
     return content
 
 
+def unfinished_run(run_dir: Path) -> str:
+    """What to say of a run folder whose training has not finished (a checkpoint to resume, no model yet)."""
+    try:
+        done = len((run_dir / LOG_FILE).read_text().splitlines())
+        of = f" of {json.loads((run_dir / CONFIG_FILE).read_text())['loop']['epochs']}"
+    except (OSError, ValueError, KeyError, TypeError):
+        done, of = "?", ""
+    return f"{run_dir}: unfinished ({done}{of} epochs): finish it with the same `followme train` and --resume, then use it"
+
+
 def save_network(run_dir: Path, stem: str, record: Mapping[str, Any], state_dict: Mapping[str, torch.Tensor]) -> None:
     """``STEM.pt`` (the state dict with the JSON ``record`` that rebuilds the network) and a readable ``STEM.json``."""
     run_dir = Path(run_dir)
@@ -118,6 +129,8 @@ def save_network(run_dir: Path, stem: str, record: Mapping[str, Any], state_dict
 def load_network(run_dir: Path, stem: str, file_format: str) -> tuple[dict[str, Any], dict[str, torch.Tensor]]:
     """The record and state dict ``save_network`` wrote; CheckpointError when missing, damaged or of another format."""
     file = Path(run_dir) / f"{stem}.pt"
+    if not file.exists() and (Path(run_dir) / STATE_FILE).exists():
+        raise CheckpointError(unfinished_run(Path(run_dir)))
     content = read_torch_file(file)
     try:
         record = json.loads(content["record"])
@@ -125,7 +138,13 @@ def load_network(run_dir: Path, stem: str, file_format: str) -> tuple[dict[str, 
     except (KeyError, TypeError, ValueError) as exc:
         raise CheckpointError(f"{file}: no network record ({type(exc).__name__}: {exc})") from None
     if found != file_format:
-        raise CheckpointError(f"{file}: format {found!r}, expected {file_format!r}")
+        try:
+            made_by = f"followme {json.loads((Path(run_dir) / 'run.json').read_text())['followme_version']}"
+        except (OSError, ValueError, KeyError, TypeError):
+            made_by = "another followme version"
+        raise CheckpointError(
+            f"{file}: format {found!r} (made by {made_by}), this version reads {file_format!r}: train it again or use that version"
+        )
     return record, content["state_dict"]
 
 
@@ -171,6 +190,17 @@ class _Progress:
     def __init__(self, epochs: int, steps: int) -> None:
         self.epochs, self.steps = epochs, steps
         self.live = sys.stderr.isatty()
+        self.started, self.first_epoch = time.perf_counter(), None
+
+    def time_left(self, epoch: int) -> str:
+        """The time the epochs after ``epoch`` will take at this process's mean epoch time so far."""
+        if self.first_epoch is None:
+            self.first_epoch = epoch
+        left = self.epochs - epoch - 1
+        if left == 0:
+            return ""
+        seconds = (time.perf_counter() - self.started) / (epoch - self.first_epoch + 1) * left
+        return f", about {seconds / 60:.0f} min left" if seconds >= 90 else f", about {seconds:.0f} s left"
 
     def step(self, epoch: int, step: int, loss: float) -> None:
         if self.live:
@@ -179,7 +209,8 @@ class _Progress:
 
     def epoch(self, record: Mapping[str, Any], best_epoch: int) -> None:
         scores = "  ".join(f"val {k} {v:.3f}" for k, v in record["val"].items())
-        line = f"epoch {record['epoch'] + 1}/{self.epochs} loss {record['loss']:.4g}  {scores}  (best epoch {best_epoch + 1})"
+        left = self.time_left(record["epoch"])
+        line = f"epoch {record['epoch'] + 1}/{self.epochs} loss {record['loss']:.4g}  {scores}  (best epoch {best_epoch + 1}{left})"
         print(("\r" if self.live else "") + line + "\x1b[K" * self.live, file=sys.stderr, flush=True)
 
 
@@ -213,23 +244,28 @@ def fit(
     run_config: Mapping[str, Any] | None = None,
     selection: Selection | None = None,
     check: Validation | None = None,
+    run_config_defaults: Mapping[str, Any] | None = None,
 ) -> FitResult:
     """Train ``model`` on ``train`` and keep the model ``selection`` (default: best ``ade`` on validation) picks.
 
     ``validate()`` scores the model after every epoch; within-epoch checks (``selection.checks_after``)
     score it with ``check()`` (default ``validate``). ``run_config`` (JSON-ready) is saved beside the
     log together with ``settings``, ``selection`` and ``seed``; with ``resume`` the run continues from
-    ``run_dir``'s last checkpoint, which must have been made with the same configuration. Returns
-    with the kept model's weights loaded.
+    ``run_dir``'s last checkpoint, which must have been made with the same configuration, except for
+    settings the version that made it did not have, where the current value is that setting's
+    default (``run_config_defaults``, the loop's own from ``LoopSettings``): a later release adds a
+    setting with the default that does what the earlier ones did. Returns with the kept model's
+    weights loaded.
     """
     started = time.perf_counter()
     selection = selection or BestOnValidation()
     rank, world_size = rank_and_world_size()
     run_dir = Path(run_dir)
     config = {"loop": asdict(settings), "selection": selection.describe(), "seed": seed, "train_windows": len(train), **(run_config or {})}
+    defaults = {"loop": field_defaults(LoopSettings), **(run_config_defaults or {})}
     optimizer = make_optimizer(model, settings)
     scheduler = make_scheduler(optimizer, settings)
-    history, kept = _start(run_dir, config, model, optimizer, scheduler, resume, write=rank == 0)
+    history, kept = _start(run_dir, config, defaults, model, optimizer, scheduler, resume, write=rank == 0)
     resumed_from = len(history)
     epochs = _Epochs(model, loss, train, settings, selection, check or validate, seed, run_dir / STATE_FILE)
     progress = _Progress(settings.epochs, len(epochs.starts)) if rank == 0 else None
@@ -341,6 +377,7 @@ def _scores(validate: Validation, required: str | None) -> dict[str, float]:
 def _start(
     run_dir: Path,
     config: Mapping[str, Any],
+    defaults: Mapping[str, Any],
     model: torch.nn.Module,
     optimizer: torch.optim.Optimizer,
     scheduler: torch.optim.lr_scheduler.LRScheduler,
@@ -349,7 +386,7 @@ def _start(
 ) -> tuple[list[dict[str, Any]], _Kept]:
     """The history and kept model to continue from: restored with ``resume``, else none (the config written)."""
     if resume:
-        return _restore(run_dir, config, model, optimizer, scheduler)
+        return _restore(run_dir, config, defaults, model, optimizer, scheduler)
     if (run_dir / STATE_FILE).exists():
         raise OptionError(f"{run_dir}: already holds a training run; pass --resume to continue it or choose another --out")
     if write:
@@ -370,6 +407,7 @@ def _save(
         run_dir / STATE_FILE,
         {
             "config": json.dumps(config, sort_keys=True),
+            "followme_version": __version__,
             "history": json.dumps(history),
             "best": json.dumps({"epoch": kept.epoch, "scores": kept.scores, "provisional": kept.provisional}),
             "model": model.state_dict(),
@@ -390,21 +428,45 @@ def _plot_curves(history: list[dict[str, Any]], out: Path) -> None:
         print(f"followme: no training curves ({exc})", file=sys.stderr)
 
 
-def _changed(saved: Mapping[str, Any], now: Mapping[str, Any], prefix: str = "") -> list[str]:
-    """The settings that differ, as dotted names down nested settings (``loop.epochs: 3 -> 5``)."""
-    lines = []
-    for key in sorted({*saved, *now}):
-        old, new = saved.get(key), json.loads(json.dumps(now.get(key), sort_keys=True))
-        if isinstance(old, Mapping) and isinstance(new, Mapping):
-            lines.extend(_changed(old, new, f"{prefix}{key}."))
-        elif old != new:
-            lines.append(f"{prefix}{key}: {json.dumps(old)} -> {json.dumps(new)}")
-    return lines
+def field_defaults(cls: type) -> dict[str, Any]:
+    """The declared defaults of dataclass ``cls``'s fields, JSON-ready (nested dataclasses as dicts), for ``fit``'s
+    ``run_config_defaults``; fields without a default are left out."""
+    defaults = {}
+    for f in fields(cls):
+        if f.default is not MISSING:
+            defaults[f.name] = asdict(f.default) if is_dataclass(f.default) else f.default
+        elif f.default_factory is not MISSING:
+            value = f.default_factory()
+            defaults[f.name] = asdict(value) if is_dataclass(value) else value
+        if is_dataclass(f.type) and isinstance(f.type, type):
+            defaults.setdefault(f.name, field_defaults(f.type))
+    return json.loads(json.dumps(defaults))
+
+
+def config_changes(
+    saved: Mapping[str, Any], current: Mapping[str, Any], defaults: Mapping[str, Any], where: str = ""
+) -> tuple[list[str], list[str]]:
+    """How ``current`` differs from the ``saved`` configuration of a run: (changed settings, as dotted names with
+    their saved and current values, ``loop.epochs: 3 -> 5``; settings the saved run lacks that ``current`` has at
+    their ``defaults``, as dotted names)."""
+    changed, added = [], []
+    for key in sorted({*saved, *current}):
+        name = f"{where}{key}"
+        if key not in saved and key in current and key in defaults and current[key] == defaults[key]:
+            added.append(name)
+        elif isinstance(saved.get(key), dict) and isinstance(current.get(key), dict):
+            more_changed, more_added = config_changes(saved[key], current[key], defaults.get(key) or {}, f"{name}.")
+            changed += more_changed
+            added += more_added
+        elif saved.get(key) != current.get(key):
+            changed.append(f"{name}: {json.dumps(saved.get(key))} -> {json.dumps(current.get(key))}")
+    return changed, added
 
 
 def _restore(
     run_dir: Path,
     config: Mapping[str, Any],
+    defaults: Mapping[str, Any],
     model: torch.nn.Module,
     optimizer: torch.optim.Optimizer,
     scheduler: torch.optim.lr_scheduler.LRScheduler,
@@ -416,10 +478,19 @@ def _restore(
     state = read_torch_file(state_file)
     try:
         saved_config = json.loads(state["config"])
-        if saved_config != json.loads(json.dumps(config, sort_keys=True)):
+        version = state.get("followme_version")
+        made_by = f"followme {version}" if version else "a followme before 0.2.0"
+        changed, added = config_changes(saved_config, json.loads(json.dumps(config, sort_keys=True)), defaults)
+        if changed and version != __version__:
+            finish = f"pip install 'followme-drive=={version}'" if version else "the version that made it"
             raise CheckpointError(
-                f"{run_dir}: --resume with other settings than the run was started with ({', '.join(_changed(saved_config, config))})"
+                f"{run_dir}: made by {made_by}, whose settings differ from this version's ({', '.join(changed)}): "
+                f"finish it with {finish} or start a new run"
             )
+        if changed:
+            raise CheckpointError(f"{run_dir}: --resume with other settings than the run was started with ({', '.join(changed)})")
+        if added:
+            print(f"followme: {run_dir} was made by {made_by}; resuming with {', '.join(added)} at their defaults", file=sys.stderr)
         history = json.loads(state["history"])
         best = json.loads(state["best"])
         model.load_state_dict(state["model"])
