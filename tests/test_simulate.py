@@ -515,7 +515,7 @@ def test_cli_plot_without_matplotlib_is_one_line_before_any_rollout(recording_fi
     monkeypatch.setitem(sys.modules, "matplotlib", None)
     monkeypatch.setattr(rollout, "_drive", lambda *a, **k: pytest.fail("simulated before the plot check"))
     result = run("--recording", str(recording_file), "--predictor", "drifting-plan", "--plot", str(tmp_path / "x.png"))
-    assert result.exit_code == 1 and "followme[plot]" in result.output and len(result.output.strip().splitlines()) == 1
+    assert result.exit_code == 1 and "followme-drive[plot]" in result.output and len(result.output.strip().splitlines()) == 1
 
 
 def test_simulate_runs_without_torch(drive, tmp_path):

@@ -1,6 +1,6 @@
 """``followme simulate --plot``: the route with the drivers' paths and the lead's, one panel per candidate.
 
-matplotlib is an optional extra (``pip install 'followme[plot]'``), imported only when drawing
+matplotlib is an optional extra (``pip install 'followme-drive[plot]'``), imported only when drawing
 (``scoring.plotting.new_figure`` says which extra is missing otherwise).
 """
 
