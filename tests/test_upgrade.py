@@ -67,14 +67,14 @@ def test_a_new_setting_away_from_its_default_names_the_version_that_made_the_run
 
 def test_a_changed_setting_of_this_version_is_refused_as_before(tmp_path):
     run(tmp_path, epochs=2)
-    with pytest.raises(CheckpointError, match=r"other settings than the run was started with \(recipe_settings\.old_weight\)"):
+    with pytest.raises(CheckpointError, match=r"other settings than the run was started with \(recipe_settings\.old_weight: 0\.5 -> 0\.7\)"):
         run(tmp_path, epochs=2, resume=True, recipe_settings={"old_weight": 0.7, "new_weight": 1.0})
 
 
 def test_config_changes_tells_added_defaults_from_changes():
     saved = {"a": 1, "nested": {"x": 1}}
     current = {"a": 1, "b": 2, "c": 3, "nested": {"x": 1, "y": 0}}
-    assert config_changes(saved, current, {"b": 2, "c": 0, "nested": {"y": 0}}) == (["c"], ["b", "nested.y"])
+    assert config_changes(saved, current, {"b": 2, "c": 0, "nested": {"y": 0}}) == (["c: unset -> 3"], ["b", "nested.y"])
 
 
 def test_field_defaults_are_the_dataclass_defaults():

@@ -459,7 +459,8 @@ def config_changes(
             changed += more_changed
             added += more_added
         elif saved.get(key) != current.get(key):
-            changed.append(f"{name}: {json.dumps(saved.get(key))} -> {json.dumps(current.get(key))}")
+            was, now = (json.dumps(d[key]) if key in d else "unset" for d in (saved, current))
+            changed.append(f"{name}: {was} -> {now}")
     return changed, added
 
 
