@@ -752,6 +752,52 @@ def whatif_candidates(
     return [base, *others, *(edited_candidates(base.plan, edits, include_base=False) if edits else [])]
 
 
+def training_plan_variation(model_path: str | Path | None = None, run_dir: str | Path | None = None) -> dict[str, Any] | None:
+    """The plan variation a model was trained on, ``{"ranges": {edit: [low, high]}, "source": ...}``, for flagging
+    ``whatif`` edits outside it: the model card's ``plan_variation`` where the card (of ``model_path``) has one,
+    else the ``plan_variation`` of the data set its card or run (``run_dir``'s run.json) names; None for an
+    untrained predictor or a data set that does not say."""
+    if model_path is not None:
+        from followme_core.runtime import read_card
+
+        record, origin = read_card(Path(model_path)), f"model card {card_path(Path(model_path))}"
+    elif run_dir is not None:
+        record, origin = read_run(run_dir), f"run {run_dir}"
+    else:
+        return None
+    if record.get("plan_variation"):
+        return {"ranges": {k: list(v) for k, v in record["plan_variation"].items()}, "source": origin}
+    name = record.get("dataset")
+    manager = get_plugin_manager()
+    entry = manager.get("dataset", name) if isinstance(name, str) and name in manager.names("dataset") else None
+    variation = getattr(entry.factory, "plan_variation", None) if entry is not None else None
+    if variation is None:
+        return None
+    return {"ranges": {k: list(v) for k, v in variation.items()}, "source": f"data set {name!r} ({origin} names it)"}
+
+
+def recorded_plan(
+    recording: str | Path, start_frame: int, pred_len: int, edits: Mapping[str, float] | None = None, frame_rate: float = 10.0
+) -> LeadPlan:
+    """``followme plan``: the lead's recorded plan of the window of ``recording`` whose first observed frame
+    is ``start_frame`` (as ``scene_from_recording`` cuts it), edited by ``edits`` (edit name -> one value,
+    see ``followme_core.plan_edits``), for a plan file ``followme whatif --plan`` and ``predict --lead-plan`` read."""
+    from followme_core.whatif import edited_candidates
+
+    plan = scene_from_recording(recording, start_frame, pred_len, frame_rate).lead_plan
+    if not edits:
+        return plan
+    (edited,) = edited_candidates(plan, {name: [value] for name, value in edits.items()}, include_base=False)
+    return edited.plan
+
+
+def write_plan(plan: LeadPlan, out: str | Path) -> None:
+    """Write ``plan`` (one window) as a plan file (space-time JSON form, docs/lead-plan.md)."""
+    from followme_core.lead_plan import plan_to_dict
+
+    atomic_write_bytes(Path(out), json.dumps(plan_to_dict(plan)).encode())
+
+
 def plot_whatif(scene: Scene, plans: Sequence[LeadPlan], results: Sequence[WhatIfResult], out: str | Path, title: str = "") -> None:
     """Each candidate's lead path and predicted ego samples on the map of ``scene`` (``followme whatif --plot``)."""
     from followme_core.scoring.plotting import plot_whatif as draw

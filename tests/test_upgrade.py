@@ -67,7 +67,9 @@ def test_a_new_setting_away_from_its_default_names_the_version_that_made_the_run
 
 def test_a_changed_setting_of_this_version_is_refused_as_before(tmp_path):
     run(tmp_path, epochs=2)
-    with pytest.raises(CheckpointError, match=r"other settings than the run was started with \(recipe_settings\.old_weight: 0\.5 -> 0\.7\)"):
+    with pytest.raises(
+        CheckpointError, match=r"other settings than the run was started with \(recipe_settings\.old_weight: 0\.5 -> 0\.7\)"
+    ):
         run(tmp_path, epochs=2, resume=True, recipe_settings={"old_weight": 0.7, "new_weight": 1.0})
 
 
