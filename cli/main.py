@@ -39,7 +39,7 @@ def cli() -> None:
 
 
 def _add_builtin_commands() -> None:
-    from . import analyze, calibrate, data, evaluate, export, imports, plot, plugins, predict, score, train, whatif
+    from . import analyze, calibrate, data, evaluate, export, imports, plot, plugins, predict, realism, score, train, whatif
 
     commands = (
         plugins.plugins,
@@ -54,6 +54,7 @@ def _add_builtin_commands() -> None:
         analyze.analyze,
         imports.import_command,
         whatif.whatif,
+        realism.realism,
     )
     for command in commands:
         cli.add_command(command)

@@ -651,3 +651,117 @@ def plot_whatif(scene: Scene, plans: Sequence[LeadPlan], results: Sequence[WhatI
     from followme_core.scoring.plotting import plot_whatif as draw
 
     draw(scene, plans, results, Path(out), title)
+
+
+#: The shipped models folder (beside the packages in a checkout).
+SHIPPED_MODELS = Path(__file__).resolve().parents[1] / "models_onnx"
+#: ``followme realism --baseline NAME``: simulators a model must beat (docs/realism.md).
+REALISM_BASELINES = {
+    "constant-velocity": "the ego's last velocity held between re-plans: ignores the lead (the null baseline)",
+    "route-follow": "drives on along the lead's route at the ego's own speed",
+    "idm": "the intelligent driver model behind the lead's plan, its shipped parameters (a fitted run: --predictor idm@RUN)",
+    "open-loop-plan": "the shipped open-loop models_onnx/stgcnn-plan-3s.onnx rolled out as is",
+    "replay": "the other real drivers of the route and condition, re-placed on this recording's lead (no engine)",
+}
+
+
+def _realism_simulator(simulator: Predictor | str | Path | None, baseline: str | None, threads: int) -> Predictor | None:
+    """The predictor that drives the rollouts; None for the replay baseline."""
+    if (simulator is None) == (baseline is None):
+        raise OptionError("realism: give one simulator (--model FILE.onnx, --predictor NAME[@RUN]) or one --baseline")
+    if baseline is None:
+        return simulator if isinstance(simulator, Predictor) else load_model(simulator, threads)
+    if baseline not in REALISM_BASELINES:
+        raise OptionError(f"baseline: {baseline!r} is not one of {', '.join(REALISM_BASELINES)}")
+    if baseline == "replay":
+        return None
+    if baseline == "open-loop-plan":
+        return load_model(SHIPPED_MODELS / "stgcnn-plan-3s.onnx", threads)
+    from followme_core.simulation.realism import IgnoresLead
+
+    predictor = create_predictor(baseline, frame_rate=10.0)
+    return IgnoresLead(predictor) if baseline == "constant-velocity" else predictor
+
+
+def _followme_recordings(data_dir: str | Path | None) -> tuple[dict[str, np.ndarray], dict[str, str], dict[str, dict[str, Any]]]:
+    """Every FollowMe recording of every split (file stem -> ``[T, N, 5]``), its split, and its conditions."""
+    from followme_plugins.datasets.followme import recording_conditions
+
+    dataset = open_dataset("followme", data_dir=None if data_dir is None else str(data_dir))
+    recordings, splits = {}, {}
+    for split in dataset.splits:
+        for name, array in dataset.recordings(split):
+            stem = Path(name).stem
+            recordings[stem], splits[stem] = array, split
+    return recordings, splits, {name: recording_conditions(name) for name in recordings}
+
+
+def _recording_key(name: str | Path) -> str:
+    """A recording's name without folder and suffixes: ``PID06_NSF_CPS_YES30_LR_20210506162356``."""
+    return Path(name).name.removesuffix(".npy").removesuffix(".daq.csv")
+
+
+def _condition_label(conditions: Mapping[str, Any]) -> str:
+    return f"{conditions['route']} {conditions['traffic']} {conditions['speed_mph']} mph"
+
+
+def realism(
+    simulator: Predictor | str | Path | None = None,
+    *,
+    baseline: str | None = None,
+    split: str = "test",
+    drivers: int = 16,
+    seed: int = 0,
+    subsets: int = 8,
+    resamples: int = 2000,
+    replan_s: float = 1.0,
+    threads: int = 1,
+    data_dir: str | Path | None = None,
+    recordings: Sequence[str] | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> dict[str, Any]:
+    """Realism of a simulator against the real FollowMe drivers (``followme realism``, docs/realism.md).
+
+    Every recording of ``split`` (or those named in ``recordings``, file stems) is rolled out with
+    ``drivers`` simulated drivers from its start (``simulation.rollout.simulate``; ``baseline="replay"``:
+    the other real drivers re-placed, no engine), and its real driver is scored under them, under the
+    R = n - 1 other real drivers of its route and condition (all splits: the ceiling) and under R
+    copies of one of them (the floor), per feature and as the meta score
+    (``simulation.realism.score_recording``). Returns per recording and over the split (means with
+    bootstrap intervals over recordings, ``resamples`` with ``seed``), JSON-ready.
+    """
+    from followme_core.simulation import realism as definition
+    from followme_core.simulation.rollout import simulate as roll_out
+
+    model = _realism_simulator(simulator, baseline, threads)
+    arrays, splits, conditions = _followme_recordings(data_dir)
+    labels = {name: _condition_label(c) for name, c in conditions.items()}
+    real = definition.real_drivers(arrays, labels, 10.0)
+    if split not in set(splits.values()):
+        raise OptionError(f"split: {split!r} is not one of {', '.join(sorted(set(splits.values())))}")
+    names = sorted(name for name in arrays if splits[name] == split)
+    if recordings:
+        wanted = {_recording_key(r) for r in recordings}
+        unknown = sorted(wanted - {_recording_key(n) for n in names})
+        if unknown:
+            raise OptionError(f"recordings: {unknown[0]} is not a recording of the {split} split")
+        names = [n for n in names if _recording_key(n) in wanted]
+    results = []
+    for done, name in enumerate(names):
+        others = [real.traces[other] for other in real.others(name)]
+        if model is None:
+            simulated, first = definition.replay_rollouts(name, real)
+        else:
+            rollouts = roll_out(model, arrays[name], name, drivers=drivers, replan_s=replan_s, seed=seed, threads=threads)
+            simulated, first = definition.placed_rollouts(rollouts, real)
+        results.append(definition.score_recording(real.traces[name], others, simulated, labels[name], first, subsets, seed))
+        if progress is not None:
+            progress(done + 1, len(names))
+    summary = definition.summarise(results, resamples, seed)
+    described = {"baseline": baseline} if baseline else {"model": model.describe() if hasattr(model, "describe") else str(simulator)}
+    return {
+        "simulator": described,
+        "split": split,
+        **definition.summary_dict(summary),
+        "settings": {**definition.definition_dict(), "drivers": drivers, "replan_s": replan_s, "seed": seed, "subsets": subsets},
+    }

@@ -13,7 +13,7 @@ real driver of a FollowMe recording and the rollouts are simulated drivers of th
   while the rollout still carries the real driver's speed and gap, are not scored;
 - per frame: the features of ``features.trace_features`` (``FRAME_FEATURES``, each with fixed
   bins); per trace: a collision with the lead or another vehicle (overlapping 15 x 6 ft boxes,
-  ``collisions.boxes_overlap``) over the scored frames; per trace and stretch: a lane exit (the
+  ``collisions.collisions``) over the scored frames; per trace and stretch: a lane exit (the
   centre more than half a lane from the lead's path); each event a two-bin histogram;
 - the reference sets are on one footing: a route and condition has only n = 4-8 real drivers, so
   the **ceiling** scores a real driver against the R = n - 1 others, the simulator is scored with R
@@ -31,15 +31,19 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
 
 from followme_core.errors import DataError, OptionError
+from followme_core.interfaces import Predictor
+from followme_core.lead_plan import SPACE_TIME
+from followme_core.scene import Batch
 from followme_core.simulation.placement import RoutePlacement, frame_shift, place_route
-from followme_core.simulation.collisions import boxes_overlap
+from followme_core.simulation.collisions import collisions
 from followme_core.simulation.features import trace_features
+from followme_core.simulation.rollout import DEFAULT_OBS_LEN
 from followme_core.whatif import LANE_WIDTH_FT
 
 #: Stretch of route (ft of the lead's progress) that gets its own histograms: about 6 s at 30 mph,
@@ -51,12 +55,6 @@ SETTLE_S = 10.0
 #: Added to every bin's count before normalising (WOSAC's small pseudocount): an empty bin is
 #: unlikely, never impossible.
 PSEUDOCOUNT = 0.1
-#: Collision boxes (ft), the engine's.
-CAR_LENGTH_FT, CAR_WIDTH_FT = 15.0, 6.0
-#: Centres further apart than this cannot have overlapping boxes (the box's diagonal): pairs beyond it are not tested.
-_BOX_REACH_FT = math.hypot(CAR_LENGTH_FT, CAR_WIDTH_FT)
-#: Below this speed (ft/s) a vehicle's heading is the last one it had while moving.
-_HEADING_MIN_SPEED_FT_S = 1.0
 
 
 @dataclass(frozen=True)
@@ -147,53 +145,14 @@ class PlacedTraces:
         return replace(self, scored=self.scored & keep[None])
 
 
-def headings(xy: np.ndarray, frame_rate: float) -> np.ndarray:
-    """``[..., T]`` heading (rad) of the trace ``xy [..., T, 2]`` from central differences; where it moves
-    slower than 1 ft/s, the last heading it had while moving (its first such one before that)."""
-    velocity = np.gradient(xy, axis=-2) * frame_rate if xy.shape[-2] > 1 else np.zeros_like(xy)
-    moving = np.linalg.norm(velocity, axis=-1) >= _HEADING_MIN_SPEED_FT_S
-    angle = np.arctan2(velocity[..., 1], velocity[..., 0])
-    frames = np.arange(xy.shape[-2])
-    last = np.maximum.accumulate(np.where(moving, frames, -1), axis=-1)
-    first = np.where(moving.any(-1, keepdims=True), moving.argmax(-1)[..., None], 0)
-    pick = np.where(last >= 0, last, first)
-    return np.take_along_axis(angle, pick, axis=-1)
-
-
-def _others_headings(others: np.ndarray, frame_rate: float) -> np.ndarray:
-    """``[T, M]`` heading of each other vehicle: the recordings' other rows are re-sorted every frame, so
-    each one's motion is taken towards the nearest other position in the next frame (the previous for
-    the last frame); a parked or unmatched vehicle gets heading 0."""
-    frames = len(others)
-    if frames < 2 or others.shape[1] == 0:
-        return np.zeros(others.shape[:2])
-    ahead = np.concatenate([others[1:], others[-2:-1]], axis=0)
-    distance = np.linalg.norm(others[:, :, None] - ahead[:, None], axis=-1)  # [T, M, M]
-    nearest = np.take_along_axis(ahead, distance.argmin(-1)[..., None].repeat(2, -1), axis=1)
-    step = (nearest - others) * np.where(np.arange(frames) == frames - 1, -1.0, 1.0)[:, None, None]
-    moved = np.linalg.norm(step, axis=-1) * frame_rate
-    return np.where(
-        (moved >= _HEADING_MIN_SPEED_FT_S) & (moved <= 3 * _BOX_REACH_FT * frame_rate), np.arctan2(step[..., 1], step[..., 0]), 0.0
-    )
-
-
 def event_frames(
     ego: np.ndarray, lead: np.ndarray, others: np.ndarray | None, lateral_offset_ft: np.ndarray, frame_rate: float
 ) -> dict[str, np.ndarray]:
     """``EVENTS`` -> ``[D, T]`` bool for traces ``ego [D, T, 2]``: a collision (its 15 x 6 ft box overlaps the
-    lead's or another vehicle's) and out of the lane (``|lateral_offset_ft [D, T]|`` above half of
-    ``LANE_WIDTH_FT``), at each frame."""
-    ego_heading = headings(ego, frame_rate)  # [D, T]
-    hit = boxes_overlap(ego, ego_heading, lead[None], headings(lead, frame_rate)[None], CAR_LENGTH_FT, CAR_WIDTH_FT)
-    if others is not None and others.shape[1]:
-        distance = np.linalg.norm(ego[:, :, None] - others[None], axis=-1)  # [D, T, M]
-        near = np.argwhere(distance < _BOX_REACH_FT)
-        if len(near):
-            d, t, m = near.T
-            other_heading = _others_headings(others, frame_rate)
-            overlap = boxes_overlap(ego[d, t], ego_heading[d, t], others[t, m], other_heading[t, m], CAR_LENGTH_FT, CAR_WIDTH_FT)
-            hit[d[overlap], t[overlap]] = True
-    return {"collision": hit, "lane_exit": np.abs(np.nan_to_num(lateral_offset_ft)) > LANE_WIDTH_FT / 2}
+    lead's or another vehicle's, ``collisions.collisions``) and out of the lane (``|lateral_offset_ft [D, T]|``
+    above half of ``LANE_WIDTH_FT``), at each frame."""
+    with_lead, with_other = collisions(ego, lead, others, frame_rate)
+    return {"collision": with_lead | with_other, "lane_exit": np.abs(np.nan_to_num(lateral_offset_ft)) > LANE_WIDTH_FT / 2}
 
 
 def place_traces(
@@ -400,7 +359,6 @@ class SplitRealism:
     normalised: dict[str, Interval] | None
     resamples: int
     seed: int
-    settings: dict[str, Any] = field(default_factory=dict)
 
 
 def summarise(recordings: Sequence[RecordingRealism], resamples: int = 2000, seed: int = 0, level: float = 0.95) -> SplitRealism:
@@ -553,23 +511,70 @@ def placed_rollouts(rollouts: Any, real: RealDrivers, candidate: int = 0) -> tup
     return traces, int(frames[0]) + first
 
 
-def replay_rollouts(name: str, real: RealDrivers) -> PlacedTraces:
+def replay_rollouts(name: str, real: RealDrivers, warm_frames: int = DEFAULT_OBS_LEN) -> tuple[PlacedTraces, int]:
     """The replay simulator for recording ``name``: each other real driver of its route and condition,
     shifted in time by a constant number of frames so that its lead is where this recording's lead is
     (``placement.frame_shift``), driven against this recording's lead and other vehicles; one row per
-    other driver, scored where the shifted log exists."""
+    other driver, scored where the shifted log exists from ``warm_frames`` plus ``SETTLE_S`` on (as
+    a rollout from the recording's start is), and that first scored frame."""
     others = real.others(name)
     if not others:
         raise DataError(f"{name}: no other real driver of its route and condition ({real.conditions[name]}) to replay")
     recording = real.recordings[name]
     progress = real.placements[real.conditions[name]].lead_progress_ft
     frames = np.arange(len(recording))
+    first = warm_frames + settle_frames(real.frame_rate)
     ego, scored = np.empty((len(others), len(recording), 2)), np.empty((len(others), len(recording)), bool)
     for row, other in enumerate(others):
         source = frames + frame_shift(progress[other], progress[name], real.frame_rate)
-        scored[row] = (source >= 0) & (source < len(real.recordings[other]))
+        scored[row] = (source >= 0) & (source < len(real.recordings[other])) & (frames >= first)
         ego[row] = real.recordings[other][np.clip(source, 0, len(real.recordings[other]) - 1), 0, :2]
-    return place_traces(name, ego, recording[:, 1, :2], _others_of(recording), progress[name], scored, real.frame_rate)
+    traces = place_traces(name, ego, recording[:, 1, :2], _others_of(recording), progress[name], scored, real.frame_rate)
+    return traces, first
+
+
+class IgnoresLead(Predictor):
+    """A plan-free predictor (constant velocity) presented as one that reads the lead's plan, so that the
+    engine rolls it out: it ignores the lead, the null baseline a simulator that follows must beat."""
+
+    plan_form = SPACE_TIME
+
+    def __init__(self, predictor: Predictor) -> None:
+        self.predictor = predictor
+        self.name = f"{predictor.name} (ignores the lead)"
+
+    def predict(self, batch: Batch, num_samples: int = 20, seed: int = 0) -> np.ndarray:
+        return self.predictor.predict(batch, num_samples, seed)
+
+    def describe(self) -> dict[str, Any]:
+        return {**self.predictor.describe(), "ignores_lead": True}
+
+
+def definition_dict() -> dict[str, Any]:
+    """The frozen definition (``STRETCH_FT``, ``SETTLE_S``, ``PSEUDOCOUNT``, bins, events, weights), JSON-ready."""
+    return {
+        "stretch_ft": STRETCH_FT,
+        "settle_s": SETTLE_S,
+        "pseudocount": PSEUDOCOUNT,
+        "bins": {name: {"low": b.low, "high": b.high, "count": b.count} for name, b in FRAME_FEATURES.items()},
+        "events": dict(EVENTS),
+        "weights": dict(WEIGHTS),
+    }
+
+
+def summary_dict(summary: SplitRealism) -> dict[str, Any]:
+    """``summarise``'s result, JSON-ready: per score name the simulator, ceiling, floor and normalised
+    mean with its interval (``summary``), the meta score's alone (``meta``) and every recording's scores."""
+    kinds = {"simulator": summary.simulator, "ceiling": summary.ceiling, "floor": summary.floor, "normalised": summary.normalised}
+    table = {name: {kind: (values[name].to_dict() if values else None) for kind, values in kinds.items()} for name in SCORE_NAMES}
+    rows = []
+    for r in summary.recordings:
+        row: dict[str, Any] = {"recording": r.recording, "condition": r.condition, "references": r.references, "frames": r.frames}
+        row.update(simulator=r.simulator, ceiling=r.ceiling, floor=r.floor)
+        if r.simulator is not None:
+            row["normalised"] = {n: normalised(r.simulator[n], r.ceiling[n], r.floor[n]) for n in SCORE_NAMES}
+        rows.append(row)
+    return {"meta": table["meta"], "summary": table, "recordings": rows, "resamples": summary.resamples, "interval_seed": summary.seed}
 
 
 def following_medians(ego: np.ndarray, lead: np.ndarray, frame_rate: float) -> dict[str, float]:

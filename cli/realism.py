@@ -1,0 +1,96 @@
+"""``followme realism``: how realistic a simulator's drivers are against the real FollowMe drivers (docs/realism.md)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import click
+
+from followme_core import api
+
+from .options import Progress, echo_json, expected_errors, format_table, json_option, model_option, seed_option, split_option
+
+#: Rows of the human table: the score names, meta first.
+ROWS = ("meta", "speed_ft_s", "accel_ft_s2", "jerk_ft_s3", "yaw_rate_rad_s", "time_gap_s", "gap_along_path_ft", "lateral_offset_ft")
+ROWS += ("nearest_other_ft", "collision", "lane_exit")
+
+
+def _interval(value: dict[str, float] | None) -> str:
+    if value is None:
+        return "-"
+    return f"{value['value']:.3f} [{value['low']:.3f}, {value['high']:.3f}]"
+
+
+@click.command("realism")
+@model_option(help="An exported .onnx plan model (its card beside it) to roll out as the simulator.")
+@click.option(
+    "--predictor",
+    "predictor_spec",
+    default=None,
+    help="A registered plan-reading predictor as the simulator; NAME@RUN_DIR loads a trained run.",
+)
+@click.option("--baseline", type=click.Choice(sorted(api.REALISM_BASELINES)), default=None, help="A baseline simulator (docs/realism.md).")
+@split_option
+@click.option("--drivers", type=click.IntRange(min=1), default=16, show_default=True, help="Simulated drivers per recording.")
+@click.option("--recording", "recordings", multiple=True, help="Score only this recording of the split (file name or stem); repeatable.")
+@click.option("--subsets", type=click.IntRange(min=1), default=8, show_default=True, help="R-rollout subsets averaged per recording.")
+@click.option("--resamples", type=click.IntRange(min=1), default=2000, show_default=True, help="Bootstrap resamples of the recordings.")
+@click.option("--replan", "replan_s", type=float, default=1.0, show_default=True, help="Seconds between two predictions of the rollout.")
+@click.option(
+    "--data", "data_dir", type=click.Path(file_okay=False), default=None, help="FollowMe data folder (default as `followme eval`'s)."
+)
+@click.option("--threads", type=click.IntRange(min=1), default=1, show_default=True, help="onnxruntime intra-op threads.")
+@seed_option
+@json_option
+@expected_errors
+def realism(
+    model_path: str | None,
+    predictor_spec: str | None,
+    baseline: str | None,
+    split: str,
+    drivers: int,
+    recordings: tuple[str, ...],
+    subsets: int,
+    resamples: int,
+    replan_s: float,
+    data_dir: str | None,
+    threads: int,
+    seed: int,
+    as_json: bool,
+) -> None:
+    """Score every recording of a split: its real driver under the simulator's rollouts, beside the human
+    ceiling (the other real drivers of its route and condition) and the floor (one of them replayed),
+    per feature and as a meta score in [0, 1], with bootstrap intervals over recordings.
+
+    Give one of --model, --predictor or --baseline.
+    """
+    chosen = [given for given in (model_path, predictor_spec, baseline) if given]
+    if len(chosen) != 1:
+        raise click.UsageError("give exactly one of --model FILE.onnx, --predictor NAME[@RUN] or --baseline NAME")
+    simulator: Any = model_path
+    if predictor_spec:
+        name, _, run = predictor_spec.partition("@")
+        simulator = api.create_predictor(name, run or None, frame_rate=10.0)
+    with Progress(f"realism of {chosen[0]} on {split}") as progress:
+        result = api.realism(
+            simulator,
+            baseline=baseline,
+            split=split,
+            drivers=drivers,
+            seed=seed,
+            subsets=subsets,
+            resamples=resamples,
+            replan_s=replan_s,
+            threads=threads,
+            data_dir=data_dir,
+            recordings=list(recordings) or None,
+            progress=progress,
+        )
+    if as_json:
+        echo_json(result)
+        return
+    rows = [
+        [name, *(_interval(result["summary"][name][kind]) for kind in ("simulator", "ceiling", "floor", "normalised"))] for name in ROWS
+    ]
+    click.echo(f"{chosen[0]} on {split}: {len(result['recordings'])} recordings, means with bootstrap 95% intervals over recordings")
+    click.echo(format_table(["score", "simulator", "ceiling (real R)", "floor (1 real x R)", "(sim-floor)/(ceil-floor)"], rows))
