@@ -765,3 +765,37 @@ def realism(
         **definition.summary_dict(summary),
         "settings": {**definition.definition_dict(), "drivers": drivers, "replan_s": replan_s, "seed": seed, "subsets": subsets},
     }
+
+
+def real_driver_facts(data_dir: str | Path | None = None, resamples: int = 2000, seed: int = 0) -> dict[str, Any]:
+    """What the real FollowMe drivers do that a simulator must reproduce (``followme realism --facts``,
+    docs/realism.md), over every recording of every split: the placement of each route and condition
+    (reference, offsets, the lead's timing spread), the paired effect of the lead's speed (40 minus
+    30 mph) on the per-recording median time gap and distance gap of the participants who drove both
+    (``simulation.realism.paired_speed_effect``, bootstrap over participants), and the spread of the
+    per-recording median time gaps within each route and condition. The held-out studies compare a
+    simulator's effect (the same function over its rollouts' medians) with these."""
+    from followme_core.simulation import realism as definition
+    from followme_core.simulation.placement import place_route
+
+    arrays, splits, conditions = _followme_recordings(data_dir)
+    labels = {name: _condition_label(c) for name, c in conditions.items()}
+    placement = {}
+    for condition in sorted(set(labels.values())):
+        group = {name: arrays[name][:, 1, :2] for name in arrays if labels[name] == condition}
+        placed = place_route(group, 10.0)
+        placement[condition] = {
+            "recordings": len(group),
+            "reference": placed.reference,
+            "offsets_ft": placed.offsets_ft,
+            "timing_spread_s": placed.timing_spread_s,
+        }
+    medians = {name: definition.following_medians(a[None, :, 0, :2], a[:, 1, :2], 10.0) for name, a in arrays.items()}
+    return {
+        "recordings": len(arrays),
+        "placement": placement,
+        "speed_effect": definition.paired_speed_effect(medians, conditions, resamples, seed),
+        "time_gap_spread": definition.condition_spread(medians, labels, "time_gap_s"),
+        "distance_gap_spread": definition.condition_spread(medians, labels, "distance_gap_ft"),
+        "per_recording": {name: {**medians[name], "split": splits[name], "condition": labels[name]} for name in sorted(arrays)},
+    }
