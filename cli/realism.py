@@ -40,6 +40,7 @@ def _interval(value: dict[str, float] | None) -> str:
     "--data", "data_dir", type=click.Path(file_okay=False), default=None, help="FollowMe data folder (default as `followme eval`'s)."
 )
 @click.option("--threads", type=click.IntRange(min=1), default=1, show_default=True, help="onnxruntime intra-op threads.")
+@click.option("--facts", is_flag=True, help="Print the real drivers' facts instead (placement, the paired 40 - 30 mph effect, spreads).")
 @seed_option
 @json_option
 @expected_errors
@@ -55,6 +56,7 @@ def realism(
     replan_s: float,
     data_dir: str | None,
     threads: int,
+    facts: bool,
     seed: int,
     as_json: bool,
 ) -> None:
@@ -62,8 +64,13 @@ def realism(
     ceiling (the other real drivers of its route and condition) and the floor (one of them replayed),
     per feature and as a meta score in [0, 1], with bootstrap intervals over recordings.
 
-    Give one of --model, --predictor or --baseline.
+    Give one of --model, --predictor or --baseline; or --facts for what the real drivers do.
     """
+    if facts:
+        if model_path or predictor_spec or baseline:
+            raise click.UsageError("--facts scores no simulator; leave out --model, --predictor and --baseline")
+        _print_facts(api.real_driver_facts(data_dir, resamples, seed), as_json)
+        return
     chosen = [given for given in (model_path, predictor_spec, baseline) if given]
     if len(chosen) != 1:
         raise click.UsageError("give exactly one of --model FILE.onnx, --predictor NAME[@RUN] or --baseline NAME")
@@ -94,3 +101,23 @@ def realism(
     ]
     click.echo(f"{chosen[0]} on {split}: {len(result['recordings'])} recordings, means with bootstrap 95% intervals over recordings")
     click.echo(format_table(["score", "simulator", "ceiling (real R)", "floor (1 real x R)", "(sim-floor)/(ceil-floor)"], rows))
+
+
+def _print_facts(facts: dict[str, Any], as_json: bool) -> None:
+    if as_json:
+        echo_json(facts)
+        return
+    effect = facts["speed_effect"]
+    click.echo(f"Paired effect of the lead's speed, 40 minus 30 mph, {len(effect['participants'])} participants (bootstrap 95%):")
+    for name, m in effect["measures"].items():
+        click.echo(f"  {name}: {m['effect']:+.3f} [{m['low']:+.3f}, {m['high']:+.3f}], negative for {m['negative']}")
+    rows = []
+    for condition, placed in facts["placement"].items():
+        spread, distance = facts["time_gap_spread"][condition], facts["distance_gap_spread"][condition]
+        offsets = placed["offsets_ft"].values()
+        rows.append(
+            [condition, placed["recordings"], f"{min(offsets):.0f}-{max(offsets):.0f}", placed["timing_spread_s"]]
+            + [spread["mean"], spread["sd"], distance["mean"], distance["sd"]]
+        )
+    header = ["route and condition", "recordings", "offsets ft", "lead timing spread s", "time gap s", "SD", "distance ft", "SD"]
+    click.echo(format_table(header, rows))

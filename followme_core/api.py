@@ -683,17 +683,22 @@ def _realism_simulator(simulator: Predictor | str | Path | None, baseline: str |
     return IgnoresLead(predictor) if baseline == "constant-velocity" else predictor
 
 
-def _followme_recordings(data_dir: str | Path | None) -> tuple[dict[str, np.ndarray], dict[str, str], dict[str, dict[str, Any]]]:
-    """Every FollowMe recording of every split (file stem -> ``[T, N, 5]``), its split, and its conditions."""
+def _followme_recordings(
+    data_dir: str | Path | None, wanted: Callable[[dict[str, Any]], bool] | None = None
+) -> tuple[dict[str, np.ndarray], dict[str, str], dict[str, dict[str, Any]]]:
+    """The FollowMe recordings of every split whose conditions are ``wanted`` (all where None): file stem ->
+    ``[T, N, 5]``, its split, and its conditions (``recording_conditions``)."""
+    from followme_core.data.recordings import load_recording
     from followme_plugins.datasets.followme import recording_conditions
 
     dataset = open_dataset("followme", data_dir=None if data_dir is None else str(data_dir))
-    recordings, splits = {}, {}
+    recordings, splits, conditions = {}, {}, {}
     for split in dataset.splits:
-        for name, array in dataset.recordings(split):
-            stem = Path(name).stem
-            recordings[stem], splits[stem] = array, split
-    return recordings, splits, {name: recording_conditions(name) for name in recordings}
+        for path in dataset.files(split):
+            found = recording_conditions(path.name)
+            if wanted is None or wanted(found):
+                recordings[path.stem], splits[path.stem], conditions[path.stem] = load_recording(path), split, found
+    return recordings, splits, conditions
 
 
 def _recording_key(name: str | Path) -> str:
@@ -798,4 +803,46 @@ def real_driver_facts(data_dir: str | Path | None = None, resamples: int = 2000,
         "time_gap_spread": definition.condition_spread(medians, labels, "time_gap_s"),
         "distance_gap_spread": definition.condition_spread(medians, labels, "distance_gap_ft"),
         "per_recording": {name: {**medians[name], "split": splits[name], "condition": labels[name]} for name in sorted(arrays)},
+    }
+
+
+def rollouts_realism(
+    rollouts: Any, recording: np.ndarray, data_dir: str | Path | None = None, subsets: int = 8, seed: int = 0
+) -> dict[str, Any]:
+    """``followme simulate --json``'s ``realism`` entry: the unedited candidate's meta realism (``value``)
+    beside the human ceiling (``human``: the recording's real driver under the other real drivers of its
+    route and condition) and the floor, with R and the normalised score (docs/realism.md). ``rollouts``:
+    ``simulation.rollout.Rollouts`` of ``recording [T, N, 5]``. Where the recording is not a FollowMe one
+    (its name does not say its condition) or the other drivers are not found, the scores are None and
+    ``note`` says why."""
+    from followme_core.errors import DataNotFoundError
+    from followme_core.simulation import realism as definition
+    from followme_plugins.datasets.followme import recording_conditions
+
+    empty = {"value": None, "human": None, "floor": None, "normalised": None, "references": 0}
+    if "recorded" not in rollouts.labels:
+        return {**empty, "note": "no unedited candidate to score"}
+    try:
+        label = _condition_label(recording_conditions(rollouts.recording))
+        arrays, _, conditions = _followme_recordings(data_dir, lambda found: _condition_label(found) == label)
+    except (DataError, DataNotFoundError) as exc:
+        return {**empty, "note": str(exc)}
+    key = _recording_key(rollouts.recording)
+    group = {name: array for name, array in arrays.items() if _condition_label(conditions[name]) == label and _recording_key(name) != key}
+    group[rollouts.recording] = np.asarray(recording)
+    if len(group) < 2:
+        return {**empty, "note": f"no other real driver of {label} in the data set"}
+    real = definition.real_drivers(group, dict.fromkeys(group, label), rollouts.frame_rate)
+    simulated, first = definition.placed_rollouts(rollouts, real, rollouts.labels.index("recorded"))
+    others = [real.traces[name] for name in real.others(rollouts.recording)]
+    scored = definition.score_recording(real.traces[rollouts.recording], others, simulated, label, first, subsets, seed)
+    meta = (scored.simulator["meta"], scored.ceiling["meta"], scored.floor["meta"])
+    return {
+        "value": meta[0],
+        "human": meta[1],
+        "floor": meta[2],
+        "normalised": definition.normalised(*meta),
+        "references": scored.references,
+        "condition": label,
+        "per_feature": {"simulator": scored.simulator, "human": scored.ceiling, "floor": scored.floor},
     }
