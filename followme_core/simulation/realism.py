@@ -41,7 +41,7 @@ from followme_core.interfaces import Predictor
 from followme_core.lead_plan import SPACE_TIME
 from followme_core.scene import Batch
 from followme_core.simulation.placement import RoutePlacement, frame_shift, place_route
-from followme_core.simulation.collisions import collisions
+from followme_core.simulation.collisions import collisions, replayed_others
 from followme_core.simulation.features import trace_features
 from followme_core.simulation.rollout import DEFAULT_OBS_LEN
 from followme_core.whatif import LANE_WIDTH_FT
@@ -173,7 +173,8 @@ def place_traces(
     if ego.shape[1] < 3:
         raise DataError(f"{recording}: traces of {ego.shape[1]} frames are too short for central differences (at least 3)")
     scored = np.broadcast_to(np.asarray(scored, bool), ego.shape[:2]).copy()
-    valid = None if others is None else np.ones(others.shape[:2], bool)
+    # The recordings' other rows hold one-frame ghosts: only the vehicles the engine's collision check sees count.
+    valid = None if others is None else replayed_others(others, frame_rate)[1]
     computed = trace_features(ego, lead, others, valid, frame_rate)
     features = {name: np.asarray(computed[name], float).reshape(ego.shape[:2]) for name in FRAME_FEATURES}
     events = event_frames(ego, lead, others, features["lateral_offset_ft"], frame_rate)
