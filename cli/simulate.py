@@ -144,6 +144,9 @@ def simulate(
         click.echo(f"followme: wrote {plot_path}", err=True)
     summary = result.to_dict()
     if as_json:
+        for candidate in summary["candidates"]:
+            if candidate["label"] == "recorded":  # against the other real drivers of its route and condition (docs/realism.md)
+                candidate["realism"] = api.rollouts_realism(result.rollouts, recording_path)
         echo_json(summary)
         return
     header = ["candidate", *(h for h, _ in TABLE)]

@@ -888,13 +888,17 @@ def rollouts_realism(
     """``followme simulate --json``'s ``realism`` entry: the unedited candidate's meta realism (``value``)
     beside the human ceiling (``human``: the recording's real driver under the other real drivers of its
     route and condition) and the floor, with R and the normalised score (docs/realism.md). ``rollouts``:
-    ``simulation.rollout.Rollouts`` of ``recording [T, N, 5]``. Where the recording is not a FollowMe one
+    ``simulation.rollout.Rollouts`` of ``recording`` (``[T, N, 5]``, or its ``.npy`` file). Where the recording is not a FollowMe one
     (its name does not say its condition) or the other drivers are not found, the scores are None and
     ``note`` says why."""
     from followme_core.errors import DataNotFoundError
     from followme_core.simulation import realism as definition
     from followme_plugins.datasets.followme import recording_conditions
 
+    from followme_core.data.recordings import load_recording
+
+    if not isinstance(recording, np.ndarray):
+        recording = load_recording(Path(recording))
     empty = {"value": None, "human": None, "floor": None, "normalised": None, "references": 0}
     if "recorded" not in rollouts.labels:
         return {**empty, "note": "no unedited candidate to score"}
