@@ -403,7 +403,9 @@ def test_cli_saves_rollouts_without_pickle_and_prints_strict_json(recording_file
     assert result.exit_code == 0, result.output
     summary = json.loads(result.stdout, parse_constant=lambda name: pytest.fail(f"non-strict JSON: {name}"))
     assert [c["label"] for c in summary["candidates"]] == ["recorded", "shift_lateral=2", "shift_lateral=-2"]
-    assert "realism" not in summary["candidates"][0] and summary["recorded_driver"]["drivers"] == 1
+    # realism (branch realism): only the unedited candidate has it; a recording whose name says no FollowMe condition gets a note
+    assert summary["candidates"][0]["realism"]["value"] is None and summary["candidates"][0]["realism"]["note"]
+    assert all("realism" not in c for c in summary["candidates"][1:]) and summary["recorded_driver"]["drivers"] == 1
     assert summary["candidates"][0]["overall"]["closest_approach_ft"]["min"] > 0
     with np.load(out, allow_pickle=False) as saved:
         assert set(saved.files) == {"ego", "frames", "lead", "labels"}
