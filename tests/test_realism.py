@@ -313,3 +313,17 @@ def test_real_drivers_placement_and_paired_speed_effect(real_data):
     assert time_gap["high"] < 0 and time_gap["negative"] == 12  # shorter at 40 mph for every participant
     assert distance["low"] > 0
     assert all(0.3 < c["sd"] < 2.0 for c in facts["time_gap_spread"].values())
+
+
+@pytest.mark.real_data
+@pytest.mark.slow
+def test_real_recordings_replay_reaches_the_ceiling_and_ignoring_the_lead_does_not(real_data):
+    from followme_core import api
+
+    name = "PID15_NSF_CPS_NO30_LR_20210520102144"
+    replay = api.realism(baseline="replay", split="test", data_dir=real_data, recordings=[name], resamples=50)
+    row = replay["recordings"][0]
+    assert row["references"] == 7 and row["simulator"]["meta"] == pytest.approx(row["ceiling"]["meta"], abs=0.02)
+    ignores = api.realism(baseline="constant-velocity", split="test", data_dir=real_data, recordings=[name], drivers=7, resamples=50)
+    assert ignores["recordings"][0]["simulator"]["meta"] < row["floor"]["meta"] < row["ceiling"]["meta"]
+    assert ignores["summary"]["meta"]["ceiling"] == replay["summary"]["meta"]["ceiling"]  # the same real drivers, whatever simulates
