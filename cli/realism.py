@@ -41,6 +41,9 @@ def _interval(value: dict[str, float] | None) -> str:
 )
 @click.option("--threads", type=click.IntRange(min=1), default=1, show_default=True, help="onnxruntime intra-op threads.")
 @click.option("--facts", is_flag=True, help="Print the real drivers' facts instead (placement, the paired 40 - 30 mph effect, spreads).")
+@click.option(
+    "--effect", is_flag=True, help="Print the simulator's paired 40 - 30 mph effect on time gap and distance gap beside the real drivers'."
+)
 @seed_option
 @json_option
 @expected_errors
@@ -57,6 +60,7 @@ def realism(
     data_dir: str | None,
     threads: int,
     facts: bool,
+    effect: bool,
     seed: int,
     as_json: bool,
 ) -> None:
@@ -78,6 +82,21 @@ def realism(
     if predictor_spec:
         name, _, run = predictor_spec.partition("@")
         simulator = api.create_predictor(name, run or None, frame_rate=10.0)
+    if effect:
+        with Progress(f"speed effect of {chosen[0]}") as progress:
+            found = api.speed_effect(
+                simulator,
+                baseline=baseline,
+                drivers=drivers,
+                seed=seed,
+                resamples=resamples,
+                replan_s=replan_s,
+                threads=threads,
+                data_dir=data_dir,
+                progress=progress,
+            )
+        _print_effect(found, as_json)
+        return
     with Progress(f"realism of {chosen[0]} on {split}") as progress:
         result = api.realism(
             simulator,
@@ -121,3 +140,22 @@ def _print_facts(facts: dict[str, Any], as_json: bool) -> None:
         )
     header = ["route and condition", "recordings", "offsets ft", "lead timing spread s", "time gap s", "SD", "distance ft", "SD"]
     click.echo(format_table(header, rows))
+
+
+def _print_effect(found: dict[str, Any], as_json: bool) -> None:
+    if as_json:
+        echo_json(found)
+        return
+    rows = []
+    for name, real in found["real"]["measures"].items():
+        sim = found["simulated"]["measures"][name]
+        rows.append(
+            [
+                name,
+                f"{sim['effect']:+.3f} [{sim['low']:+.3f}, {sim['high']:+.3f}]",
+                f"{real['effect']:+.3f} [{real['low']:+.3f}, {real['high']:+.3f}]",
+            ]
+        )
+        rows[-1].append(found["ratio"][name])
+    click.echo(f"40 minus 30 mph, {len(found['real']['participants'])} participants, {found['recordings']} recordings (bootstrap 95%):")
+    click.echo(format_table(["measure", "simulator", "real drivers", "simulator / real"], rows))

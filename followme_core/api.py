@@ -926,3 +926,56 @@ def rollouts_realism(
         "condition": label,
         "per_feature": {"simulator": scored.simulator, "human": scored.ceiling, "floor": scored.floor},
     }
+
+
+def speed_effect(
+    simulator: Predictor | str | Path | None = None,
+    *,
+    baseline: str | None = None,
+    drivers: int = 16,
+    seed: int = 0,
+    resamples: int = 2000,
+    replan_s: float = 1.0,
+    threads: int = 1,
+    data_dir: str | Path | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> dict[str, Any]:
+    """The simulator's effect of the lead's speed beside the real drivers' (``followme realism --effect``):
+    every recording of the participants who drove at both 30 and 40 mph (all splits) rolled out with
+    ``drivers`` drivers; per recording the median over drivers of each driver's median time gap and
+    distance gap, over the frames after the warm start and ``SETTLE_S`` (the real driver's over the same
+    frames); then ``paired_speed_effect`` of both and their ratio (1: the simulator reproduces the real
+    effect). The held-out studies run this with simulators trained on one speed only."""
+    from followme_core.simulation import realism as definition
+    from followme_core.simulation.rollout import simulate as roll_out
+
+    model = _realism_simulator(simulator, baseline, threads)
+    if model is None:
+        raise OptionError("speed effect: the replay baseline has no drivers of its own (it replays the real ones)")
+    speeds: dict[int, set[int]] = {}
+    arrays, _, conditions = _followme_recordings(data_dir)
+    for c in conditions.values():
+        speeds.setdefault(int(c["participant"]), set()).add(int(c["speed_mph"]))
+    names = sorted(name for name, c in conditions.items() if {30, 40} <= speeds[int(c["participant"])])
+    simulated, real = {}, {}
+    for done, name in enumerate(names):
+        rollouts = roll_out(model, arrays[name], name, drivers=drivers, replan_s=replan_s, seed=seed, threads=threads)
+        first = rollouts.warm_frames + definition.settle_frames(rollouts.frame_rate)
+        simulated[name] = definition.following_medians(rollouts.ego[0][:, first:], rollouts.lead[0][first:], rollouts.frame_rate)
+        frames = rollouts.frames[first:]
+        real[name] = definition.following_medians(arrays[name][None, frames, 0, :2], arrays[name][frames, 1, :2], rollouts.frame_rate)
+        if progress is not None:
+            progress(done + 1, len(names))
+    chosen = {name: conditions[name] for name in names}
+    sim_effect = definition.paired_speed_effect(simulated, chosen, resamples, seed)
+    real_effect = definition.paired_speed_effect(real, chosen, resamples, seed)
+    ratio = {m: sim_effect["measures"][m]["effect"] / real_effect["measures"][m]["effect"] for m in real_effect["measures"]}
+    described = {"baseline": baseline} if baseline else {"model": model.describe()}
+    return {
+        "simulator": described,
+        "recordings": len(names),
+        "simulated": sim_effect,
+        "real": real_effect,
+        "ratio": ratio,
+        "settings": {"drivers": drivers, "replan_s": replan_s, "seed": seed, "settle_s": definition.SETTLE_S},
+    }
