@@ -327,3 +327,15 @@ def test_real_recordings_replay_reaches_the_ceiling_and_ignoring_the_lead_does_n
     ignores = api.realism(baseline="constant-velocity", split="test", data_dir=real_data, recordings=[name], drivers=7, resamples=50)
     assert ignores["recordings"][0]["simulator"]["meta"] < row["floor"]["meta"] < row["ceiling"]["meta"]
     assert ignores["summary"]["meta"]["ceiling"] == replay["summary"]["meta"]["ceiling"]  # the same real drivers, whatever simulates
+
+
+def test_the_command_wants_exactly_one_simulator_in_one_line():
+    from click.testing import CliRunner
+
+    from followme_cli.main import cli
+
+    for arguments in ([], ["--baseline", "idm", "--model", "x.onnx"], ["--facts", "--baseline", "idm"]):
+        result = CliRunner().invoke(cli, ["realism", *arguments])
+        assert result.exit_code == 2, result.output
+        assert len(result.output.strip().splitlines()[-1]) > 0 and "Traceback" not in result.output
+    assert "not one of" in CliRunner().invoke(cli, ["realism", "--baseline", "nope"]).output
