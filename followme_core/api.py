@@ -817,7 +817,6 @@ def realism(
     model = _realism_simulator(simulator, baseline, threads)
     arrays, splits, conditions = _followme_recordings(data_dir)
     labels = {name: _condition_label(c) for name, c in conditions.items()}
-    real = definition.real_drivers(arrays, labels, 10.0)
     if split not in set(splits.values()):
         raise OptionError(f"split: {split!r} is not one of {', '.join(sorted(set(splits.values())))}")
     names = sorted(name for name in arrays if splits[name] == split)
@@ -827,6 +826,8 @@ def realism(
         if unknown:
             raise OptionError(f"recordings: {unknown[0]} is not a recording of the {split} split")
         names = [n for n in names if _recording_key(n) in wanted]
+    needed = {labels[name] for name in names}  # only the routes and conditions scored are placed
+    real = definition.real_drivers({n: a for n, a in arrays.items() if labels[n] in needed}, labels, 10.0)
     results = []
     for done, name in enumerate(names):
         others = [real.traces[other] for other in real.others(name)]
