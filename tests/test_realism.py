@@ -138,9 +138,22 @@ def test_hand_made_traces_have_their_exact_scores():
     assert doubled["speed_ft_s"] == pytest.approx(math.sqrt(8.1 * 4.1) / (8 + 3.0), rel=1e-12)
 
 
-def test_values_out_of_range_fall_in_the_end_bins_and_nan_in_none():
+def test_values_out_of_range_fall_in_the_end_bins_and_nan_or_inf_in_none():
     bins = R.Bins(0.0, 10.0, 5)
-    assert bins.index(np.array([-3.0, 0.0, 9.99, 10.0, 50.0, np.inf, np.nan])).tolist() == [0, 0, 4, 4, 4, 4, -1]
+    assert bins.index(np.array([-3.0, 0.0, 9.99, 10.0, 50.0, np.inf, np.nan])).tolist() == [0, 0, 4, 4, 4, -1, -1]
+
+
+def test_a_feature_without_values_is_left_out_of_the_meta_score():
+    """No other vehicle (no traffic): nearest_other_ft is inf everywhere, unscored, and the meta score the
+    weighted mean of the others."""
+    target = _hand_made([[2, 2, 2, 2]], [[False] * 4], [[False] * 4])
+    references = _hand_made([[2, 2, 2, 2], [2, 2, 5, 5]], [[False] * 4] * 2, [[False] * 4] * 2)
+    for traces in (target, references):
+        traces.features["nearest_other_ft"][:] = np.inf
+    scores = R.score(target, [(references, 1)], np.ones(4, bool))
+    assert math.isnan(scores["nearest_other_ft"])
+    kept = {k: w for k, w in R.WEIGHTS.items() if k != "nearest_other_ft"}
+    assert scores["meta"] == pytest.approx(sum(w * scores[k] for k, w in kept.items()) / sum(kept.values()), rel=1e-12)
 
 
 # --- references on one footing; validation that can fail
@@ -163,8 +176,9 @@ def test_the_simulator_equal_to_the_other_drivers_scores_the_ceiling():
     others = [real.traces[f"driver{i}"] for i in range(1, 5)]
     ego = np.stack([real.recordings[f"driver{i}"][:, 0, :2] for i in range(1, 5)])
     result = R.score_recording(real.traces["driver0"], others, placed("driver0", ego, real, FIRST), "synthetic", FIRST)
+    assert math.isnan(result.ceiling["nearest_other_ft"])  # no traffic: not scored
     for name in R.SCORE_NAMES:
-        assert result.simulator[name] == pytest.approx(result.ceiling[name], rel=1e-9), name
+        assert result.simulator[name] == pytest.approx(result.ceiling[name], rel=1e-9, nan_ok=True), name
     assert result.ceiling["meta"] > result.floor["meta"]
     assert R.normalised(result.simulator["meta"], result.ceiling["meta"], result.floor["meta"]) == pytest.approx(1.0)
 

@@ -59,18 +59,20 @@ PSEUDOCOUNT = 0.1
 
 @dataclass(frozen=True)
 class Bins:
-    """``count`` equal bins over ``[low, high]``; values outside go to the end bins, NaN to none."""
+    """``count`` equal bins over ``[low, high]``; finite values outside go to the end bins; NaN and inf
+    (no value: ``nearest_other_ft`` where no other vehicle is there) to none, so they are not scored."""
 
     low: float
     high: float
     count: int
 
     def index(self, values: np.ndarray) -> np.ndarray:
-        """``[...]`` int bin of each value, -1 for NaN (inf goes to an end bin)."""
+        """``[...]`` int bin of each value, -1 for NaN and inf."""
+        values = np.asarray(values, float)
         width = (self.high - self.low) / self.count
         with np.errstate(invalid="ignore"):
-            position = np.clip((np.asarray(values, float) - self.low) / width, 0, self.count - 1)
-        return np.where(np.isnan(position), -1, np.floor(np.nan_to_num(position, nan=0.0))).astype(np.int64)
+            position = np.clip((np.where(np.isfinite(values), values, self.low) - self.low) / width, 0, self.count - 1)
+        return np.where(np.isfinite(values), np.floor(position), -1).astype(np.int64)
 
 
 #: Per-frame features (``trace_features``' keys) and their fixed bins.
