@@ -353,3 +353,9 @@ def test_the_command_wants_exactly_one_simulator_in_one_line():
         assert result.exit_code == 2, result.output
         assert len(result.output.strip().splitlines()[-1]) > 0 and "Traceback" not in result.output
     assert "not one of" in CliRunner().invoke(cli, ["realism", "--baseline", "nope"]).output
+
+
+def test_realism_is_torch_free():
+    from tests.helpers import assert_runs_without
+
+    assert_runs_without(("torch", "matplotlib", "onnx"), "import followme_core.simulation.realism, followme_cli.realism")
