@@ -19,7 +19,7 @@ from followme_core.seeding import standard_normal
 from followme_core.simulation import rollout
 from followme_core.simulation.collisions import boxes_overlap, collisions, replayed_others
 from followme_core.simulation.features import headings, project_onto_route, trace_features
-from followme_core.simulation.measures import recorded_driver_measures, rollout_measures
+from followme_core.simulation.measures import driver_measures, recorded_driver_measures, rollout_measures
 from followme_core.simulation.rollout import estimate_bytes, replan_schedule, simulate, whole_route_plan
 from followme_plugins.datasets.simulator.drive import simulate_drive
 
@@ -202,6 +202,19 @@ def test_an_exported_plan_model_drives_with_explicit_noise(drive):
     assert out.model["predictor"] == "stgcnn-plan"
 
 
+def test_onnx_predict_with_noise_is_predict_on_the_same_draws(drive):
+    from followme_core.errors import ShapeError
+    from followme_core.runtime import OnnxPredictor
+
+    model = OnnxPredictor(PLAN_MODEL)
+    protocol = WindowProtocol(pred_len=PRED_LEN, stride=50, lead_plan_from=plan_first_frame(10.0))
+    batch = windows_from_recordings([("syn", drive)], protocol).batch[:4]
+    noise = standard_normal(3, batch, (5, *model.noise_dims))
+    assert np.array_equal(model.predict_with_noise(batch, noise), model.predict(batch, 5, seed=3))
+    with pytest.raises(ShapeError, match=r"noise: stgcnn-plan-3s.onnx reads noise \[4, K, 4\]"):
+        model.predict_with_noise(batch, noise[:, :, :2])
+
+
 # Features
 
 
@@ -341,6 +354,25 @@ def test_measures_per_candidate_and_the_real_driver(drive):
     assert np.median(measures[1].per_driver["distance_gap_ft"]) > np.median(measures[0].per_driver["distance_gap_ft"])
 
 
+def test_driver_measures_on_hand_made_traces():
+    """Three drivers behind a lead on a straight at 40 ft/s: 10 ft behind it (boxes overlap), 200 ft behind
+    and 8 ft to the left (out of a 12 ft lane), 200 ft behind on its line; a parked car beside the second."""
+    frames = 100
+    t = np.arange(frames) / 10.0
+    lead = np.stack([40.0 * t + 200.0, np.zeros(frames)], axis=-1)
+    ego = np.stack([lead - [10.0, 0.0], lead - [200.0, -8.0], lead - [200.0, 0.0]])
+    parked = np.tile([ego[1, 60, 0], 14.0], (frames, 1))[:, None]  # 6 ft left of the second driver at frame 60
+    per_driver, turns = driver_measures(ego, lead, lead, parked, 10, 10.0)
+    assert per_driver["collision_lead"].tolist() == [1.0, 0.0, 0.0]
+    assert per_driver["collision_other"].tolist() == [0.0, 1.0, 0.0]
+    assert per_driver["lane_exit"].tolist() == [0.0, 1.0, 0.0] and per_driver["lane_exit_frames"][1] == 1.0
+    assert np.allclose(per_driver["closest_approach_ft"], [10.0, np.hypot(200, 8), 200.0])
+    assert np.allclose(per_driver["lateral_deviation_ft"], [0.0, 8.0, 0.0])
+    assert np.allclose(per_driver["time_gap_s"], [10 / 40, np.hypot(200, 8) / 40, 200 / 40])
+    assert np.allclose(per_driver["speed_ft_s"], 40.0) and np.allclose(per_driver["accel_std_ft_s2"], 0.0)
+    assert turns == []
+
+
 def test_bad_input_is_one_line(drive):
     cases = [
         (lambda: simulate(DriftingPlan(), drive[:39], "short"), DataError, "fewer than the model's 10 observed + 30 predicted"),
@@ -367,6 +399,27 @@ def test_a_memory_estimate_comes_before_any_allocation(drive, monkeypatch):
     monkeypatch.setattr(rollout, "_drive", refuse)
     with pytest.raises(OptionError, match="limit"):
         simulate(DriftingPlan(), drive, "syn", drivers=10**6)
+
+
+def test_the_memory_estimate_bounds_what_a_rollout_and_its_measures_take(drive):
+    import tracemalloc
+
+    tracemalloc.start()
+    try:
+        out = simulate(NoiseEcho(), drive, "syn", drivers=256)
+        rollout_measures(out, drive)
+        recorded_driver_measures(out, drive)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak <= estimate_bytes(1, 256, len(drive))
+
+
+def test_a_plan_free_baseline_drives_when_asked_to(drive):
+    from followme_core.api import create_predictor
+
+    out = simulate(create_predictor("constant-velocity"), drive, "syn", drivers=2, require_plan=False)
+    assert np.isfinite(out.ego).all() and out.model["name"] == "constant-velocity"
 
 
 def test_a_straight_recording_without_traffic_runs():
@@ -454,6 +507,17 @@ def test_cli_plots_one_panel_per_candidate(recording_file, tmp_path):
     )
     assert result.exit_code == 0, result.output
     assert out.stat().st_size > 1000
+
+
+def test_cli_plot_without_matplotlib_is_one_line_before_any_rollout(recording_file, tmp_path, monkeypatch):
+    import sys
+
+    for name in [m for m in sys.modules if m == "matplotlib" or m.startswith("matplotlib.")]:
+        monkeypatch.delitem(sys.modules, name)
+    monkeypatch.setitem(sys.modules, "matplotlib", None)
+    monkeypatch.setattr(rollout, "_drive", lambda *a, **k: pytest.fail("simulated before the plot check"))
+    result = run("--recording", str(recording_file), "--predictor", "drifting-plan", "--plot", str(tmp_path / "x.png"))
+    assert result.exit_code == 1 and "followme[plot]" in result.output and len(result.output.strip().splitlines()) == 1
 
 
 def test_simulate_runs_without_torch(drive, tmp_path):

@@ -51,7 +51,7 @@ DEFAULT_DRIVERS = 32
 MAX_ROLLOUT_BYTES = 2 * 1024**3
 #: Float64 values held per simulated driver-frame by the rollouts and their measures: 2 positions,
 #: the features (``features.FEATURES``), the collision flags and the temporaries of the projections.
-VALUES_PER_DRIVER_FRAME = 32
+VALUES_PER_DRIVER_FRAME = 40
 #: The ``noise.held`` card value of a model whose noise is one draw per driver, kept for the rollout.
 HELD_PER_DRIVER = "per_driver"
 #: Observed frames of a plan-reading predictor that does not say (FollowMe's protocol).
@@ -112,11 +112,7 @@ class ModelWindow:
 def model_window(model: Predictor, frame_rate: float) -> ModelWindow:
     """``model``'s window, from its card (exported models) or its settings (trained predictors)."""
     card = getattr(model, "card", None) or {}
-    settings = None
-    try:
-        settings = getattr(model, "settings", None)
-    except Exception:  # an untrained network predictor has no settings yet; it is refused below when it predicts
-        settings = None
+    settings = getattr(model, "settings", None)  # an untrained network predictor raises its one-line CheckpointError here
 
     def read(name: str, default: Any) -> Any:
         for source in (card, vars(settings) if hasattr(settings, "__dict__") else {}):
@@ -201,6 +197,7 @@ def simulate(
     frame_rate: float = 10.0,
     threads: int = 1,
     max_bytes: int = MAX_ROLLOUT_BYTES,
+    require_plan: bool = True,
 ) -> Rollouts:
     """Closed-loop rollouts of ``drivers`` simulated drivers over ``recording [T_rec, N, 5]`` (the data set's
     layout: row 0 the ego, row 1 the lead, rows 2.. others) from ``start_frame`` to its end, one candidate
@@ -209,9 +206,11 @@ def simulate(
     ``model``: a plan-reading Predictor (eager or ``OnnxPredictor``) or the path of an exported ``.onnx``
     (run with ``threads``). One batched prediction of C x D windows (one sample each) per re-plan.
     Bad input is a one-line DataError (recording) or OptionError (model, options, edits, memory).
+    ``require_plan=False`` lets a plan-free predictor drive too (a baseline such as constant velocity,
+    which ignores the plan the windows carry); ``max_bytes`` is the memory limit.
     """
     model = plan_model(model, threads)
-    if getattr(model, "plan_form", None) is None:
+    if require_plan and getattr(model, "plan_form", None) is None:
         raise OptionError(f"{getattr(model, 'name', 'model')}: reads no lead plan, so it cannot follow the lead's route; use a plan model")
     recording = np.asarray(recording)
     check_recording(recording, name, require_lead=True)
