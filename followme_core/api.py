@@ -760,10 +760,7 @@ def _realism_simulator(simulator: Predictor | str | Path | None, baseline: str |
         return None
     if baseline == "open-loop-plan":
         return load_model(SHIPPED_MODELS / "stgcnn-plan-3s.onnx", threads)
-    from followme_core.simulation.realism import IgnoresLead
-
-    predictor = create_predictor(baseline, frame_rate=10.0)
-    return IgnoresLead(predictor) if baseline == "constant-velocity" else predictor
+    return create_predictor(baseline, frame_rate=10.0)
 
 
 def _followme_recordings(
@@ -841,7 +838,16 @@ def realism(
         if model is None:
             simulated, first = definition.replay_rollouts(name, real)
         else:
-            rollouts = roll_out(model, arrays[name], name, drivers=drivers, replan_s=replan_s, seed=seed, threads=threads)
+            rollouts = roll_out(
+                model,
+                arrays[name],
+                name,
+                drivers=drivers,
+                replan_s=replan_s,
+                seed=seed,
+                threads=threads,
+                require_plan=baseline != "constant-velocity",
+            )
             simulated, first = definition.placed_rollouts(rollouts, real)
         results.append(definition.score_recording(real.traces[name], others, simulated, labels[name], first, subsets, seed))
         if progress is not None:
@@ -967,7 +973,16 @@ def speed_effect(
     names = sorted(name for name, c in conditions.items() if {30, 40} <= speeds[int(c["participant"])])
     simulated, real = {}, {}
     for done, name in enumerate(names):
-        rollouts = roll_out(model, arrays[name], name, drivers=drivers, replan_s=replan_s, seed=seed, threads=threads)
+        rollouts = roll_out(
+            model,
+            arrays[name],
+            name,
+            drivers=drivers,
+            replan_s=replan_s,
+            seed=seed,
+            threads=threads,
+            require_plan=baseline != "constant-velocity",
+        )
         first = rollouts.warm_frames + definition.settle_frames(rollouts.frame_rate)
         simulated[name] = definition.following_medians(rollouts.ego[0][:, first:], rollouts.lead[0][first:], rollouts.frame_rate)
         frames = rollouts.frames[first:]

@@ -37,9 +37,6 @@ from typing import Any
 import numpy as np
 
 from followme_core.errors import DataError, OptionError
-from followme_core.interfaces import Predictor
-from followme_core.lead_plan import SPACE_TIME
-from followme_core.scene import Batch
 from followme_core.simulation.placement import RoutePlacement, frame_shift, place_route
 from followme_core.simulation.collisions import collisions, replayed_others
 from followme_core.simulation.features import trace_features
@@ -534,23 +531,6 @@ def replay_rollouts(name: str, real: RealDrivers, warm_frames: int = DEFAULT_OBS
         ego[row] = real.recordings[other][np.clip(source, 0, len(real.recordings[other]) - 1), 0, :2]
     traces = place_traces(name, ego, recording[:, 1, :2], _others_of(recording), progress[name], scored, real.frame_rate)
     return traces, first
-
-
-class IgnoresLead(Predictor):
-    """A plan-free predictor (constant velocity) presented as one that reads the lead's plan, so that the
-    engine rolls it out: it ignores the lead, the null baseline a simulator that follows must beat."""
-
-    plan_form = SPACE_TIME
-
-    def __init__(self, predictor: Predictor) -> None:
-        self.predictor = predictor
-        self.name = f"{predictor.name} (ignores the lead)"
-
-    def predict(self, batch: Batch, num_samples: int = 20, seed: int = 0) -> np.ndarray:
-        return self.predictor.predict(batch, num_samples, seed)
-
-    def describe(self) -> dict[str, Any]:
-        return {**self.predictor.describe(), "ignores_lead": True}
 
 
 def definition_dict() -> dict[str, Any]:
