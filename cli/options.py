@@ -80,15 +80,18 @@ def horizon_option(default: str | None = "3s", help: str = "Prediction horizon, 
     return click.option("--horizon", default=default, show_default=default is not None, required=required, help=help)
 
 
+#: ``--data``: the data folder, as the command's ``data_dir`` (None: the data set looks in its default places).
+data_dir_option = click.option(
+    "--data",
+    "data_dir",
+    type=click.Path(file_okay=False),
+    default=None,
+    help="Data folder; default $FOLLOWME_DATA, then ../shared/data beside the checkout, then the user data folder.",
+)
+
 dataset_options = stacked(
     click.option("--dataset", "dataset_name", default="followme", show_default=True, help="Registered data set (see `followme plugins`)."),
-    click.option(
-        "--data",
-        "data_dir",
-        type=click.Path(file_okay=False),
-        default=None,
-        help="Data folder; default $FOLLOWME_DATA, then ../shared/data beside the checkout, then the user data folder.",
-    ),
+    data_dir_option,
     click.option(
         "--cache-dir",
         type=click.Path(file_okay=False),

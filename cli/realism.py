@@ -8,7 +8,18 @@ import click
 
 from followme_core import api
 
-from .options import Progress, echo_json, expected_errors, format_table, json_option, model_option, seed_option, split_option
+from .options import (
+    Progress,
+    data_dir_option,
+    echo_json,
+    expected_errors,
+    format_table,
+    json_option,
+    model_option,
+    seed_option,
+    split_option,
+    threads_option,
+)
 
 #: Rows of the human table: the score names, meta first.
 ROWS = ("meta", "speed_ft_s", "accel_ft_s2", "jerk_ft_s3", "yaw_rate_rad_s", "time_gap_s", "gap_along_path_ft", "lateral_offset_ft")
@@ -36,10 +47,8 @@ def _interval(value: dict[str, float] | None) -> str:
 @click.option("--subsets", type=click.IntRange(min=1), default=8, show_default=True, help="R-rollout subsets averaged per recording.")
 @click.option("--resamples", type=click.IntRange(min=1), default=2000, show_default=True, help="Bootstrap resamples of the recordings.")
 @click.option("--replan", "replan_s", type=float, default=1.0, show_default=True, help="Seconds between two predictions of the rollout.")
-@click.option(
-    "--data", "data_dir", type=click.Path(file_okay=False), default=None, help="FollowMe data folder (default as `followme eval`'s)."
-)
-@click.option("--threads", type=click.IntRange(min=1), default=1, show_default=True, help="onnxruntime intra-op threads.")
+@data_dir_option
+@threads_option
 @click.option("--facts", is_flag=True, help="Print the real drivers' facts instead (placement, the paired 40 - 30 mph effect, spreads).")
 @click.option(
     "--effect", is_flag=True, help="Print the simulator's paired 40 - 30 mph effect on time gap and distance gap beside the real drivers'."
