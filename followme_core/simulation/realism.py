@@ -85,7 +85,7 @@ FRAME_FEATURES: dict[str, Bins] = {
 }
 #: Events, each a two-bin histogram (it happens or not) per trace ("trace": over the scored frames) or
 #: per trace and stretch of route ("stretch"). Every real driver's centre leaves the lane somewhere on the
-#: route (1-9% of frames, at the turns), so a lane exit counts per stretch, where it tells turns apart.
+#: route (0.7-9% of frames, at the turns), so a lane exit counts per stretch, where it tells turns apart.
 EVENTS: dict[str, str] = {"collision": "trace", "lane_exit": "stretch"}
 #: Weights of the meta score (sum 1): following (gaps) and safety (events) weigh most, as WOSAC weighs
 #: collisions and off-road most; the jerk and yaw rate, noisy by central differences at 10 Hz, least.
