@@ -61,7 +61,7 @@ nav:
       - Embedding a model (ONNX): onnx.md
       - "Route design: whatif": whatif.md
       - "Simulation: simulate": simulate.md
-      # - "Simulation: realism": realism.md
+      - "Simulation: realism": realism.md
       # - The simulator's model: simulator-model.md
       - Figures and analyses: figures.md
       - Writing plugins: plugins.md

@@ -39,7 +39,7 @@ def cli() -> None:
 
 
 def _add_builtin_commands() -> None:
-    from . import analyze, calibrate, data, evaluate, export, imports, plan, plot, plugins, predict, score, simulate, train, whatif
+    from . import analyze, calibrate, data, evaluate, export, imports, plan, plot, plugins, predict, realism, score, simulate, train, whatif
 
     commands = (
         plugins.plugins,
@@ -56,6 +56,7 @@ def _add_builtin_commands() -> None:
         whatif.whatif,
         simulate.simulate,
         plan.plan,
+        realism.realism,
     )
     for command in commands:
         cli.add_command(command)

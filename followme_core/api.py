@@ -886,3 +886,271 @@ def plot_rollouts(simulation: Any, out: str | Path) -> None:
     from followme_core.simulation.plotting import plot_rollouts as draw
 
     draw(simulation.rollouts, simulation.route, Path(out))
+
+
+#: The shipped models folder (beside the packages in a checkout).
+SHIPPED_MODELS = Path(__file__).resolve().parents[1] / "models_onnx"
+#: ``followme realism --baseline NAME``: simulators a model must beat (docs/realism.md).
+REALISM_BASELINES = {
+    "constant-velocity": "the ego's last velocity held between re-plans: ignores the lead (the null baseline)",
+    "route-follow": "drives on along the lead's route at the ego's own speed",
+    "idm": "the intelligent driver model behind the lead's plan, its shipped parameters (a fitted run: --predictor idm@RUN)",
+    "open-loop-plan": "the shipped open-loop models_onnx/stgcnn-plan-3s.onnx rolled out as is",
+    "replay": "the other real drivers of the route and condition, re-placed on this recording's lead (no engine)",
+}
+
+
+def _realism_simulator(simulator: Predictor | str | Path | None, baseline: str | None, threads: int) -> Predictor | None:
+    """The predictor that drives the rollouts; None for the replay baseline."""
+    if (simulator is None) == (baseline is None):
+        raise OptionError("realism: give one simulator (--model FILE.onnx, --predictor NAME[@RUN]) or one --baseline")
+    if baseline is None:
+        return simulator if isinstance(simulator, Predictor) else load_model(simulator, threads)
+    if baseline not in REALISM_BASELINES:
+        raise OptionError(f"baseline: {baseline!r} is not one of {', '.join(REALISM_BASELINES)}")
+    if baseline == "replay":
+        return None
+    if baseline == "open-loop-plan":
+        return load_model(SHIPPED_MODELS / "stgcnn-plan-3s.onnx", threads)
+    return create_predictor(baseline, frame_rate=10.0)
+
+
+def _followme_recordings(
+    data_dir: str | Path | None, wanted: Callable[[dict[str, Any]], bool] | None = None
+) -> tuple[dict[str, np.ndarray], dict[str, str], dict[str, dict[str, Any]]]:
+    """The FollowMe recordings of every split whose conditions are ``wanted`` (all where None): file stem ->
+    ``[T, N, 5]``, its split, and its conditions (``recording_conditions``)."""
+    from followme_core.data.recordings import load_recording
+    from followme_plugins.datasets.followme import recording_conditions
+
+    dataset = open_dataset("followme", data_dir=None if data_dir is None else str(data_dir))
+    recordings, splits, conditions = {}, {}, {}
+    for split in dataset.splits:
+        for path in dataset.files(split):
+            found = recording_conditions(path.name)
+            if wanted is None or wanted(found):
+                recordings[path.stem], splits[path.stem], conditions[path.stem] = load_recording(path), split, found
+    return recordings, splits, conditions
+
+
+def _recording_key(name: str | Path) -> str:
+    """A recording's name without folder and suffixes: ``PID06_NSF_CPS_YES30_LR_20210506162356``."""
+    return Path(name).name.removesuffix(".npy").removesuffix(".daq.csv")
+
+
+def _condition_label(conditions: Mapping[str, Any]) -> str:
+    return f"{conditions['route']} {conditions['traffic']} {conditions['speed_mph']} mph"
+
+
+def realism(
+    simulator: Predictor | str | Path | None = None,
+    *,
+    baseline: str | None = None,
+    split: str = "test",
+    drivers: int = 16,
+    seed: int = 0,
+    subsets: int = 8,
+    resamples: int = 2000,
+    replan_s: float = 1.0,
+    threads: int = 1,
+    data_dir: str | Path | None = None,
+    recordings: Sequence[str] | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> dict[str, Any]:
+    """Realism of a simulator against the real FollowMe drivers (``followme realism``, docs/realism.md).
+
+    Every recording of ``split`` (or those named in ``recordings``, file stems) is rolled out with
+    ``drivers`` simulated drivers from its start (``simulation.rollout.simulate``; ``baseline="replay"``:
+    the other real drivers re-placed, no engine), and its real driver is scored under them, under the
+    R = n - 1 other real drivers of its route and condition (all splits: the ceiling) and under R
+    copies of one of them (the floor), per feature and as the meta score
+    (``simulation.realism.score_recording``). Returns per recording and over the split (means with
+    bootstrap intervals over recordings, ``resamples`` with ``seed``), JSON-ready.
+    """
+    from followme_core.simulation import realism as definition
+    from followme_core.simulation.rollout import simulate as roll_out
+
+    model = _realism_simulator(simulator, baseline, threads)
+    arrays, splits, conditions = _followme_recordings(data_dir)
+    labels = {name: _condition_label(c) for name, c in conditions.items()}
+    if split not in set(splits.values()):
+        raise OptionError(f"split: {split!r} is not one of {', '.join(sorted(set(splits.values())))}")
+    names = sorted(name for name in arrays if splits[name] == split)
+    if recordings:
+        wanted = {_recording_key(r) for r in recordings}
+        unknown = sorted(wanted - {_recording_key(n) for n in names})
+        if unknown:
+            raise OptionError(f"recordings: {unknown[0]} is not a recording of the {split} split")
+        names = [n for n in names if _recording_key(n) in wanted]
+    needed = {labels[name] for name in names}  # only the routes and conditions scored are placed
+    real = definition.real_drivers({n: a for n, a in arrays.items() if labels[n] in needed}, labels, 10.0)
+    results = []
+    for done, name in enumerate(names):
+        others = [real.traces[other] for other in real.others(name)]
+        if model is None:
+            simulated, first = definition.replay_rollouts(name, real)
+        else:
+            rollouts = roll_out(
+                model,
+                arrays[name],
+                name,
+                drivers=drivers,
+                replan_s=replan_s,
+                seed=seed,
+                threads=threads,
+                require_plan=baseline != "constant-velocity",
+            )
+            simulated, first = definition.placed_rollouts(rollouts, real)
+        results.append(definition.score_recording(real.traces[name], others, simulated, labels[name], first, subsets, seed))
+        if progress is not None:
+            progress(done + 1, len(names))
+    summary = definition.summarise(results, resamples, seed)
+    described = {"baseline": baseline} if baseline else {"model": model.describe() if hasattr(model, "describe") else str(simulator)}
+    return {
+        "simulator": described,
+        "split": split,
+        **definition.summary_dict(summary),
+        "settings": {**definition.definition_dict(), "drivers": drivers, "replan_s": replan_s, "seed": seed, "subsets": subsets},
+    }
+
+
+def real_driver_facts(data_dir: str | Path | None = None, resamples: int = 2000, seed: int = 0) -> dict[str, Any]:
+    """What the real FollowMe drivers do that a simulator must reproduce (``followme realism --facts``,
+    docs/realism.md), over every recording of every split: the placement of each route and condition
+    (reference, offsets, the lead's timing spread), the paired effect of the lead's speed (40 minus
+    30 mph) on the per-recording median time gap and distance gap of the participants who drove both
+    (``simulation.realism.paired_speed_effect``, bootstrap over participants), and the spread of the
+    per-recording median time gaps within each route and condition. The held-out studies compare a
+    simulator's effect (the same function over its rollouts' medians) with these."""
+    from followme_core.simulation import realism as definition
+    from followme_core.simulation.placement import place_route
+
+    arrays, splits, conditions = _followme_recordings(data_dir)
+    labels = {name: _condition_label(c) for name, c in conditions.items()}
+    placement = {}
+    for condition in sorted(set(labels.values())):
+        group = {name: arrays[name][:, 1, :2] for name in arrays if labels[name] == condition}
+        placed = place_route(group, 10.0)
+        placement[condition] = {
+            "recordings": len(group),
+            "reference": placed.reference,
+            "offsets_ft": placed.offsets_ft,
+            "timing_spread_s": placed.timing_spread_s,
+        }
+    medians = {name: definition.following_medians(a[None, :, 0, :2], a[:, 1, :2], 10.0) for name, a in arrays.items()}
+    return {
+        "recordings": len(arrays),
+        "placement": placement,
+        "speed_effect": definition.paired_speed_effect(medians, conditions, resamples, seed),
+        "time_gap_spread": definition.condition_spread(medians, labels, "time_gap_s"),
+        "distance_gap_spread": definition.condition_spread(medians, labels, "distance_gap_ft"),
+        "per_recording": {name: {**medians[name], "split": splits[name], "condition": labels[name]} for name in sorted(arrays)},
+    }
+
+
+def rollouts_realism(
+    rollouts: Any, recording: np.ndarray, data_dir: str | Path | None = None, subsets: int = 8, seed: int = 0
+) -> dict[str, Any]:
+    """``followme simulate --json``'s ``realism`` entry: the unedited candidate's meta realism (``value``)
+    beside the human ceiling (``human``: the recording's real driver under the other real drivers of its
+    route and condition) and the floor, with R and the normalised score (docs/realism.md). ``rollouts``:
+    ``simulation.rollout.Rollouts`` of ``recording`` (``[T, N, 5]``, or its ``.npy`` file). Where the recording is not a FollowMe one
+    (its name does not say its condition) or the other drivers are not found, the scores are None and
+    ``note`` says why."""
+    from followme_core.errors import DataNotFoundError
+    from followme_core.simulation import realism as definition
+    from followme_plugins.datasets.followme import recording_conditions
+
+    from followme_core.data.recordings import load_recording
+
+    if not isinstance(recording, np.ndarray):
+        recording = load_recording(Path(recording))
+    empty = {"value": None, "human": None, "floor": None, "normalised": None, "references": 0}
+    if "recorded" not in rollouts.labels:
+        return {**empty, "note": "no unedited candidate to score"}
+    try:
+        label = _condition_label(recording_conditions(rollouts.recording))
+        arrays, _, conditions = _followme_recordings(data_dir, lambda found: _condition_label(found) == label)
+    except (DataError, DataNotFoundError) as exc:
+        return {**empty, "note": str(exc)}
+    key = _recording_key(rollouts.recording)
+    group = {name: array for name, array in arrays.items() if _condition_label(conditions[name]) == label and _recording_key(name) != key}
+    group[rollouts.recording] = np.asarray(recording)
+    if len(group) < 2:
+        return {**empty, "note": f"no other real driver of {label} in the data set"}
+    real = definition.real_drivers(group, dict.fromkeys(group, label), rollouts.frame_rate)
+    simulated, first = definition.placed_rollouts(rollouts, real, rollouts.labels.index("recorded"))
+    others = [real.traces[name] for name in real.others(rollouts.recording)]
+    scored = definition.score_recording(real.traces[rollouts.recording], others, simulated, label, first, subsets, seed)
+    meta = (scored.simulator["meta"], scored.ceiling["meta"], scored.floor["meta"])
+    return {
+        "value": meta[0],
+        "human": meta[1],
+        "floor": meta[2],
+        "normalised": definition.normalised(*meta),
+        "references": scored.references,
+        "condition": label,
+        "per_feature": {"simulator": scored.simulator, "human": scored.ceiling, "floor": scored.floor},
+    }
+
+
+def speed_effect(
+    simulator: Predictor | str | Path | None = None,
+    *,
+    baseline: str | None = None,
+    drivers: int = 16,
+    seed: int = 0,
+    resamples: int = 2000,
+    replan_s: float = 1.0,
+    threads: int = 1,
+    data_dir: str | Path | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> dict[str, Any]:
+    """The simulator's effect of the lead's speed beside the real drivers' (``followme realism --effect``):
+    every recording of the participants who drove at both 30 and 40 mph (all splits) rolled out with
+    ``drivers`` drivers; per recording the median over drivers of each driver's median time gap and
+    distance gap, over the frames after the warm start and ``SETTLE_S`` (the real driver's over the same
+    frames); then ``paired_speed_effect`` of both and their ratio (1: the simulator reproduces the real
+    effect). The held-out studies run this with simulators trained on one speed only."""
+    from followme_core.simulation import realism as definition
+    from followme_core.simulation.rollout import simulate as roll_out
+
+    model = _realism_simulator(simulator, baseline, threads)
+    if model is None:
+        raise OptionError("speed effect: the replay baseline has no drivers of its own (it replays the real ones)")
+    speeds: dict[int, set[int]] = {}
+    arrays, _, conditions = _followme_recordings(data_dir)
+    for c in conditions.values():
+        speeds.setdefault(int(c["participant"]), set()).add(int(c["speed_mph"]))
+    names = sorted(name for name, c in conditions.items() if {30, 40} <= speeds[int(c["participant"])])
+    simulated, real = {}, {}
+    for done, name in enumerate(names):
+        rollouts = roll_out(
+            model,
+            arrays[name],
+            name,
+            drivers=drivers,
+            replan_s=replan_s,
+            seed=seed,
+            threads=threads,
+            require_plan=baseline != "constant-velocity",
+        )
+        first = rollouts.warm_frames + definition.settle_frames(rollouts.frame_rate)
+        simulated[name] = definition.following_medians(rollouts.ego[0][:, first:], rollouts.lead[0][first:], rollouts.frame_rate)
+        frames = rollouts.frames[first:]
+        real[name] = definition.following_medians(arrays[name][None, frames, 0, :2], arrays[name][frames, 1, :2], rollouts.frame_rate)
+        if progress is not None:
+            progress(done + 1, len(names))
+    chosen = {name: conditions[name] for name in names}
+    sim_effect = definition.paired_speed_effect(simulated, chosen, resamples, seed)
+    real_effect = definition.paired_speed_effect(real, chosen, resamples, seed)
+    ratio = {m: sim_effect["measures"][m]["effect"] / real_effect["measures"][m]["effect"] for m in real_effect["measures"]}
+    described = {"baseline": baseline} if baseline else {"model": model.describe()}
+    return {
+        "simulator": described,
+        "recordings": len(names),
+        "simulated": sim_effect,
+        "real": real_effect,
+        "ratio": ratio,
+        "settings": {"drivers": drivers, "replan_s": replan_s, "seed": seed, "settle_s": definition.SETTLE_S},
+    }
