@@ -25,6 +25,7 @@ import numpy as np
 
 from followme_core.errors import OptionError
 from followme_core.scoring.displacement import best_of_k_ade, best_of_k_fde
+from followme_core.smoothing import SmoothingChoice, choose_smoothing
 
 if TYPE_CHECKING:
     from followme_core.interfaces import Predictor
@@ -150,15 +151,19 @@ class AcrossChoice:
 
 @dataclass(frozen=True)
 class Calibration:
-    """What ``calibrate`` set: the sample spread and, for a model that reads the lead's plan, the route snap and lateral scale."""
+    """What ``calibrate`` set: the sample spread, for a model that reads the lead's plan the route snap and
+    lateral scale, and for a model that smooths its samples the degree (``followme_core.smoothing``)."""
 
     spread: SpreadChoice
     across: AcrossChoice | None = None
+    smoothing: SmoothingChoice | None = None
 
     def to_json(self) -> dict[str, Any]:
         record = self.spread.to_json()
         if self.across is not None:
             record["across_path"] = self.across.to_json()
+        if self.smoothing is not None:
+            record["smoothing"] = self.smoothing.to_json()
         return record
 
 
@@ -228,7 +233,9 @@ def calibrate(
     """Set the ``sample_spread`` of ``predictor`` (a model that has one) to the factor ``choose_spread``
     picks for its ``num_samples`` samples of ``windows`` (validation windows, with futures); then, for a
     model that reads the lead's plan (it has ``route_snap``, ``lateral_scale`` and ``samples_and_route_lines``),
-    the pair ``choose_across`` picks at that spread. Returns what it set."""
+    the pair ``choose_across`` picks at that spread; last, for a model that smooths its samples (it has
+    ``smoothing``), the degree ``followme_core.smoothing.choose_smoothing`` picks for the samples as set so far.
+    Returns what it set."""
     from followme_core.scoring.evaluation import predict_checked
 
     if not hasattr(predictor, "sample_spread"):
@@ -239,17 +246,26 @@ def calibrate(
     across = hasattr(predictor, "route_snap")
     if across:
         checked_pairs(route_snap_grid, lateral_scale_grid)  # refused before any prediction runs
+    smooths = hasattr(predictor, "smoothing")
+
+    def predicted() -> np.ndarray:
+        return np.concatenate([predict_checked(predictor, part, num_samples, seed) for part in windows.batches(batch_size)])
 
     predictor.sample_spread = 1.0
     if across:
         predictor.route_snap, predictor.lateral_scale = 0.0, 1.0
-    samples = np.concatenate([predict_checked(predictor, part, num_samples, seed) for part in windows.batches(batch_size)])
-    choice = choose_spread(samples, windows.future, grid)
+    if smooths:
+        predictor.smoothing = 0
+    choice = choose_spread(predicted(), windows.future, grid)
     predictor.sample_spread = choice.spread
-    if not across:
-        return Calibration(choice)
-    parts = [predictor.samples_and_route_lines(part, num_samples, seed) for part in windows.batches(batch_size)]  # type: ignore[attr-defined]
-    plain, line, normal = (np.concatenate([part[i] for part in parts]) for i in range(3))
-    pair = choose_across(plain, windows.future, line[:, None], normal[:, None], route_snap_grid, lateral_scale_grid)
-    predictor.route_snap, predictor.lateral_scale = pair.route_snap, pair.lateral_scale
-    return Calibration(choice, pair)
+    pair = None
+    if across:
+        parts = [predictor.samples_and_route_lines(part, num_samples, seed) for part in windows.batches(batch_size)]  # type: ignore[attr-defined]
+        plain, line, normal = (np.concatenate([part[i] for part in parts]) for i in range(3))
+        pair = choose_across(plain, windows.future, line[:, None], normal[:, None], route_snap_grid, lateral_scale_grid)
+        predictor.route_snap, predictor.lateral_scale = pair.route_snap, pair.lateral_scale
+    smoothing = None
+    if smooths:
+        smoothing = choose_smoothing(predicted(), windows.future, windows.obs[:, -2:, 0])
+        predictor.smoothing = smoothing.degree
+    return Calibration(choice, pair, smoothing)

@@ -18,6 +18,7 @@ from followme_core import Batch, OptionError, ValueCheckError, hookimpl
 from followme_core.interfaces import check_lead_row
 from followme_core.interfaces import AnalysablePredictor, ExportablePredictor
 from followme_core.sample_spread import check_spread
+from followme_core.smoothing import check_smoothing
 from followme_core.train.network_predictor import NetworkPredictor
 from followme_core.seeding import standard_normal
 
@@ -128,7 +129,7 @@ def window_noise(batch: Batch, num_samples: int, channels: int, seed: int, strea
 
 class OutputSetting:
     """A setting of a trained network's outputs that ``followme calibrate`` chooses (the sample spread,
-    a plan model's move across the lead's path): a predictor attribute kept on its network, which
+    a plan model's move across the lead's path, the samples' smoothing in time): a predictor attribute kept on its network, which
     applies it in every forward pass, ``check``-ed on the way in and stored with the checkpoint
     unless it is ``neutral`` (the network as trained)."""
 
@@ -195,6 +196,13 @@ class StgcnnPredictor(NetworkPredictor, ExportablePredictor, AnalysablePredictor
         check_spread,
         1.0,
         "The factor by which the K samples are widened about their mean (1: as trained; ``followme calibrate`` chooses it).",
+    )
+
+    smoothing = OutputSetting(
+        check_smoothing,
+        0,
+        "The degree of the polynomial in time the samples' displacements are projected onto, from the last observed "
+        "one (``followme_core.smoothing``; 0: as trained; ``followme calibrate`` chooses it).",
     )
 
     def output_settings(self) -> list[OutputSetting]:

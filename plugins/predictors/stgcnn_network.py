@@ -15,6 +15,7 @@ from torch import Tensor, nn
 
 from followme_core import Batch
 from followme_core.sample_spread import widen
+from followme_core.smoothing import smooth_steps
 from followme_plugins.predictors.stgcnn import NetworkSettings
 
 NUM_CLASSES = 3
@@ -119,6 +120,8 @@ class StgcnnNetwork(nn.Module):
     vehicle_kernel: ClassVar[int]
     #: Rows of the noise CNN's kernel over its one-row input (see the paper variant).
     noise_kernel_rows: ClassVar[int] = 1
+    #: Feet per unit of the displacement channels of ``features``.
+    displacement_unit_ft: ClassVar[float] = 1.0
 
     def __init__(self, settings: NetworkSettings) -> None:
         super().__init__()
@@ -135,6 +138,9 @@ class StgcnnNetwork(nn.Module):
         #: The factor by which the K samples are widened about their mean (followme_core.sample_spread;
         #: 1 while training); the predictor stores it with the checkpoint.
         self.sample_spread = 1.0
+        #: The degree of the polynomial in time the ego's displacements are projected onto
+        #: (followme_core.smoothing; 0, as trained, while training); stored like the spread.
+        self.smoothing = 0
 
     @abstractmethod
     def frame(self, obs: Tensor) -> ModelFrame:
@@ -157,8 +163,18 @@ class StgcnnNetwork(nn.Module):
         embedding ``ego [B, K, T_pred, H]`` and the inputs ``feats``."""
 
     def sampled_displacements(self, ego: Tensor, feats: Tensor) -> Tensor:
-        """``displacements`` widened about their mean over the K samples by ``sample_spread``."""
-        return widen(self.displacements(ego, feats), self.sample_spread)
+        """``displacements`` widened about their mean over the K samples by ``sample_spread``, then ``smoothed``."""
+        return self.smoothed(widen(self.displacements(ego, feats), self.sample_spread), feats)
+
+    def smoothed(self, steps: Tensor, feats: Tensor) -> Tensor:
+        """The ego's displacements ``steps [B, ..., T_pred, 2]`` (feet, model frame) projected onto the polynomials
+        in time of degree ``smoothing`` that start from its last observed displacement in ``feats``
+        (``followme_core.smoothing``); unchanged at degree 0."""
+        if not self.smoothing:
+            return steps
+        last = feats[:, -1, 0, :2] * self.displacement_unit_ft  # [B, 2]
+        anchor = last.reshape(last.shape[0], *([1] * (steps.ndim - 2)), 2)
+        return smooth_steps(steps, anchor, self.smoothing)
 
     def batch_inputs(self, batch: Batch) -> tuple[Tensor, ...]:
         """The network's inputs before the noise, from ``batch``: ``obs, classes, mask`` (``stgcnn.network_inputs``)."""

@@ -30,6 +30,7 @@ class Network(StgcnnNetwork):
     input_channels = 4
     hidden = 16
     vehicle_kernel = 1
+    displacement_unit_ft = DISPLACEMENT_SCALE_FT
 
     def __init__(self, settings: NetworkSettings) -> None:
         super().__init__(settings)

@@ -272,7 +272,7 @@ class Network(ours.Network):
         encoder once per candidate, and the head's first layer is split into its embedding and plan
         columns, so only an add, a ReLU and the last layer run per (candidate, sample, frame). Then,
         with ``across`` and a route snap or lateral scale set, the samples move across the lead's path
-        (``route_line``, ``across_correction``).
+        (``route_line``, ``across_correction``), and last they are ``smoothed`` in time.
         """
         contributions = parts.contributions if contributors is None else parts.contributions * contributors[:, None, :, None, None]
         ego = parts.own + contributions.sum(2)  # [B, K, T_pred, H]
@@ -293,7 +293,7 @@ class Network(ours.Network):
                 -1,
             )
             steps = steps + correction - torch.cat([torch.zeros_like(correction[..., :1, :]), correction[..., :-1, :]], 3)
-        return steps, parts.weights, parts.frame
+        return self.smoothed(steps, parts.features), parts.weights, parts.frame
 
     def route_line(self, plans: Tensor, parts: FusionParts, mean: Tensor) -> RouteLine:
         """The line the samples' mean is snapped towards on ``plans [B, C, P, 2]`` (feet relative to the ego,
