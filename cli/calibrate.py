@@ -1,5 +1,5 @@
-"""``followme calibrate``: choose a trained model's sample spread (and a plan model's route snap) on the validation split
-(``followme_core.api.calibrate_spread``)."""
+"""``followme calibrate``: choose a trained model's sample spread (a plan model's route snap, and the samples'
+smoothing in time) on the validation split (``followme_core.api.calibrate_spread``)."""
 
 from __future__ import annotations
 
@@ -34,9 +34,13 @@ def calibrate_command(
     snap (how far the samples' mean moves onto the line route-follow drives, moved by the model's
     lateral head where it has one; 0 = as trained) and the lateral scale (of their spread across
     it; 1 = as trained) with the lowest ADE among the pairs that do not raise the validation KDE NLL.
+    Last, the samples are smoothed in time: the degree of the polynomial their per-frame
+    displacements are projected onto (0 = as trained) with the lowest ADE among those whose mean
+    |dv/dt| is within 1.5x the true futures' either way, so that each sample is a drivable trajectory.
 
-    IMLE-trained samples come out tighter than the errors they make; both are chosen on
-    validation only, and `followme export` carries them into the ONNX graph.
+    IMLE-trained samples come out tighter than the errors they make, and jitter from frame to
+    frame; all of these are chosen on validation only, and `followme export` carries them into the
+    ONNX graph.
     """
     factors = api.SPREAD_GRID if grid is None else numbers(grid, "--grid")
     snaps = api.ROUTE_SNAP_GRID if snap_grid is None else numbers(snap_grid, "--snap-grid")
@@ -81,6 +85,15 @@ def calibrate_command(
         )
         click.echo(options.format_table(["route snap", "lateral scale", "val ADE", "val FDE", "val KDE NLL", ""], rows))
         click.echo(f"route snap: {chosen[0]}, lateral scale: {chosen[1]}" + stored)
+    if "smoothing" in record:
+        smoothing = record["smoothing"]
+        rows = [
+            [row["degree"], row["ade"], row["fde"], row["accel_ratio"], "<- chosen" if row["degree"] == smoothing["degree"] else ""]
+            for row in smoothing["tried"]
+        ]
+        click.echo("smoothing in time (degree 0: as trained; |dv/dt| ratio: the samples' mean over the true futures'):")
+        click.echo(options.format_table(["degree", "val ADE", "val FDE", "|dv/dt| ratio", ""], rows))
+        click.echo(f"smoothing: degree {smoothing['degree']}" + stored)
 
 
 def numbers(text: str, option: str) -> list[float]:

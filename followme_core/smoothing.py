@@ -60,13 +60,14 @@ def projection(frames: int, degree: int) -> np.ndarray:
     return matrix
 
 
-def smooth_steps(steps: Steps, anchor: Any, degree: int) -> Steps:
+def smooth_steps(steps: Steps, anchor: Any, degree: int, frames: int | None = None) -> Steps:
     """``steps [..., T, 2]`` (per-frame displacements, feet; numpy or torch) projected onto the polynomials of
     ``degree`` in time that start from ``anchor [..., 1, 2]`` (the last observed displacement, broadcast
-    over the leading axes); degree 0 returns ``steps`` itself."""
+    over the leading axes); degree 0 returns ``steps`` itself. ``frames`` is T where the caller knows it
+    (a network its horizon, so a traced graph holds a constant), else read from ``steps``."""
     if degree == 0:
         return steps
-    matrix: Any = projection(steps.shape[-2], degree)  # type: ignore[attr-defined]
+    matrix: Any = projection(int(steps.shape[-2]) if frames is None else frames, degree)  # type: ignore[attr-defined]
     if hasattr(steps, "new_tensor"):  # torch: a constant of the graph, in the steps' dtype
         matrix = steps.new_tensor(matrix)  # type: ignore[attr-defined]
     else:

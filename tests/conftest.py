@@ -1,4 +1,4 @@
-"""Shared fixtures: entry-point autoloading off, caches in a temporary folder, the real data's path."""
+"""Shared fixtures: entry-point autoloading off, caches in a temporary folder, the real data's path, a small trained STGCNN."""
 
 from __future__ import annotations
 
@@ -33,3 +33,16 @@ def real_data() -> Path:
     if not (path / "processed" / "test").is_dir():
         pytest.skip(f"FollowMe recordings not found at {path} (set FOLLOWME_TEST_DATA or fetch them with `followme data download`)")
     return path
+
+
+@pytest.fixture(scope="session")
+def calibrated_stgcnn_run(tmp_path_factory):
+    """``(run folder, TrainReport)`` of a 1-epoch `default` stgcnn on synthetic data; the default recipe calibrates
+    it after training (spread and smoothing). Shared: tests copy the folder before changing it."""
+    pytest.importorskip("torch")
+    from followme_core import TrainConfig
+    from followme_core.api import open_dataset, train_predictor
+
+    out = tmp_path_factory.mktemp("stgcnn-run")
+    report = train_predictor("stgcnn", open_dataset("synthetic"), TrainConfig(out_dir=out, horizon="3s", epochs=1, seed=0))
+    return out, report

@@ -61,16 +61,9 @@ def test_bad_input_is_refused_in_one_line(grid, samples, message):
         choose_spread(np.zeros((1, samples, 2, 2)), np.zeros((1, 2, 2)), grid)
 
 
-@pytest.fixture(scope="module")
-def trained_run(tmp_path_factory):
-    """A 1-epoch `default` stgcnn on synthetic data; the default recipe calibrates it after training."""
-    pytest.importorskip("torch")
-    from followme_core import TrainConfig
-    from followme_core.api import open_dataset, train_predictor
-
-    out = tmp_path_factory.mktemp("run")
-    report = train_predictor("stgcnn", open_dataset("synthetic"), TrainConfig(out_dir=out, horizon="3s", epochs=1, seed=0))
-    return out, report
+@pytest.fixture
+def trained_run(calibrated_stgcnn_run):
+    return calibrated_stgcnn_run
 
 
 def test_the_default_recipe_calibrates_after_training_and_the_checkpoint_keeps_it(trained_run):

@@ -174,7 +174,7 @@ class StgcnnNetwork(nn.Module):
             return steps
         last = feats[:, -1, 0, :2] * self.displacement_unit_ft  # [B, 2]
         anchor = last.reshape(last.shape[0], *([1] * (steps.ndim - 2)), 2)
-        return smooth_steps(steps, anchor, self.smoothing)
+        return smooth_steps(steps, anchor, self.smoothing, self.settings.pred_len)
 
     def batch_inputs(self, batch: Batch) -> tuple[Tensor, ...]:
         """The network's inputs before the noise, from ``batch``: ``obs, classes, mask`` (``stgcnn.network_inputs``)."""
