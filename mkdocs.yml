@@ -84,3 +84,4 @@ nav:
       - studies/2026-12-15-tracks-pipeline-and-scale.md
       - studies/2026-12-24-whatif-validation.md
       - studies/2026-12-24-kinematics.md
+      - studies/2026-12-24-smooth-samples.md
