@@ -38,6 +38,7 @@ BUILTIN_PLUGINS: tuple[str, ...] = (
     "followme_plugins.predictors.stgcnn_plan",
     "followme_plugins.predictors.route_follow",
     "followme_plugins.predictors.idm",
+    "followme_plugins.predictors.simulator",
     "followme_plugins.samplers.linear_gaussian",
     "followme_plugins.samplers.bivariate_gaussian",
     "followme_plugins.trainers.kalman_noise",

@@ -1,0 +1,228 @@
+"""The simulator's car-following law in torch, unrolled over the horizon; imported only when the law is run, fit or exported.
+
+The ego drives along the lead's planned path (the plan's rows from where the lead passed nearest the
+ego through the last predicted frame). Longitudinally the intelligent driver model (IDM) acts on the
+gap measured along that path to the lead's planned position, so a slower lead physically slows the
+ego; the free-road speed is a driver's ratio times the speed the lead had where the ego is now (the
+lead's own slowing for a turn slows the ego at the same place). Laterally the ego's offset from the
+lead's path relaxes to the driver's own offset with the driver's lag. Each sample's driver is one
+point of the style vector (``STYLE``), drawn as ``mean + scale_tril @ clamp(noise)``.
+
+Shapes: B windows, K samples, T_obs observed and T predicted frames, P plan rows, S style dimensions.
+Feet, seconds. No absolute map position enters: everything is relative to the ego's last observed one.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor, nn
+
+#: The style vector's dimensions, in order, and how each maps to the law's parameter (``law_parameters``).
+STYLE: tuple[str, ...] = (
+    "log_headway_s",  # IDM desired time headway T (s)
+    "log_standstill_ft",  # IDM standstill gap s0 (ft, bumper to bumper)
+    "log_accel_ft_s2",  # IDM maximum acceleration a (ft/s^2)
+    "log_brake_ft_s2",  # IDM comfortable deceleration b (ft/s^2)
+    "log_speed_excess",  # free-road speed = (1 + exp(.)) x the lead's speed where the ego is
+    "lateral_offset_ft",  # the driver's own offset from the lead's path (ft, left positive)
+    "log_lateral_lag_s",  # time constant (s) of the offset's relaxation to it
+)
+#: Centre distance less this is the bumper-to-bumper gap (FollowMe positions are vehicle centres).
+CAR_LENGTH_FT = 15.0
+#: Style draws are clamped to this many standard deviations, so no sampled driver is an outlier the data never showed.
+NOISE_CLAMP = 2.5
+#: Physical bounds of the law's acceleration (ft/s^2): about 1 g of braking.
+MAX_BRAKING_FT_S2 = 32.0
+#: The free-road speed never falls below this (ft/s), so a stopped lead's route does not pin the ego at 0 speed from afar.
+MIN_FREE_SPEED_FT_S = 5.0
+#: Width (ft) of the kernel that smooths the path's direction and the lead's planned speed along the path.
+SMOOTHING_FT = 8.0
+_EPS = 1e-6
+
+
+def law_parameters(style: Tensor) -> dict[str, Tensor]:
+    """The law's parameters ``[...]`` from style vectors ``[..., S]`` (``STYLE``'s order)."""
+    return {
+        "headway_s": style[..., 0].exp(),
+        "standstill_ft": style[..., 1].exp(),
+        "accel": style[..., 2].exp(),
+        "brake": style[..., 3].exp(),
+        "speed_ratio": 1.0 + style[..., 4].exp(),
+        "lateral_offset_ft": style[..., 5],
+        "lateral_lag_s": style[..., 6].exp(),
+    }
+
+
+def _normalise(v: Tensor) -> Tensor:
+    return v / v.norm(dim=-1, keepdim=True).clamp_min(_EPS)
+
+
+class PathGeometry:
+    """The lead's planned path of B windows as a polyline with arc lengths, relative to the ego (at the origin).
+
+    Row 0 is moved back along the path's start direction to beside the ego when the path starts ahead of
+    it (the lead passed the ego's place before the plan's first frame, or has not moved yet), so the ego
+    always has road to drive to the path. ``arc [B, P]`` ft, ``points [B, P, 2]``, ``segments [B, P-1, 2]``,
+    ``lengths [B, P-1]``. The path's direction and the lead's planned speed at an arc are kernel averages
+    over the segments within a few feet (``SMOOTHING_FT``), so both change smoothly along the path even
+    where the lead's 10 Hz polyline bends or stopped.
+    """
+
+    def __init__(self, plan: Tensor, plan_valid: Tensor, heading: Tensor, frame_rate: float) -> None:
+        points = plan * plan_valid[..., None] + plan[:, :1] * (1.0 - plan_valid[..., None])  # padding = first valid row
+        segments = points[:, 1:] - points[:, :-1]
+        lengths = segments.norm(dim=-1)
+        arc = torch.cat([torch.zeros_like(lengths[:, :1]), lengths.cumsum(dim=1)], dim=1)
+        # The path's start direction: its first ~30 ft of segments, else towards its first point, else the ego's heading.
+        weights = torch.exp(-arc[:, :-1] / 30.0)[..., None]
+        self.fallback = _normalise((weights * segments).sum(dim=1) + 1e-3 * _normalise(points[:, 0] + 1e-3 * heading) + 1e-6 * heading)
+        behind = (points[:, 0] * self.fallback).sum(dim=-1).clamp_min(0.0)  # how far the path starts ahead of the ego
+        first = points[:, :1] - (behind[:, None] * self.fallback)[:, None]
+        points = torch.cat([first, points[:, 1:]], dim=1)
+        segments = points[:, 1:] - points[:, :-1]
+        lengths = segments.norm(dim=-1)
+        arc = torch.cat([torch.zeros_like(lengths[:, :1]), lengths.cumsum(dim=1)], dim=1)
+        self.points, self.segments, self.lengths, self.arc = points, segments, lengths, arc
+        self.midpoints = 0.5 * (arc[:, 1:] + arc[:, :-1])
+        # Frames the lead drove (both ends valid; not the virtual first segment), whose steps give its planned speed.
+        self.driven = (plan_valid[:, 1:] * plan_valid[:, :-1]) * (torch.arange(lengths.shape[1], device=plan.device) > 0).to(plan.dtype)
+        self.frame_rate = frame_rate
+
+    def _kernel(self, s: Tensor) -> Tensor:
+        """``[B, M, P-1]`` weights of each segment at arcs ``s [B, M]``."""
+        return torch.exp(-(((s[..., None] - self.midpoints[:, None, :]) / SMOOTHING_FT) ** 2))
+
+    def speed_at(self, s: Tensor) -> Tensor:
+        """``[B, M]`` the lead's planned speed (ft/s) where it passed arcs ``s [B, M]``: its mean step over the frames near there."""
+        weights = self._kernel(s) * self.driven[:, None, :]
+        return (weights * self.lengths[:, None, :]).sum(dim=-1) / weights.sum(dim=-1).clamp_min(_EPS) * self.frame_rate
+
+    def at(self, s: Tensor) -> tuple[Tensor, Tensor]:
+        """Position ``[B, M, 2]`` on the polyline and the path's smoothed unit tangent ``[B, M, 2]`` at arcs ``s [B, M]``
+        (extrapolated along the first and last segments beyond the ends; a zero-length last segment holds its point)."""
+        inner = self.arc[:, 1:-1]  # vertices 1 .. P-2
+        index = (inner[:, None, :] <= s[..., None]).to(torch.int64).sum(dim=-1)  # [B, M] segment of each arc
+        length = torch.gather(self.lengths, 1, index)
+        fraction = (s - torch.gather(self.arc, 1, index)) / length.clamp_min(_EPS)
+        gather2 = index[..., None].expand(-1, -1, 2)
+        position = torch.gather(self.points, 1, gather2) + (fraction * (length > _EPS).to(s.dtype))[..., None] * torch.gather(
+            self.segments, 1, gather2
+        )
+        tangent = _normalise(torch.einsum("bmp,bpc->bmc", self._kernel(s), self.segments) + 1e-3 * self.fallback[:, None])
+        return position, tangent
+
+    def project_origin(self, lead_index: int) -> Tensor:
+        """``[B]`` the arc of the point of the path nearest the ego (the origin), among segments behind the lead's frame-0 row."""
+        start = self.points[:, :-1]
+        t = (-(start * self.segments).sum(dim=-1) / (self.lengths**2).clamp_min(_EPS)).clamp(0.0, 1.0)
+        nearest = start + t[..., None] * self.segments
+        distance = (nearest**2).sum(dim=-1)
+        behind_lead = torch.arange(self.lengths.shape[1], device=distance.device) < lead_index
+        usable = behind_lead[None] & (self.lengths > 1e-3)
+        distance = torch.where(usable, distance, distance.new_full((), 1e12))
+        best = torch.argmin(distance, dim=1, keepdim=True)
+        return (torch.gather(self.arc, 1, best) + torch.gather(t * self.lengths, 1, best))[:, 0]
+
+
+@dataclass(frozen=True)
+class StartState:
+    """Each window's ego on the lead's path at its last observed frame: ``arc [B]`` (ft along ``path``),
+    ``speed [B]`` along the path (ft/s, at least 0), ``offset [B]`` from the path (ft, left positive),
+    ``residual [B, 2]`` what path coordinates miss of its position, the lead's ``lead_arc [B, T + 1]`` at
+    frames 0..T and ``lead_speed [B, T]`` over each step (ft/s)."""
+
+    path: PathGeometry
+    arc: Tensor
+    speed: Tensor
+    offset: Tensor
+    residual: Tensor
+    lead_arc: Tensor
+    lead_speed: Tensor
+
+
+class SimulatorNetwork(nn.Module):
+    """``forward(obs, plan, plan_valid, noise) -> future``: the runtime's contract (``followme_core.runtime``).
+
+    obs ``[B, T_obs, N, 2]`` relative to the ego's last observed position (row 0 the ego); plan ``[B, P, 2]``
+    the lead's planned positions from frame ``plan_first_frame`` through ``pred_len``, same origin;
+    plan_valid ``[B, P]`` 1/0; noise ``[B, K, S]`` standard normal style draws. future ``[B, K, T, 2]``
+    positions relative to the same origin (feet).
+
+    Buffers: ``style_mean [S]`` and ``style_tril [S, S]`` (lower triangular) of the drivers' style distribution.
+    """
+
+    output_kind = "positions"
+
+    def __init__(self, style_mean: Tensor, style_tril: Tensor, frame_rate: float, pred_len: int, plan_first_frame: int) -> None:
+        super().__init__()
+        self.register_buffer("style_mean", style_mean.clone())
+        self.register_buffer("style_tril", style_tril.clone())
+        self.frame_rate = float(frame_rate)
+        self.pred_len = int(pred_len)
+        self.plan_first_frame = int(plan_first_frame)
+        #: P: plan rows from ``plan_first_frame`` through ``pred_len`` (the export reads it).
+        self.plan_frames = self.pred_len - self.plan_first_frame + 1
+
+    def styles(self, noise: Tensor) -> Tensor:
+        """``[B, K, S]`` style vectors of standard normal ``noise [B, K, S]`` (clamped at ``NOISE_CLAMP``)."""
+        return self.style_mean + noise.clamp(-NOISE_CLAMP, NOISE_CLAMP) @ self.style_tril.transpose(0, 1)
+
+    def forward(self, obs: Tensor, plan: Tensor, plan_valid: Tensor, noise: Tensor) -> Tensor:
+        return self.drive(obs, plan, plan_valid, self.styles(noise))
+
+    def drive(self, obs: Tensor, plan: Tensor, plan_valid: Tensor, style: Tensor) -> Tensor:
+        """``[B, K, T, 2]`` the ego's future under the law for style vectors ``style [B, K, S]`` (see ``forward``)."""
+        return self.unroll(self.start(obs, plan, plan_valid), style)
+
+    def start(self, obs: Tensor, plan: Tensor, plan_valid: Tensor) -> StartState:
+        """Where each window's ego stands on the lead's path (see ``forward`` for the inputs); no style enters."""
+        dt = 1.0 / self.frame_rate
+        ego = obs[:, :, 0]
+        # Second-order backward difference: exact for constant acceleration, so a re-planned rollout keeps its speed.
+        velocity = (3.0 * ego[:, -1] - 4.0 * ego[:, -2] + ego[:, -3]) / (2.0 * dt)
+        heading = _normalise(velocity + 1e-6 * _normalise(ego[:, -1] - ego[:, 0] + 1e-9))
+        path = PathGeometry(plan, plan_valid, heading, self.frame_rate)
+        lead_index = -self.plan_first_frame
+        arc = path.project_origin(lead_index)
+        origin_point, origin_tangent = path.at(arc[:, None])
+        origin_point, origin_tangent = origin_point[:, 0], origin_tangent[:, 0]
+        offset = -origin_tangent[:, 0] * origin_point[:, 1] + origin_tangent[:, 1] * origin_point[:, 0]
+        # What the path's coordinates miss of the ego's own position (the smoothed tangent is not the segment's):
+        # added back and relaxed with the lateral lag, so every sample starts exactly where the ego is.
+        residual = -origin_point - offset[:, None] * torch.stack([-origin_tangent[:, 1], origin_tangent[:, 0]], dim=-1)
+        speed = (velocity * origin_tangent).sum(dim=-1).clamp_min(0.0)
+        lead_arc = path.arc[:, lead_index:]
+        return StartState(path, arc, speed, offset, residual, lead_arc, (lead_arc[:, 1:] - lead_arc[:, :-1]) / dt)
+
+    def unroll(self, state: StartState, style: Tensor) -> Tensor:
+        """``[B, K, T, 2]`` the law unrolled from ``state`` for style vectors ``style [B, K, S]``."""
+        dt = 1.0 / self.frame_rate
+        path = state.path
+        p = law_parameters(style)  # each [B, K]
+        root_ab = 2.0 * torch.sqrt(p["accel"] * p["brake"])
+        k = style.shape[1]
+        s = state.arc[:, None].expand(-1, k)
+        v = state.speed[:, None].expand(-1, k)
+        arcs = []
+        for t in range(self.pred_len):
+            gap = (state.lead_arc[:, t, None] - s - CAR_LENGTH_FT).clamp_min(1.0)
+            desired = (p["speed_ratio"] * path.speed_at(s)).clamp_min(MIN_FREE_SPEED_FT_S)
+            wanted = p["standstill_ft"] + (v * p["headway_s"] + v * (v - state.lead_speed[:, t, None]) / root_ab).clamp_min(0.0)
+            accel = p["accel"] * (1.0 - (v / desired) ** 4 - (wanted / gap) ** 2)
+            accel = torch.maximum(accel, accel.new_full((), -MAX_BRAKING_FT_S2))
+            v_next = (v + accel * dt).clamp_min(0.0)
+            s = s + 0.5 * (v + v_next) * dt
+            v = v_next
+            arcs.append(s)
+        arc = torch.stack(arcs, dim=-1)  # [B, K, T]
+        steps = torch.arange(1, self.pred_len + 1, dtype=arc.dtype, device=arc.device) * dt
+        decay = torch.exp(-steps / p["lateral_lag_s"][..., None])
+        target = p["lateral_offset_ft"][..., None]
+        lateral = target + (state.offset[:, None, None] - target) * decay
+        batch, samples, frames = arc.shape
+        position, tangent = path.at(arc.reshape(batch, samples * frames))
+        position, tangent = position.reshape(batch, samples, frames, 2), tangent.reshape(batch, samples, frames, 2)
+        normal = torch.stack([-tangent[..., 1], tangent[..., 0]], dim=-1)
+        return position + lateral[..., None] * normal + state.residual[:, None, None] * decay[..., None]
