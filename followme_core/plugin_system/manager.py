@@ -45,6 +45,7 @@ BUILTIN_PLUGINS: tuple[str, ...] = (
     "followme_plugins.trainers.nll",
     "followme_plugins.trainers.imle",
     "followme_plugins.trainers.idm_fit",
+    "followme_plugins.trainers.simulator_fit",
     "followme_plugins.metrics.ade_fde",
     "followme_plugins.metrics.amd_amv",
     "followme_plugins.metrics.kde_nll",

@@ -191,6 +191,8 @@ def export_onnx(
             "distribution": "standard normal",
             "dims": list(noise_dims),
             "seeding": "followme_core.seeding.standard_normal(seed, batch, (samples, *dims)), keyed per window",
+            # "per_driver": the noise is a driver's style, which a closed-loop engine draws once per driver and keeps.
+            **({"held": predictor.noise_held} if getattr(predictor, "noise_held", None) else {}),
         },
         "opset": OPSET,
         "exported_with": {"torch": torch.__version__, "onnx": onnx.__version__},

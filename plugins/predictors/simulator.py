@@ -160,7 +160,9 @@ class SimulatorPredictor(ParameterFilePredictor):
             raise ValueError(f"format {params.get('format')!r}, expected {FORMAT!r}")
         if list(params["style_names"]) != list(style_names()):
             raise ValueError(f"style dimensions {params['style_names']}, this version has {list(style_names())}")
-        return cls(float(params["frame_rate"]), params["style_mean"], params["style_tril"], int(params["plan_first_frame"]), params.get("fit"))
+        return cls(
+            float(params["frame_rate"]), params["style_mean"], params["style_tril"], int(params["plan_first_frame"]), params.get("fit")
+        )
 
 
 def law_inputs(predictor_name: str, batch: Batch) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:

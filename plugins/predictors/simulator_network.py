@@ -37,8 +37,8 @@ NOISE_CLAMP = 2.5
 MAX_BRAKING_FT_S2 = 32.0
 #: The free-road speed never falls below this (ft/s), so a stopped lead's route does not pin the ego at 0 speed from afar.
 MIN_FREE_SPEED_FT_S = 5.0
-#: Width (ft) of the kernel that smooths the path's direction and the lead's planned speed along the path.
-SMOOTHING_FT = 8.0
+#: Half-width (plan frames) of the window that smooths the path's direction and the lead's planned speed along it.
+SMOOTHING_FRAMES = 3
 _EPS = 1e-6
 
 
@@ -59,15 +59,25 @@ def _normalise(v: Tensor) -> Tensor:
     return v / v.norm(dim=-1, keepdim=True).clamp_min(_EPS)
 
 
+def _smoothed(values: Tensor) -> Tensor:
+    """``values [B, L]`` summed over a window of ``2 SMOOTHING_FRAMES + 1`` neighbours (zero beyond the ends)."""
+    # A difference of running sums (onnxruntime has no float64 convolution).
+    m = SMOOTHING_FRAMES
+    padded = torch.cat([values.new_zeros(values.shape[0], m + 1), values, values.new_zeros(values.shape[0], m)], dim=1)
+    running = padded.cumsum(dim=1)
+    return running[:, 2 * m + 1 :] - running[:, : -(2 * m + 1)]
+
+
 class PathGeometry:
     """The lead's planned path of B windows as a polyline with arc lengths, relative to the ego (at the origin).
 
     Row 0 is moved back along the path's start direction to beside the ego when the path starts ahead of
     it (the lead passed the ego's place before the plan's first frame, or has not moved yet), so the ego
     always has road to drive to the path. ``arc [B, P]`` ft, ``points [B, P, 2]``, ``segments [B, P-1, 2]``,
-    ``lengths [B, P-1]``. The path's direction and the lead's planned speed at an arc are kernel averages
-    over the segments within a few feet (``SMOOTHING_FT``), so both change smoothly along the path even
-    where the lead's 10 Hz polyline bends or stopped.
+    ``lengths [B, P-1]``. The path's direction ``direction [B, P-1, 2]`` and the lead's planned speed
+    ``speed [B, P-1]`` per segment are averages over the neighbouring frames (``SMOOTHING_FRAMES``),
+    interpolated between segment midpoints, so both change smoothly along the path even where the
+    lead's 10 Hz polyline bends.
     """
 
     def __init__(self, plan: Tensor, plan_valid: Tensor, heading: Tensor, frame_rate: float) -> None:
@@ -85,32 +95,43 @@ class PathGeometry:
         lengths = segments.norm(dim=-1)
         arc = torch.cat([torch.zeros_like(lengths[:, :1]), lengths.cumsum(dim=1)], dim=1)
         self.points, self.segments, self.lengths, self.arc = points, segments, lengths, arc
-        self.midpoints = 0.5 * (arc[:, 1:] + arc[:, :-1])
         # Frames the lead drove (both ends valid; not the virtual first segment), whose steps give its planned speed.
-        self.driven = (plan_valid[:, 1:] * plan_valid[:, :-1]) * (torch.arange(lengths.shape[1], device=plan.device) > 0).to(plan.dtype)
-        self.frame_rate = frame_rate
+        driven = (plan_valid[:, 1:] * plan_valid[:, :-1]) * (torch.arange(lengths.shape[1], device=plan.device) > 0).to(plan.dtype)
+        speed = _smoothed(driven * lengths) / _smoothed(driven).clamp_min(_EPS) * frame_rate
+        direction = torch.stack([_smoothed(segments[..., 0]), _smoothed(segments[..., 1])], dim=-1)
+        direction = _normalise(direction + 1e-3 * self.fallback[:, None])
+        # Before the first frame the lead drove (the padding and the stretch beside the ego) both are the first driven frame's.
+        first = torch.argmax(driven, dim=1, keepdim=True)
+        before = torch.arange(lengths.shape[1], device=plan.device)[None] < first
+        self.speed = torch.where(before, torch.gather(speed, 1, first), speed)  # [B, P-1]
+        self.direction = torch.where(before[..., None], torch.gather(direction, 1, first[..., None].expand(-1, -1, 2)), direction)
 
-    def _kernel(self, s: Tensor) -> Tensor:
-        """``[B, M, P-1]`` weights of each segment at arcs ``s [B, M]``."""
-        return torch.exp(-(((s[..., None] - self.midpoints[:, None, :]) / SMOOTHING_FT) ** 2))
+    def locate(self, s: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """For arcs ``s [B, M]``: the segment holding each (``[B, M]`` int64, extrapolating beyond the ends), the
+        fraction along it, and the segment-midpoint pair (``[B, M]`` int64, the first) and weight between which
+        smoothed per-segment values are interpolated."""
+        inner = self.arc[:, 1:-1]  # vertices 1 .. P-2
+        index = (inner[:, None, :] <= s[..., None]).to(torch.int64).sum(dim=-1)
+        length = torch.gather(self.lengths, 1, index)
+        fraction = (s - torch.gather(self.arc, 1, index)) / length.clamp_min(_EPS) * (length > _EPS).to(s.dtype)
+        between = index.to(s.dtype) + fraction.clamp(0.0, 1.0) - 0.5
+        pair = between.floor().clamp(0, self.lengths.shape[1] - 2)
+        return index, fraction, pair.to(torch.int64), (between - pair).clamp(0.0, 1.0)
 
     def speed_at(self, s: Tensor) -> Tensor:
-        """``[B, M]`` the lead's planned speed (ft/s) where it passed arcs ``s [B, M]``: its mean step over the frames near there."""
-        weights = self._kernel(s) * self.driven[:, None, :]
-        return (weights * self.lengths[:, None, :]).sum(dim=-1) / weights.sum(dim=-1).clamp_min(_EPS) * self.frame_rate
+        """``[B, M]`` the lead's planned speed (ft/s) where it passed arcs ``s [B, M]``, smoothed over ``SMOOTHING_FRAMES``."""
+        _, _, pair, weight = self.locate(s)
+        return (1.0 - weight) * torch.gather(self.speed, 1, pair) + weight * torch.gather(self.speed, 1, pair + 1)
 
     def at(self, s: Tensor) -> tuple[Tensor, Tensor]:
         """Position ``[B, M, 2]`` on the polyline and the path's smoothed unit tangent ``[B, M, 2]`` at arcs ``s [B, M]``
-        (extrapolated along the first and last segments beyond the ends; a zero-length last segment holds its point)."""
-        inner = self.arc[:, 1:-1]  # vertices 1 .. P-2
-        index = (inner[:, None, :] <= s[..., None]).to(torch.int64).sum(dim=-1)  # [B, M] segment of each arc
-        length = torch.gather(self.lengths, 1, index)
-        fraction = (s - torch.gather(self.arc, 1, index)) / length.clamp_min(_EPS)
+        (extrapolated along the first and last segments beyond the ends; a zero-length segment holds its point)."""
+        index, fraction, pair, weight = self.locate(s)
         gather2 = index[..., None].expand(-1, -1, 2)
-        position = torch.gather(self.points, 1, gather2) + (fraction * (length > _EPS).to(s.dtype))[..., None] * torch.gather(
-            self.segments, 1, gather2
-        )
-        tangent = _normalise(torch.einsum("bmp,bpc->bmc", self._kernel(s), self.segments) + 1e-3 * self.fallback[:, None])
+        position = torch.gather(self.points, 1, gather2) + fraction[..., None] * torch.gather(self.segments, 1, gather2)
+        pair2 = pair[..., None].expand(-1, -1, 2)
+        w = weight[..., None]
+        tangent = _normalise((1.0 - w) * torch.gather(self.direction, 1, pair2) + w * torch.gather(self.direction, 1, pair2 + 1))
         return position, tangent
 
     def project_origin(self, lead_index: int) -> Tensor:
