@@ -35,13 +35,14 @@ PARAMS_FILE = "simulator.json"
 FORMAT = "followme-simulator/1"
 
 #: The untrained style: a driver about the real drivers' median at 30 mph (5.9 s x 44 ft/s = 260 ft centre
-#: gap; IDM's equilibrium s0 + v T behind a 1.25x free-road speed), moderate acceleration, no lateral offset.
+#: gap: IDM+'s equilibrium s0 + v T plus a car length), a free-road speed 1.15x the lead's at the same place,
+#: moderate acceleration, no lateral offset.
 PRIOR_STYLE: dict[str, float] = {
     "log_headway_s": math.log(2.5),
-    "log_standstill_ft": math.log(100.0),
+    "log_standstill_ft": math.log(135.0),
     "log_accel_ft_s2": math.log(3.0),
     "log_brake_ft_s2": math.log(5.0),
-    "log_speed_excess": math.log(0.25),
+    "log_speed_excess": math.log(0.15),
     "lateral_offset_ft": 0.0,
     "log_lateral_lag_s": math.log(2.0),
 }

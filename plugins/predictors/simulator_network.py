@@ -1,7 +1,7 @@
 """The simulator's car-following law in torch, unrolled over the horizon; imported only when the law is run, fit or exported.
 
 The ego drives along the lead's planned path (the plan's rows from where the lead passed nearest the
-ego through the last predicted frame). Longitudinally the intelligent driver model (IDM) acts on the
+ego through the last predicted frame). Longitudinally the intelligent driver model (IDM+) acts on the
 gap measured along that path to the lead's planned position, so a slower lead physically slows the
 ego; the free-road speed is a driver's ratio times the speed the lead had where the ego is now (the
 lead's own slowing for a turn slows the ego at the same place). Laterally the ego's offset from the
@@ -231,7 +231,10 @@ class SimulatorNetwork(nn.Module):
             gap = (state.lead_arc[:, t, None] - s - CAR_LENGTH_FT).clamp_min(1.0)
             desired = (p["speed_ratio"] * path.speed_at(s)).clamp_min(MIN_FREE_SPEED_FT_S)
             wanted = p["standstill_ft"] + (v * p["headway_s"] + v * (v - state.lead_speed[:, t, None]) / root_ab).clamp_min(0.0)
-            accel = p["accel"] * (1.0 - (v / desired) ** 4 - (wanted / gap) ** 2)
+            # IDM+ (Schakel et al. 2010): the lesser of the free-road and the interaction terms, so the equilibrium gap
+            # is s0 + v T whatever the free-road speed, and a free-road speed near the lead's own at this place
+            # (ratio near 1) makes the ego slow for the turns where the lead slowed, as the real drivers do.
+            accel = p["accel"] * torch.minimum(1.0 - (v / desired) ** 4, 1.0 - (wanted / gap) ** 2)
             accel = torch.maximum(accel, accel.new_full((), -MAX_BRAKING_FT_S2))
             v_next = (v + accel * dt).clamp_min(0.0)
             s = s + 0.5 * (v + v_next) * dt

@@ -47,15 +47,20 @@ class SimulatorRecipe(Recipe):
         steady_ft_s, min_speed_ft_s: which windows the steady-state term uses (ft/s).
         shrinkage: share of the off-diagonal covariance removed (0: the sample covariance).
         min_spread: floor of each style dimension's standard deviation (its units: log or ft).
+        accel_ft_s2: every driver's IDM maximum acceleration, held fixed in the fit (None: fit per recording
+            like the rest). 3 s shooting alone fits about 1.5 ft/s^2, with which simulated drivers fall ever
+            further behind after each turn at 40 mph (train closed loop: median time gap 6.25 s, real 4.85 s);
+            4 ft/s^2 keeps up (4.54 s). Chosen on the training recordings' closed loop, see docs/simulator-model.md.
     """
 
     conditions: dict[str, Any] = field(default_factory=dict)
-    equilibrium_weight: float = 0.01
-    ridge: float = 1.0
+    equilibrium_weight: float = 0.03
+    ridge: float = 10.0
     steady_ft_s: float = 2.0
     min_speed_ft_s: float = 15.0
     shrinkage: float = 0.3
     min_spread: float = 0.05
+    accel_ft_s2: float | None = 4.0
 
 
 FIT_LOOP = LoopSettings(epochs=150, batch_size=1, optimizer="adam", lr=0.05)
@@ -110,17 +115,25 @@ class SimulatorFitTrainer(RecipeTrainer):
         steady = steady_windows(state, recipe)
         prior = torch.tensor([PRIOR_STYLE[n] for n in style_names()], dtype=torch.float64)
         spread = torch.tensor([PRIOR_SPREAD[n] for n in style_names()], dtype=torch.float64)
-        styles = prior.repeat(len(names), 1).requires_grad_(True)
-        optimiser = torch.optim.Adam([styles], lr=self.loop_settings().lr)
+        if recipe.accel_ft_s2 is not None:
+            prior[style_names().index("log_accel_ft_s2")] = math.log(recipe.accel_ft_s2)
+        free = torch.ones(len(prior), dtype=torch.float64)
+        if recipe.accel_ft_s2 is not None:
+            free[style_names().index("log_accel_ft_s2")] = 0.0
+        start = prior.repeat(len(names), 1)
+        steps = torch.zeros_like(start, requires_grad=True)  # each recording's style less the start, where free
+        optimiser = torch.optim.Adam([steps], lr=self.loop_settings().lr)
         counts = torch.bincount(recording, minlength=len(names)).to(torch.float64)
         for _ in range(self.loop_settings().epochs):
             optimiser.zero_grad()
+            styles = start + steps * free
             per_window = window_losses(network, state, styles[recording], truth, steady, recipe)
             loss = (torch.zeros(len(names), dtype=torch.float64).index_add(0, recording, per_window) / counts).sum()
             loss = loss + recipe.ridge * (((styles - prior) / spread) ** 2).sum() / 100.0
             loss.backward()
             optimiser.step()
-        fitted = styles.detach().numpy()
+        styles = (start + steps * free).detach()
+        fitted = styles.numpy()
         mean, tril = style_distribution(fitted, recipe.shrinkage, recipe.min_spread)
         with torch.no_grad():
             final = window_losses(network, state, styles[recording], truth, steady, recipe)
@@ -169,8 +182,7 @@ def window_losses(
     shooting = ((future - truth) ** 2).sum(dim=-1).mean(dim=-1)
     p = law_parameters(style)
     v = state.speed
-    free = (p["speed_ratio"] * state.path.speed_at(state.arc[:, None])[:, 0]).clamp_min(5.0)
-    equilibrium = (p["standstill_ft"] + v * p["headway_s"]) / torch.sqrt((1.0 - (v / free) ** 4).clamp_min(0.05))
+    equilibrium = p["standstill_ft"] + v * p["headway_s"]  # IDM+'s, below the free-road speed
     gap = state.lead_arc[:, 0] - state.arc - CAR_LENGTH_FT
     return shooting + recipe.equilibrium_weight * torch.where(steady, (equilibrium - gap) ** 2, torch.zeros_like(gap))
 
