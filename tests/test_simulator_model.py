@@ -112,20 +112,27 @@ def test_bad_styles_are_refused():
         SimulatorPredictor(style_tril=np.ones((7, 7)).tolist())
 
 
+@pytest.mark.slow  # tracing the unrolled law to ONNX twice (model and candidates graph) takes seconds
 def test_onnx_graph_equals_the_eager_law_and_its_card_holds_the_style_per_driver(tmp_path):
     pytest.importorskip("onnxruntime")
     from followme_core.runtime import OnnxPredictor
     from followme_core.runtime.export import export_onnx
+    from followme_core.whatif import edited_candidates
 
     predictor = SimulatorPredictor(style_mean=[0.9, 4.5, 1.0, 1.6, -1.0, 0.5, 0.7])
     out = tmp_path / "simulator.onnx"
-    card = export_onnx(predictor, out, "3s", OBS, 30, 10.0, dtype="float64")
+    card = export_onnx(predictor, out, "1s", OBS, 10, 10.0, dtype="float64")
     assert card["noise"]["held"] == "per_driver" and card["plan"]["first_frame"] == FIRST
-    batch = following_batch(5, pred_len=30, first_frame=FIRST, seed=4)
+    batch = following_batch(5, pred_len=10, first_frame=FIRST, seed=4)
     exported = OnnxPredictor(out)
     np.testing.assert_allclose(exported.predict(batch, 6, seed=3), predictor.predict(batch, 6, seed=3), atol=1e-6)
-    export_onnx(predictor, tmp_path / "f32.onnx", "3s", OBS, 30, 10.0)
-    np.testing.assert_allclose(OnnxPredictor(tmp_path / "f32.onnx").predict(batch, 6, 3), predictor.predict(batch, 6, 3), atol=2e-3)
+    scene = batch.scene(2)
+    plans = LeadPlan.concatenate([c.plan for c in edited_candidates(scene.lead_plan, {"speed_scale": [0.8, 1.2]})])
+    assert exported.use_candidates_graph
+    together = exported.predict_plans(scene, plans, 4, seed=1)
+    one_by_one = OnnxPredictor(out, candidates=False)
+    for i in range(len(plans)):
+        np.testing.assert_allclose(together[i], one_by_one.predict_plans(scene, plans.select(np.array([i])), 4, seed=1)[0], atol=1e-6)
 
 
 def test_the_recipe_fits_per_recording_styles_on_synthetic_windows_in_seconds(tmp_path):

@@ -139,6 +139,12 @@ class SimulatorPredictor(ParameterFilePredictor):
             raise OptionError(f"simulator: needs at least 3 observed frames for the ego's speed, got {obs_len}")
         return self.network(pred_len)
 
+    def candidates_module(self, obs_len: int, pred_len: int) -> torch.nn.Module:
+        """The export's candidate-plans graph (``followme_core.runtime``): the law on C plans per window."""
+        from followme_plugins.predictors.simulator_network import SimulatorCandidatesNetwork
+
+        return SimulatorCandidatesNetwork(self.export_module(obs_len, pred_len))
+
     def noise_dims(self, pred_len: int) -> tuple[int, ...]:
         return (len(self.style_mean),)
 

@@ -250,3 +250,25 @@ class SimulatorNetwork(nn.Module):
         position, tangent = position.reshape(batch, samples, frames, 2), tangent.reshape(batch, samples, frames, 2)
         normal = torch.stack([-tangent[..., 1], tangent[..., 0]], dim=-1)
         return position + lateral[..., None] * normal + state.residual[:, None, None] * decay[..., None]
+
+
+class SimulatorCandidatesNetwork(nn.Module):
+    """``forward(obs, plan, plan_valid, noise) -> future`` on C candidate plans per window (``followme whatif``):
+    ``plan [B, C, P, 2]``, ``plan_valid [B, C, P]``, ``future [B, C, K, T, 2]``, each candidate's the ``network``'s
+    output for that plan with the same obs and noise (the law has no scene part to share, so it runs on B x C windows)."""
+
+    output_kind = "positions"
+
+    def __init__(self, network: SimulatorNetwork) -> None:
+        super().__init__()
+        self.network = network
+        self.plan_frames = network.plan_frames
+
+    def forward(self, obs: Tensor, plan: Tensor, plan_valid: Tensor, noise: Tensor) -> Tensor:
+        batch, candidates = plan.shape[0], plan.shape[1]
+        repeated_obs = obs[:, None].expand(-1, candidates, -1, -1, -1).reshape(batch * candidates, *obs.shape[1:])
+        repeated_noise = noise[:, None].expand(-1, candidates, -1, -1).reshape(batch * candidates, *noise.shape[1:])
+        future = self.network(
+            repeated_obs, plan.reshape(batch * candidates, *plan.shape[2:]), plan_valid.reshape(batch * candidates, -1), repeated_noise
+        )
+        return future.reshape(batch, candidates, *future.shape[1:])

@@ -47,14 +47,16 @@ class SimulatorRecipe(Recipe):
         steady_ft_s, min_speed_ft_s: which windows the steady-state term uses (ft/s).
         shrinkage: share of the off-diagonal covariance removed (0: the sample covariance).
         min_spread: floor of each style dimension's standard deviation (its units: log or ft).
-        accel_ft_s2: every driver's IDM maximum acceleration, held fixed in the fit (None: fit per recording
-            like the rest). 3 s shooting alone fits about 1.5 ft/s^2, with which simulated drivers fall ever
-            further behind after each turn at 40 mph (train closed loop: median time gap 6.25 s, real 4.85 s);
-            4 ft/s^2 keeps up (4.54 s). Chosen on the training recordings' closed loop, see docs/simulator-model.md.
+        accel_ft_s2: the drivers' median IDM maximum acceleration, set after the fit (the fitted spread kept;
+            None: as fit). 3 s shooting fits about 1.5 ft/s^2, with which simulated drivers fall ever further
+            behind after each turn at 40 mph (training recordings' closed loop: median time gap 6.25 s, real
+            4.85 s); 4 ft/s^2 keeps up (4.54 s). Holding it at 4 during the fit instead shortened the gaps at both
+            speeds (30 mph 4.78 s against 5.06 s, real 5.93). Chosen on the training recordings' closed loop,
+            see docs/simulator-model.md.
     """
 
     conditions: dict[str, Any] = field(default_factory=dict)
-    equilibrium_weight: float = 0.03
+    equilibrium_weight: float = 0.01
     ridge: float = 10.0
     steady_ft_s: float = 2.0
     min_speed_ft_s: float = 15.0
@@ -115,26 +117,20 @@ class SimulatorFitTrainer(RecipeTrainer):
         steady = steady_windows(state, recipe)
         prior = torch.tensor([PRIOR_STYLE[n] for n in style_names()], dtype=torch.float64)
         spread = torch.tensor([PRIOR_SPREAD[n] for n in style_names()], dtype=torch.float64)
-        if recipe.accel_ft_s2 is not None:
-            prior[style_names().index("log_accel_ft_s2")] = math.log(recipe.accel_ft_s2)
-        free = torch.ones(len(prior), dtype=torch.float64)
-        if recipe.accel_ft_s2 is not None:
-            free[style_names().index("log_accel_ft_s2")] = 0.0
-        start = prior.repeat(len(names), 1)
-        steps = torch.zeros_like(start, requires_grad=True)  # each recording's style less the start, where free
-        optimiser = torch.optim.Adam([steps], lr=self.loop_settings().lr)
+        styles = prior.repeat(len(names), 1).requires_grad_(True)
+        optimiser = torch.optim.Adam([styles], lr=self.loop_settings().lr)
         counts = torch.bincount(recording, minlength=len(names)).to(torch.float64)
         for _ in range(self.loop_settings().epochs):
             optimiser.zero_grad()
-            styles = start + steps * free
             per_window = window_losses(network, state, styles[recording], truth, steady, recipe)
             loss = (torch.zeros(len(names), dtype=torch.float64).index_add(0, recording, per_window) / counts).sum()
             loss = loss + recipe.ridge * (((styles - prior) / spread) ** 2).sum() / 100.0
             loss.backward()
             optimiser.step()
-        styles = (start + steps * free).detach()
-        fitted = styles.numpy()
+        fitted = styles.detach().numpy()
         mean, tril = style_distribution(fitted, recipe.shrinkage, recipe.min_spread)
+        if recipe.accel_ft_s2 is not None:
+            mean[style_names().index("log_accel_ft_s2")] = math.log(recipe.accel_ft_s2)
         with torch.no_grad():
             final = window_losses(network, state, styles[recording], truth, steady, recipe)
         record = {
