@@ -31,6 +31,17 @@ if TYPE_CHECKING:
 
     from followme_plugins.predictors.simulator_network import SimulatorNetwork
 
+#: The style vector's dimensions, in order, and how each maps to the law's parameter (``law_parameters``).
+STYLE: tuple[str, ...] = (
+    "log_headway_s",  # IDM desired time headway T (s)
+    "log_standstill_ft",  # IDM standstill gap s0 (ft, bumper to bumper)
+    "log_accel_ft_s2",  # IDM maximum acceleration a (ft/s^2)
+    "log_brake_ft_s2",  # IDM comfortable deceleration b (ft/s^2)
+    "log_speed_excess",  # free-road speed = (1 + exp(.)) x the lead's speed where the ego is
+    "lateral_offset_ft",  # the driver's own offset from the lead's path (ft, left positive)
+    "log_lateral_lag_s",  # time constant (s) of the offset's relaxation to it
+)
+
 PARAMS_FILE = "simulator.json"
 FORMAT = "followme-simulator/1"
 
@@ -59,8 +70,7 @@ PRIOR_SPREAD: dict[str, float] = {
 
 
 def style_names() -> tuple[str, ...]:
-    from followme_plugins.predictors.simulator_network import STYLE
-
+    """The style vector's dimensions, in order (``STYLE``)."""
     return STYLE
 
 

@@ -6,7 +6,7 @@ gap measured along that path to the lead's planned position, so a slower lead ph
 ego; the free-road speed is a driver's ratio times the speed the lead had where the ego is now (the
 lead's own slowing for a turn slows the ego at the same place). Laterally the ego's offset from the
 lead's path relaxes to the driver's own offset with the driver's lag. Each sample's driver is one
-point of the style vector (``STYLE``), drawn as ``mean + scale_tril @ clamp(noise)``.
+point of the style vector (``simulator.STYLE``), drawn as ``mean + scale_tril @ clamp(noise)``.
 
 Shapes: B windows, K samples, T_obs observed and T predicted frames, P plan rows, S style dimensions.
 Feet, seconds. No absolute map position enters: everything is relative to the ego's last observed one.
@@ -19,16 +19,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor, nn
 
-#: The style vector's dimensions, in order, and how each maps to the law's parameter (``law_parameters``).
-STYLE: tuple[str, ...] = (
-    "log_headway_s",  # IDM desired time headway T (s)
-    "log_standstill_ft",  # IDM standstill gap s0 (ft, bumper to bumper)
-    "log_accel_ft_s2",  # IDM maximum acceleration a (ft/s^2)
-    "log_brake_ft_s2",  # IDM comfortable deceleration b (ft/s^2)
-    "log_speed_excess",  # free-road speed = (1 + exp(.)) x the lead's speed where the ego is
-    "lateral_offset_ft",  # the driver's own offset from the lead's path (ft, left positive)
-    "log_lateral_lag_s",  # time constant (s) of the offset's relaxation to it
-)
+
 #: Centre distance less this is the bumper-to-bumper gap (FollowMe positions are vehicle centres).
 CAR_LENGTH_FT = 15.0
 #: Style draws are clamped to this many standard deviations, so no sampled driver is an outlier the data never showed.
@@ -43,7 +34,7 @@ _EPS = 1e-6
 
 
 def law_parameters(style: Tensor) -> dict[str, Tensor]:
-    """The law's parameters ``[...]`` from style vectors ``[..., S]`` (``STYLE``'s order)."""
+    """The law's parameters ``[...]`` from style vectors ``[..., S]`` (``simulator.STYLE``'s order)."""
     return {
         "headway_s": style[..., 0].exp(),
         "standstill_ft": style[..., 1].exp(),

@@ -1,6 +1,6 @@
 """``simulator-fit``: the simulator's per-driver styles, fit on each training recording, and their Gaussian.
 
-Each training recording r gets its own style vector (``simulator_network.STYLE``), fit by gradient
+Each training recording r gets its own style vector (``simulator.STYLE``), fit by gradient
 descent (Adam, full batch) on the recording's windows: every window is a 3 s shooting segment that
 starts from the recorded state (the ego's position and speed, the lead's plan) and is scored by the
 squared distance of the law's trajectory from the recorded one, plus a steady-state term: where the
@@ -25,7 +25,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from followme_core import Batch, OptionError, TrainConfig, TrainReport, hookimpl
+from followme_core import Batch, OptionError, TrainReport, hookimpl
 from followme_core.seeding import standard_normal
 from followme_core.train.network_predictor import RecipeTrainer
 from followme_core.train.recipe import LoopSettings, Recipe
@@ -96,9 +96,6 @@ class SimulatorFitTrainer(RecipeTrainer):
 
     name = "simulator-fit"
     recipes = RECIPES
-
-    def __init__(self, config: TrainConfig, recipe: str = "default") -> None:
-        super().__init__(config, recipe)
 
     def fit(self, predictor: SimulatorPredictor, train: Batch, val: Batch) -> TrainReport:
         import torch
