@@ -26,8 +26,11 @@ CAR_LENGTH_FT = 15.0
 NOISE_CLAMP = 2.5
 #: Physical bounds of the law's acceleration (ft/s^2): about 1 g of braking.
 MAX_BRAKING_FT_S2 = 32.0
-#: The free-road speed never falls below this (ft/s), so a stopped lead's route does not pin the ego at 0 speed from afar.
-MIN_FREE_SPEED_FT_S = 5.0
+#: The free-road speed never falls below this (ft/s). FollowMe's lead stands still only before and after its route,
+#: never mid-route, so a place where it stood says nothing about how fast to drive there: with a floor of 5 ft/s
+#: the simulated drivers crawled the 100-200 ft behind the lead's starting point for 20-40 s while the lead drove
+#: off. The slowest the lead drives in a turn is about 25 ft/s; a stopped lead still stops the ego by the gap term.
+MIN_FREE_SPEED_FT_S = 20.0
 #: Half-width (plan frames) of the window that smooths the path's direction and the lead's planned speed along it.
 SMOOTHING_FRAMES = 3
 _EPS = 1e-6

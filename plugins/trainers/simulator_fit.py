@@ -49,8 +49,8 @@ class SimulatorRecipe(Recipe):
         min_spread: floor of each style dimension's standard deviation (its units: log or ft).
         accel_ft_s2: the drivers' median IDM maximum acceleration, set after the fit (the fitted spread kept;
             None: as fit). 3 s shooting fits about 1.5 ft/s^2, with which simulated drivers fall ever further
-            behind after each turn at 40 mph (training recordings' closed loop: median time gap 6.25 s, real
-            4.85 s); 4 ft/s^2 keeps up (4.54 s). Holding it at 4 during the fit instead shortened the gaps at both
+            behind after each turn at 40 mph (training recordings' closed loop, law with a 5 ft/s free-road
+            floor: median time gap 6.25 s, real 4.85 s); 4 ft/s^2 keeps up (4.54 s). Holding it at 4 during the fit instead shortened the gaps at both
             speeds (30 mph 4.78 s against 5.06 s, real 5.93). Chosen on the training recordings' closed loop,
             see docs/simulator-model.md.
     """
