@@ -1055,8 +1055,8 @@ def rollouts_realism(
     beside the human ceiling (``human``: the recording's real driver under the other real drivers of its
     route and condition) and the floor, with R and the normalised score (docs/realism.md). ``rollouts``:
     ``simulation.rollout.Rollouts`` of ``recording`` (``[T, N, 5]``, or its ``.npy`` file). Where the recording is not a FollowMe one
-    (its name does not say its condition) or the other drivers are not found, the scores are None and
-    ``note`` says why."""
+    (its name does not say its condition), the other drivers are not found or there are fewer rollouts than
+    R, the scores are None and ``note`` says why."""
     from followme_core.errors import DataNotFoundError
     from followme_core.simulation import realism as definition
     from followme_plugins.datasets.followme import recording_conditions
@@ -1078,6 +1078,11 @@ def rollouts_realism(
     group[rollouts.recording] = np.asarray(recording)
     if len(group) < 2:
         return {**empty, "note": f"no other real driver of {label} in the data set"}
+    if rollouts.drivers < len(group) - 1:
+        return {
+            **empty,
+            "note": f"{rollouts.drivers} simulated drivers, fewer than the R = {len(group) - 1} real drivers they are compared with",
+        }
     real = definition.real_drivers(group, dict.fromkeys(group, label), rollouts.frame_rate)
     simulated, first = definition.placed_rollouts(rollouts, real, rollouts.labels.index("recorded"))
     others = [real.traces[name] for name in real.others(rollouts.recording)]

@@ -109,8 +109,9 @@ class ModelWindow:
     held: bool
 
 
-def model_window(model: Predictor, frame_rate: float) -> ModelWindow:
-    """``model``'s window, from its card (exported models) or its settings (trained predictors)."""
+def model_window(model: Predictor, frame_rate: float, replan_s: float = DEFAULT_REPLAN_S) -> ModelWindow:
+    """``model``'s window, from its card (exported models) or its settings (trained predictors); a model that
+    predicts any horizon predicts ``replan_s`` seconds at a time."""
     card = getattr(model, "card", None) or {}
     settings = getattr(model, "settings", None)  # an untrained network predictor raises its one-line CheckpointError here
 
@@ -125,15 +126,19 @@ def model_window(model: Predictor, frame_rate: float) -> ModelWindow:
     if made_for is not None and abs(float(made_for) - frame_rate) > 1e-9:
         raise OptionError(f"{getattr(model, 'name', 'model')}: made for {float(made_for):g} Hz data; this recording is {frame_rate:g} Hz")
     first = card.get("plan", {}).get("first_frame", read("plan_first_frame", plan_first_frame(frame_rate)))
-    explicit = hasattr(model, "predict_with_noise") and getattr(model, "noise_dims", None) is not None
     noise = card.get("noise", {}) or getattr(model, "noise", {}) or {}
     pred_len = read("pred_len", None)
+    dims = getattr(model, "noise_dims", None)
+    if callable(dims):  # an eager predictor's noise_dims(pred_len), as export asks it
+        dims = dims(int(pred_len) if pred_len is not None else replan_frames(replan_s, frame_rate, None))
+    explicit = hasattr(model, "predict_with_noise") and dims is not None
+    held = HELD_PER_DRIVER in (noise.get("held"), getattr(model, "noise_held", None))
     return ModelWindow(
         int(read("obs_len", DEFAULT_OBS_LEN)),
         None if pred_len is None else int(pred_len),
         int(first),
-        tuple(int(d) for d in model.noise_dims) if explicit else None,
-        noise.get("held") == HELD_PER_DRIVER,
+        tuple(int(d) for d in dims) if explicit else None,
+        held,
     )
 
 
@@ -214,7 +219,7 @@ def simulate(
         raise OptionError(f"{getattr(model, 'name', 'model')}: reads no lead plan, so it cannot follow the lead's route; use a plan model")
     recording = np.asarray(recording)
     check_recording(recording, name, require_lead=True)
-    window = model_window(model, frame_rate)
+    window = model_window(model, frame_rate, replan_s)
     every = replan_frames(replan_s, frame_rate, window.pred_len)
     pred_len = window.pred_len or every
     obs_len = window.obs_len
