@@ -62,7 +62,7 @@ nav:
       - "Route design: whatif": whatif.md
       - "Simulation: simulate": simulate.md
       - "Simulation: realism": realism.md
-      # - The simulator's model: simulator-model.md
+      - "Simulation: the simulator model": simulator-model.md
       - Figures and analyses: figures.md
       - Writing plugins: plugins.md
   - Reference:
@@ -85,3 +85,4 @@ nav:
       - studies/2026-12-24-whatif-validation.md
       - studies/2026-12-24-kinematics.md
       - studies/2026-12-24-smooth-samples.md
+      - studies/2026-12-24-closed-loop-realism.md
