@@ -915,6 +915,18 @@ def _realism_simulator(simulator: Predictor | str | Path | None, baseline: str |
     return create_predictor(baseline, frame_rate=10.0)
 
 
+def _realism_rollouts(
+    model: Predictor, recording: np.ndarray, name: str, baseline: str | None, drivers: int, replan_s: float, seed: int, threads: int
+) -> Any:
+    """``recording`` driven by ``model`` as realism scores it: ``drivers`` drivers from its start (``simulation.rollout.simulate``);
+    the constant-velocity baseline, which reads no plan, drives too."""
+    from followme_core.simulation.rollout import simulate as roll_out
+
+    return roll_out(
+        model, recording, name, drivers=drivers, replan_s=replan_s, seed=seed, threads=threads, require_plan=baseline != "constant-velocity"
+    )
+
+
 def _followme_recordings(
     data_dir: str | Path | None, wanted: Callable[[dict[str, Any]], bool] | None = None
 ) -> tuple[dict[str, np.ndarray], dict[str, str], dict[str, dict[str, Any]]]:
@@ -968,7 +980,6 @@ def realism(
     bootstrap intervals over recordings, ``resamples`` with ``seed``), JSON-ready.
     """
     from followme_core.simulation import realism as definition
-    from followme_core.simulation.rollout import simulate as roll_out
 
     model = _realism_simulator(simulator, baseline, threads)
     arrays, splits, conditions = _followme_recordings(data_dir)
@@ -990,16 +1001,7 @@ def realism(
         if model is None:
             simulated, first = definition.replay_rollouts(name, real)
         else:
-            rollouts = roll_out(
-                model,
-                arrays[name],
-                name,
-                drivers=drivers,
-                replan_s=replan_s,
-                seed=seed,
-                threads=threads,
-                require_plan=baseline != "constant-velocity",
-            )
+            rollouts = _realism_rollouts(model, arrays[name], name, baseline, drivers, replan_s, seed, threads)
             simulated, first = definition.placed_rollouts(rollouts, real)
         results.append(definition.score_recording(real.traces[name], others, simulated, labels[name], first, subsets, seed))
         if progress is not None:
@@ -1118,7 +1120,6 @@ def speed_effect(
     frames); then ``paired_speed_effect`` of both and their ratio (1: the simulator reproduces the real
     effect). The held-out studies run this with simulators trained on one speed only."""
     from followme_core.simulation import realism as definition
-    from followme_core.simulation.rollout import simulate as roll_out
 
     model = _realism_simulator(simulator, baseline, threads)
     if model is None:
@@ -1130,16 +1131,7 @@ def speed_effect(
     names = sorted(name for name, c in conditions.items() if {30, 40} <= speeds[int(c["participant"])])
     simulated, real = {}, {}
     for done, name in enumerate(names):
-        rollouts = roll_out(
-            model,
-            arrays[name],
-            name,
-            drivers=drivers,
-            replan_s=replan_s,
-            seed=seed,
-            threads=threads,
-            require_plan=baseline != "constant-velocity",
-        )
+        rollouts = _realism_rollouts(model, arrays[name], name, baseline, drivers, replan_s, seed, threads)
         first = rollouts.warm_frames + definition.settle_frames(rollouts.frame_rate)
         simulated[name] = definition.following_medians(rollouts.ego[0][:, first:], rollouts.lead[0][first:], rollouts.frame_rate)
         frames = rollouts.frames[first:]
