@@ -806,14 +806,18 @@ def plot_whatif(scene: Scene, plans: Sequence[LeadPlan], results: Sequence[WhatI
 
 
 def default_simulator(threads: int = 1) -> Predictor:
-    """The shipped simulator model (``models_onnx/simulator.onnx`` with its card), run by onnxruntime."""
-    from followme_core.simulation.rollout import DEFAULT_SIMULATOR
+    """The shipped simulator model (``models_onnx/simulator.onnx`` with its card), run by onnxruntime: the checkout's
+    (an editable install), else the working directory's ``models_onnx/`` (a clone with a wheel installed)."""
+    from followme_core.simulation import rollout
 
-    if not DEFAULT_SIMULATOR.is_file():
+    candidates = [rollout.DEFAULT_SIMULATOR, Path.cwd() / "models_onnx" / rollout.DEFAULT_SIMULATOR.name]
+    found = next((path for path in candidates if path.is_file()), None)
+    if found is None:
         raise CheckpointError(
-            f"{DEFAULT_SIMULATOR}: the default simulator model is not installed; pass --model FILE.onnx or --predictor NAME[@RUN]"
+            f"{rollout.DEFAULT_SIMULATOR}: the default simulator model is not installed (nor in ./models_onnx/); "
+            "run from a clone of the project, or pass --model FILE.onnx or --predictor NAME[@RUN]"
         )
-    return load_model(DEFAULT_SIMULATOR, threads)
+    return load_model(found, threads)
 
 
 def simulate(

@@ -54,8 +54,10 @@ class NoiseEcho(Predictor):
     obs_len = 10
     noise_dims = (2,)
 
-    def __init__(self, held: bool = True) -> None:
+    def __init__(self, held: bool = True, held_dims: int | None = None) -> None:
         self.card = {"noise": {"dims": [2], "held": "per_driver" if held else "per_prediction"}}
+        if held_dims is not None:
+            self.card["noise"]["held_dims"] = held_dims
         self.seen: list[np.ndarray] = []
 
     def predict(self, batch: Batch, num_samples: int = 20, seed: int = 0) -> np.ndarray:
@@ -181,6 +183,16 @@ def test_held_noise_is_one_draw_per_driver_kept_for_the_rollout(drive):
     fresh = NoiseEcho(held=False)
     simulate(fresh, drive, "syn", drivers=3)
     assert not np.allclose(fresh.seen[0], fresh.seen[1])
+
+
+def test_held_dims_hold_the_leading_dimensions_and_draw_the_rest_afresh(drive):
+    """A card's noise.held_dims: a driver's style in the first dimensions, held; the rest fresh at each prediction."""
+    partly = NoiseEcho(held=True, held_dims=1)
+    simulate(partly, drive, "syn", drivers=3)
+    seen = np.stack(partly.seen)  # [predictions, D, 1, 2]
+    assert np.array_equal(seen[..., 0], np.broadcast_to(seen[:1, ..., 0], seen[..., 0].shape))
+    assert not np.allclose(seen[0, ..., 1], seen[1, ..., 1])
+    assert len(np.unique(seen[0, :, 0, 0])) == 3
 
 
 def test_edits_change_the_lead_as_apply_edits_does(drive):
@@ -478,6 +490,7 @@ def test_cli_runs_an_exported_plan_model_and_prints_a_table(recording_file):
 def test_cli_without_a_model_names_the_missing_default(recording_file, tmp_path, monkeypatch):
     missing = tmp_path / "models_onnx" / "simulator.onnx"
     monkeypatch.setattr(rollout, "DEFAULT_SIMULATOR", missing)
+    monkeypatch.chdir(tmp_path)  # nor a clone's models_onnx/ in the working directory
     result = run("--recording", str(recording_file))
     assert result.exit_code == 1 and str(missing) in result.output and len(result.output.strip().splitlines()) == 1
 

@@ -160,3 +160,31 @@ def test_recipes_train_on_one_condition_only():
     assert len(matching_windows(batch, RECIPES["default"].conditions)) == 4
     with pytest.raises(OptionError, match="no recording"):
         matching_windows(batch[[0]], {"speed_mph": 40})
+
+
+def test_the_drift_moves_a_driver_about_the_law_smoothly_from_its_observed_acceleration():
+    """With a drift, a draw of its dimension speeds the driver up or eases it off about the law, starting from the
+    ego's observed acceleration (here 0: constant speed), so the speed stays continuous; without, the law is unchanged."""
+    speed = 44.0
+    batch = straight(speed, 100.0 + speed * 2.5 + 15.0 + speed * FRAMES)
+    names = style_names()
+    mean = [FAR_FREE.get(n, PRIOR_STYLE[n]) for n in names]
+    zeros = np.zeros((len(names), len(names))).tolist()
+    plain = SimulatorPredictor(style_mean=mean, style_tril=zeros)
+    drifting = SimulatorPredictor(style_mean=mean, style_tril=zeros, drift_ft_s2=3.0, drift_s=1.5)
+    assert plain.noise_dims(PRED) == (len(names),) and drifting.noise_dims(PRED) == (len(names) + 1,)
+    noise = np.zeros((1, 3, len(names) + 1))
+    noise[0, :, -1] = [0.0, 1.0, -1.0]
+    futures = drifting.predict_with_noise(batch, noise)[0]  # [3, T, 2]
+    np.testing.assert_allclose(futures[0], plain.predict_with_noise(batch, noise[..., :-1])[0, 0], atol=1e-9)
+    speeds = np.diff(np.concatenate([np.zeros((3, 1)), futures[..., 0]], axis=1), axis=1) * 10  # ft/s, from x = 0
+    assert speeds[1, -1] > speed + 3.0 and speeds[2, -1] < speed - 3.0  # faster and slower than the law
+    assert np.abs(speeds[:, 0] - speed).max() < 0.5  # the first step carries the observed speed on
+    assert np.abs(np.diff(speeds, axis=1)).max() < 0.5  # no jump in speed: at most 5 ft/s^2 at 10 Hz
+    assert drifting.noise_held_dims == len(names)
+    record = drifting.describe()
+    assert SimulatorPredictor.from_parameters(record).drift_ft_s2 == 3.0
+    del record["drift_ft_s2"], record["drift_s"]  # a parameter file from before the drift
+    assert SimulatorPredictor.from_parameters(record).drift_ft_s2 == 0.0
+    with pytest.raises(OptionError, match="drift_ft_s2 must be >= 0"):
+        SimulatorPredictor(drift_ft_s2=-1.0)

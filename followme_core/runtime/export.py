@@ -224,6 +224,12 @@ def export_onnx(
             "seeding": "followme_core.seeding.standard_normal(seed, batch, (samples, *dims)), keyed per window",
             # "per_driver": the noise is a driver's style, which a closed-loop engine draws once per driver and keeps.
             **({"held": predictor.noise_held} if getattr(predictor, "noise_held", None) else {}),
+            # How many leading dims are held, where fewer than all (the rest is drawn afresh at each prediction).
+            **(
+                {"held_dims": int(predictor.noise_held_dims)}
+                if getattr(predictor, "noise_held", None) and getattr(predictor, "noise_held_dims", None) not in (None, noise_dims[0])
+                else {}
+            ),
         },
         "opset": OPSET,
         "exported_with": {"torch": torch.__version__, "onnx": onnx.__version__, "exporter": exporter},

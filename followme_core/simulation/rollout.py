@@ -17,7 +17,8 @@ through the horizon, valid from where the lead passed nearest the simulated ego
 Randomness: driver d has its own stream (seed, d) for the whole rollout, shared by the candidates
 (common random numbers: candidates differ by their plans, not their draws). A model whose card's
 ``noise.held`` is ``"per_driver"`` gets one draw per driver, kept for the whole rollout (a driver's
-style); otherwise each prediction draws afresh from the driver's stream. Models with explicit noise
+style; with ``noise.held_dims`` only that many leading dimensions, the rest drawn afresh at each
+prediction); otherwise each prediction draws afresh from the driver's stream. Models with explicit noise
 (``predict_with_noise``: exported ones) get it from the streams; other predictors draw their own,
 keyed per driver (and, for fresh noise, per prediction frame) through the windows' keys.
 Feet, seconds, numpy only.
@@ -43,7 +44,8 @@ from followme_core.plan_edits import apply_edits
 from followme_core.scene import Batch, VehicleClass
 from followme_core.whatif import edit_label, plan_model
 
-#: The simulator model ``followme simulate`` runs when given none (shipped with its card beside it).
+#: The simulator model ``followme simulate`` runs when given none (shipped with its card beside it), in the checkout;
+#: an install from a wheel looks in the working directory's ``models_onnx/`` (a clone) instead (``api.default_simulator``).
 DEFAULT_SIMULATOR = CHECKOUT_ROOT / "models_onnx" / "simulator.onnx"
 DEFAULT_REPLAN_S = 1.0
 DEFAULT_DRIVERS = 32
@@ -107,6 +109,8 @@ class ModelWindow:
     plan_first_frame: int
     noise_dims: tuple[int, ...] | None
     held: bool
+    #: Leading noise dimensions held per driver where ``held`` (None: all of them).
+    held_dims: int | None = None
 
 
 def model_window(model: Predictor, frame_rate: float, replan_s: float = DEFAULT_REPLAN_S) -> ModelWindow:
@@ -133,12 +137,17 @@ def model_window(model: Predictor, frame_rate: float, replan_s: float = DEFAULT_
         dims = dims(int(pred_len) if pred_len is not None else replan_frames(replan_s, frame_rate, None))
     explicit = hasattr(model, "predict_with_noise") and dims is not None
     held = HELD_PER_DRIVER in (noise.get("held"), getattr(model, "noise_held", None))
+    held_dims = noise.get("held_dims", getattr(model, "noise_held_dims", None)) if held else None
+    noise_dims = tuple(int(d) for d in dims) if explicit else None
+    if held_dims is not None and noise_dims is not None and int(held_dims) >= noise_dims[0]:
+        held_dims = None  # every dimension held
     return ModelWindow(
         int(read("obs_len", DEFAULT_OBS_LEN)),
         None if pred_len is None else int(pred_len),
         int(first),
-        tuple(int(d) for d in dims) if explicit else None,
-        held,
+        noise_dims,
+        held and held_dims is None,
+        None if held_dims is None else int(held_dims),
     )
 
 
@@ -316,16 +325,20 @@ def _drive(
 
 def _driver_noise(window: ModelWindow, seed: int, drivers: int, predictions: int) -> np.ndarray | None:
     """``[D, draws, *noise_dims]`` standard normal draws, driver d's from its own stream (seed, d): one draw
-    (held per driver) or one per prediction; None for a model that draws its own."""
+    (held per driver) or one per prediction, whose first ``held_dims`` are the first prediction's throughout
+    where only those are held; None for a model that draws its own."""
     if window.noise_dims is None:
         return None
     draws = 1 if window.held else predictions
-    return np.stack(
+    noise = np.stack(
         [
             np.random.Generator(np.random.PCG64(np.random.SeedSequence([seed, d]))).standard_normal((draws, *window.noise_dims))
             for d in range(drivers)
         ]
     )
+    if window.held_dims is not None:
+        noise[:, :, : window.held_dims] = noise[:, :1, : window.held_dims]
+    return noise
 
 
 def save_rollouts(rollouts: Rollouts, path: str | Path) -> None:

@@ -83,6 +83,8 @@ class SimulatorPredictor(ParameterFilePredictor):
         style_tril: ``[S][S]`` its lower-triangular scale (default diagonal ``PRIOR_SPREAD``).
         plan_first_frame: the plan's first frame the exported graph reads (default 12 s back, as the data sets make plans).
         fit: what the trainer recorded (per-recording styles, the training subset), kept in the parameter file.
+        drift_ft_s2: the scale of each driver's acceleration drift about the law (0: none; ``simulator_network``).
+        drift_s: the drift's time constant (s).
     """
 
     name = "simulator"
@@ -92,7 +94,8 @@ class SimulatorPredictor(ParameterFilePredictor):
     invalid_parameters = (ValueError, KeyError, TypeError, OptionError)
     plan_form = SPACE_TIME
     default_trainer = "simulator-fit"
-    #: The style is a driver's: an engine draws it once per driver and keeps it (the card's ``noise.held``).
+    #: The style is a driver's: an engine draws it once per driver and keeps it (the card's ``noise.held``); the
+    #: drift's dimension after it is drawn afresh at each prediction (``noise.held_dims``: the style's only).
     noise_held = "per_driver"
 
     def __init__(
@@ -102,8 +105,13 @@ class SimulatorPredictor(ParameterFilePredictor):
         style_tril: list[list[float]] | None = None,
         plan_first_frame: int | None = None,
         fit: dict[str, Any] | None = None,
+        drift_ft_s2: float = 0.0,
+        drift_s: float = 1.0,
     ) -> None:
         self.frame_rate = float(frame_rate)
+        if not (math.isfinite(drift_ft_s2) and drift_ft_s2 >= 0 and math.isfinite(drift_s) and drift_s > 0):
+            raise OptionError(f"simulator: drift_ft_s2 must be >= 0 and drift_s > 0, got {drift_ft_s2!r} and {drift_s!r}")
+        self.drift_ft_s2, self.drift_s = float(drift_ft_s2), float(drift_s)
         names = style_names()
         mean = np.array([PRIOR_STYLE[n] for n in names] if style_mean is None else style_mean, dtype=np.float64)
         tril = np.diag([PRIOR_SPREAD[n] for n in names]) if style_tril is None else np.asarray(style_tril, dtype=np.float64)
@@ -119,6 +127,11 @@ class SimulatorPredictor(ParameterFilePredictor):
         """Replace the style distribution (``mean [S]``, lower-triangular ``tril [S, S]``) and the fit's record."""
         self.style_mean, self.style_tril, self.fit_record = np.asarray(mean, float), np.asarray(tril, float), dict(fit)
 
+    def set_drift(self, drift_ft_s2: float, drift_s: float) -> None:
+        """Set the acceleration drift's scale (ft/s^2; 0: none) and time constant (s), checked as the constructor checks them."""
+        checked = type(self)(self.frame_rate, drift_ft_s2=drift_ft_s2, drift_s=drift_s)
+        self.drift_ft_s2, self.drift_s = checked.drift_ft_s2, checked.drift_s
+
     def network(self, pred_len: int, plan_first_frame: int | None = None) -> SimulatorNetwork:
         """The law as a torch module (float64) predicting ``pred_len`` frames from plans starting at ``plan_first_frame``."""
         import torch
@@ -127,15 +140,21 @@ class SimulatorPredictor(ParameterFilePredictor):
 
         first = self.plan_first_frame if plan_first_frame is None else plan_first_frame
         return SimulatorNetwork(
-            torch.from_numpy(self.style_mean), torch.from_numpy(self.style_tril), self.frame_rate, pred_len, first
+            torch.from_numpy(self.style_mean),
+            torch.from_numpy(self.style_tril),
+            self.frame_rate,
+            pred_len,
+            first,
+            self.drift_ft_s2,
+            self.drift_s,
         ).double()
 
     def predict(self, batch: Batch, num_samples: int = 20, seed: int = 0) -> np.ndarray:
         """``[B, K, T_pred, 2]`` absolute feet: K drivers drawn from the style distribution (noise keyed to (seed, window))."""
-        return self.predict_with_noise(batch, standard_normal(seed, batch, (num_samples, len(self.style_mean))))
+        return self.predict_with_noise(batch, standard_normal(seed, batch, (num_samples, *self.noise_dims(batch.pred_len))))
 
     def predict_with_noise(self, batch: Batch, noise: np.ndarray) -> np.ndarray:
-        """``[B, K, T_pred, 2]`` absolute feet for explicit standard normal style draws ``noise [B, K, S]``."""
+        """``[B, K, T_pred, 2]`` absolute feet for explicit standard normal draws ``noise [B, K, *noise_dims]``."""
         import torch
 
         obs, plan, valid = law_inputs(self.name, batch)
@@ -156,7 +175,13 @@ class SimulatorPredictor(ParameterFilePredictor):
         return SimulatorCandidatesNetwork(self.export_module(obs_len, pred_len))
 
     def noise_dims(self, pred_len: int) -> tuple[int, ...]:
-        return (len(self.style_mean),)
+        """The style's dimensions, and the drift's one where the law drifts."""
+        return (len(self.style_mean) + (1 if self.drift_ft_s2 > 0 else 0),)
+
+    @property
+    def noise_held_dims(self) -> int:
+        """How many leading noise dimensions are a driver's, held for a whole rollout: the style's."""
+        return len(self.style_mean)
 
     def describe(self) -> dict[str, Any]:
         return {
@@ -168,6 +193,8 @@ class SimulatorPredictor(ParameterFilePredictor):
             "style_names": list(style_names()),
             "style_mean": self.style_mean.tolist(),
             "style_tril": self.style_tril.tolist(),
+            "drift_ft_s2": self.drift_ft_s2,
+            "drift_s": self.drift_s,
             "fit": self.fit_record,
         }
 
@@ -178,7 +205,13 @@ class SimulatorPredictor(ParameterFilePredictor):
         if list(params["style_names"]) != list(style_names()):
             raise ValueError(f"style dimensions {params['style_names']}, this version has {list(style_names())}")
         return cls(
-            float(params["frame_rate"]), params["style_mean"], params["style_tril"], int(params["plan_first_frame"]), params.get("fit")
+            float(params["frame_rate"]),
+            params["style_mean"],
+            params["style_tril"],
+            int(params["plan_first_frame"]),
+            params.get("fit"),
+            float(params.get("drift_ft_s2", 0.0)),  # parameter files before the drift have none
+            float(params.get("drift_s", 1.0)),
         )
 
 

@@ -8,12 +8,19 @@ lead's own slowing for a turn slows the ego at the same place). Laterally the eg
 lead's path relaxes to the driver's own offset with the driver's lag. Each sample's driver is one
 point of the style vector (``simulator.STYLE``), drawn as ``mean + scale_tril @ clamp(noise)``.
 
+A driver's acceleration also drifts about the law's: with ``drift_ft_s2`` above 0 the noise has one more
+dimension, a fresh standard normal ``e`` per prediction (a closed-loop engine holds only the style's
+dimensions), and the law's acceleration gets ``d(t)``, which starts where the ego's observed acceleration
+is (so the acceleration carries on across re-plans) and relaxes towards ``drift_ft_s2 * e`` with time
+constant ``drift_s``: a driver speeds up and eases off about the law as real drivers do, smoothly.
+
 Shapes: B windows, K samples, T_obs observed and T predicted frames, P plan rows, S style dimensions.
 Feet, seconds. No absolute map position enters: everything is relative to the ego's last observed one.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
@@ -31,6 +38,8 @@ MAX_BRAKING_FT_S2 = 32.0
 #: the simulated drivers crawled the 100-200 ft behind the lead's starting point for 20-40 s while the lead drove
 #: off. The slowest the lead drives in a turn is about 25 ft/s; a stopped lead still stops the ego by the gap term.
 MIN_FREE_SPEED_FT_S = 20.0
+#: The acceleration drift's starting value (the observed acceleration less the law's) is clamped to this (ft/s^2).
+MAX_DRIFT_FT_S2 = 10.0
 #: Half-width (plan frames) of the window that smooths the path's direction and the lead's planned speed along it.
 SMOOTHING_FRAMES = 3
 _EPS = 1e-6
@@ -155,6 +164,7 @@ class StartState:
     residual: Tensor
     lead_arc: Tensor
     lead_speed: Tensor
+    accel: Tensor
 
 
 class SimulatorNetwork(nn.Module):
@@ -162,16 +172,27 @@ class SimulatorNetwork(nn.Module):
 
     obs ``[B, T_obs, N, 2]`` relative to the ego's last observed position (row 0 the ego); plan ``[B, P, 2]``
     the lead's planned positions from frame ``plan_first_frame`` through ``pred_len``, same origin;
-    plan_valid ``[B, P]`` 1/0; noise ``[B, K, S]`` standard normal style draws. future ``[B, K, T, 2]``
-    positions relative to the same origin (feet).
+    plan_valid ``[B, P]`` 1/0; noise ``[B, K, S]`` standard normal style draws (``[B, K, S + 1]`` with a drift:
+    the last the drift's). future ``[B, K, T, 2]`` positions relative to the same origin (feet).
 
-    Buffers: ``style_mean [S]`` and ``style_tril [S, S]`` (lower triangular) of the drivers' style distribution.
+    Buffers: ``style_mean [S]`` and ``style_tril [S, S]`` (lower triangular) of the drivers' style distribution;
+    ``drift_ft_s2`` and ``drift_s`` the acceleration drift's scale and time constant (0: no drift).
     """
 
     output_kind = "positions"
 
-    def __init__(self, style_mean: Tensor, style_tril: Tensor, frame_rate: float, pred_len: int, plan_first_frame: int) -> None:
+    def __init__(
+        self,
+        style_mean: Tensor,
+        style_tril: Tensor,
+        frame_rate: float,
+        pred_len: int,
+        plan_first_frame: int,
+        drift_ft_s2: float = 0.0,
+        drift_s: float = 1.0,
+    ) -> None:
         super().__init__()
+        self.drift_ft_s2, self.drift_s = float(drift_ft_s2), float(drift_s)
         self.register_buffer("style_mean", style_mean.clone())
         self.register_buffer("style_tril", style_tril.clone())
         self.frame_rate = float(frame_rate)
@@ -185,11 +206,14 @@ class SimulatorNetwork(nn.Module):
         return self.style_mean + noise.clamp(-NOISE_CLAMP, NOISE_CLAMP) @ self.style_tril.transpose(0, 1)
 
     def forward(self, obs: Tensor, plan: Tensor, plan_valid: Tensor, noise: Tensor) -> Tensor:
-        return self.drive(obs, plan, plan_valid, self.styles(noise))
+        size = self.style_mean.shape[0]
+        drift = noise[..., size] if self.drift_ft_s2 > 0 else None
+        return self.drive(obs, plan, plan_valid, self.styles(noise[..., :size]), drift)
 
-    def drive(self, obs: Tensor, plan: Tensor, plan_valid: Tensor, style: Tensor) -> Tensor:
-        """``[B, K, T, 2]`` the ego's future under the law for style vectors ``style [B, K, S]`` (see ``forward``)."""
-        return self.unroll(self.start(obs, plan, plan_valid), style)
+    def drive(self, obs: Tensor, plan: Tensor, plan_valid: Tensor, style: Tensor, drift: Tensor | None = None) -> Tensor:
+        """``[B, K, T, 2]`` the ego's future under the law for style vectors ``style [B, K, S]`` and, where the law
+        drifts, the drift's standard normal draws ``drift [B, K]`` (see ``forward``)."""
+        return self.unroll(self.start(obs, plan, plan_valid), style, drift)
 
     def start(self, obs: Tensor, plan: Tensor, plan_valid: Tensor) -> StartState:
         """Where each window's ego stands on the lead's path (see ``forward`` for the inputs); no style enters."""
@@ -208,11 +232,13 @@ class SimulatorNetwork(nn.Module):
         # added back and relaxed with the lateral lag, so every sample starts exactly where the ego is.
         residual = -origin_point - offset[:, None] * torch.stack([-origin_tangent[:, 1], origin_tangent[:, 0]], dim=-1)
         speed = (velocity * origin_tangent).sum(dim=-1).clamp_min(0.0)
+        accel = ((ego[:, -1] - 2.0 * ego[:, -2] + ego[:, -3]) / dt**2 * origin_tangent).sum(dim=-1)
         lead_arc = path.arc[:, lead_index:]
-        return StartState(path, arc, speed, offset, residual, lead_arc, (lead_arc[:, 1:] - lead_arc[:, :-1]) / dt)
+        return StartState(path, arc, speed, offset, residual, lead_arc, (lead_arc[:, 1:] - lead_arc[:, :-1]) / dt, accel)
 
-    def unroll(self, state: StartState, style: Tensor) -> Tensor:
-        """``[B, K, T, 2]`` the law unrolled from ``state`` for style vectors ``style [B, K, S]``."""
+    def unroll(self, state: StartState, style: Tensor, drift: Tensor | None = None) -> Tensor:
+        """``[B, K, T, 2]`` the law unrolled from ``state`` for style vectors ``style [B, K, S]`` and the drift's draws
+        ``drift [B, K]`` (None: no drift)."""
         dt = 1.0 / self.frame_rate
         path = state.path
         p = law_parameters(style)  # each [B, K]
@@ -220,6 +246,8 @@ class SimulatorNetwork(nn.Module):
         k = style.shape[1]
         s = state.arc[:, None].expand(-1, k)
         v = state.speed[:, None].expand(-1, k)
+        keep = math.exp(-dt / self.drift_s)
+        drifted = None
         arcs = []
         for t in range(self.pred_len):
             gap = (state.lead_arc[:, t, None] - s - CAR_LENGTH_FT).clamp_min(1.0)
@@ -229,6 +257,12 @@ class SimulatorNetwork(nn.Module):
             # is s0 + v T whatever the free-road speed, and a free-road speed near the lead's own at this place
             # (ratio near 1) makes the ego slow for the turns where the lead slowed, as the real drivers do.
             accel = p["accel"] * torch.minimum(1.0 - (v / desired) ** 4, 1.0 - (wanted / gap) ** 2)
+            if drift is not None:
+                if drifted is None:  # from the observed acceleration, so it carries on across a re-plan
+                    drifted = (state.accel[:, None] - accel).clamp(-MAX_DRIFT_FT_S2, MAX_DRIFT_FT_S2)
+                else:
+                    drifted = keep * drifted + (1.0 - keep) * self.drift_ft_s2 * drift
+                accel = accel + drifted
             accel = torch.maximum(accel, accel.new_full((), -MAX_BRAKING_FT_S2))
             v_next = (v + accel * dt).clamp_min(0.0)
             s = s + 0.5 * (v + v_next) * dt

@@ -35,6 +35,11 @@ if TYPE_CHECKING:
     import torch
 
 
+#: The acceleration drift the recipes set (``SimulatorRecipe.drift_ft_s2``, ``drift_s``).
+DRIFT_FT_S2 = 5.0
+DRIFT_S = 1.5
+
+
 @dataclass(frozen=True)
 class SimulatorRecipe(Recipe):
     """A way to fit the simulator: ``loop.epochs`` Adam steps at ``loop.lr`` over all windows at once, and
@@ -53,6 +58,9 @@ class SimulatorRecipe(Recipe):
             floor: median time gap 6.25 s, real 4.85 s); 4 ft/s^2 keeps up (4.54 s). Holding it at 4 during the fit instead shortened the gaps at both
             speeds (30 mph 4.78 s against 5.06 s, real 5.93). Chosen on the training recordings' closed loop,
             see docs/simulator-model.md.
+        drift_ft_s2, drift_s: each driver's acceleration drift about the law (``simulator_network``), set after the
+            fit (which runs the law without it): its scale (ft/s^2; 0: none) and time constant (s). Chosen by the
+            validation split's closed-loop realism (``followme realism``) over a grid, docs/simulator-model.md.
     """
 
     conditions: dict[str, Any] = field(default_factory=dict)
@@ -63,6 +71,8 @@ class SimulatorRecipe(Recipe):
     shrinkage: float = 0.3
     min_spread: float = 0.05
     accel_ft_s2: float | None = 4.0
+    drift_ft_s2: float = DRIFT_FT_S2
+    drift_s: float = DRIFT_S
 
 
 FIT_LOOP = LoopSettings(epochs=150, batch_size=1, optimizer="adam", lr=0.05)
@@ -137,6 +147,7 @@ class SimulatorFitTrainer(RecipeTrainer):
             "train_windows": len(train),
         }
         predictor.set_style(mean, tril, record)
+        predictor.set_drift(recipe.drift_ft_s2, recipe.drift_s)
         val_scores = validation_scores(predictor, val, self.config.seed)
         seconds = time.perf_counter() - began
         predictor.fit_record["seconds"] = round(seconds, 1)
@@ -194,8 +205,9 @@ def style_distribution(styles: np.ndarray, shrinkage: float, min_spread: float) 
 
 def validation_scores(predictor: SimulatorPredictor, val: Batch, seed: int) -> dict[str, float]:
     """On the validation windows: ADE (ft) of the mean driver, and best-of-20 and mean ADE of 20 drivers drawn."""
-    mean_driver = predictor.predict_with_noise(val, np.zeros((len(val), 1, len(predictor.style_mean))))[:, 0]
-    drawn = predictor.predict_with_noise(val, standard_normal(seed, val, (20, len(predictor.style_mean))))
+    dims = predictor.noise_dims(val.pred_len)
+    mean_driver = predictor.predict_with_noise(val, np.zeros((len(val), 1, *dims)))[:, 0]
+    drawn = predictor.predict_with_noise(val, standard_normal(seed, val, (20, *dims)))
     error = np.linalg.norm(drawn - val.future[:, None], axis=-1).mean(axis=-1)
     return {
         "val_windows": len(val),
