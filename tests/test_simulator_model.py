@@ -188,3 +188,19 @@ def test_the_drift_moves_a_driver_about_the_law_smoothly_from_its_observed_accel
     assert SimulatorPredictor.from_parameters(record).drift_ft_s2 == 0.0
     with pytest.raises(OptionError, match="drift_ft_s2 must be >= 0"):
         SimulatorPredictor(drift_ft_s2=-1.0)
+
+
+def test_the_lateral_drift_moves_the_line_a_driver_relaxes_towards():
+    speed = 44.0
+    batch = straight(speed, 100.0 + speed * 2.5 + 15.0 + speed * FRAMES)
+    names = style_names()
+    mean = [FAR_FREE.get(n, PRIOR_STYLE[n]) for n in names]
+    zeros = np.zeros((len(names), len(names))).tolist()
+    wandering = SimulatorPredictor(style_mean=mean, style_tril=zeros, drift_ft_s2=3.0, drift_s=1.5, lateral_drift_ft=2.0)
+    assert wandering.noise_dims(PRED) == (len(names) + 2,)
+    noise = np.zeros((1, 2, len(names) + 2))
+    noise[0, 1, -1] = 1.0  # the lateral drift's draw: one standard deviation to the left
+    futures = wandering.predict_with_noise(batch, noise)[0]
+    assert abs(futures[0, -1, 1]) < 1e-6 < futures[1, -1, 1] <= 2.0 + 1e-9  # towards 2 ft left, never past it
+    np.testing.assert_allclose(futures[0, :, 0], futures[1, :, 0], atol=1e-6)  # along the path, the same driver
+    assert SimulatorPredictor.from_parameters(wandering.describe()).lateral_drift_ft == 2.0

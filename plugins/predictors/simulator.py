@@ -85,6 +85,7 @@ class SimulatorPredictor(ParameterFilePredictor):
         fit: what the trainer recorded (per-recording styles, the training subset), kept in the parameter file.
         drift_ft_s2: the scale of each driver's acceleration drift about the law (0: none; ``simulator_network``).
         drift_s: the drift's time constant (s).
+        lateral_drift_ft: the scale of each driver's wander about its own line (ft; 0: none).
     """
 
     name = "simulator"
@@ -107,11 +108,14 @@ class SimulatorPredictor(ParameterFilePredictor):
         fit: dict[str, Any] | None = None,
         drift_ft_s2: float = 0.0,
         drift_s: float = 1.0,
+        lateral_drift_ft: float = 0.0,
     ) -> None:
         self.frame_rate = float(frame_rate)
         if not (math.isfinite(drift_ft_s2) and drift_ft_s2 >= 0 and math.isfinite(drift_s) and drift_s > 0):
             raise OptionError(f"simulator: drift_ft_s2 must be >= 0 and drift_s > 0, got {drift_ft_s2!r} and {drift_s!r}")
-        self.drift_ft_s2, self.drift_s = float(drift_ft_s2), float(drift_s)
+        if not (math.isfinite(lateral_drift_ft) and lateral_drift_ft >= 0):
+            raise OptionError(f"simulator: lateral_drift_ft must be >= 0, got {lateral_drift_ft!r}")
+        self.drift_ft_s2, self.drift_s, self.lateral_drift_ft = float(drift_ft_s2), float(drift_s), float(lateral_drift_ft)
         names = style_names()
         mean = np.array([PRIOR_STYLE[n] for n in names] if style_mean is None else style_mean, dtype=np.float64)
         tril = np.diag([PRIOR_SPREAD[n] for n in names]) if style_tril is None else np.asarray(style_tril, dtype=np.float64)
@@ -127,10 +131,11 @@ class SimulatorPredictor(ParameterFilePredictor):
         """Replace the style distribution (``mean [S]``, lower-triangular ``tril [S, S]``) and the fit's record."""
         self.style_mean, self.style_tril, self.fit_record = np.asarray(mean, float), np.asarray(tril, float), dict(fit)
 
-    def set_drift(self, drift_ft_s2: float, drift_s: float) -> None:
-        """Set the acceleration drift's scale (ft/s^2; 0: none) and time constant (s), checked as the constructor checks them."""
-        checked = type(self)(self.frame_rate, drift_ft_s2=drift_ft_s2, drift_s=drift_s)
-        self.drift_ft_s2, self.drift_s = checked.drift_ft_s2, checked.drift_s
+    def set_drift(self, drift_ft_s2: float, drift_s: float, lateral_drift_ft: float = 0.0) -> None:
+        """Set the acceleration drift's scale (ft/s^2; 0: none) and time constant (s) and the lateral drift's scale (ft),
+        checked as the constructor checks them."""
+        checked = type(self)(self.frame_rate, drift_ft_s2=drift_ft_s2, drift_s=drift_s, lateral_drift_ft=lateral_drift_ft)
+        self.drift_ft_s2, self.drift_s, self.lateral_drift_ft = checked.drift_ft_s2, checked.drift_s, checked.lateral_drift_ft
 
     def network(self, pred_len: int, plan_first_frame: int | None = None) -> SimulatorNetwork:
         """The law as a torch module (float64) predicting ``pred_len`` frames from plans starting at ``plan_first_frame``."""
@@ -147,6 +152,7 @@ class SimulatorPredictor(ParameterFilePredictor):
             first,
             self.drift_ft_s2,
             self.drift_s,
+            self.lateral_drift_ft,
         ).double()
 
     def predict(self, batch: Batch, num_samples: int = 20, seed: int = 0) -> np.ndarray:
@@ -175,8 +181,8 @@ class SimulatorPredictor(ParameterFilePredictor):
         return SimulatorCandidatesNetwork(self.export_module(obs_len, pred_len))
 
     def noise_dims(self, pred_len: int) -> tuple[int, ...]:
-        """The style's dimensions, and the drift's one where the law drifts."""
-        return (len(self.style_mean) + (1 if self.drift_ft_s2 > 0 else 0),)
+        """The style's dimensions, then one per drift the law has (the acceleration's, the lateral one's)."""
+        return (len(self.style_mean) + (1 if self.drift_ft_s2 > 0 else 0) + (1 if self.lateral_drift_ft > 0 else 0),)
 
     @property
     def noise_held_dims(self) -> int:
@@ -195,6 +201,7 @@ class SimulatorPredictor(ParameterFilePredictor):
             "style_tril": self.style_tril.tolist(),
             "drift_ft_s2": self.drift_ft_s2,
             "drift_s": self.drift_s,
+            "lateral_drift_ft": self.lateral_drift_ft,
             "fit": self.fit_record,
         }
 
@@ -212,6 +219,7 @@ class SimulatorPredictor(ParameterFilePredictor):
             params.get("fit"),
             float(params.get("drift_ft_s2", 0.0)),  # parameter files before the drift have none
             float(params.get("drift_s", 1.0)),
+            float(params.get("lateral_drift_ft", 0.0)),
         )
 
 

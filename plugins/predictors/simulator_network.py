@@ -13,6 +13,8 @@ dimension, a fresh standard normal ``e`` per prediction (a closed-loop engine ho
 dimensions), and the law's acceleration gets ``d(t)``, which starts where the ego's observed acceleration
 is (so the acceleration carries on across re-plans) and relaxes towards ``drift_ft_s2 * e`` with time
 constant ``drift_s``: a driver speeds up and eases off about the law as real drivers do, smoothly.
+With ``lateral_drift_ft`` above 0 one more fresh dimension moves the offset a driver relaxes towards
+by ``lateral_drift_ft * e`` at each prediction: a driver wanders about its own line, as real ones do.
 
 Shapes: B windows, K samples, T_obs observed and T predicted frames, P plan rows, S style dimensions.
 Feet, seconds. No absolute map position enters: everything is relative to the ego's last observed one.
@@ -172,11 +174,13 @@ class SimulatorNetwork(nn.Module):
 
     obs ``[B, T_obs, N, 2]`` relative to the ego's last observed position (row 0 the ego); plan ``[B, P, 2]``
     the lead's planned positions from frame ``plan_first_frame`` through ``pred_len``, same origin;
-    plan_valid ``[B, P]`` 1/0; noise ``[B, K, S]`` standard normal style draws (``[B, K, S + 1]`` with a drift:
-    the last the drift's). future ``[B, K, T, 2]`` positions relative to the same origin (feet).
+    plan_valid ``[B, P]`` 1/0; noise ``[B, K, S + E]`` standard normal draws: the style's S, then one per drift
+    the law has (E of them: the acceleration's, then the lateral one's). future ``[B, K, T, 2]`` positions
+    relative to the same origin (feet).
 
     Buffers: ``style_mean [S]`` and ``style_tril [S, S]`` (lower triangular) of the drivers' style distribution;
-    ``drift_ft_s2`` and ``drift_s`` the acceleration drift's scale and time constant (0: no drift).
+    ``drift_ft_s2`` and ``drift_s`` the acceleration drift's scale and time constant (0: no drift),
+    ``lateral_drift_ft`` the lateral one's scale (0: none).
     """
 
     output_kind = "positions"
@@ -190,9 +194,10 @@ class SimulatorNetwork(nn.Module):
         plan_first_frame: int,
         drift_ft_s2: float = 0.0,
         drift_s: float = 1.0,
+        lateral_drift_ft: float = 0.0,
     ) -> None:
         super().__init__()
-        self.drift_ft_s2, self.drift_s = float(drift_ft_s2), float(drift_s)
+        self.drift_ft_s2, self.drift_s, self.lateral_drift_ft = float(drift_ft_s2), float(drift_s), float(lateral_drift_ft)
         self.register_buffer("style_mean", style_mean.clone())
         self.register_buffer("style_tril", style_tril.clone())
         self.frame_rate = float(frame_rate)
@@ -208,12 +213,15 @@ class SimulatorNetwork(nn.Module):
     def forward(self, obs: Tensor, plan: Tensor, plan_valid: Tensor, noise: Tensor) -> Tensor:
         size = self.style_mean.shape[0]
         drift = noise[..., size] if self.drift_ft_s2 > 0 else None
-        return self.drive(obs, plan, plan_valid, self.styles(noise[..., :size]), drift)
+        lateral = noise[..., size + (1 if drift is not None else 0)] if self.lateral_drift_ft > 0 else None
+        return self.drive(obs, plan, plan_valid, self.styles(noise[..., :size]), drift, lateral)
 
-    def drive(self, obs: Tensor, plan: Tensor, plan_valid: Tensor, style: Tensor, drift: Tensor | None = None) -> Tensor:
+    def drive(
+        self, obs: Tensor, plan: Tensor, plan_valid: Tensor, style: Tensor, drift: Tensor | None = None, lateral: Tensor | None = None
+    ) -> Tensor:
         """``[B, K, T, 2]`` the ego's future under the law for style vectors ``style [B, K, S]`` and, where the law
-        drifts, the drift's standard normal draws ``drift [B, K]`` (see ``forward``)."""
-        return self.unroll(self.start(obs, plan, plan_valid), style, drift)
+        drifts, the drifts' standard normal draws ``drift``, ``lateral [B, K]`` (see ``forward``)."""
+        return self.unroll(self.start(obs, plan, plan_valid), style, drift, lateral)
 
     def start(self, obs: Tensor, plan: Tensor, plan_valid: Tensor) -> StartState:
         """Where each window's ego stands on the lead's path (see ``forward`` for the inputs); no style enters."""
@@ -236,9 +244,9 @@ class SimulatorNetwork(nn.Module):
         lead_arc = path.arc[:, lead_index:]
         return StartState(path, arc, speed, offset, residual, lead_arc, (lead_arc[:, 1:] - lead_arc[:, :-1]) / dt, accel)
 
-    def unroll(self, state: StartState, style: Tensor, drift: Tensor | None = None) -> Tensor:
-        """``[B, K, T, 2]`` the law unrolled from ``state`` for style vectors ``style [B, K, S]`` and the drift's draws
-        ``drift [B, K]`` (None: no drift)."""
+    def unroll(self, state: StartState, style: Tensor, drift: Tensor | None = None, lateral: Tensor | None = None) -> Tensor:
+        """``[B, K, T, 2]`` the law unrolled from ``state`` for style vectors ``style [B, K, S]`` and the drifts' draws
+        ``drift``, ``lateral [B, K]`` (None: no such drift)."""
         dt = 1.0 / self.frame_rate
         path = state.path
         p = law_parameters(style)  # each [B, K]
@@ -272,6 +280,8 @@ class SimulatorNetwork(nn.Module):
         steps = torch.arange(1, self.pred_len + 1, dtype=arc.dtype, device=arc.device) * dt
         decay = torch.exp(-steps / p["lateral_lag_s"][..., None])
         target = p["lateral_offset_ft"][..., None]
+        if lateral is not None:  # the line this prediction relaxes towards, about the driver's own
+            target = target + self.lateral_drift_ft * lateral[..., None]
         lateral = target + (state.offset[:, None, None] - target) * decay
         batch, samples, frames = arc.shape
         position, tangent = path.at(arc.reshape(batch, samples * frames))

@@ -35,9 +35,10 @@ if TYPE_CHECKING:
     import torch
 
 
-#: The acceleration drift the recipes set (``SimulatorRecipe.drift_ft_s2``, ``drift_s``).
+#: The drifts the recipes set (``SimulatorRecipe.drift_ft_s2``, ``drift_s``, ``lateral_drift_ft``).
 DRIFT_FT_S2 = 5.0
 DRIFT_S = 1.5
+LATERAL_DRIFT_FT = 0.0
 
 
 @dataclass(frozen=True)
@@ -61,6 +62,7 @@ class SimulatorRecipe(Recipe):
         drift_ft_s2, drift_s: each driver's acceleration drift about the law (``simulator_network``), set after the
             fit (which runs the law without it): its scale (ft/s^2; 0: none) and time constant (s). Chosen by the
             validation split's closed-loop realism (``followme realism``) over a grid, docs/simulator-model.md.
+        lateral_drift_ft: the scale (ft) of each driver's wander about its own line (0: none), chosen the same way.
     """
 
     conditions: dict[str, Any] = field(default_factory=dict)
@@ -73,6 +75,7 @@ class SimulatorRecipe(Recipe):
     accel_ft_s2: float | None = 4.0
     drift_ft_s2: float = DRIFT_FT_S2
     drift_s: float = DRIFT_S
+    lateral_drift_ft: float = LATERAL_DRIFT_FT
 
 
 FIT_LOOP = LoopSettings(epochs=150, batch_size=1, optimizer="adam", lr=0.05)
@@ -147,7 +150,7 @@ class SimulatorFitTrainer(RecipeTrainer):
             "train_windows": len(train),
         }
         predictor.set_style(mean, tril, record)
-        predictor.set_drift(recipe.drift_ft_s2, recipe.drift_s)
+        predictor.set_drift(recipe.drift_ft_s2, recipe.drift_s, recipe.lateral_drift_ft)
         val_scores = validation_scores(predictor, val, self.config.seed)
         seconds = time.perf_counter() - began
         predictor.fit_record["seconds"] = round(seconds, 1)
