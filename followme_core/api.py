@@ -916,7 +916,14 @@ def _realism_simulator(simulator: Predictor | str | Path | None, baseline: str |
         return None
     if baseline == "open-loop-plan":
         return load_model(SHIPPED_MODELS / "stgcnn-plan-3s.onnx", threads)
-    return create_predictor(baseline, frame_rate=10.0)
+    return create_predictor(baseline, frame_rate=_followme_frame_rate())
+
+
+def _followme_frame_rate() -> float:
+    """The FollowMe recordings' frame rate (Hz), the data set's own: realism reads those recordings only."""
+    from followme_plugins.datasets.followme import FollowMeDataset
+
+    return float(FollowMeDataset.frame_rate)
 
 
 def _realism_rollouts(
@@ -998,7 +1005,7 @@ def realism(
             raise OptionError(f"recordings: {unknown[0]} is not a recording of the {split} split")
         names = [n for n in names if _recording_key(n) in wanted]
     needed = {labels[name] for name in names}  # only the routes and conditions scored are placed
-    real = definition.real_drivers({n: a for n, a in arrays.items() if labels[n] in needed}, labels, 10.0)
+    real = definition.real_drivers({n: a for n, a in arrays.items() if labels[n] in needed}, labels, _followme_frame_rate())
     results = []
     for done, name in enumerate(names):
         others = [real.traces[other] for other in real.others(name)]
@@ -1036,14 +1043,14 @@ def real_driver_facts(data_dir: str | Path | None = None, resamples: int = 2000,
     placement = {}
     for condition in sorted(set(labels.values())):
         group = {name: arrays[name][:, 1, :2] for name in arrays if labels[name] == condition}
-        placed = place_route(group, 10.0)
+        placed = place_route(group, _followme_frame_rate())
         placement[condition] = {
             "recordings": len(group),
             "reference": placed.reference,
             "offsets_ft": placed.offsets_ft,
             "timing_spread_s": placed.timing_spread_s,
         }
-    medians = {name: definition.following_medians(a[None, :, 0, :2], a[:, 1, :2], 10.0) for name, a in arrays.items()}
+    medians = {name: definition.following_medians(a[None, :, 0, :2], a[:, 1, :2], _followme_frame_rate()) for name, a in arrays.items()}
     return {
         "recordings": len(arrays),
         "placement": placement,
